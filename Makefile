@@ -1,0 +1,43 @@
+# The two set-up commands (README): `make demo` runs the main job, `make test` the tests.
+# Both create the pinned venv (.venv, Python 3.12) on first use.
+VENV   ?= .venv
+PY      = $(VENV)/bin/python
+OUT    ?= build/demo
+PYTEST_ARGS ?=
+
+.PHONY: venv demo test test-quick compile paper benchmark lock clean
+
+venv: $(VENV)/.installed
+
+$(VENV)/.installed: requirements.txt setup.py package.xml
+	@test -x $(PY) || $$(scripts/find_python312) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -r requirements.txt
+	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
+	@touch $(VENV)/COLCON_IGNORE  # its share/*/package.xml are not ours to build
+	@touch $@
+
+demo: venv
+	bash scripts/run_demo $(OUT)
+
+test: venv
+	bash scripts/run_tests $(PYTEST_ARGS)
+
+test-quick: venv
+	bash scripts/run_tests -m "not slow" $(PYTEST_ARGS)
+
+compile: venv
+	$(VENV)/bin/compile_tables --config config/pendulum.yaml --out-dir $(OUT)/tables
+
+paper: venv
+	$(VENV)/bin/paper_check --out-dir $(OUT)/paper
+
+benchmark: venv
+	bash -c 'source scripts/ros_env.sh && benchmark'
+
+lock: venv
+	(echo "# Pinned environment of cell_mapping_control (Python 3.12; regenerate with 'make lock')."; \
+	 $(PY) -m pip freeze --exclude-editable | grep -v '^pip==') > requirements.txt
+
+clean:
+	rm -rf build install log $(OUT)

@@ -1,0 +1,181 @@
+"""Cell design for a task swath: time-optimal bang-bang trajectories → nonuniform cells.
+
+The paper designs its pendulum cells by hand around the time-optimal trajectories from rest
+starts (left of the axis of symmetry) to rest targets (right of it). Here the same is done by
+computation for one-joint models: every start–target pair gets its one-switch bang-bang
+trajectory (full effort towards the target, then full effort against, meeting the target at
+rest); the cell boundaries are placed around the states those trajectories visit, and only the
+cells near them form the swath.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+
+import numpy as np
+
+from .cells import CellGrid
+from .errors import ConfigError, DimensionError
+from .models import Model
+
+_log = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass(frozen=True)
+class SwathTrajectory:
+    """One time-optimal rest-to-rest trajectory.
+
+    Attributes
+    ----------
+    start, target : float
+        Joint positions (rad), both at rest.
+    switch_time_s, total_time_s : float
+        Time of the single effort switch and of arrival (s).
+    states : ndarray
+        (K, 2) float64 samples [q, q̇] along the trajectory (rad, rad/s), every ``sample_step_s``.
+    """
+
+    start: float
+    target: float
+    switch_time_s: float
+    total_time_s: float
+    states: np.ndarray
+
+
+def _integrate_path(model, state, effort, step_s, n_steps, backward):
+    """(n_steps + 1, batch, 2) RK4 samples; ``backward`` integrates the time-reversed flow."""
+    sign = -1.0 if backward else 1.0
+
+    def f(x):
+        return sign * model.derivative(x, effort)
+
+    out = np.empty((n_steps + 1,) + state.shape)
+    out[0] = state
+    for i in range(n_steps):
+        k1 = f(state)
+        k2 = f(state + 0.5 * step_s * k1)
+        k3 = f(state + 0.5 * step_s * k2)
+        k4 = f(state + step_s * k3)
+        state = state + (step_s / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        out[i + 1] = state
+    return out
+
+
+def rest_to_rest_trajectories(model: Model, starts, targets, *, sample_step_s=2e-3,
+                              horizon_s=2.5) -> list[SwathTrajectory]:
+    """Time-optimal one-switch trajectories for every (start, target) pair of a 1-joint model.
+
+    The forward flow under full effort towards the target from the start and the backward flow
+    under full effort away from it from the target meet on the switching curve; the crossing
+    is found on the sampled curves and refined by linear interpolation (error ~ sample_step_s).
+    """
+    if model.n_joints != 1:
+        raise DimensionError(f"rest_to_rest_trajectories: expected a 1-joint model instead of "
+                             f"{model.n_joints} joints")
+    tau = float(model.effort_limits[0])
+    n_steps = int(round(horizon_s / sample_step_s))
+    starts = np.atleast_1d(np.asarray(starts, float))
+    targets = np.atleast_1d(np.asarray(targets, float))
+    # One batched integration per flow, for both directions of travel: (steps, 2, batch, 2).
+    signs = np.array([1.0, -1.0])[:, None, None]
+    fwd = _integrate_path(model, np.stack([np.stack([starts, 0 * starts], -1)] * 2),
+                          signs * tau, sample_step_s, n_steps, backward=False)
+    bwd = _integrate_path(model, np.stack([np.stack([targets, 0 * targets], -1)] * 2),
+                          -signs * tau, sample_step_s, n_steps, backward=True)
+    trajectories = []
+    for i, start in enumerate(starts):
+        for j, target in enumerate(targets):
+            d = 0 if target > start else 1
+            trajectories.append(_join(start, target, 1.0 - 2.0 * d, fwd[:, d, i],
+                                      bwd[:, d, j], sample_step_s))
+    return trajectories
+
+
+def _join(start, target, direction, fwd, bwd, step_s):
+    # In the direction of travel both curves are monotonic in q while the speed is positive.
+    qf, vf = direction * fwd[:, 0], direction * fwd[:, 1]
+    qb, vb = direction * bwd[:, 0], direction * bwd[:, 1]
+    moving_b = np.flatnonzero(vb[1:] <= 0)
+    last_b = (moving_b[0] + 1) if moving_b.size else vb.size
+    qb_inc, vb_inc = qb[:last_b][::-1], vb[:last_b][::-1]
+    inside = (qf >= qb_inc[0]) & (qf <= qb_inc[-1])
+    gap = np.where(inside, vf - np.interp(qf, qb_inc, vb_inc), -np.inf)
+    crossing = np.flatnonzero((gap[1:] >= 0) & (gap[:-1] < 0))
+    if crossing.size == 0:
+        raise ConfigError(f"no one-switch trajectory from {start!r} to {target!r} rad within "
+                          f"the horizon: is the effort limit large enough?")
+    i = crossing[0]
+    frac = -gap[i] / (gap[i + 1] - gap[i])
+    switch_time_s = (i + frac) * step_s
+    q_switch = qf[i] + frac * (qf[i + 1] - qf[i])
+    j = int(np.searchsorted(-qb[:last_b], -q_switch))  # first backward sample at/below q_switch
+    states = np.vstack([fwd[: i + 1], bwd[:j][::-1]])
+    return SwathTrajectory(start=float(start), target=float(target),
+                           switch_time_s=float(switch_time_s),
+                           total_time_s=float(switch_time_s + j * step_s), states=states)
+
+
+def _edges_from_centres(centres):
+    centres = np.unique(np.asarray(centres, float))
+    mid = 0.5 * (centres[1:] + centres[:-1])
+    first = centres[0] - (mid[0] - centres[0]) if mid.size else centres[0] - 0.5
+    last = centres[-1] + (centres[-1] - mid[-1]) if mid.size else centres[0] + 0.5
+    return np.concatenate([[first], mid, [last]])
+
+
+def design_swath_cells(trajectories, *, position_spacing_rad: float, velocity_levels: int,
+                       swath_margin_cells: int = 1, rest_points=()) -> CellGrid:
+    """Nonuniform cells around ``trajectories`` (1-joint: axes q, q̇).
+
+    Position cell centres lie on every start and target and fill the gaps no wider than
+    ``position_spacing_rad``; velocity cell centres lie at 0 and at ± the quantiles of the
+    trajectories' |q̇| (finer where the trajectories spend their time). The swath is every cell
+    within ``swath_margin_cells`` (Chebyshev) of a trajectory sample or a rest point.
+    """
+    if position_spacing_rad <= 0 or velocity_levels < 1 or swath_margin_cells < 0:
+        raise ConfigError("position_spacing_rad > 0, velocity_levels ≥ 1 and "
+                          "swath_margin_cells ≥ 0 are required")
+    samples = np.vstack([t.states for t in trajectories] + [np.asarray(rest_points, float)
+                                                            .reshape(-1, 2)])
+    anchors = np.unique(np.concatenate([[t.start for t in trajectories],
+                                        [t.target for t in trajectories]]))
+    pos_centres = [anchors[0]]
+    for nxt in anchors[1:]:
+        gaps = int(np.ceil((nxt - pos_centres[-1]) / position_spacing_rad - 1e-9))
+        pos_centres.extend(np.linspace(pos_centres[-1], nxt, gaps + 1)[1:])
+    # Extend past the anchors so the overshoot of a coarse cell still lands inside the swath.
+    q_lo, q_hi = samples[:, 0].min(), samples[:, 0].max()
+    while pos_centres[0] > q_lo - position_spacing_rad:
+        pos_centres.insert(0, pos_centres[0] - position_spacing_rad)
+    while pos_centres[-1] < q_hi + position_spacing_rad:
+        pos_centres.append(pos_centres[-1] + position_spacing_rad)
+    speed = np.abs(samples[:, 1])
+    levels = np.quantile(speed[speed > 0], (np.arange(velocity_levels) + 1) / velocity_levels)
+    vel_centres = np.concatenate([-levels[::-1], [0.0], levels])
+    edges = (_edges_from_centres(pos_centres), _edges_from_centres(vel_centres))
+    full = CellGrid.from_edges(edges)
+    hit = np.zeros(full.counts, dtype=bool)
+    idx = full.box_indices(full.cells_of(samples)[full.cells_of(samples) != 0])
+    hit[idx[:, 0], idx[:, 1]] = True
+    swath = hit.copy()
+    m = swath_margin_cells
+    for di in range(-m, m + 1):
+        for dj in range(-m, m + 1):
+            swath |= np.roll(np.roll(hit, di, axis=0), dj, axis=1) & _roll_valid(hit.shape, di, dj)
+    _log.info("designed %d swath cells of a %s box", int(swath.sum()), full.counts)
+    return CellGrid.from_edges(edges, swath_mask=swath)
+
+
+def _roll_valid(shape, di, dj):
+    """Mask that drops the wrap-around of np.roll by (di, dj)."""
+    valid = np.ones(shape, dtype=bool)
+    if di > 0:
+        valid[:di, :] = False
+    elif di < 0:
+        valid[di:, :] = False
+    if dj > 0:
+        valid[:, :dj] = False
+    elif dj < 0:
+        valid[:, dj:] = False
+    return valid

@@ -1,0 +1,304 @@
+"""Plant models: one implementation serves the offline compiler and the simulated plant.
+
+Every model maps batched joint positions, velocities and efforts to accelerations. The state
+vector of an ``n``-joint model is ``[q_1 … q_n, q̇_1 … q̇_n]`` (rad, rad/s); arrays may carry
+any leading batch shape. A model mismatch (for robustness tests) is the same class with other
+parameters (:meth:`Model.with_params`), never a second copy of the equations.
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+import logging
+import math
+
+import numpy as np
+
+from .errors import ConfigError, DimensionError
+from .timing import compute_n_steps
+
+_log = logging.getLogger(__name__)
+
+
+class Model(abc.ABC):
+    """Interface of a rigid-body plant with box effort limits."""
+
+    #: Registry key, stored in table files.
+    kind: str = ""
+
+    @property
+    @abc.abstractmethod
+    def joint_names(self) -> tuple[str, ...]:
+        """Joint names, in state order."""
+
+    @property
+    @abc.abstractmethod
+    def effort_limits(self) -> np.ndarray:
+        """(n_joints,) float64, N·m: the largest effort magnitude per joint."""
+
+    @abc.abstractmethod
+    def acceleration(self, q: np.ndarray, qd: np.ndarray, effort: np.ndarray) -> np.ndarray:
+        """q̈ (rad/s²) for ``q``, ``qd``, ``effort`` of shape (..., n_joints)."""
+
+    @abc.abstractmethod
+    def gravity_effort(self, q: np.ndarray) -> np.ndarray:
+        """Effort (N·m) that holds ``q`` at rest, shape (..., n_joints)."""
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.joint_names)
+
+    def params(self) -> dict:
+        """The parameters as plain numbers (stored in table files, compared at load)."""
+        return {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+    def with_params(self, **overrides) -> "Model":
+        """A copy with some parameters changed (model mismatch); unknown names raise."""
+        names = {f.name for f in dataclasses.fields(self)}
+        unknown = sorted(set(overrides) - names)
+        if unknown:
+            raise ConfigError(f"{type(self).__name__} has no parameter(s) {unknown}; "
+                              f"expected some of {sorted(names)}")
+        return dataclasses.replace(self, **overrides)
+
+    def saturate(self, effort: np.ndarray) -> np.ndarray:
+        """Clip ``effort`` (..., n_joints) to ± :attr:`effort_limits`."""
+        limits = self.effort_limits
+        return np.clip(effort, -limits, limits)
+
+    def bang_bang_inputs(self) -> np.ndarray:
+        """(2**n_joints, n_joints) float64, N·m: every joint at +τmax or −τmax.
+
+        Input index convention: bit ``j`` of the index set means joint ``j`` at −τmax, so
+        index 0 is "all joints at +τmax" and, for one joint, index 1 is −τmax.
+        """
+        n = self.n_joints
+        index = np.arange(2 ** n)[:, None]
+        signs = np.where((index >> np.arange(n)[None, :]) & 1, -1.0, 1.0)
+        return signs * self.effort_limits[None, :]
+
+    def derivative(self, state: np.ndarray, effort: np.ndarray) -> np.ndarray:
+        """d(state)/dt for ``state`` (..., 2n) and ``effort`` (..., n)."""
+        n = self.n_joints
+        q, qd = state[..., :n], state[..., n:]
+        return np.concatenate([qd, self.acceleration(q, qd, effort)], axis=-1)
+
+
+def _plain(value):
+    if isinstance(value, (tuple, list)):
+        return [_plain(v) for v in value]
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    return value
+
+
+@dataclasses.dataclass(frozen=True)
+class Pendulum(Model):
+    """The driven pendulum of the paper: θ̈ = (τ − b θ̇)/(m l²) − (g/l) sin θ.
+
+    θ = 0 hangs straight down. The default actuator (τmax = 15 N·m > m g l = 9.81 N·m) can hold
+    any angle, as in the paper's swath. ``viscous_friction_nms`` (b) is 0 in the compiler's
+    model; a plant with b > 0 is a model mismatch.
+    """
+
+    mass_kg: float = 1.0
+    length_m: float = 1.0
+    gravity_mps2: float = 9.81
+    effort_limit_nm: float = 15.0
+    viscous_friction_nms: float = 0.0
+    joint_name: str = "pendulum_joint"
+
+    kind = "pendulum"
+
+    def __post_init__(self):
+        for name in ("mass_kg", "length_m", "effort_limit_nm"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ConfigError(f"Pendulum.{name} must be finite and > 0, got {value!r}")
+
+    @property
+    def joint_names(self):
+        return (self.joint_name,)
+
+    @property
+    def effort_limits(self):
+        return np.array([self.effort_limit_nm])
+
+    def acceleration(self, q, qd, effort):
+        inertia = self.mass_kg * self.length_m ** 2
+        return ((effort - self.viscous_friction_nms * qd) / inertia
+                - (self.gravity_mps2 / self.length_m) * np.sin(q))
+
+    def gravity_effort(self, q):
+        return self.mass_kg * self.gravity_mps2 * self.length_m * np.sin(q)
+
+
+@dataclasses.dataclass(frozen=True)
+class DoubleIntegrator(Model):
+    """q̈ = τ / m: the test oracle (closed-form minimum time, :func:`double_integrator_min_time`)."""
+
+    mass_kg: float = 1.0
+    effort_limit_nm: float = 1.0
+    joint_name: str = "x"
+
+    kind = "double_integrator"
+
+    @property
+    def joint_names(self):
+        return (self.joint_name,)
+
+    @property
+    def effort_limits(self):
+        return np.array([self.effort_limit_nm])
+
+    def acceleration(self, q, qd, effort):
+        return effort / self.mass_kg + 0.0 * q
+
+    def gravity_effort(self, q):
+        return np.zeros_like(q)
+
+
+def double_integrator_min_time(position, velocity, accel_limit):
+    """Closed-form minimum time (s) from (position, velocity) to rest at 0 for |q̈| ≤ a.
+
+    Standard bang-bang result: with the switching curve q = −q̇|q̇|/(2a), the time is
+    T = (σ q̇ + 2 sqrt(σ q a + q̇²/2)) / a, σ = +1 above the curve (decelerate first) else −1.
+    """
+    q = np.asarray(position, dtype=float)
+    v = np.asarray(velocity, dtype=float)
+    a = float(accel_limit)
+    sigma = np.where(q + v * np.abs(v) / (2 * a) > 0, 1.0, -1.0)
+    return (sigma * v + 2.0 * np.sqrt(np.maximum(sigma * q * a + 0.5 * v ** 2, 0.0))) / a
+
+
+@dataclasses.dataclass(frozen=True)
+class Puma560Arm(Model):
+    """First three joints of the PUMA 560 (Corke & Armstrong-Hélouvry 1994 consensus model).
+
+    Rigid-body dynamics by Pinocchio's ABA on a model built from the standard DH table; the
+    wrist (links 4–6, 1.25 kg) is lumped into link 3 as a point mass at the wrist centre; motor
+    inertia enters as joint armature G²·Jm with Jm = 200e-6 kg·m² (consensus value). No friction
+    unless ``viscous_friction_nms`` is given (a natural model mismatch). Batched calls loop over
+    states in Python, so this model is for simulation and small cell sets.
+    """
+
+    payload_kg: float = 0.0
+    effort_limits_nm: tuple = (97.6, 186.4, 89.4)
+    viscous_friction_nms: tuple = (0.0, 0.0, 0.0)
+    joint_prefix: str = "puma_joint_"
+
+    kind = "puma560_arm"
+
+    @property
+    def joint_names(self):
+        return tuple(f"{self.joint_prefix}{i}" for i in (1, 2, 3))
+
+    @property
+    def effort_limits(self):
+        return np.asarray(self.effort_limits_nm, dtype=float)
+
+    @property
+    def _pin(self):
+        # Built lazily and cached on the frozen instance: pinocchio import costs ~0.2 s.
+        cached = self.__dict__.get("_pin_cache")
+        if cached is None:
+            cached = _build_puma_pinocchio(self.payload_kg)
+            object.__setattr__(self, "_pin_cache", cached)
+        return cached
+
+    def _batched(self, fn, *arrays):
+        import pinocchio as pin  # noqa: F401  (loaded with the model)
+        model, data = self._pin
+        shape = np.broadcast_shapes(*(a.shape for a in arrays))
+        flat = [np.broadcast_to(a, shape).reshape(-1, 3) for a in arrays]
+        out = np.empty((flat[0].shape[0], 3))
+        for i in range(out.shape[0]):
+            out[i] = fn(model, data, *(f[i] for f in flat))
+        return out.reshape(shape)
+
+    def acceleration(self, q, qd, effort):
+        import pinocchio as pin
+        friction = np.asarray(self.viscous_friction_nms, dtype=float)
+        tau = np.asarray(effort, dtype=float) - friction * np.asarray(qd, dtype=float)
+        return self._batched(pin.aba, np.asarray(q, float), np.asarray(qd, float), tau)
+
+    def gravity_effort(self, q):
+        import pinocchio as pin
+        q = np.asarray(q, dtype=float)
+        return self._batched(lambda m, d, qi: pin.computeGeneralizedGravity(m, d, qi), q)
+
+
+def _build_puma_pinocchio(payload_kg):
+    import pinocchio as pin
+
+    # Standard DH (d, a, alpha), link mass, COM and principal inertia in the link's DH frame.
+    dh = [(0.0, 0.0, math.pi / 2), (0.0, 0.4318, 0.0), (0.15005, 0.0203, -math.pi / 2)]
+    mass = [0.0, 17.4, 4.8]
+    com = [(0, 0, 0), (-0.3638, 0.006, 0.2275), (-0.0203, -0.0141, 0.070)]
+    inertia = [(0, 0.35, 0), (0.13, 0.524, 0.539), (0.066, 0.086, 0.0125)]
+    gear = np.array([-62.6111, 107.815, -53.7063])
+    motor_inertia = 200e-6
+    model = pin.Model()
+    model.gravity.linear = np.array([0.0, 0.0, -9.81])
+    parent, placement = 0, pin.SE3.Identity()
+    for i, (d, a, alpha) in enumerate(dh):
+        joint = model.addJoint(parent, pin.JointModelRZ(), placement, f"joint_{i + 1}")
+        link_frame = (pin.SE3(np.eye(3), np.array([0, 0, d]))
+                      * pin.SE3(np.eye(3), np.array([a, 0, 0]))
+                      * pin.SE3(pin.utils.rotate("x", alpha), np.zeros(3)))
+        body = pin.Inertia(mass[i], np.array(com[i], float), np.diag(inertia[i]))
+        model.appendBodyToJoint(joint, body, link_frame)
+        if i == 2:
+            wrist = pin.Inertia(1.25 + payload_kg, np.array([0.0, 0.0, 0.4318]),
+                                np.zeros((3, 3)))
+            model.appendBodyToJoint(joint, wrist, link_frame)
+        parent, placement = joint, link_frame
+    model.armature = gear ** 2 * motor_inertia
+    return model, model.createData()
+
+
+#: Registry of model kinds, for config files and table metadata.
+MODEL_KINDS = {cls.kind: cls for cls in (Pendulum, DoubleIntegrator, Puma560Arm)}
+
+
+def model_from_config(kind: str, params: dict) -> Model:
+    """Build a model from its kind and parameters; unknown kinds or keys raise ConfigError."""
+    try:
+        cls = MODEL_KINDS[kind]
+    except KeyError:
+        raise ConfigError(f"unknown model kind {kind!r}; expected one of "
+                          f"{sorted(MODEL_KINDS)}") from None
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(params) - names)
+    if unknown:
+        raise ConfigError(f"model {kind!r} has no parameter(s) {unknown}; "
+                          f"expected some of {sorted(names)}")
+    converted = {k: tuple(v) if isinstance(v, list) else v for k, v in params.items()}
+    return cls(**converted)
+
+
+def simulate(model: Model, state: np.ndarray, effort: np.ndarray, duration_s: float,
+             integration_step_s: float) -> np.ndarray:
+    """Integrate ``state`` (..., 2n) for ``duration_s`` under constant ``effort`` (..., n).
+
+    Classic fixed-step RK4; ``integration_step_s`` must divide ``duration_s`` (checked, both
+    numbers in the error). The effort is saturated at the model's limits first.
+    """
+    n_steps = compute_n_steps(duration_s, integration_step_s,
+                              what="duration_s / integration_step_s")
+    state = np.asarray(state, dtype=float)
+    if state.shape[-1] != 2 * model.n_joints:
+        raise DimensionError(f"state: expected last axis {2 * model.n_joints} "
+                             f"instead of {state.shape[-1]}")
+    effort = model.saturate(np.asarray(effort, dtype=float))
+    batch = np.broadcast_shapes(state.shape[:-1], effort.shape[:-1])
+    state = np.broadcast_to(state, batch + state.shape[-1:])
+    h = duration_s / n_steps
+    for _ in range(n_steps):
+        k1 = model.derivative(state, effort)
+        k2 = model.derivative(state + 0.5 * h * k1, effort)
+        k3 = model.derivative(state + 0.5 * h * k2, effort)
+        k4 = model.derivative(state + h * k3, effort)
+        state = state + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return state

@@ -1,0 +1,344 @@
+"""Time-optimal input schedules compiled from a transition table (Hsu's unravelling).
+
+For every target set the minimum number of Δt steps from every cell is found by a backward
+dynamic-programming sweep over the cell graph, so that the online controller does integer
+look-ups only. With a limit on input switches the search runs over the augmented state
+(cell, previous input, switches left); without one, over cells alone.
+
+Table shapes: ``steps_to_go`` and ``best_input`` are (n_targets, n_cells + 1, n_prev,
+n_switch), where ``n_prev = n_inputs + 1`` (the last slot meaning "no input applied yet") and
+``n_switch = max_switches + 1`` when switches are limited and 1 when they are not (the previous
+input is tracked either way, so that ties between equally fast inputs keep the applied input
+and schedules switch no more than needed). ``UNREACHABLE = -1`` in both.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import logging
+
+import numpy as np
+
+from .cells import SINK
+from .errors import DimensionError, expect_shape
+from .transitions import TransitionTable
+
+_log = logging.getLogger(__name__)
+
+UNREACHABLE = -1
+_INF = np.iinfo(np.int64).max // 8
+
+
+class PlanStatus(enum.Enum):
+    """Outcome of planning from one cell (a value, not an exception)."""
+
+    OK = "ok"
+    AT_TARGET = "at_target"
+    UNREACHABLE = "unreachable"
+    OUTSIDE_SWATH = "outside_swath"
+
+
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    """An input schedule and the cells it is anticipated to pass.
+
+    ``inputs[k]`` is applied during step k; ``cells[k]`` is the cell anticipated after it
+    (``cells[-1]`` is in the target set). Both empty unless ``status`` is ``OK``.
+    """
+
+    status: PlanStatus
+    start_cell: int
+    inputs: tuple = ()
+    cells: tuple = ()
+
+    @property
+    def steps(self) -> int:
+        return len(self.inputs)
+
+    @property
+    def switches(self) -> int:
+        return sum(a != b for a, b in zip(self.inputs, self.inputs[1:]))
+
+
+def _readonly(array, dtype):
+    array = np.array(array, dtype=dtype, copy=True)
+    array.flags.writeable = False
+    return array
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ScheduleTable:
+    """Minimum-time schedules of every cell for each target set.
+
+    Attributes
+    ----------
+    image : ndarray
+        (n_cells + 1, n_inputs) int32, the nominal transitions the schedules were compiled on.
+    target_members : ndarray
+        (n_targets, k_max) int32: the cells of each target set, padded with ``SINK``.
+    steps_to_go : ndarray
+        (n_targets, n_cells + 1, n_prev, n_switch) int16: Δt steps to the target set,
+        ``UNREACHABLE`` where the set cannot be reached; 0 inside it.
+    best_input : ndarray
+        Same shape, int8: the input index to apply next (``UNREACHABLE`` where none).
+    max_switches : int or None
+        The switch limit compiled for (None: unlimited).
+    forbidden : ndarray
+        (n_cells + 1,) bool: cells the schedules never enter (travel limits; the sink too).
+    """
+
+    image: np.ndarray
+    target_members: np.ndarray
+    steps_to_go: np.ndarray
+    best_input: np.ndarray
+    max_switches: int | None
+    forbidden: np.ndarray
+
+    def __post_init__(self):
+        image = _readonly(self.image, np.int32)
+        members = _readonly(self.target_members, np.int32)
+        steps = _readonly(self.steps_to_go, np.int16)
+        best = _readonly(self.best_input, np.int8)
+        n_rows, n_inputs = image.shape
+        n_prev = n_inputs + 1
+        n_switch = 1 if self.max_switches is None else self.max_switches + 1
+        expect_shape("target_members", members, (None, None))
+        expect_shape("steps_to_go", steps, (members.shape[0], n_rows, n_prev, n_switch))
+        expect_shape("best_input", best, steps.shape)
+        forbidden = _readonly(self.forbidden, bool)
+        expect_shape("forbidden", forbidden, (n_rows,))
+        for name, value in (("image", image), ("target_members", members),
+                            ("steps_to_go", steps), ("best_input", best),
+                            ("forbidden", forbidden)):
+            object.__setattr__(self, name, value)
+        slots = {}
+        for slot, row in enumerate(members.tolist()):
+            slots.setdefault(frozenset(c for c in row if c != SINK), slot)
+        object.__setattr__(self, "_slot_of_set", slots)
+        # Python copies for the online path (list indexing beats numpy on single elements),
+        # made per target slot on first use so that loading stays in milliseconds.
+        object.__setattr__(self, "_image_list", image.tolist())
+        object.__setattr__(self, "_slot_lists", {})
+
+    @property
+    def n_targets(self) -> int:
+        return self.target_members.shape[0]
+
+    @property
+    def n_inputs(self) -> int:
+        return self.image.shape[1]
+
+    @property
+    def fresh_prev_slot(self) -> int:
+        """The previous-input slot of a schedule that has applied no input yet."""
+        return self.n_inputs
+
+    @property
+    def fresh_switches(self) -> int:
+        return 0 if self.max_switches is None else self.max_switches
+
+    def slot_of(self, target_cells) -> int | None:
+        """Slot of the target set ``target_cells`` (an int or an iterable), None if absent."""
+        cells = frozenset([target_cells] if isinstance(target_cells, (int, np.integer))
+                          else (int(c) for c in target_cells))
+        return self._slot_of_set.get(cells)
+
+    def _lists(self, slot):
+        lists = self._slot_lists.get(slot)
+        if lists is None:
+            lists = (self.steps_to_go[slot].tolist(), self.best_input[slot].tolist())
+            self._slot_lists[slot] = lists
+        return lists
+
+    def next_state(self, prev_slot: int, switches_left: int, input_index: int):
+        """Augmented (prev_slot, switches_left) after applying ``input_index``."""
+        if self.max_switches is None:
+            return input_index, 0
+        switched = prev_slot != self.n_inputs and prev_slot != input_index
+        return input_index, switches_left - int(switched)
+
+    def lookup(self, slot: int, cell_id: int, prev_slot: int, switches_left: int):
+        """(input_index, steps_to_go, anticipated_cell) — integer look-ups only.
+
+        ``input_index`` is ``UNREACHABLE`` (and the cell ``SINK``) when the target set cannot
+        be reached, and ``UNREACHABLE`` with 0 steps inside the target set.
+        """
+        steps_list, best_list = self._lists(slot)
+        steps = steps_list[cell_id][prev_slot][switches_left]
+        u = best_list[cell_id][prev_slot][switches_left]
+        return u, steps, (self._image_list[cell_id][u] if u >= 0 else SINK)
+
+    def plan(self, slot: int, start_cell: int, *, first_input: int | None = None,
+             prev_slot: int | None = None, switches_left: int | None = None) -> Plan:
+        """Walk the schedule from ``start_cell``: inputs and anticipated cells to the target.
+
+        ``first_input`` forces the first input (the paper's "full +τ first"); the rest is then
+        time-optimal within the remaining switch budget.
+        """
+        if not 0 <= slot < self.n_targets:
+            raise DimensionError(f"slot: expected 0 … {self.n_targets - 1} instead of {slot}")
+        if start_cell == SINK:
+            return Plan(PlanStatus.OUTSIDE_SWATH, start_cell)
+        prev = self.fresh_prev_slot if prev_slot is None else prev_slot
+        left = self.fresh_switches if switches_left is None else switches_left
+        steps_list, best_list = self._lists(slot)
+        cell = start_cell
+        steps = steps_list[cell][prev][left]
+        if steps == 0:
+            return Plan(PlanStatus.AT_TARGET, start_cell)
+        inputs, cells = [], []
+        if first_input is not None:
+            nxt = self._image_list[cell][first_input]
+            prev, left = self.next_state(prev, left, first_input)
+            if self.forbidden[nxt] or steps_list[nxt][prev][left] < 0:
+                return Plan(PlanStatus.UNREACHABLE, start_cell)
+            inputs.append(first_input)
+            cells.append(nxt)
+            cell = nxt
+        elif steps < 0:
+            return Plan(PlanStatus.UNREACHABLE, start_cell)
+        while steps_list[cell][prev][left] > 0:
+            u = best_list[cell][prev][left]
+            cell = self._image_list[cell][u]
+            prev, left = self.next_state(prev, left, u)
+            inputs.append(u)
+            cells.append(cell)
+        return Plan(PlanStatus.OK, start_cell, tuple(inputs), tuple(cells))
+
+
+def compile_schedules(transitions: TransitionTable, target_sets, *, max_switches=None,
+                      forbidden_cells=()) -> ScheduleTable:
+    """Minimum-time schedules from every cell to each of ``target_sets``.
+
+    Parameters
+    ----------
+    transitions : TransitionTable
+        Its nominal ``image`` is the cell graph (any table, e.g. one read from the paper).
+    target_sets : sequence of int or sequence of sequences of int
+        One target set per slot; a bare int is a one-cell set.
+    max_switches : int or None
+        Largest number of input changes along a schedule (the paper's one-switch schedules:
+        1); None for unlimited (true minimum time on the graph).
+    forbidden_cells : iterable of int
+        Cells never entered (travel limits). The sink is always forbidden.
+
+    Among schedules of equal time the one with fewest input switches wins, then the lower
+    input index; the result is deterministic.
+    """
+    image = transitions.image.astype(np.int64)
+    n_rows, n_inputs = image.shape
+    sets = [[int(t)] if np.isscalar(t) else [int(c) for c in t] for t in target_sets]
+    if not sets or any(not s for s in sets):
+        raise DimensionError("target_sets: expected at least one non-empty set")
+    for s in sets:
+        bad = [c for c in s if not 1 <= c < n_rows]
+        if bad:
+            raise DimensionError(f"target cells {bad}: expected ids in 1 … {n_rows - 1}")
+    if max_switches is not None and max_switches < 0:
+        raise DimensionError(f"max_switches: expected None or ≥ 0 instead of {max_switches}")
+    forbidden = np.zeros(n_rows, dtype=bool)
+    forbidden[SINK] = True
+    forbidden[list(forbidden_cells)] = True
+
+    k_max = max(len(s) for s in sets)
+    members = np.zeros((len(sets), k_max), np.int32)
+    is_target = np.zeros((len(sets), n_rows), dtype=bool)
+    for slot, s in enumerate(sets):
+        members[slot, :len(s)] = s
+        is_target[slot, s] = True
+
+    limited = max_switches is not None
+    n_prev, n_switch = n_inputs + 1, (max_switches + 1 if limited else 1)
+    prev = np.arange(n_prev)[:, None]
+    inputs = np.arange(n_inputs)[None, :]
+    switched = (prev != n_inputs) & (prev != inputs)                    # (P, U)
+    # next augmented indices, each (n_prev, n_switch, n_inputs)
+    next_prev = np.broadcast_to(inputs[:, None, :], (n_prev, n_switch, n_inputs))
+    next_left = np.arange(n_switch)[None, :, None] - (switched[:, None, :] if limited else 0)
+    feasible = next_left >= 0
+    next_left = np.maximum(next_left, 0)
+    # Lexicographic cost: Δt steps first, then input switches (so among the minimum-time
+    # schedules the one with fewest switches wins), then the lower input index.
+    step_cost = np.int64(1 << 12)
+    switch_cost = switched[:, None, :].astype(np.int64)                 # (P, 1, U)
+    tie = inputs[:, None, :].astype(np.int64)
+
+    n_targets = len(sets)
+    cost = np.full((n_targets, n_rows, n_prev, n_switch), _INF, dtype=np.int64)
+    cost[is_target] = 0
+    blocked = forbidden[None, :] & ~is_target  # a forbidden target set member stays a goal
+    # Gather indices: cost[:, image[c, u], next_prev, next_left] → (T, rows, P, S, U)
+    img = image[:, None, None, :]
+    for sweep in range(n_rows * n_prev * n_switch + 1):
+        cand = cost[:, img, next_prev[None], next_left[None]]
+        cand = np.where(feasible[None, None] & (cand < _INF),
+                        cand + step_cost + switch_cost[None, None], _INF)
+        u = np.argmin(cand * n_inputs + tie[None, None], axis=-1)
+        new = np.take_along_axis(cand, u[..., None], axis=-1)[..., 0]
+        new = np.where(is_target[:, :, None, None], 0, new)
+        new = np.where(blocked[:, :, None, None], _INF, new)
+        if np.array_equal(new, cost):
+            break
+        cost = new
+    best = np.where((cost < _INF) & (cost > 0), u, UNREACHABLE)
+    _log.info("schedules: %d target sets, %d sweeps", n_targets, sweep)
+    steps = cost // step_cost
+    steps_out = np.where(cost < _INF, steps, UNREACHABLE)
+    if steps_out.max() > np.iinfo(np.int16).max:
+        raise DimensionError("steps_to_go exceeds int16; use fewer, larger cells")
+    return ScheduleTable(image=transitions.image, target_members=members,
+                         steps_to_go=steps_out, best_input=best, max_switches=max_switches,
+                         forbidden=forbidden)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ArrivalProbabilityTable:
+    """Schedules that maximise the probability of arrival within a horizon.
+
+    Optimises P(reach the target set within ``horizon_steps`` Δt) under the generalized cell
+    mapping read as a Markov chain (Hsu's generalized cell mapping), the sink and forbidden
+    cells absorbing with no arrival. The first input of the optimal horizon-H policy is kept as
+    a stationary policy; ties go to the lower input index.
+
+    Attributes
+    ----------
+    arrival_probability : ndarray
+        (n_targets, n_cells + 1) float32 in [0, 1].
+    best_input : ndarray
+        (n_targets, n_cells + 1) int8, ``UNREACHABLE`` where the probability is 0 or at target.
+    horizon_steps : int
+    """
+
+    arrival_probability: np.ndarray
+    best_input: np.ndarray
+    horizon_steps: int
+
+
+def compile_arrival_probability(transitions: TransitionTable, target_sets, *,
+                                horizon_steps: int, forbidden_cells=()) -> ArrivalProbabilityTable:
+    """Finite-horizon maximum-arrival-probability schedules (see ArrivalProbabilityTable)."""
+    n_rows = transitions.image.shape[0]
+    if horizon_steps < 1:
+        raise DimensionError(f"horizon_steps: expected ≥ 1 instead of {horizon_steps}")
+    sets = [[int(t)] if np.isscalar(t) else [int(c) for c in t] for t in target_sets]
+    is_target = np.zeros((len(sets), n_rows), dtype=bool)
+    for slot, s in enumerate(sets):
+        is_target[slot, s] = True
+    lost = np.zeros(n_rows, dtype=bool)
+    lost[SINK] = True
+    lost[list(forbidden_cells)] = True
+    gen_images = transitions.gen_images
+    gen_probs = transitions.gen_probs.astype(np.float64)
+    value = is_target.astype(np.float64)
+    best = np.full(value.shape, UNREACHABLE, dtype=np.int64)
+    for _ in range(horizon_steps):
+        expected = (value[:, gen_images] * gen_probs[None]).sum(axis=-1)  # (T, rows, U)
+        best = np.argmax(expected, axis=-1)
+        new = expected.max(axis=-1)
+        new = np.where(is_target, 1.0, np.where(lost[None, :] & ~is_target, 0.0, new))
+        value = new
+    best = np.where(is_target | (value <= 0.0), UNREACHABLE, best)
+    return ArrivalProbabilityTable(arrival_probability=_readonly(value, np.float32),
+                                   best_input=_readonly(best, np.int8),
+                                   horizon_steps=int(horizon_steps))

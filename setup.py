@@ -1,0 +1,37 @@
+"""ament_python package: `colcon build` puts the executables in lib/cell_mapping_control/
+(where `ros2 run` looks); `pip install` puts them on the venv's PATH."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "cell_mapping_control"
+
+# executable name → module:function. One table serves colcon and pip alike.
+EXECUTABLES = {
+    "compile_tables": "cell_tables.compile:main",
+    "paper_check": "cell_tables.paper:main",
+    "benchmark": "cell_tables.benchmark:main",
+}
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", [f for f in glob("config/*") if not f.endswith("paper")]),
+        (f"share/{PACKAGE}/config/paper", glob("config/paper/*")),
+        (f"share/{PACKAGE}/launch", glob("launch/*.py")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="cell_mapping_control maintainers",
+    maintainer_email="maintainers@cell-mapping-control.dev",
+    description="Time-optimal gross-motion control by cell-to-cell mapping (ROS 2 Jazzy)",
+    license="Apache-2.0",
+    tests_require=["pytest"],
+    entry_points={"console_scripts": [f"{name} = {target}"
+                                      for name, target in EXECUTABLES.items()]},
+)

@@ -1,0 +1,97 @@
+import json
+import time
+import zipfile
+
+import numpy as np
+import pytest
+
+from cell_tables import TableFileError, TimingError, load_tables, save_tables
+from cell_tables.tablefile import FORMAT_VERSION
+
+
+def test_save_load_round_trip_is_equal(default_tables, tmp_path):
+    tables, _, _ = default_tables
+    again = load_tables(save_tables(tables, tmp_path / "t.npz"))
+    assert again.grid.same_as(tables.grid)
+    for name in ("image", "nominal_share", "gen_images", "gen_probs"):
+        assert np.array_equal(getattr(again.transitions, name), getattr(tables.transitions, name))
+    for name in ("steps_to_go", "best_input", "target_members", "forbidden"):
+        assert np.array_equal(getattr(again.schedules, name), getattr(tables.schedules, name))
+    assert np.array_equal(again.arrival.arrival_probability, tables.arrival.arrival_probability)
+    assert again.model == tables.model and again.dt_cell_s == tables.dt_cell_s
+    assert again.info == tables.info
+    # Deterministic compile: the same bytes twice.
+    assert (tmp_path / "t.npz").read_bytes() == save_tables(again, tmp_path / "u.npz").read_bytes()
+
+
+def test_online_tables_are_integers(default_tables):
+    tables, _, _ = default_tables
+    assert tables.schedules.steps_to_go.dtype == np.int16
+    assert tables.schedules.best_input.dtype == np.int8
+    assert tables.transitions.image.dtype == np.int32
+    assert tables.grid.box_to_cell.dtype == np.int32
+
+
+def test_flipped_byte_is_refused(default_tables, tmp_path):
+    _, path, _ = default_tables
+    data = bytearray(path.read_bytes())
+    # Flip a byte inside the steps_to_go member's data (not the zip directory).
+    with zipfile.ZipFile(path) as z:
+        info = z.getinfo("steps_to_go.npy")
+    data[info.header_offset + 200] ^= 0x01
+    bad = tmp_path / "flipped.npz"
+    bad.write_bytes(bytes(data))
+    with pytest.raises(TableFileError, match="checksum mismatch|corrupted"):
+        load_tables(bad)
+
+
+@pytest.mark.parametrize("keep_fraction", [0.0, 0.1, 0.5, 0.99])
+def test_truncated_file_is_refused(default_tables, tmp_path, keep_fraction):
+    _, path, _ = default_tables
+    data = path.read_bytes()
+    bad = tmp_path / "truncated.npz"
+    bad.write_bytes(data[: int(len(data) * keep_fraction)])
+    with pytest.raises(TableFileError):
+        load_tables(bad)
+
+
+def _rewrite_meta(path, out, edit):
+    with np.load(path) as archive:
+        contents = {k: archive[k] for k in archive.files}
+    meta = json.loads(contents["meta"].tobytes())
+    edit(meta)
+    contents["meta"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    np.savez(out, **contents)
+    return out
+
+
+def test_other_version_and_edited_metadata_are_refused(default_tables, tmp_path):
+    _, path, _ = default_tables
+    newer = _rewrite_meta(path, tmp_path / "v2.npz",
+                          lambda m: m.update(version=FORMAT_VERSION + 1))
+    with pytest.raises(TableFileError, match="version"):
+        load_tables(newer)
+    edited = _rewrite_meta(path, tmp_path / "dt.npz", lambda m: m.update(dt_cell_s=0.1))
+    with pytest.raises(TableFileError, match="checksum"):
+        load_tables(edited)
+    with pytest.raises(TableFileError, match="no such table file"):
+        load_tables(tmp_path / "missing.npz")
+
+
+def test_mismatched_joints_model_or_period_are_refused(default_tables):
+    tables, _, _ = default_tables
+    assert tables.check_matches(joint_names=["pendulum_joint"], controller_period_s=0.01) == 5
+    with pytest.raises(TableFileError, match="joints"):
+        tables.check_matches(joint_names=["elbow"])
+    with pytest.raises(TableFileError, match="model"):
+        tables.check_matches(model=tables.model.with_params(mass_kg=2.0))
+    with pytest.raises(TimingError, match="0.03"):
+        tables.check_matches(controller_period_s=0.03)
+
+
+def test_load_is_fast_enough_for_start_up(default_tables):
+    # Not a benchmark (see `benchmark`); a guard against loading going pathological.
+    _, path, _ = default_tables
+    t0 = time.perf_counter()
+    load_tables(path)
+    assert time.perf_counter() - t0 < 1.0
