@@ -7,16 +7,16 @@ from .cells import SINK, CellGrid
 from .errors import (CellMappingError, ConfigError, DimensionError, TableFileError,
                      TimingError)
 from .models import DoubleIntegrator, Model, Pendulum, Puma560Arm, simulate
-from .schedules import (UNREACHABLE, ArrivalProbabilityTable, Plan, PlanStatus,
-                        ScheduleTable, compile_arrival_probability, compile_schedules)
+from .schedules import (UNREACHABLE, GeneralizedScheduleTable, Plan, PlanStatus,
+                        ScheduleTable, compile_generalized_schedules, compile_schedules)
 from .tablefile import CellMapTables, load_tables, save_tables
 from .timing import compute_n_steps
 from .transitions import TransitionTable
 
 __all__ = [
-    "SINK", "UNREACHABLE", "ArrivalProbabilityTable", "CellGrid", "CellMapTables",
+    "SINK", "UNREACHABLE", "GeneralizedScheduleTable", "CellGrid", "CellMapTables",
     "CellMappingError", "ConfigError", "DimensionError", "DoubleIntegrator", "Model",
     "Pendulum", "Plan", "PlanStatus", "Puma560Arm", "ScheduleTable", "TableFileError",
-    "TimingError", "TransitionTable", "compile_arrival_probability", "compile_schedules",
+    "TimingError", "TransitionTable", "compile_generalized_schedules", "compile_schedules",
     "compute_n_steps", "load_tables", "save_tables", "simulate",
 ]

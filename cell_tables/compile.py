@@ -24,7 +24,7 @@ from .cells import SINK
 from .config import CompileConfig, load_compile_config
 from .design import design_swath_cells, rest_to_rest_trajectories
 from .errors import CellMappingError
-from .schedules import compile_arrival_probability, compile_schedules
+from .schedules import compile_generalized_schedules, compile_schedules
 from .tablefile import CellMapTables, save_tables
 from .transitions import TransitionTable
 
@@ -49,6 +49,9 @@ def compile_tables(config: CompileConfig, progress=None) -> tuple[CellMapTables,
 
     stage("time-optimal swath trajectories")
     trajectories = rest_to_rest_trajectories(config.model, config.starts_rad, config.targets_rad)
+    if config.return_trips:
+        trajectories += rest_to_rest_trajectories(config.model, config.targets_rad,
+                                                  config.starts_rad)
     stage("cells")
     rest_points = [(q, 0.0) for q in config.starts_rad + config.targets_rad]
     grid = design_swath_cells(trajectories, position_spacing_rad=config.position_spacing_rad,
@@ -67,12 +70,12 @@ def compile_tables(config: CompileConfig, progress=None) -> tuple[CellMapTables,
     stage("schedules")
     schedules = compile_schedules(transitions, target_sets, max_switches=config.max_switches,
                                   forbidden_cells=config.forbidden_cells)
-    arrival = None
-    if config.arrival_horizon_steps is not None:
-        stage("arrival-probability schedules")
-        arrival = compile_arrival_probability(transitions, target_sets,
-                                              horizon_steps=config.arrival_horizon_steps,
-                                              forbidden_cells=config.forbidden_cells)
+    generalized = None
+    if config.generalized_discount is not None:
+        stage("generalized-mapping schedules")
+        generalized = compile_generalized_schedules(transitions, target_sets,
+                                                    discount=config.generalized_discount,
+                                                    forbidden_cells=config.forbidden_cells)
     info = {"starts_rad": list(config.starts_rad), "targets_rad": list(config.targets_rad),
             "start_cells": [rest_cell(grid, q) for q in config.starts_rad],
             "target_cells": task_targets, "samples_per_axis": config.samples_per_axis,
@@ -81,7 +84,7 @@ def compile_tables(config: CompileConfig, progress=None) -> tuple[CellMapTables,
                                      for t in trajectories}}
     tables = CellMapTables(model=config.model, dt_cell_s=config.dt_cell_s,
                            integration_step_s=config.integration_step_s, grid=grid,
-                           transitions=transitions, schedules=schedules, arrival=arrival,
+                           transitions=transitions, schedules=schedules, generalized=generalized,
                            info=info)
     return tables, trajectories
 

@@ -21,6 +21,7 @@ class CompileConfig:
     integration_step_s: float
     starts_rad: tuple
     targets_rad: tuple
+    return_trips: bool           # also design the swath for target → start trips
     position_spacing_rad: float
     velocity_levels: int
     swath_margin_cells: int
@@ -28,7 +29,7 @@ class CompileConfig:
     max_switches: int | None
     target_cells: str            # "all" (every cell a target) or "task" (the task targets)
     forbidden_cells: tuple
-    arrival_horizon_steps: int | None
+    generalized_discount: float | None  # γ of the generalized-mapping schedules; None: skip
     table_file: str
     source: str = ""
 
@@ -36,11 +37,11 @@ class CompileConfig:
 _SCHEMA = {
     "model": {"kind": str, "params": dict},
     "timing": {"dt_cell_s": float, "integration_step_s": float},
-    "task": {"starts_rad": list, "targets_rad": list},
+    "task": {"starts_rad": list, "targets_rad": list, "return_trips": bool},
     "cells": {"position_spacing_rad": float, "velocity_levels": int, "swath_margin_cells": int},
     "transitions": {"samples_per_axis": int},
     "schedules": {"max_switches": (int, type(None)), "target_cells": str,
-                  "forbidden_cells": list, "arrival_horizon_steps": (int, type(None))},
+                  "forbidden_cells": list, "generalized_discount": (float, type(None))},
     "output": {"table_file": str},
 }
 
@@ -59,11 +60,12 @@ def _section(doc, name, source):
         raise ConfigError(f"{source}: missing key(s) {missing} in section {name!r}")
     for key, kind in allowed.items():
         item = value[key]
-        if kind is float and isinstance(item, int) and not isinstance(item, bool):
+        if kind in (float, (float, type(None))) and isinstance(item, int) \
+                and not isinstance(item, bool):
             item = value[key] = float(item)
-        if not isinstance(item, kind) or isinstance(item, bool):
+        if not isinstance(item, kind) or (isinstance(item, bool) and kind is not bool):
             raise ConfigError(f"{source}: {name}.{key} = {item!r} is not of type {kind}")
-        if kind is float and not math.isfinite(item):
+        if isinstance(item, float) and not math.isfinite(item):
             raise ConfigError(f"{source}: {name}.{key} must be finite, got {item!r}")
     return value
 
@@ -93,6 +95,7 @@ def load_compile_config(path) -> CompileConfig:
         integration_step_s=s["timing"]["integration_step_s"],
         starts_rad=tuple(float(x) for x in s["task"]["starts_rad"]),
         targets_rad=tuple(float(x) for x in s["task"]["targets_rad"]),
+        return_trips=s["task"]["return_trips"],
         position_spacing_rad=s["cells"]["position_spacing_rad"],
         velocity_levels=s["cells"]["velocity_levels"],
         swath_margin_cells=s["cells"]["swath_margin_cells"],
@@ -100,5 +103,5 @@ def load_compile_config(path) -> CompileConfig:
         max_switches=s["schedules"]["max_switches"],
         target_cells=s["schedules"]["target_cells"],
         forbidden_cells=tuple(int(c) for c in s["schedules"]["forbidden_cells"]),
-        arrival_horizon_steps=s["schedules"]["arrival_horizon_steps"],
+        generalized_discount=s["schedules"]["generalized_discount"],
         table_file=s["output"]["table_file"], source=str(path))

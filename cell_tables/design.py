@@ -86,6 +86,8 @@ def rest_to_rest_trajectories(model: Model, starts, targets, *, sample_step_s=2e
     trajectories = []
     for i, start in enumerate(starts):
         for j, target in enumerate(targets):
+            if target == start:
+                continue
             d = 0 if target > start else 1
             trajectories.append(_join(start, target, 1.0 - 2.0 * d, fwd[:, d, i],
                                       bwd[:, d, j], sample_step_s))
@@ -103,7 +105,7 @@ def _join(start, target, direction, fwd, bwd, step_s):
     gap = np.where(inside, vf - np.interp(qf, qb_inc, vb_inc), -np.inf)
     crossing = np.flatnonzero((gap[1:] >= 0) & (gap[:-1] < 0))
     if crossing.size == 0:
-        raise ConfigError(f"no one-switch trajectory from {start!r} to {target!r} rad within "
+        raise ConfigError(f"no one-switch trajectory from {float(start)} to {float(target)} rad within "
                           f"the horizon: is the effort limit large enough?")
     i = crossing[0]
     frac = -gap[i] / (gap[i + 1] - gap[i])

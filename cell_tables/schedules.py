@@ -27,7 +27,7 @@ from .transitions import TransitionTable
 _log = logging.getLogger(__name__)
 
 UNREACHABLE = -1
-_INF = np.iinfo(np.int64).max // 8
+_INF = np.int32(1 << 30)
 
 
 class PlanStatus(enum.Enum):
@@ -226,7 +226,7 @@ def compile_schedules(transitions: TransitionTable, target_sets, *, max_switches
     Among schedules of equal time the one with fewest input switches wins, then the lower
     input index; the result is deterministic.
     """
-    image = transitions.image.astype(np.int64)
+    image = transitions.image.astype(np.intp)
     n_rows, n_inputs = image.shape
     sets = [[int(t)] if np.isscalar(t) else [int(c) for c in t] for t in target_sets]
     if not sets or any(not s for s in sets):
@@ -251,39 +251,45 @@ def compile_schedules(transitions: TransitionTable, target_sets, *, max_switches
     limited = max_switches is not None
     n_prev, n_switch = n_inputs + 1, (max_switches + 1 if limited else 1)
     prev = np.arange(n_prev)[:, None]
-    inputs = np.arange(n_inputs)[None, :]
-    switched = (prev != n_inputs) & (prev != inputs)                    # (P, U)
-    # next augmented indices, each (n_prev, n_switch, n_inputs)
-    next_prev = np.broadcast_to(inputs[:, None, :], (n_prev, n_switch, n_inputs))
+    switched = (prev != n_inputs) & (prev != np.arange(n_inputs)[None, :])     # (P, U)
+    # After input u from augmented state (p, s): previous input u, switches left s - switched.
     next_left = np.arange(n_switch)[None, :, None] - (switched[:, None, :] if limited else 0)
-    feasible = next_left >= 0
+    next_left = np.broadcast_to(next_left, (n_prev, n_switch, n_inputs))
+    feasible = next_left >= 0                                                 # (P, S, U)
     next_left = np.maximum(next_left, 0)
-    # Lexicographic cost: Δt steps first, then input switches (so among the minimum-time
-    # schedules the one with fewest switches wins), then the lower input index.
-    step_cost = np.int64(1 << 12)
-    switch_cost = switched[:, None, :].astype(np.int64)                 # (P, 1, U)
-    tie = inputs[:, None, :].astype(np.int64)
+    # Lexicographic cost: Δt steps first, then input switches (among the minimum-time
+    # schedules the one with fewest switches wins), then the lower input index (strict <
+    # below, inputs visited in order).
+    step_cost = np.int32(1 << 12)
+    switch_cost = switched.astype(np.int32)
 
+    # Layout (cell, prev, switches, target): every gather below moves contiguous target rows.
     n_targets = len(sets)
-    cost = np.full((n_targets, n_rows, n_prev, n_switch), _INF, dtype=np.int64)
-    cost[is_target] = 0
-    blocked = forbidden[None, :] & ~is_target  # a forbidden target set member stays a goal
-    # Gather indices: cost[:, image[c, u], next_prev, next_left] → (T, rows, P, S, U)
-    img = image[:, None, None, :]
+    goal = np.ascontiguousarray(is_target.T)[:, None, None, :]                # (rows,1,1,T)
+    blocked = (forbidden[:, None] & ~is_target.T)[:, None, None, :]
+    cost = np.where(goal, 0, _INF).astype(np.int32)
+    cost = np.broadcast_to(cost, (n_rows, n_prev, n_switch, n_targets)).copy()
     for sweep in range(n_rows * n_prev * n_switch + 1):
-        cand = cost[:, img, next_prev[None], next_left[None]]
-        cand = np.where(feasible[None, None] & (cand < _INF),
-                        cand + step_cost + switch_cost[None, None], _INF)
-        u = np.argmin(cand * n_inputs + tie[None, None], axis=-1)
-        new = np.take_along_axis(cand, u[..., None], axis=-1)[..., 0]
-        new = np.where(is_target[:, :, None, None], 0, new)
-        new = np.where(blocked[:, :, None, None], _INF, new)
+        new = np.full_like(cost, _INF)
+        best = np.full(cost.shape, UNREACHABLE, dtype=np.int8)
+        for u in range(n_inputs):
+            after = cost[image[:, u], u]                       # (rows, S, T): prev slot = u
+            for p in range(n_prev):
+                cand = after[:, next_left[p, :, u]]            # (rows, S, T)
+                cand = np.where(feasible[p, :, u][None, :, None] & (cand < _INF),
+                                cand + (step_cost + switch_cost[p, u]), _INF)
+                better = cand < new[:, p]
+                new[:, p] = np.where(better, cand, new[:, p])
+                best[:, p] = np.where(better, u, best[:, p])
+        new = np.where(goal, 0, np.where(blocked, _INF, new))
         if np.array_equal(new, cost):
             break
         cost = new
-    best = np.where((cost < _INF) & (cost > 0), u, UNREACHABLE)
+    best = np.where((cost < _INF) & (cost > 0), best, UNREACHABLE)
     _log.info("schedules: %d target sets, %d sweeps", n_targets, sweep)
     steps = cost // step_cost
+    # Back to the documented layout (target, cell, prev, switches).
+    cost, steps, best = (np.moveaxis(a, -1, 0) for a in (cost, steps, best))
     steps_out = np.where(cost < _INF, steps, UNREACHABLE)
     if steps_out.max() > np.iinfo(np.int16).max:
         raise DimensionError("steps_to_go exceeds int16; use fewer, larger cells")
@@ -293,52 +299,143 @@ def compile_schedules(transitions: TransitionTable, target_sets, *, max_switches
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class ArrivalProbabilityTable:
-    """Schedules that maximise the probability of arrival within a horizon.
+class GeneralizedScheduleTable:
+    """Schedules on the generalized (probabilistic) cell mapping.
 
-    Optimises P(reach the target set within ``horizon_steps`` Δt) under the generalized cell
-    mapping read as a Markov chain (Hsu's generalized cell mapping), the sink and forbidden
-    cells absorbing with no arrival. The first input of the optimal horizon-H policy is kept as
-    a stationary policy; ties go to the lower input index.
+    Optimises the expected discounted arrival E[γ^T · 1{arrive}] over the generalized cell
+    mapping read as a Markov chain (Hsu's generalized cell mapping), T the number of Δt steps
+    to the target set and the sink and forbidden cells absorbing with no arrival. γ → 1 is the
+    probability of arrival; γ < 1 also prefers early arrival, so the policy is fast *and*
+    robust to where in a cell the state really is. The policy is stationary (memoryless).
+
+    Offers the same look-up interface as :class:`ScheduleTable` (``lookup``, ``next_state``,
+    ``plan``), so the online controller runs either.
 
     Attributes
     ----------
-    arrival_probability : ndarray
-        (n_targets, n_cells + 1) float32 in [0, 1].
+    arrival_value : ndarray
+        (n_targets, n_cells + 1) float32 in [0, 1]: E[γ^T · 1{arrive}] from each cell.
     best_input : ndarray
-        (n_targets, n_cells + 1) int8, ``UNREACHABLE`` where the probability is 0 or at target.
-    horizon_steps : int
+        (n_targets, n_cells + 1) int8, ``UNREACHABLE`` where the value is 0 or at a target.
+    most_probable_image : ndarray
+        (n_cells + 1, n_inputs) int32: the anticipated next cell under each input.
+    target_members : ndarray
+        (n_targets, k_max) int32, as in :class:`ScheduleTable`.
+    discount : float
+        γ in (0, 1].
     """
 
-    arrival_probability: np.ndarray
+    arrival_value: np.ndarray
     best_input: np.ndarray
-    horizon_steps: int
+    most_probable_image: np.ndarray
+    target_members: np.ndarray
+    discount: float
+
+    def __post_init__(self):
+        value = _readonly(self.arrival_value, np.float32)
+        best = _readonly(self.best_input, np.int8)
+        image = _readonly(self.most_probable_image, np.int32)
+        members = _readonly(self.target_members, np.int32)
+        expect_shape("best_input", best, value.shape)
+        expect_shape("most_probable_image", image, (value.shape[1], None))
+        expect_shape("target_members", members, (value.shape[0], None))
+        for name, item in (("arrival_value", value), ("best_input", best),
+                           ("most_probable_image", image), ("target_members", members)):
+            object.__setattr__(self, name, item)
+        slots = {}
+        for slot, row in enumerate(members.tolist()):
+            slots.setdefault(frozenset(c for c in row if c != SINK), slot)
+        object.__setattr__(self, "_slot_of_set", slots)
+        object.__setattr__(self, "_image_list", image.tolist())
+        object.__setattr__(self, "_slot_lists", {})
+
+    n_targets = ScheduleTable.n_targets
+    slot_of = ScheduleTable.slot_of
+    fresh_prev_slot = 0
+    fresh_switches = 0
+
+    def _lists(self, slot):
+        lists = self._slot_lists.get(slot)
+        if lists is None:
+            value = self.arrival_value[slot].astype(np.float64)
+            with np.errstate(divide="ignore"):
+                # Steps-to-go estimate: the T with γ^T = E[γ^T] (exact on a sure path).
+                steps = np.where(value > 0, np.rint(np.log(value) / np.log(self.discount)),
+                                 UNREACHABLE) if self.discount < 1 else np.zeros_like(value)
+            lists = (steps.astype(int).tolist(), self.best_input[slot].tolist())
+            self._slot_lists[slot] = lists
+        return lists
+
+    def next_state(self, prev_slot, switches_left, input_index):
+        return 0, 0
+
+    def lookup(self, slot, cell_id, prev_slot=0, switches_left=0):
+        """(input_index, steps_to_go estimate, anticipated_cell), as ScheduleTable.lookup."""
+        steps_list, best_list = self._lists(slot)
+        u = best_list[cell_id]
+        if u < 0:
+            return u, (0 if steps_list[cell_id] == 0 else UNREACHABLE), SINK
+        return u, max(int(steps_list[cell_id]), 1), self._image_list[cell_id][u]
+
+    def plan(self, slot, start_cell, *, max_steps=200, **_ignored) -> Plan:
+        """The most probable cell sequence under the policy (for status and reports)."""
+        if start_cell == SINK:
+            return Plan(PlanStatus.OUTSIDE_SWATH, start_cell)
+        u, steps, _ = self.lookup(slot, start_cell)
+        if steps == 0:
+            return Plan(PlanStatus.AT_TARGET, start_cell)
+        if u < 0:
+            return Plan(PlanStatus.UNREACHABLE, start_cell)
+        inputs, cells, cell, seen = [], [], start_cell, set()
+        while len(inputs) < max_steps:
+            u, steps, nxt = self.lookup(slot, cell)
+            if steps == 0 or u < 0 or cell in seen:
+                break
+            seen.add(cell)
+            inputs.append(u)
+            cells.append(nxt)
+            cell = nxt
+        members = set(self.target_members[slot].tolist())
+        status = PlanStatus.OK if cells and cells[-1] in members else PlanStatus.UNREACHABLE
+        return Plan(status, start_cell, tuple(inputs), tuple(cells))
 
 
-def compile_arrival_probability(transitions: TransitionTable, target_sets, *,
-                                horizon_steps: int, forbidden_cells=()) -> ArrivalProbabilityTable:
-    """Finite-horizon maximum-arrival-probability schedules (see ArrivalProbabilityTable)."""
+def compile_generalized_schedules(transitions: TransitionTable, target_sets, *,
+                                  discount: float = 0.8, forbidden_cells=(),
+                                  tolerance: float = 1e-7,
+                                  max_sweeps: int = 100_000) -> GeneralizedScheduleTable:
+    """Value iteration for :class:`GeneralizedScheduleTable` (ties: lower input index)."""
+    if not 0.0 < discount <= 1.0:
+        raise DimensionError(f"discount: expected 0 < γ ≤ 1 instead of {discount}")
     n_rows = transitions.image.shape[0]
-    if horizon_steps < 1:
-        raise DimensionError(f"horizon_steps: expected ≥ 1 instead of {horizon_steps}")
     sets = [[int(t)] if np.isscalar(t) else [int(c) for c in t] for t in target_sets]
+    k_max = max(len(x) for x in sets)
+    members = np.zeros((len(sets), k_max), np.int32)
     is_target = np.zeros((len(sets), n_rows), dtype=bool)
-    for slot, s in enumerate(sets):
-        is_target[slot, s] = True
+    for slot, x in enumerate(sets):
+        members[slot, :len(x)] = x
+        is_target[slot, x] = True
     lost = np.zeros(n_rows, dtype=bool)
     lost[SINK] = True
     lost[list(forbidden_cells)] = True
-    gen_images = transitions.gen_images
-    gen_probs = transitions.gen_probs.astype(np.float64)
-    value = is_target.astype(np.float64)
-    best = np.full(value.shape, UNREACHABLE, dtype=np.int64)
-    for _ in range(horizon_steps):
-        expected = (value[:, gen_images] * gen_probs[None]).sum(axis=-1)  # (T, rows, U)
-        best = np.argmax(expected, axis=-1)
-        new = expected.max(axis=-1)
-        new = np.where(is_target, 1.0, np.where(lost[None, :] & ~is_target, 0.0, new))
+    gen_images = transitions.gen_images                                # (rows, U, K)
+    gen_probs = transitions.gen_probs.astype(np.float64)[..., None]    # (rows, U, K, 1)
+    goal = is_target.T                                                 # (rows, T)
+    lost_rows = lost[:, None] & ~goal
+    value = goal.astype(np.float64)
+    for sweep in range(max_sweeps):
+        expected = discount * (value[gen_images] * gen_probs).sum(axis=2)   # (rows, U, T)
+        new = np.where(goal, 1.0, np.where(lost_rows, 0.0, expected.max(axis=1)))
+        change = np.max(np.abs(new - value))
         value = new
-    best = np.where(is_target | (value <= 0.0), UNREACHABLE, best)
-    return ArrivalProbabilityTable(arrival_probability=_readonly(value, np.float32),
-                                   best_input=_readonly(best, np.int8),
-                                   horizon_steps=int(horizon_steps))
+        if change < tolerance:
+            break
+    else:
+        _log.warning("generalized schedules: no convergence after %d sweeps", max_sweeps)
+    best = np.argmax(expected, axis=1)
+    best = np.where(goal | (value <= 0.0), UNREACHABLE, best)
+    _log.info("generalized schedules: %d target sets, γ = %s, %d sweeps", len(sets),
+              discount, sweep + 1)
+    return GeneralizedScheduleTable(arrival_value=value.T, best_input=best.T,
+                                    most_probable_image=gen_images[:, :, 0],
+                                    target_members=members, discount=float(discount))

@@ -21,7 +21,7 @@ import numpy as np
 from .cells import CellGrid
 from .errors import CellMappingError, TableFileError
 from .models import Model, model_from_config
-from .schedules import ArrivalProbabilityTable, ScheduleTable
+from .schedules import GeneralizedScheduleTable, ScheduleTable
 from .timing import compute_n_steps
 from .transitions import TransitionTable
 
@@ -42,8 +42,8 @@ class CellMapTables:
     dt_cell_s, integration_step_s : float
         The cell-map interval Δt and the RK4 step it was integrated with (s).
     grid, transitions, schedules : CellGrid, TransitionTable, ScheduleTable
-    arrival : ArrivalProbabilityTable or None
-        The generalized-mapping variant (maximum arrival probability), if compiled.
+    generalized : GeneralizedScheduleTable or None
+        The generalized-mapping schedules (expected discounted arrival), if compiled.
     info : dict
         JSON-able compile facts (task starts/targets, sample count, options).
     """
@@ -54,7 +54,7 @@ class CellMapTables:
     grid: CellGrid
     transitions: TransitionTable
     schedules: ScheduleTable
-    arrival: ArrivalProbabilityTable | None = None
+    generalized: GeneralizedScheduleTable | None = None
     info: dict = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
@@ -94,9 +94,9 @@ def _arrays(tables: CellMapTables) -> dict:
                   steps_to_go=tables.schedules.steps_to_go,
                   best_input=tables.schedules.best_input,
                   forbidden=tables.schedules.forbidden)
-    if tables.arrival is not None:
-        arrays.update(arrival_probability=tables.arrival.arrival_probability,
-                      arrival_best_input=tables.arrival.best_input)
+    if tables.generalized is not None:
+        arrays.update(generalized_value=tables.generalized.arrival_value,
+                      generalized_best_input=tables.generalized.best_input)
     return arrays
 
 
@@ -121,8 +121,8 @@ def save_tables(tables: CellMapTables, path) -> Path:
         "inputs_nm": tables.model.bang_bang_inputs().tolist(),
         "n_dims": tables.grid.n_dims,
         "max_switches": tables.schedules.max_switches,
-        "arrival_horizon_steps": (None if tables.arrival is None
-                                  else tables.arrival.horizon_steps),
+        "generalized_discount": (None if tables.generalized is None
+                                 else tables.generalized.discount),
         "info": tables.info,
     }
     meta["checksum_sha256"] = _checksum(meta, arrays)
@@ -175,15 +175,17 @@ def load_tables(path) -> CellMapTables:
                                   best_input=contents["best_input"],
                                   max_switches=meta["max_switches"],
                                   forbidden=contents["forbidden"])
-        arrival = None
-        if meta["arrival_horizon_steps"] is not None:
-            arrival = ArrivalProbabilityTable(
-                arrival_probability=contents["arrival_probability"],
-                best_input=contents["arrival_best_input"],
-                horizon_steps=meta["arrival_horizon_steps"])
+        generalized = None
+        if meta["generalized_discount"] is not None:
+            generalized = GeneralizedScheduleTable(
+                arrival_value=contents["generalized_value"],
+                best_input=contents["generalized_best_input"],
+                most_probable_image=contents["gen_images"][:, :, 0],
+                target_members=contents["target_members"],
+                discount=meta["generalized_discount"])
         tables = CellMapTables(model=model, dt_cell_s=meta["dt_cell_s"],
                                integration_step_s=meta["integration_step_s"], grid=grid,
-                               transitions=transitions, schedules=schedules, arrival=arrival,
+                               transitions=transitions, schedules=schedules, generalized=generalized,
                                info=meta["info"])
     except (KeyError, TypeError) as exc:
         raise TableFileError(f"{path}: incomplete table file: missing {exc}") from exc

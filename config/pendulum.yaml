@@ -14,16 +14,17 @@ task:
   # At rest, left of the axis of symmetry (starts) and right of it (targets), as in the paper.
   starts_rad: [-1.2, -0.9, -0.6, -0.3]
   targets_rad: [0.3, 0.6, 0.9, 1.2]
+  return_trips: true             # the swath also covers target → start (the demo goes back)
 cells:
   position_spacing_rad: 0.08     # largest gap between position cell centres
   velocity_levels: 5             # velocity cell centres: 0 and ± 5 quantiles of |q̇| on the swath
-  swath_margin_cells: 1          # cells kept around the time-optimal trajectories
+  swath_margin_cells: 2          # cells kept around the time-optimal trajectories
 transitions:
   samples_per_axis: 5            # generalized mapping: 5 × 5 sample points per cell
 schedules:
   max_switches: null             # null: true minimum time; 1: the paper's one-switch schedules
   target_cells: all              # all: every cell can be a target; task: only the task targets
   forbidden_cells: []            # travel limits, as cell ids
-  arrival_horizon_steps: 40      # generalized-mapping variant: P(arrival within 40 Δt)
+  generalized_discount: 0.8      # generalized-mapping schedules: maximise E[0.8^T · arrival]
 output:
   table_file: pendulum_tables.npz

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from cell_tables import (SINK, UNREACHABLE, CellGrid, DimensionError, DoubleIntegrator,
-                         PlanStatus, TransitionTable, compile_arrival_probability,
+                         PlanStatus, TransitionTable, compile_generalized_schedules,
                          compile_schedules)
 from cell_tables.models import double_integrator_min_time
 
@@ -127,28 +127,54 @@ def test_double_integrator_oracle():
     assert np.mean(np.abs(err)) <= 0.5 * bound
 
 
-def test_arrival_probability_on_deterministic_and_split_tables():
-    image = np.array([[0, 0], [2, 1], [3, 2], [3, 3]], np.int32)
-    deterministic = _graph_table(image)
-    table = compile_arrival_probability(deterministic, [3], horizon_steps=5)
-    assert table.arrival_probability[0, 1] == pytest.approx(1.0)
-    assert table.best_input[0, 1] == 0
-    assert compile_arrival_probability(deterministic, [3], horizon_steps=1) \
-        .arrival_probability[0, 1] == pytest.approx(0.0)
-    # Cell 1: input 0 reaches 3 with p = 0.6 (else sink); input 1 reaches 3 with p = 0.9.
-    gen_images = np.zeros((4, 2, 2), np.int32)
-    gen_probs = np.zeros((4, 2, 2), np.float32)
-    gen_images[1, 0] = [3, 0]; gen_probs[1, 0] = [0.6, 0.4]
-    gen_images[1, 1] = [3, 0]; gen_probs[1, 1] = [0.9, 0.1]
-    gen_images[0, :, 0] = 0; gen_probs[0, :, 0] = 1.0
-    gen_images[3, :, 0] = 3; gen_probs[3, :, 0] = 1.0
-    split = TransitionTable(image=[[0, 0], [3, 3], [0, 0], [3, 3]],
-                            nominal_share=np.ones((4, 2)), gen_images=gen_images,
-                            gen_probs=gen_probs)
-    result = compile_arrival_probability(split, [3], horizon_steps=3)
-    assert result.best_input[0, 1] == 1
-    assert result.arrival_probability[0, 1] == pytest.approx(0.9)
-    assert np.all((result.arrival_probability >= 0) & (result.arrival_probability <= 1))
+def _gen_table(rows):
+    """A generalized table from {(cell, input): [(image, p), ...]}; unlisted rows → sink."""
+    n_rows = 1 + max(max(c for c, _ in rows), max(i for v in rows.values() for i, _ in v))
+    k = max(len(v) for v in rows.values())
+    gen_images = np.zeros((n_rows, 2, k), np.int32)
+    gen_probs = np.zeros((n_rows, 2, k), np.float32)
+    gen_probs[:, :, 0] = 1.0                  # default: to the sink with certainty
+    for (cell, u), images in rows.items():
+        gen_probs[cell, u, 0] = 0.0
+        for j, (image, p) in enumerate(images):
+            gen_images[cell, u, j], gen_probs[cell, u, j] = image, p
+    return TransitionTable(image=gen_images[:, :, 0], nominal_share=gen_probs[:, :, 0],
+                           gen_images=gen_images, gen_probs=gen_probs)
+
+
+@pytest.mark.parametrize("gamma", [0.5, 0.8, 1.0])
+def test_generalized_value_of_a_sure_chain_is_gamma_to_the_steps(gamma):
+    table = _gen_table({(1, 0): [(2, 1.0)], (2, 0): [(3, 1.0)], (3, 0): [(4, 1.0)]})
+    result = compile_generalized_schedules(table, [4], discount=gamma)
+    for cell, steps in ((1, 3), (2, 2), (3, 1)):
+        assert result.arrival_value[0, cell] == pytest.approx(gamma ** steps)
+        assert result.best_input[0, cell] == 0
+    assert result.arrival_value[0, 4] == 1.0 and result.best_input[0, 4] == UNREACHABLE
+    assert result.plan(0, 1).cells == (2, 3, 4)
+    if gamma < 1:
+        assert result.lookup(0, 1)[:2] == (0, 3)
+
+
+@pytest.mark.parametrize("gamma, expected_input", [(0.8, 0), (1.0, 1)])
+def test_generalized_discount_trades_certainty_for_speed(gamma, expected_input):
+    # Input 0: straight to the target with p = 0.7 (value 0.7 γ); input 1: a sure 3-step
+    # detour (value γ³). γ = 0.8: 0.56 > 0.512, take the gamble; γ = 1: certainty wins.
+    table = _gen_table({(1, 0): [(5, 0.7), (0, 0.3)], (1, 1): [(2, 1.0)],
+                        (2, 0): [(3, 1.0)], (3, 0): [(5, 1.0)], (5, 0): [(5, 1.0)],
+                        (5, 1): [(5, 1.0)]})
+    result = compile_generalized_schedules(table, [5], discount=gamma)
+    assert result.best_input[0, 1] == expected_input
+    assert result.arrival_value[0, 1] == pytest.approx(max(0.7 * gamma, gamma ** 3))
+
+
+def test_generalized_values_are_bounded_and_forbidden_cells_lose(default_tables):
+    tables, _, _ = default_tables
+    value = tables.generalized.arrival_value
+    assert np.all((value >= 0) & (value <= 1))
+    assert np.all(value[:, SINK] == 0)
+    table = _gen_table({(1, 0): [(2, 1.0)], (2, 0): [(3, 1.0)]})
+    blocked = compile_generalized_schedules(table, [3], discount=0.9, forbidden_cells=[2])
+    assert blocked.arrival_value[0, 1] == 0 and blocked.best_input[0, 1] == UNREACHABLE
 
 
 def test_generalized_mapping_rows_are_distributions(default_tables):

@@ -17,7 +17,8 @@ def test_save_load_round_trip_is_equal(default_tables, tmp_path):
         assert np.array_equal(getattr(again.transitions, name), getattr(tables.transitions, name))
     for name in ("steps_to_go", "best_input", "target_members", "forbidden"):
         assert np.array_equal(getattr(again.schedules, name), getattr(tables.schedules, name))
-    assert np.array_equal(again.arrival.arrival_probability, tables.arrival.arrival_probability)
+    assert np.array_equal(again.generalized.arrival_value, tables.generalized.arrival_value)
+    assert np.array_equal(again.generalized.best_input, tables.generalized.best_input)
     assert again.model == tables.model and again.dt_cell_s == tables.dt_cell_s
     assert again.info == tables.info
     # Deterministic compile: the same bytes twice.

@@ -1,0 +1,178 @@
+"""The discrete-event gross-motion controller of the paper, as plain Python (no rclpy).
+
+Once per Δt (:meth:`CellController.decide`): find the current cell; in the target set → hand
+off to fine motion; in the anticipated cell → go on with the schedule; elsewhere → replan from
+the cell it is in. Every decision is a handful of integer look-ups into the compiled tables.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import logging
+import math
+
+from cell_tables.cells import SINK
+from cell_tables.errors import ConfigError, DimensionError
+from cell_tables.schedules import UNREACHABLE, PlanStatus
+from cell_tables.tablefile import CellMapTables
+
+_log = logging.getLogger(__name__)
+
+
+class Phase(enum.Enum):
+    """What the gross-motion controller is doing."""
+
+    IDLE = "idle"                    # no target
+    MOVING = "moving"                # executing a schedule
+    ARRIVED = "arrived"              # in the target cell: control handed to fine motion
+    UNREACHABLE = "unreachable"      # no schedule from the current cell: hold
+    OUTSIDE_SWATH = "outside_swath"  # the state left the cells: hold
+
+
+class Event(enum.Enum):
+    """What the last decision did (for status and recordings)."""
+
+    NONE = "none"                    # no target: nothing decided
+    PLANNED = "planned"              # first plan for a new target
+    ON_PLAN = "on_plan"              # in the anticipated cell: schedule goes on
+    REPLANNED = "replanned"          # elsewhere: new plan from the cell it is in
+    ARRIVED = "arrived"
+    LOST = "lost"                    # unreachable or outside the swath
+
+
+class TargetStatus(enum.Enum):
+    ACCEPTED = "accepted"
+    OUTSIDE_SWATH = "outside_swath"  # the target state is in no cell
+    NO_SCHEDULE = "no_schedule"      # the target cell was not compiled as a target
+    INVALID = "invalid"              # wrong length or non-finite values
+
+
+@dataclasses.dataclass(frozen=True)
+class Decision:
+    """One Δt decision. ``input_index`` is None when no bang-bang input is to be applied."""
+
+    phase: Phase
+    event: Event
+    input_index: int | None
+    current_cell: int
+    anticipated_cell: int
+    target_cell: int
+    steps_to_go: int
+    replans: int
+    nominal_cells: tuple = ()        # the plan's anticipated cell sequence, set on (re)plan
+
+
+class CellController:
+    """Discrete-event controller over compiled :class:`CellMapTables`.
+
+    Parameters
+    ----------
+    tables : CellMapTables
+        Loaded once at start-up.
+    policy : {"generalized", "nominal"}
+        ``"generalized"``: the generalized-mapping schedules (robust to where in a cell the
+        state is; the default). ``"nominal"``: the simple-cell-mapping minimum-time schedules
+        of the paper, with their switch bookkeeping.
+    """
+
+    POLICIES = ("generalized", "nominal")
+
+    def __init__(self, tables: CellMapTables, policy: str = "generalized"):
+        if policy == "generalized":
+            if tables.generalized is None:
+                raise ConfigError("policy 'generalized' needs tables compiled with "
+                                  "schedules.generalized_discount set")
+            self._schedules = tables.generalized
+        elif policy == "nominal":
+            self._schedules = tables.schedules
+        else:
+            raise ConfigError(f"policy: expected one of {self.POLICIES} instead of {policy!r}")
+        self.tables, self.policy = tables, policy
+        self._grid = tables.grid
+        self._inputs = [tuple(row) for row in tables.model.bang_bang_inputs().tolist()]
+        self._n_dims = tables.grid.n_dims
+        self.clear_target()
+
+    # ----------------------------------------------------------------- target
+    def clear_target(self) -> None:
+        self._slot = None
+        self.target_state = None
+        self.target_cell = SINK
+        self._reset_plan()
+        self._planned = False
+        self.replans = 0
+        self.phase = Phase.IDLE
+
+    def _reset_plan(self):
+        self._anticipated = None
+        self._prev_slot = self._schedules.fresh_prev_slot
+        self._switches_left = self._schedules.fresh_switches
+
+    def set_target(self, target_state) -> TargetStatus:
+        """Take a target state (q then q̇) from the planner; a new target pre-empts the old."""
+        if len(target_state) != self._n_dims:
+            return TargetStatus.INVALID
+        if not all(math.isfinite(x) for x in target_state):
+            return TargetStatus.INVALID
+        cell = self._grid.cell_of(target_state)
+        if cell == SINK:
+            return TargetStatus.OUTSIDE_SWATH
+        slot = self._schedules.slot_of(cell)
+        if slot is None:
+            return TargetStatus.NO_SCHEDULE
+        self.clear_target()
+        self._slot, self.target_cell = slot, cell
+        self.target_state = tuple(float(x) for x in target_state)
+        self.phase = Phase.MOVING
+        return TargetStatus.ACCEPTED
+
+    def effort_of(self, input_index: int) -> tuple:
+        """Effort per joint (N·m) of a bang-bang input index."""
+        return self._inputs[input_index]
+
+    # ----------------------------------------------------------------- decision
+    def decide(self, state) -> Decision:
+        """One Δt decision for the measured ``state`` (q then q̇; length checked)."""
+        if len(state) != self._n_dims:
+            raise DimensionError(f"state: expected {self._n_dims} values instead of "
+                                 f"{len(state)}")
+        cell = self._grid.cell_of(state)
+        if self._slot is None:
+            return self._decision(Event.NONE, None, cell, SINK, 0)
+        if cell == SINK:
+            self.phase = Phase.OUTSIDE_SWATH
+            self._reset_plan()
+            return self._decision(Event.LOST, None, cell, SINK, UNREACHABLE)
+        if cell == self._anticipated:
+            event, prev, left = Event.ON_PLAN, self._prev_slot, self._switches_left
+        else:
+            # First plan, or off the anticipated cell: a fresh schedule from the cell it is in.
+            event = Event.REPLANNED if self._planned else Event.PLANNED
+            prev, left = self._schedules.fresh_prev_slot, self._schedules.fresh_switches
+        u, steps, anticipated = self._schedules.lookup(self._slot, cell, prev, left)
+        if steps == 0:
+            self.phase = Phase.ARRIVED
+            self._reset_plan()
+            self._slot = None
+            return self._decision(Event.ARRIVED, None, cell, SINK, 0)
+        if u == UNREACHABLE:
+            self.phase = Phase.UNREACHABLE
+            self._reset_plan()
+            return self._decision(Event.LOST, None, cell, SINK, UNREACHABLE)
+        nominal = ()
+        if event is not Event.ON_PLAN:
+            self.replans += event is Event.REPLANNED
+            self._planned = True
+            # The anticipated cell sequence, for status and recordings (off the hot path).
+            plan = self._schedules.plan(self._slot, cell)
+            nominal = plan.cells if plan.status is PlanStatus.OK else ()
+        self.phase = Phase.MOVING
+        self._prev_slot, self._switches_left = self._schedules.next_state(prev, left, u)
+        self._anticipated = anticipated
+        return self._decision(event, u, cell, anticipated, steps, nominal)
+
+    def _decision(self, event, u, cell, anticipated, steps, nominal=()):
+        return Decision(phase=self.phase, event=event, input_index=u, current_cell=cell,
+                        anticipated_cell=anticipated, target_cell=self.target_cell,
+                        steps_to_go=steps, replans=self.replans, nominal_cells=nominal)
