@@ -12,6 +12,15 @@ EXECUTABLES = {
     "compile_tables": "cell_tables.compile:main",
     "paper_check": "cell_tables.paper:main",
     "benchmark": "cell_tables.benchmark:main",
+    "sim_plant": "sim_plant.node:main",
+    "cell_controller": "cell_controller.node:main",
+    "fine_motion": "cell_controller.fine_motion_node:main",
+    "task_planner": "cell_controller.planner_node:main",
+    "bringup": "cell_controller.bringup:main",
+    "recorder": "cell_controller.recorder:main",
+    "replay": "cell_controller.replay:main",
+    "analyse_run": "cell_controller.analysis:main",
+    "resimulate": "cell_controller.resimulate:main",
 }
 
 setup(

@@ -1,0 +1,154 @@
+"""bringup: plant, controller, fine motion, planner (and recorder) in one process.
+
+Usage::
+
+    bringup --tables T.npz --tasks config/tasks.yaml [--record run.mcap] [--plots DIR]
+            [--plant-mass-kg 1.15 --plant-friction-nms 0.2] [--policy nominal] [--real-time]
+
+The nodes are composed in one single-threaded executor (as ros2/examples ``composed.py``); the
+plant runs in lockstep simulated time unless ``--real-time``. Prints a per-task summary and
+exits 0 when every task succeeded. Start it with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (the
+repository's scripts do).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.parameter import Parameter
+
+from cell_controller.fine_motion_node import FineMotionNode
+from cell_controller.node import CellControllerNode
+from cell_controller.planner_node import TaskPlanner
+from cell_tables.errors import CellMappingError
+from sim_plant.node import SimPlant
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+
+
+def default_config_dir() -> Path:
+    if (CONFIG_DIR / "nodes.yaml").is_file():
+        return CONFIG_DIR
+    from ament_index_python.packages import get_package_share_directory
+    return Path(get_package_share_directory("cell_mapping_control")) / "config"
+
+
+def build_nodes(tables, tasks, *, params_file=None, plant_overrides=(), policy=None,
+                lockstep=True, record=None, recorder_options=None):
+    """The demo's nodes, configured; returns a dict name → node (not yet spinning)."""
+    params_file = params_file or default_config_dir() / "nodes.yaml"
+    cli = ["--ros-args", "--params-file", str(params_file)]
+
+    def make(cls, overrides):
+        return cls(cli_args=cli, parameter_overrides=[Parameter(k, value=v)
+                                                      for k, v in overrides.items()])
+
+    nodes = {}
+    if record is not None:
+        from cell_controller.recorder import Recorder
+        # First, so that it is listening before anything is published.
+        nodes["recorder"] = make(Recorder, {"output": str(record), **(recorder_options or {})})
+    plant = {"lockstep": lockstep, **dict(plant_overrides)}
+    # In lockstep the plant starts once the controllers (and the recorder) listen.
+    plant["wait_for_subscribers"] = 2 + (record is not None)
+    nodes["sim_plant"] = make(SimPlant, plant)
+    controller = {"tables_file": str(tables)}
+    if policy:
+        controller["policy"] = policy
+    nodes["cell_controller"] = make(CellControllerNode, controller)
+    nodes["fine_motion"] = make(FineMotionNode, {"tables_file": str(tables)})
+    nodes["task_planner"] = make(TaskPlanner, {"tasks_file": str(tasks)})
+    return nodes
+
+
+def run_until_done(nodes, wall_timeout_s: float) -> bool:
+    """Spin the nodes in one executor until the planner is done; False on wall time-out."""
+    executor = SingleThreadedExecutor()
+    for node in nodes.values():
+        executor.add_node(node)
+    planner = nodes["task_planner"]
+    deadline = time.monotonic() + wall_timeout_s
+    try:
+        while not planner.done and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        executor.shutdown()
+    return planner.done
+
+
+def format_summary(results) -> str:
+    lines = [f"{'#':>3} {'task':<24} {'result':<10} {'arrival':>8} {'settled':>8} "
+             f"{'replans':>7} {'|Δq| final':>10}"]
+    for r in results:
+        def fmt(key, spec):
+            return format(r[key], spec) if r.get(key) is not None else "-"
+        lines.append(f"{r['index']:>3} {r['name']:<24} {r['status']:<10} "
+                     f"{fmt('arrival_time_s', '7.2f')}s {fmt('settle_time_s', '7.2f')}s "
+                     f"{fmt('replans', '>7')} {fmt('position_error', '10.4f')}")
+    ok = sum(r["status"] == "succeeded" for r in results)
+    lines.append(f"{ok}/{len(results)} tasks succeeded")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="bringup", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--tables", type=Path, required=True)
+    parser.add_argument("--tasks", type=Path, default=None)
+    parser.add_argument("--params-file", type=Path, default=None)
+    parser.add_argument("--record", type=Path, default=None, help="write the run to this .mcap")
+    parser.add_argument("--plots", type=Path, default=None, help="write plots of the run here")
+    parser.add_argument("--policy", choices=["generalized", "nominal"], default=None)
+    parser.add_argument("--plant-mass-kg", type=float, default=None, help="model mismatch")
+    parser.add_argument("--plant-friction-nms", type=float, default=None, help="model mismatch")
+    parser.add_argument("--real-time", action="store_true", help="wall-clock plant, no lockstep")
+    parser.add_argument("--wall-timeout-s", type=float, default=600.0)
+    args = parser.parse_args(argv)
+    tasks = args.tasks or default_config_dir() / "tasks.yaml"
+    overrides = {}
+    if args.plant_mass_kg is not None:
+        overrides["model.mass_kg"] = args.plant_mass_kg
+    if args.plant_friction_nms is not None:
+        overrides["model.viscous_friction_nms"] = args.plant_friction_nms
+    rclpy.init()
+    try:
+        nodes = build_nodes(args.tables, tasks, params_file=args.params_file,
+                            plant_overrides=overrides, policy=args.policy,
+                            lockstep=not args.real_time, record=args.record)
+    except CellMappingError as exc:
+        print(f"bringup: error: {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    t0 = time.monotonic()
+    finished = False
+    try:
+        finished = run_until_done(nodes, args.wall_timeout_s)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        for node in reversed(list(nodes.values())):
+            node.destroy_node()      # the recorder finalises its file here
+        rclpy.try_shutdown()
+    wall_s = time.monotonic() - t0
+    planner = nodes["task_planner"]
+    print(format_summary(planner.results))
+    plant = nodes["sim_plant"]
+    print(f"plant time {plant.time_ns * 1e-9:.2f} s in {wall_s:.1f} s wall "
+          f"({plant.time_ns * 1e-9 / max(wall_s, 1e-9):.1f}× real time)"
+          + ("" if finished else "; STOPPED before the task list ended"))
+    if args.record is not None:
+        print(f"recording: {args.record}")
+        if args.plots is not None:
+            from cell_controller.analysis import analyse_file
+            report = analyse_file(args.record, tables_path=args.tables, plots_dir=args.plots)
+            print(report.summary_text())
+    ok = finished and all(r["status"] == "succeeded" for r in planner.results)
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

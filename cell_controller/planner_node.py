@@ -1,0 +1,179 @@
+"""task_planner: sends a sequence of targets from a YAML file and waits for each arrival.
+
+Each task is published as a one-point ``trajectory_msgs/JointTrajectory`` (latched) with
+``header.frame_id`` = ``"<index>:<name>"``, the id the controller's status echoes. A task
+succeeds when the controller reports arrival and (``settle: true``) fine motion reports the
+state settled at the target; it fails when the target is rejected or lost, or when
+``timeout_s`` of plant time passes. Results go to ``/task_planner/result`` (JSON) and the log.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import yaml
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from std_msgs.msg import String
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from cell_controller import ros_common as rc
+from cell_tables.errors import ConfigError
+
+_TASK_KEYS = {"name", "position", "velocity", "timeout_s"}
+_FILE_KEYS = {"joints", "timeout_s", "settle", "tasks"}
+
+
+def load_tasks(path):
+    """Read a tasks file; unknown keys are errors naming the key and the file."""
+    path = Path(path)
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f"{path}: cannot read tasks: {exc}") from exc
+    if not isinstance(doc, dict) or not isinstance(doc.get("tasks"), list):
+        raise ConfigError(f"{path}: expected a mapping with a 'tasks' list")
+    unknown = sorted(set(doc) - _FILE_KEYS)
+    if unknown:
+        raise ConfigError(f"{path}: unknown key(s) {unknown}; expected {sorted(_FILE_KEYS)}")
+    joints = list(doc.get("joints", []))
+    tasks = []
+    for i, task in enumerate(doc["tasks"]):
+        extra = sorted(set(task) - _TASK_KEYS)
+        if extra or "position" not in task:
+            raise ConfigError(f"{path}: task {i}: unknown key(s) {extra} or no 'position'")
+        if len(task["position"]) != len(joints):
+            raise ConfigError(f"{path}: task {i}: expected {len(joints)} positions instead of "
+                              f"{len(task['position'])}")
+        tasks.append({"name": str(task.get("name", f"task{i}")),
+                      "position": [float(x) for x in task["position"]],
+                      "velocity": [float(x) for x in task.get("velocity", [0.0] * len(joints))],
+                      "timeout_s": float(task.get("timeout_s", doc.get("timeout_s", 5.0)))})
+    return joints, bool(doc.get("settle", True)), tasks
+
+
+class TaskPlanner(Node):
+    def __init__(self, **kwargs):
+        super().__init__("task_planner", **kwargs)
+        tasks_file = rc.declare(self, "tasks_file", "", "tasks YAML", read_only=True)
+        if not tasks_file:
+            raise ConfigError("parameter tasks_file is required")
+        self.joints, self.settle, self.tasks = load_tasks(tasks_file)
+        self.wall_timeout_s = rc.declare(self, "wall_timeout_s", 60.0,
+                                         "per-task guard in wall time (s), for a dead system",
+                                         range_=(0.1, 3600.0))
+        self.results = []
+        self.done = False
+        self.index = -1
+        self._current = None
+        self._controller_ready = False
+        self.target_pub = self.create_publisher(JointTrajectory, rc.TARGET, rc.LATCHED_QOS)
+        self.result_pub = self.create_publisher(String, rc.TASK_RESULT, rc.EVENT_QOS)
+        self.create_subscription(String, rc.CONTROLLER_STATUS, self._on_controller,
+                                 rc.EVENT_QOS)
+        self.create_subscription(String, rc.FINE_STATUS, self._on_fine, rc.EVENT_QOS)
+        self.create_timer(0.01, self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    # ----------------------------------------------------------------- task flow
+    def _send_next(self):
+        self.index += 1
+        if self.index >= len(self.tasks):
+            self.done = True
+            summary = {"done": True, "succeeded": sum(r["status"] == "succeeded"
+                                                      for r in self.results),
+                       "tasks": len(self.results)}
+            self.result_pub.publish(rc.json_message(summary))
+            self.get_logger().info(f"all tasks done: {summary['succeeded']}/{summary['tasks']}"
+                                   f" succeeded")
+            return
+        task = self.tasks[self.index]
+        task_id = f"{self.index}:{task['name']}"
+        self._current = {"task": task, "id": task_id, "started_ns": None, "arrived": None,
+                         "latest_ns": None, "wall": time.monotonic()}
+        msg = JointTrajectory(joint_names=list(self.joints), points=[JointTrajectoryPoint(
+            positions=task["position"], velocities=task["velocity"])])
+        msg.header.frame_id = task_id
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.target_pub.publish(msg)
+        self.get_logger().info(f"task {task_id}: target {task['position']}")
+
+    def _finish(self, status, reason, **extra):
+        current = self._current
+        result = {"index": self.index, "name": current["task"]["name"], "status": status,
+                  "reason": reason, "target": current["task"]["position"], **extra}
+        self.results.append(result)
+        self.result_pub.publish(rc.json_message(result))
+        log = self.get_logger().info if status == "succeeded" else self.get_logger().error
+        log(f"task {current['id']}: {status} ({reason})")
+        self._current = None
+        self._send_next()
+
+    def _tick(self):
+        if self.done:
+            return
+        if self._current is None:
+            if self._controller_ready:
+                self._send_next()
+            return
+        if time.monotonic() - self._current["wall"] > self.wall_timeout_s:
+            self._finish("timeout", f"no result within {self.wall_timeout_s} s of wall time")
+
+    def _plant_time_check(self, stamp_ns):
+        current = self._current
+        current["latest_ns"] = stamp_ns
+        if current["started_ns"] is not None and \
+                (stamp_ns - current["started_ns"]) * 1e-9 > current["task"]["timeout_s"]:
+            self._finish("timeout", f"{current['task']['timeout_s']} s of plant time passed")
+            return True
+        return False
+
+    # ----------------------------------------------------------------- status
+    def _on_controller(self, msg: String):
+        status = json.loads(msg.data)
+        self._controller_ready = True
+        current = self._current
+        if current is None or status.get("target_id") != current["id"]:
+            return
+        if status.get("target_started_ns") is not None and current["started_ns"] is None:
+            current["started_ns"] = status["target_started_ns"]
+        if self._plant_time_check(status["stamp_ns"]):
+            return
+        if status["phase"] == "rejected":
+            self._finish("rejected", status["message"])
+        elif status["event"] == "lost":
+            self._finish("failed", status["message"], replans=status["replans"])
+        elif status["event"] == "arrived":
+            current["arrived"] = status
+            if not self.settle:
+                self._finish("succeeded", "arrived", **self._times(status["stamp_ns"]))
+
+    def _on_fine(self, msg: String):
+        status = json.loads(msg.data)
+        current = self._current
+        if current is None or current["arrived"] is None or "settled" not in status:
+            return
+        if self._plant_time_check(status["stamp_ns"]):
+            return
+        target = list(current["task"]["position"]) + list(current["task"]["velocity"])
+        same_target = len(status["target"]) == len(target) and all(
+            abs(a - b) < 1e-9 for a, b in zip(status["target"], target))
+        if status["active"] and same_target and status["settled"]:
+            self._finish("succeeded", "arrived and settled",
+                         settle_time_s=(status["stamp_ns"] - current["started_ns"]) * 1e-9,
+                         position_error=status["position_error"],
+                         **self._times(current["arrived"]["stamp_ns"]))
+
+    def _times(self, arrival_ns):
+        current = self._current
+        return {"arrival_time_s": (arrival_ns - current["started_ns"]) * 1e-9,
+                "replans": current["arrived"]["replans"] if current["arrived"] else None}
+
+
+def main(args=None):
+    return rc.run_node(TaskPlanner, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

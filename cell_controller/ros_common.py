@@ -1,0 +1,89 @@
+"""rclpy helpers shared by the nodes: QoS profiles, topic names, parameters, the main idiom.
+
+Imported by node modules only (the core never imports this).
+"""
+
+from __future__ import annotations
+
+import json
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+
+from cell_tables.errors import CellMappingError
+
+# Topic names (one vocabulary everywhere; remappable with the usual --ros-args -r).
+JOINT_STATES = "/joint_states"
+EFFORT_COMMANDS = "/effort_controller/commands"
+TARGET = "/cell_controller/joint_trajectory"
+CONTROLLER_STATUS = "/cell_controller/status"
+HANDOFF = "/cell_mapping/handoff"
+RELEASE_REQUEST = "/fine_motion/release"
+FINE_STATUS = "/fine_motion/status"
+TASK_RESULT = "/task_planner/result"
+DIAGNOSTICS = "/diagnostics"
+CLOCK = "/clock"
+
+CELL_CONTROLLER = "cell_controller"
+FINE_MOTION = "fine_motion"
+
+#: State and command streams: reliable (a recorder sees every message), keep last 10.
+STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+#: Goals are latched: a controller started late still gets the last target.
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: Status and handoff events: reliable, a late joiner gets the recent ones.
+EVENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def stamp_to_ns(stamp) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_stamp(ns: int, stamp_cls):
+    return stamp_cls(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+def declare(node, name, default, description, *, read_only=False, range_=None):
+    """Declare a parameter with a descriptor (description, range, read-only); return value."""
+    descriptor = ParameterDescriptor(description=description, read_only=read_only)
+    if range_ is not None:
+        lo, hi = range_
+        if isinstance(default, float):
+            descriptor.floating_point_range = [FloatingPointRange(from_value=float(lo),
+                                                                  to_value=float(hi))]
+        elif isinstance(default, int) and not isinstance(default, bool):
+            descriptor.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi),
+                                                     step=1)]
+    return node.declare_parameter(name, default, descriptor).value
+
+
+def json_message(payload: dict) -> String:
+    return String(data=json.dumps(payload, separators=(",", ":")))
+
+
+def run_node(node_factory, args=None) -> int:
+    """The Jazzy main idiom, once: init, build the node, spin, clean up."""
+    rclpy.init(args=args)
+    try:
+        node = node_factory()
+    except CellMappingError as exc:  # start-up misconfiguration: say why, exit non-zero
+        rclpy.logging.get_logger("cell_mapping_control").fatal(str(exc))
+        rclpy.try_shutdown()
+        return 2
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
