@@ -18,6 +18,7 @@ EXECUTABLES = {
     "task_planner": "cell_controller.planner_node:main",
     "bringup": "cell_controller.bringup:main",
     "recorder": "cell_controller.recorder:main",
+    "recover_mcap": "cell_controller.recorder:recover_main",
     "replay": "cell_controller.replay:main",
     "analyse_run": "cell_controller.analysis:main",
     "resimulate": "cell_controller.resimulate:main",

@@ -19,7 +19,8 @@ import time
 from pathlib import Path
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import (ExternalShutdownException, ShutdownException,
+                             SingleThreadedExecutor, TimeoutException)
 from rclpy.parameter import Parameter
 
 from cell_controller.fine_motion_node import FineMotionNode
@@ -76,9 +77,25 @@ def run_until_done(nodes, wall_timeout_s: float) -> bool:
     try:
         while not planner.done and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.1)
+        drain(executor)
     finally:
         executor.shutdown()
     return planner.done
+
+
+def drain(executor, quiet_s: float = 0.3, max_s: float = 3.0) -> None:
+    """Spin until no callback has run for ``quiet_s``: messages in flight reach the recorder."""
+    end = time.monotonic() + max_s
+    last_work = time.monotonic()
+    while time.monotonic() < end and time.monotonic() - last_work < quiet_s:
+        try:
+            handler, _, _ = executor.wait_for_ready_callbacks(timeout_sec=0.05)
+        except TimeoutException:
+            continue
+        except ShutdownException:
+            return
+        handler()
+        last_work = time.monotonic()
 
 
 def format_summary(results) -> str:

@@ -44,6 +44,46 @@ EVENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
+def topic_types():
+    """The package's topics → (message type name, QoS the recorder subscribes with)."""
+    return {
+        JOINT_STATES: ("sensor_msgs/msg/JointState", STREAM_QOS),
+        EFFORT_COMMANDS: ("std_msgs/msg/Float64MultiArray", STREAM_QOS),
+        TARGET: ("trajectory_msgs/msg/JointTrajectory", LATCHED_QOS),
+        CONTROLLER_STATUS: ("std_msgs/msg/String", EVENT_QOS),
+        FINE_STATUS: ("std_msgs/msg/String", EVENT_QOS),
+        HANDOFF: ("sensor_msgs/msg/JointState", EVENT_QOS),
+        RELEASE_REQUEST: ("std_msgs/msg/Header", EVENT_QOS),
+        TASK_RESULT: ("std_msgs/msg/String", EVENT_QOS),
+        DIAGNOSTICS: ("diagnostic_msgs/msg/DiagnosticArray", STREAM_QOS),
+        CLOCK: ("rosgraph_msgs/msg/Clock", STREAM_QOS),
+    }
+
+
+def message_class(type_name: str):
+    """The Python class of ``pkg/msg/Type``."""
+    import importlib
+    package, _, name = type_name.replace("/msg/", "/").partition("/")
+    return getattr(importlib.import_module(f"{package}.msg"), name)
+
+
+def qos_to_dict(qos) -> dict:
+    """A QoSProfile as the plain dict :func:`cell_controller.mcap_io.qos_yaml` takes."""
+    def duration(d):
+        ns = d.nanoseconds
+        return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000} if ns > 0 else None
+
+    def name(policy):
+        return policy.name.lower() if policy.name != "SYSTEM_DEFAULT" else "system_default"
+
+    return {"history": name(qos.history), "depth": qos.depth,
+            "reliability": name(qos.reliability), "durability": name(qos.durability),
+            "deadline": duration(qos.deadline), "lifespan": duration(qos.lifespan),
+            "liveliness": name(qos.liveliness),
+            "liveliness_lease_duration": duration(qos.liveliness_lease_duration),
+            "avoid_ros_namespace_conventions": qos.avoid_ros_namespace_conventions}
+
+
 def stamp_to_ns(stamp) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 

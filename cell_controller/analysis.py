@@ -1,0 +1,307 @@
+"""analyse_run: per-task report and plots of a recorded run (.mcap).
+
+Usage::
+
+    analyse_run run.mcap --tables T.npz [--plots DIR] [--json report.json]
+                [--settle-position-tol-rad 0.03 --settle-velocity-tol-rads 0.05]
+
+Per task (target id): time to arrival (handoff to fine motion) and to settling within the
+stated tolerance (and staying there until the next target), the measured cell sequence against
+the nominal one planned first, replans, peak commanded and applied effort, and limit
+violations. Plots: the trajectory over the cell boundaries in each joint's (q, q̇) plane with
+the anticipated cells marked; q, q̇ and τ against plant time with the handoffs marked.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def read_messages(path, topics=None):
+    """(topic, log_time_ns, decoded message) in file order, via the mcap ROS 2 decoder."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with open(path, "rb") as handle:
+        reader = make_reader(handle, decoder_factories=[DecoderFactory()])
+        for _, channel, message, decoded in reader.iter_decoded_messages(topics=topics):
+            yield channel.topic, message.log_time, decoded
+
+
+def _ns(stamp):
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+@dataclasses.dataclass
+class RunData:
+    """A recorded run as arrays. Times are plant time (state stamps), s."""
+
+    joint_names: list
+    time_s: np.ndarray            # (K,)
+    position: np.ndarray          # (K, n)
+    velocity: np.ndarray          # (K, n)
+    applied_effort: np.ndarray    # (K, n): effort applied over the period ending at time_s
+    commands: np.ndarray          # (M, n) every effort command, in order
+    statuses: list                # cell_controller status dicts, in order
+    fine_statuses: list
+    targets: list                 # (target_id, positions, velocities)
+    handoffs: list                # (new owner, stamp_s)
+    results: list                 # task_planner results
+
+
+def load_run(path) -> RunData:
+    states, commands, statuses, fine, targets, handoffs, results = [], [], [], [], [], [], []
+    names = None
+    for topic, _, msg in read_messages(path):
+        if topic == "/joint_states":
+            names = list(msg.name)
+            states.append((_ns(msg.header.stamp), list(msg.position), list(msg.velocity),
+                           list(msg.effort)))
+        elif topic == "/effort_controller/commands":
+            commands.append(list(msg.data))
+        elif topic == "/cell_controller/status":
+            statuses.append(json.loads(msg.data))
+        elif topic == "/fine_motion/status":
+            fine.append(json.loads(msg.data))
+        elif topic == "/cell_controller/joint_trajectory":
+            point = msg.points[-1]
+            targets.append((msg.header.frame_id, list(point.positions), list(point.velocities)))
+        elif topic == "/cell_mapping/handoff":
+            handoffs.append((msg.header.frame_id, _ns(msg.header.stamp) * 1e-9))
+        elif topic == "/task_planner/result":
+            results.append(json.loads(msg.data))
+    if not states:
+        raise ValueError(f"{path}: no /joint_states messages")
+    # A resent state (same stamp) appears twice in a recording: keep the first.
+    seen, unique = set(), []
+    for s in states:
+        if s[0] not in seen:
+            seen.add(s[0])
+            unique.append(s)
+    unique.sort(key=lambda s: s[0])
+    n = len(names)
+    return RunData(joint_names=names, time_s=np.array([s[0] for s in unique]) * 1e-9,
+                   position=np.array([s[1] for s in unique]).reshape(-1, n),
+                   velocity=np.array([s[2] for s in unique]).reshape(-1, n),
+                   applied_effort=np.array([s[3] for s in unique]).reshape(-1, n),
+                   commands=np.array(commands).reshape(-1, n), statuses=statuses,
+                   fine_statuses=fine, targets=targets, handoffs=handoffs, results=results)
+
+
+@dataclasses.dataclass
+class TaskReport:
+    target_id: str
+    target: list
+    outcome: str                  # arrived / lost / rejected / incomplete
+    start_s: float | None
+    arrival_time_s: float | None  # until the handoff
+    settle_time_s: float | None   # until inside the tolerance for good
+    replans: int
+    decisions: int
+    on_plan_decisions: int
+    nominal_cells: list
+    measured_cells: list
+    peak_effort: list             # per joint, applied, N·m
+
+
+@dataclasses.dataclass
+class RunReport:
+    tasks: list
+    peak_command: list
+    effort_limits: list
+    limit_violations: int
+    settle_position_tol_rad: float
+    settle_velocity_tol_rads: float
+
+    def summary_text(self) -> str:
+        lines = [f"{'task':<28} {'outcome':<9} {'arrival':>8} {'settled':>8} {'replans':>7} "
+                 f"{'on plan':>8} {'peak τ':>8}"]
+        for t in self.tasks:
+            def fmt(x):
+                return f"{x:7.2f}s" if x is not None else "       -"
+            share = (f"{t.on_plan_decisions}/{t.decisions}" if t.decisions else "-")
+            lines.append(f"{t.target_id:<28} {t.outcome:<9} {fmt(t.arrival_time_s)} "
+                         f"{fmt(t.settle_time_s)} {t.replans:>7} {share:>8} "
+                         f"{max(t.peak_effort, default=0.0):8.2f}")
+        lines.append(f"peak commanded effort {self.peak_command} N·m (limits "
+                     f"{self.effort_limits}); limit violations: {self.limit_violations}")
+        lines.append(f"settled = within {self.settle_position_tol_rad} rad and "
+                     f"{self.settle_velocity_tol_rads} rad/s of the target until the next one")
+        return "\n".join(lines)
+
+    def to_dict(self):
+        return dataclasses.asdict(self)
+
+
+def analyse(run: RunData, effort_limits, *, settle_position_tol_rad=0.03,
+            settle_velocity_tol_rads=0.05) -> RunReport:
+    limits = np.asarray(effort_limits, dtype=float)
+    target_ids = [t[0] for t in run.targets]
+    target_of = {t[0]: t for t in run.targets}
+    # Each task ends where the next target's controller activity starts.
+    starts = {}
+    for status in run.statuses:
+        tid = status.get("target_id")
+        if tid in target_of and status.get("target_started_ns") is not None:
+            starts.setdefault(tid, status["target_started_ns"] * 1e-9)
+    tasks = []
+    for k, tid in enumerate(target_ids):
+        mine = [s for s in run.statuses if s.get("target_id") == tid]
+        decisions = [s for s in mine if s.get("event") in ("planned", "on_plan", "replanned",
+                                                            "arrived", "lost")]
+        outcome = "incomplete"
+        for s in mine:
+            if s["event"] == "arrived":
+                outcome = "arrived"
+            elif s["event"] == "lost":
+                outcome = "lost"
+            elif s["phase"] == "rejected":
+                outcome = "rejected"
+        start = starts.get(tid)
+        end = starts.get(target_ids[k + 1]) if k + 1 < len(target_ids) else None
+        arrival = next((s["stamp_ns"] * 1e-9 for s in mine if s["event"] == "arrived"), None)
+        window = np.ones(run.time_s.shape, bool)
+        if start is not None:
+            window &= run.time_s >= start
+        if end is not None:
+            window &= run.time_s < end
+        _, q_ref, qd_ref = target_of[tid]
+        qd_ref = qd_ref or [0.0] * len(q_ref)
+        settle = None
+        if arrival is not None and window.any():
+            t = run.time_s[window]
+            inside = ((np.abs(run.position[window] - q_ref) <= settle_position_tol_rad).all(1)
+                      & (np.abs(run.velocity[window] - qd_ref) <= settle_velocity_tol_rads)
+                      .all(1) & (t >= arrival))
+            # Settled from the first sample after which it never leaves the tolerance.
+            outside_after = np.flatnonzero(~inside & (t >= arrival))
+            first = (outside_after[-1] + 1) if outside_after.size else np.argmax(t >= arrival)
+            if first < t.size and inside[first:].all():
+                settle = t[first] - start
+        planned = next((s for s in mine if s.get("event") == "planned"), None)
+        peak = (np.abs(run.applied_effort[window]).max(axis=0).tolist() if window.any()
+                else [0.0] * len(limits))
+        tasks.append(TaskReport(
+            target_id=tid, target=list(q_ref), outcome=outcome, start_s=start,
+            arrival_time_s=None if arrival is None or start is None else arrival - start,
+            settle_time_s=settle, replans=max((s.get("replans", 0) for s in mine), default=0),
+            decisions=len(decisions),
+            on_plan_decisions=sum(s["event"] == "on_plan" for s in decisions),
+            nominal_cells=(planned or {}).get("nominal_cells", []),
+            measured_cells=[s["current_cell"] for s in decisions if "current_cell" in s],
+            peak_effort=peak))
+    commanded = np.abs(run.commands).max(axis=0) if run.commands.size else limits * 0
+    # A violation: an applied or a commanded effort beyond the limit (expected: none).
+    violations = int((np.abs(run.applied_effort) > limits + 1e-9).any(axis=1).sum()
+                     + (np.abs(run.commands) > limits + 1e-9).any(axis=1).sum())
+    return RunReport(tasks=tasks, peak_command=np.round(commanded, 4).tolist(),
+                     effort_limits=limits.tolist(), limit_violations=violations,
+                     settle_position_tol_rad=settle_position_tol_rad,
+                     settle_velocity_tol_rads=settle_velocity_tol_rads)
+
+
+def plot_run(run: RunData, tables, out_dir) -> list:
+    """Write phase_plane_<joint>.png and time_series.png; returns their paths."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import PolyCollection
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    n = len(run.joint_names)
+    anticipated = {s["anticipated_cell"] for s in run.statuses
+                   if s.get("anticipated_cell", 0) > 0}
+    for j, joint in enumerate(run.joint_names):
+        fig, ax = plt.subplots(figsize=(11, 7), dpi=110)
+        if tables is not None and tables.grid.n_dims == 2 * n:
+            grid = tables.grid
+            ids = np.arange(1, grid.n_cells + 1)
+            lower, upper = grid.lower_upper(ids)
+            axes = [j, n + j]
+            boxes = [[(lo[axes[0]], lo[axes[1]]), (hi[axes[0]], lo[axes[1]]),
+                      (hi[axes[0]], hi[axes[1]]), (lo[axes[0]], hi[axes[1]])]
+                     for lo, hi in zip(lower, upper)]
+            colours = ["#f8c471" if c in anticipated else "#f4f6f7" for c in ids]
+            ax.add_collection(PolyCollection(boxes, facecolors=colours, edgecolors="#aab7b8",
+                                             linewidths=0.5))
+        ax.plot(run.position[:, j], run.velocity[:, j], color="#1f618d", linewidth=0.8,
+                label="measured trajectory")
+        for _, q_ref, _ in run.targets:
+            ax.plot(q_ref[j], 0.0, "x", color="#c0392b", markersize=7)
+        ax.autoscale_view()
+        ax.set_xlabel(f"{joint} q (rad)")
+        ax.set_ylabel(f"{joint} q̇ (rad/s)")
+        ax.set_title("trajectory over the cells (anticipated cells shaded, targets ×)")
+        ax.legend(loc="upper right")
+        fig.tight_layout()
+        path = out_dir / f"phase_plane_{joint}.png"
+        fig.savefig(path)
+        plt.close(fig)
+        paths.append(path)
+    fig, axs = plt.subplots(3, 1, figsize=(12, 8), dpi=110, sharex=True)
+    for j, joint in enumerate(run.joint_names):
+        axs[0].plot(run.time_s, run.position[:, j], label=joint, linewidth=0.8)
+        axs[1].plot(run.time_s, run.velocity[:, j], linewidth=0.8)
+        axs[2].step(run.time_s, run.applied_effort[:, j], where="pre", linewidth=0.8)
+    for owner, stamp_s in run.handoffs:
+        colour = "#27ae60" if owner == "fine_motion" else "#8e44ad"
+        for ax in axs:
+            ax.axvline(stamp_s, color=colour, linewidth=0.5, alpha=0.6)
+    axs[0].set_ylabel("q (rad)")
+    axs[1].set_ylabel("q̇ (rad/s)")
+    axs[2].set_ylabel("τ (N·m)")
+    axs[2].set_xlabel("plant time (s); handoffs: green → fine motion, purple → cell controller")
+    axs[0].legend(loc="upper right")
+    fig.tight_layout()
+    path = out_dir / "time_series.png"
+    fig.savefig(path)
+    plt.close(fig)
+    paths.append(path)
+    return paths
+
+
+def analyse_file(path, *, tables_path=None, plots_dir=None, settle_position_tol_rad=0.03,
+                 settle_velocity_tol_rads=0.05):
+    from cell_tables.tablefile import load_tables
+
+    tables = load_tables(tables_path) if tables_path else None
+    run = load_run(path)
+    limits = (tables.model.effort_limits.tolist() if tables is not None
+              else np.abs(run.applied_effort).max(axis=0).tolist())
+    report = analyse(run, limits, settle_position_tol_rad=settle_position_tol_rad,
+                     settle_velocity_tol_rads=settle_velocity_tol_rads)
+    if plots_dir is not None:
+        report.plots = [str(p) for p in plot_run(run, tables, plots_dir)]
+    return report
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="analyse_run", description=__doc__.split("\n\n")[0])
+    parser.add_argument("recording", type=Path)
+    parser.add_argument("--tables", type=Path, default=None)
+    parser.add_argument("--plots", type=Path, default=None)
+    parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--settle-position-tol-rad", type=float, default=0.03)
+    parser.add_argument("--settle-velocity-tol-rads", type=float, default=0.05)
+    args = parser.parse_args(argv)
+    report = analyse_file(args.recording, tables_path=args.tables, plots_dir=args.plots,
+                          settle_position_tol_rad=args.settle_position_tol_rad,
+                          settle_velocity_tol_rads=args.settle_velocity_tol_rads)
+    print(report.summary_text())
+    if getattr(report, "plots", None):
+        print("plots: " + ", ".join(report.plots))
+    if args.json:
+        args.json.write_text(json.dumps(report.to_dict(), indent=1))
+    return 0 if report.limit_violations == 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,123 @@
+"""recorder: writes the run's topics to an MCAP file as rosbag2 would (see mcap_io).
+
+Subscribes with the serialized (CDR) form, so messages are stored byte for byte as sent. The
+file is finalised when the node is destroyed — on SIGINT or SIGTERM (rclpy's handlers end the
+spin, ``main`` destroys the node) and at the end of ``bringup``; after SIGKILL, ``recover_mcap``
+rebuilds a valid file from the complete chunks (at most ``flush_period_s`` of data is lost).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from cell_controller import ros_common as rc
+from cell_controller.mcap_io import COMPRESSION, McapRecordingWriter, qos_yaml, recover
+from cell_tables.errors import ConfigError
+
+
+class Recorder(Node):
+    def __init__(self, **kwargs):
+        super().__init__("recorder", **kwargs)
+        known = rc.topic_types()
+        output = rc.declare(self, "output", "run.mcap", "output .mcap path", read_only=True)
+        topics = rc.declare(self, "topics", list(known), "topics to record (the package's "
+                            "topics; others are typed from the graph)", read_only=True)
+        compression = rc.declare(self, "compression", "zstd",
+                                 f"chunk compression: {sorted(COMPRESSION)}", read_only=True)
+        if compression not in COMPRESSION:
+            raise ConfigError(f"compression: expected one of {sorted(COMPRESSION)} instead of "
+                              f"{compression!r}")
+        self.writer = McapRecordingWriter(
+            output, compression=compression,
+            chunk_size_bytes=rc.declare(self, "chunk_size_bytes", 256 * 1024,
+                                        "chunk size (bytes)", read_only=True,
+                                        range_=(1024, 1 << 30)),
+            flush_period_s=rc.declare(self, "flush_period_s", 0.5,
+                                      "close and flush a chunk at least this often (s): the "
+                                      "most a SIGKILL can lose", read_only=True,
+                                      range_=(0.01, 3600.0)),
+            max_bytes=rc.declare(self, "max_bytes", 0, "split at this file size (0: never)",
+                                 read_only=True, range_=(0, 1 << 62)),
+            max_duration_s=rc.declare(self, "max_duration_s", 0.0,
+                                      "split after this long (0: never)", read_only=True,
+                                      range_=(0.0, 1e9)))
+        self.counts = {topic: 0 for topic in topics}
+        self._qos_known = set()      # topics whose publishers' offered QoS is in the metadata
+        self._pending = {}
+        for topic in topics:
+            if topic in known:
+                type_name, qos = known[topic]
+                self._subscribe(topic, type_name, qos)
+            else:
+                self._pending[topic] = None
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(0.2, self._poll, clock=steady)
+        self.get_logger().info(f"recording {len(topics)} topics to {output}")
+
+    def _subscribe(self, topic, type_name, qos: QoSProfile):
+        msg_type = rc.message_class(type_name)
+        self.writer.add_topic(topic, type_name, qos_yaml([rc.qos_to_dict(qos)]))
+        # Depth well above any burst: a reliable subscription that keeps everything queued.
+        deep = QoSProfile(depth=1000, reliability=qos.reliability, durability=qos.durability)
+        self.create_subscription(msg_type, topic, lambda data, t=topic: self._on_message(t, data),
+                                 deep, raw=True)
+
+    def _poll(self):
+        # Offered QoS of the real publishers, for the channel metadata (as rosbag2 records it);
+        # types of requested topics outside the package's, once they appear in the graph.
+        for topic, (type_name, _) in list(self.writer.topics.items()):
+            if topic in self._qos_known:
+                continue
+            infos = self.get_publishers_info_by_topic(topic)
+            if infos:
+                self.writer.add_topic(topic, type_name,
+                                      qos_yaml([rc.qos_to_dict(i.qos_profile) for i in infos]))
+                self._qos_known.add(topic)
+        if self._pending:
+            graph = dict(self.get_topic_names_and_types())
+            for topic in list(self._pending):
+                if topic in graph:
+                    infos = self.get_publishers_info_by_topic(topic)
+                    # As rosbag2: reliable only if every publisher offers it.
+                    reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+                                   for i in infos)
+                    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE
+                                     if reliable else ReliabilityPolicy.BEST_EFFORT)
+                    self._subscribe(topic, graph[topic][0], qos)
+                    del self._pending[topic]
+        self.writer.maybe_flush()
+
+    def _on_message(self, topic, data: bytes):
+        self.writer.write(topic, data, time.time_ns())
+        self.counts[topic] += 1
+
+    def destroy_node(self):
+        self.writer.close()
+        return super().destroy_node()
+
+
+def main(args=None):
+    return rc.run_node(Recorder, args)
+
+
+def recover_main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="recover_mcap",
+                                     description="rebuild a valid MCAP file from a damaged one "
+                                                 "(e.g. its recorder was killed)")
+    parser.add_argument("source")
+    parser.add_argument("destination")
+    args = parser.parse_args(argv)
+    count, complete = recover(args.source, args.destination)
+    print(f"{count} messages recovered into {args.destination}"
+          + ("" if complete else f" ({args.source} was truncated or damaged)"))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
