@@ -39,15 +39,27 @@ def default_config_dir() -> Path:
     return Path(get_package_share_directory("cell_mapping_control")) / "config"
 
 
+_NODE_NAMES = {"SimPlant": "sim_plant", "CellControllerNode": "cell_controller",
+               "FineMotionNode": "fine_motion", "TaskPlanner": "task_planner",
+               "Recorder": "recorder"}
+
+
 def build_nodes(tables, tasks, *, params_file=None, plant_overrides=(), policy=None,
-                lockstep=True, record=None, recorder_options=None):
-    """The demo's nodes, configured; returns a dict name → node (not yet spinning)."""
+                lockstep=True, record=None, recorder_options=None, context=None,
+                extra_overrides=None):
+    """The demo's nodes, configured; returns a dict name → node (not yet spinning).
+
+    ``extra_overrides`` maps a node name to more parameter overrides for it.
+    """
     params_file = params_file or default_config_dir() / "nodes.yaml"
     cli = ["--ros-args", "--params-file", str(params_file)]
+    extra_overrides = extra_overrides or {}
 
     def make(cls, overrides):
-        return cls(cli_args=cli, parameter_overrides=[Parameter(k, value=v)
-                                                      for k, v in overrides.items()])
+        name = cls.__name__
+        overrides = {**overrides, **extra_overrides.get(_NODE_NAMES.get(name, name), {})}
+        return cls(cli_args=cli, context=context,
+                   parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
 
     nodes = {}
     if record is not None:
@@ -67,9 +79,9 @@ def build_nodes(tables, tasks, *, params_file=None, plant_overrides=(), policy=N
     return nodes
 
 
-def run_until_done(nodes, wall_timeout_s: float) -> bool:
+def run_until_done(nodes, wall_timeout_s: float, context=None) -> bool:
     """Spin the nodes in one executor until the planner is done; False on wall time-out."""
-    executor = SingleThreadedExecutor()
+    executor = SingleThreadedExecutor(context=context)
     for node in nodes.values():
         executor.add_node(node)
     planner = nodes["task_planner"]
@@ -77,6 +89,7 @@ def run_until_done(nodes, wall_timeout_s: float) -> bool:
     try:
         while not planner.done and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.1)
+        nodes["sim_plant"].stop()       # the run is over: no more states, so it goes quiet
         drain(executor)
     finally:
         executor.shutdown()

@@ -109,18 +109,28 @@ class CellController:
         self._prev_slot = self._schedules.fresh_prev_slot
         self._switches_left = self._schedules.fresh_switches
 
-    def set_target(self, target_state) -> TargetStatus:
-        """Take a target state (q then q̇) from the planner; a new target pre-empts the old."""
+    def _target_slot(self, target_state):
         if len(target_state) != self._n_dims:
-            return TargetStatus.INVALID
+            return TargetStatus.INVALID, None, SINK
         if not all(math.isfinite(x) for x in target_state):
-            return TargetStatus.INVALID
+            return TargetStatus.INVALID, None, SINK
         cell = self._grid.cell_of(target_state)
         if cell == SINK:
-            return TargetStatus.OUTSIDE_SWATH
+            return TargetStatus.OUTSIDE_SWATH, None, cell
         slot = self._schedules.slot_of(cell)
         if slot is None:
-            return TargetStatus.NO_SCHEDULE
+            return TargetStatus.NO_SCHEDULE, None, cell
+        return TargetStatus.ACCEPTED, slot, cell
+
+    def check_target(self, target_state) -> TargetStatus:
+        """Would :meth:`set_target` accept ``target_state``? (Changes nothing.)"""
+        return self._target_slot(target_state)[0]
+
+    def set_target(self, target_state) -> TargetStatus:
+        """Take a target state (q then q̇) from the planner; a new target pre-empts the old."""
+        status, slot, cell = self._target_slot(target_state)
+        if status is not TargetStatus.ACCEPTED:
+            return status
         self.clear_target()
         self._slot, self.target_cell = slot, cell
         self.target_state = tuple(float(x) for x in target_state)

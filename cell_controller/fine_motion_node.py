@@ -54,6 +54,7 @@ class FineMotionNode(Node):
         self.gate = OwnershipGate(owner=hold)
         self.hold_pending = hold             # the hold target is the first state seen
         self.target = None
+        self.yield_at_ns = None              # hand over at the first state from then on
         self.effort = [0.0] * n
         self._zero = [0.0] * n
 
@@ -78,13 +79,22 @@ class FineMotionNode(Node):
         except StateError as exc:
             self.get_logger().error(f"handoff with a bad target ({exc}): holding position")
             self.target, self.hold_pending = None, True
+        self.yield_at_ns = None
         pending = self.gate.take(rc.stamp_to_ns(msg.header.stamp))
         if pending is not None:
             self._control(*pending)
 
     def _on_release(self, msg: Header):
-        # Yield at once: every state not yet commanded here is the gross controller's.
+        activation_ns = rc.stamp_to_ns(msg.stamp)
+        if self.gate.owner and self.gate.last_commanded_ns < activation_ns:
+            self.yield_at_ns = activation_ns      # hold until the target takes effect
+        else:
+            self._yield()                         # inactive, or the time has passed: now
+
+    def _yield(self):
+        # Every state not commanded here from now on is the gross controller's.
         was_active = self.gate.owner
+        self.yield_at_ns = None
         handoff = JointState()
         handoff.header.stamp = rc.ns_to_stamp(self.gate.give_up(), Time)
         handoff.header.frame_id = rc.CELL_CONTROLLER
@@ -99,6 +109,10 @@ class FineMotionNode(Node):
         except StateError as exc:
             payload = exc
         arrival = self.gate.arrive(stamp_ns, payload)
+        if arrival is Arrival.NEW and self.yield_at_ns is not None \
+                and stamp_ns >= self.yield_at_ns and self.gate.owner:
+            self._yield()
+            return
         if arrival is Arrival.RESEND and self.gate.owns(stamp_ns):
             self._command(self.effort, stamp_ns)       # the plant did not get it: again
         elif arrival is Arrival.NEW and self.gate.owns(stamp_ns):

@@ -47,9 +47,9 @@ class OwnershipGate:
         return None
 
     def give_up(self) -> int:
-        """Stop commanding; returns the stamp to put in the handoff."""
+        """Stop commanding; returns the stamp to put in the handoff (−1: none commanded)."""
         self.owner = False
-        return max(self.last_commanded_ns, 0)
+        return self.last_commanded_ns
 
     def commanded(self, stamp_ns: int) -> None:
         self.last_commanded_ns = max(self.last_commanded_ns, stamp_ns)

@@ -3,11 +3,17 @@
 Thin adapter around :class:`cell_controller.core.CellController`: JointState → state, one core
 decision per Δt, bang-bang effort → ``/effort_controller/commands`` every controller period.
 
+Targets: a one-point ``trajectory_msgs/JointTrajectory`` on ``/cell_controller/joint_trajectory``
+whose ``header.stamp`` is, as for joint_trajectory_controller, the time (the plant's clock) at
+which it takes effect — 0 for at once; ``header.frame_id`` is echoed as ``target_id``.
+
 Handoff protocol (exactly one controller commands the plant at any time): a message on
 ``/cell_mapping/handoff`` (JointState) gives control to ``header.frame_id`` for every state
 newer than ``header.stamp`` (the last state the old owner commanded), with the target in
-name/position/velocity. The controller asks fine motion to yield on ``/fine_motion/release``
-when a new target arrives while fine motion holds; fine motion answers with a handoff.
+name/position/velocity. For a new target while fine motion holds, the controller asks it to
+yield on ``/fine_motion/release`` (``header.stamp``: the target's activation time); fine motion
+hands over at the first state from then on. Activation times make lockstep runs with a
+planner deterministic: every switch happens at a stated plant time, not when a message lands.
 """
 
 from __future__ import annotations
@@ -65,6 +71,7 @@ class CellControllerNode(Node):
 
         self.gate = OwnershipGate(owner=False)   # fine motion holds at start
         self.awaiting_release = False
+        self.pending = None                      # (activation_ns, target state, target id)
         self.last_decision_ns = None
         self.effort = self._zero
         self.target_id = ""
@@ -154,32 +161,42 @@ class CellControllerNode(Node):
             self._report("rejected", "rejected", "error", f"target {target_id}: {exc}",
                          target_id=target_id)
             return
-        result = self.core.set_target(target)
+        result = self.core.check_target(target)
         if result is not TargetStatus.ACCEPTED:
             # The previous target, if any, stays in force; nothing is handed over.
             self._report("rejected", result.value, "error",
                          f"target {target_id} {list(target)} rejected: {result.value}",
                          target_id=target_id)
             return
+        activation_ns = rc.stamp_to_ns(msg.header.stamp)
+        self.pending = (activation_ns, target, target_id)
+        self._report(self.status.get("phase", "idle"), "target_received", "ok",
+                     f"target {target_id} {list(target)} takes effect at "
+                     f"{activation_ns * 1e-9:.3f} s", target_id=target_id)
+        if not self.gate.owner and not self.awaiting_release:
+            self.awaiting_release = True
+            self.release_pub.publish(Header(frame_id=rc.CELL_CONTROLLER,
+                                            stamp=rc.ns_to_stamp(activation_ns, Time)))
+        # As owner, the target takes effect at the first state from activation_ns (_control).
+
+    def _activate_pending(self):
+        activation_ns, target, target_id = self.pending
+        self.pending = None
+        moving = self.core.phase is Phase.MOVING
+        self.core.set_target(target)
         self.target_id = target_id
         self.target_started_ns = None
         self.last_decision_ns = None
-        if self.gate.owner:
+        if moving:
             self._report("moving", "preempted", "ok", f"new target {target_id}: replanning")
-        else:
-            self.awaiting_release = True
-            self.release_pub.publish(Header(frame_id=rc.CELL_CONTROLLER,
-                                            stamp=self.get_clock().now().to_msg()))
-            self._report("moving", "takeover_requested", "ok",
-                         f"new target {target_id}: asking fine motion to yield")
 
     def _on_handoff(self, msg: JointState):
         if msg.header.frame_id != rc.CELL_CONTROLLER or not self.awaiting_release:
             return
         self.awaiting_release = False
-        pending = self.gate.take(rc.stamp_to_ns(msg.header.stamp))
-        if pending is not None:
-            self._control(*pending)
+        latest = self.gate.take(rc.stamp_to_ns(msg.header.stamp))
+        if latest is not None:
+            self._control(*latest)
 
     def _on_state(self, msg: JointState):
         stamp_ns = rc.stamp_to_ns(msg.header.stamp)
@@ -207,9 +224,15 @@ class CellControllerNode(Node):
             self._control(stamp_ns, payload)
 
     def _control(self, stamp_ns, state):
+        if self.pending is not None and stamp_ns >= self.pending[0]:
+            self._activate_pending()
         if isinstance(state, StateError):
             self._command(self._zero, stamp_ns)   # the state is unusable: no drive
+            self.last_decision_ns = None          # decide afresh at the next good state
             self._report("fault", "bad_state", "error", f"joint state rejected: {state}")
+            return
+        if self.core.target_state is None:
+            self._command(self._zero, stamp_ns)   # owner before the target takes effect
             return
         due = (self.last_decision_ns is None
                or stamp_ns - self.last_decision_ns >= self.dt_cell_ns - self.period_ns // 2)
@@ -220,6 +243,12 @@ class CellControllerNode(Node):
         if self.target_started_ns is None:
             self.target_started_ns = stamp_ns
         decision = self.core.decide(state)
+        if decision.input_index is None and self.pending is not None:
+            # Done with this target while the next one waits: take it up now rather than
+            # hand over and back (which could cross the release request in flight).
+            self._activate_pending()
+            self._control(stamp_ns, state)
+            return
         if decision.event is Event.ARRIVED:
             self._hand_to_fine_motion(stamp_ns, self.core.target_state)
             self._report(Phase.ARRIVED.value, Event.ARRIVED.value, "ok",

@@ -1,7 +1,10 @@
 """task_planner: sends a sequence of targets from a YAML file and waits for each arrival.
 
 Each task is published as a one-point ``trajectory_msgs/JointTrajectory`` (latched) with
-``header.frame_id`` = ``"<index>:<name>"``, the id the controller's status echoes. A task
+``header.frame_id`` = ``"<index>:<name>"``, the id the controller's status echoes, and
+``header.stamp`` = the plant time at which it takes effect: ``activation_lead_s`` after the
+previous task settled (``first_activation_s`` for the first), so that a lockstep run is the
+same every time. A task
 succeeds when the controller reports arrival and (``settle: true``) fine motion reports the
 state settled at the target; it fails when the target is rejected or lost, or when
 ``timeout_s`` of plant time passes. Results go to ``/task_planner/result`` (JSON) and the log.
@@ -14,6 +17,7 @@ import time
 from pathlib import Path
 
 import yaml
+from builtin_interfaces.msg import Time
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import String
@@ -61,11 +65,23 @@ class TaskPlanner(Node):
         if not tasks_file:
             raise ConfigError("parameter tasks_file is required")
         self.joints, self.settle, self.tasks = load_tasks(tasks_file)
+        self.exit_when_done = rc.declare(self, "exit_when_done", False,
+                                         "end the process when the task list is done (exit "
+                                         "status 0 if every task succeeded)", read_only=True)
         self.wall_timeout_s = rc.declare(self, "wall_timeout_s", 60.0,
                                          "per-task guard in wall time (s), for a dead system",
                                          range_=(0.1, 3600.0))
+        self.activation_lead_s = rc.declare(self, "activation_lead_s", 0.1,
+                                            "a target takes effect this long (plant time) "
+                                            "after the previous one settled (s)",
+                                            range_=(0.0, 60.0))
+        self.first_activation_s = rc.declare(self, "first_activation_s", 0.5,
+                                             "plant time at which the first target takes "
+                                             "effect (s)", range_=(0.0, 3600.0))
         self.results = []
         self.done = False
+        self.exit_status = 0
+        self.latest_plant_ns = 0
         self.index = -1
         self._current = None
         self._controller_ready = False
@@ -77,10 +93,11 @@ class TaskPlanner(Node):
         self.create_timer(0.01, self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     # ----------------------------------------------------------------- task flow
-    def _send_next(self):
+    def _send_next(self, after_ns=None):
         self.index += 1
         if self.index >= len(self.tasks):
             self.done = True
+            self.exit_status = int(not all(r["status"] == "succeeded" for r in self.results))
             summary = {"done": True, "succeeded": sum(r["status"] == "succeeded"
                                                       for r in self.results),
                        "tasks": len(self.results)}
@@ -95,11 +112,15 @@ class TaskPlanner(Node):
         msg = JointTrajectory(joint_names=list(self.joints), points=[JointTrajectoryPoint(
             positions=task["position"], velocities=task["velocity"])])
         msg.header.frame_id = task_id
-        msg.header.stamp = self.get_clock().now().to_msg()
+        lead_ns = int(self.activation_lead_s * 1e9)
+        activation_ns = (max(int(self.first_activation_s * 1e9), self.latest_plant_ns + lead_ns)
+                         if self.index == 0 else
+                         (after_ns if after_ns is not None else self.latest_plant_ns) + lead_ns)
+        msg.header.stamp = rc.ns_to_stamp(activation_ns, Time)
         self.target_pub.publish(msg)
         self.get_logger().info(f"task {task_id}: target {task['position']}")
 
-    def _finish(self, status, reason, **extra):
+    def _finish(self, status, reason, after_ns=None, **extra):
         current = self._current
         result = {"index": self.index, "name": current["task"]["name"], "status": status,
                   "reason": reason, "target": current["task"]["position"], **extra}
@@ -108,7 +129,7 @@ class TaskPlanner(Node):
         log = self.get_logger().info if status == "succeeded" else self.get_logger().error
         log(f"task {current['id']}: {status} ({reason})")
         self._current = None
-        self._send_next()
+        self._send_next(after_ns)
 
     def _tick(self):
         if self.done:
@@ -123,6 +144,7 @@ class TaskPlanner(Node):
     def _plant_time_check(self, stamp_ns):
         current = self._current
         current["latest_ns"] = stamp_ns
+        self.latest_plant_ns = max(self.latest_plant_ns, stamp_ns)
         if current["started_ns"] is not None and \
                 (stamp_ns - current["started_ns"]) * 1e-9 > current["task"]["timeout_s"]:
             self._finish("timeout", f"{current['task']['timeout_s']} s of plant time passed")
@@ -133,6 +155,7 @@ class TaskPlanner(Node):
     def _on_controller(self, msg: String):
         status = json.loads(msg.data)
         self._controller_ready = True
+        self.latest_plant_ns = max(self.latest_plant_ns, status.get("stamp_ns", 0))
         current = self._current
         if current is None or status.get("target_id") != current["id"]:
             return
@@ -151,6 +174,7 @@ class TaskPlanner(Node):
 
     def _on_fine(self, msg: String):
         status = json.loads(msg.data)
+        self.latest_plant_ns = max(self.latest_plant_ns, status.get("stamp_ns", 0))
         current = self._current
         if current is None or current["arrived"] is None or "settled" not in status:
             return
@@ -160,7 +184,7 @@ class TaskPlanner(Node):
         same_target = len(status["target"]) == len(target) and all(
             abs(a - b) < 1e-9 for a, b in zip(status["target"], target))
         if status["active"] and same_target and status["settled"]:
-            self._finish("succeeded", "arrived and settled",
+            self._finish("succeeded", "arrived and settled", after_ns=status["stamp_ns"],
                          settle_time_s=(status["stamp_ns"] - current["started_ns"]) * 1e-9,
                          position_error=status["position_error"],
                          **self._times(current["arrived"]["stamp_ns"]))
@@ -172,7 +196,8 @@ class TaskPlanner(Node):
 
 
 def main(args=None):
-    return rc.run_node(TaskPlanner, args)
+    return rc.run_node(TaskPlanner, args,
+                       until=lambda node: node.exit_when_done and node.done)
 
 
 if __name__ == "__main__":

@@ -110,8 +110,12 @@ def json_message(payload: dict) -> String:
     return String(data=json.dumps(payload, separators=(",", ":")))
 
 
-def run_node(node_factory, args=None) -> int:
-    """The Jazzy main idiom, once: init, build the node, spin, clean up."""
+def run_node(node_factory, args=None, until=None) -> int:
+    """The Jazzy main idiom, once: init, build the node, spin, clean up.
+
+    ``until(node)``, if given, ends the spin when true and gives the exit status
+    (``node.exit_status``, 0 if absent).
+    """
     rclpy.init(args=args)
     try:
         node = node_factory()
@@ -120,10 +124,14 @@ def run_node(node_factory, args=None) -> int:
         rclpy.try_shutdown()
         return 2
     try:
-        rclpy.spin(node)
+        if until is None:
+            rclpy.spin(node)
+        else:
+            while rclpy.ok() and not until(node):
+                rclpy.spin_once(node, timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return getattr(node, "exit_status", 0)

@@ -96,11 +96,13 @@ class SimPlant(Node):
         self.commands_received = 0
         self.commands_rejected = 0
         self.zero_effort_steps = 0
+        self.states_published = 0
         self._last_command_wall = -math.inf
         self._awaiting = False
         self._retries = 0
         self._wait_since = 0.0
         self._started = False
+        self.stopped = False
 
         self.state_pub = self.create_publisher(JointState, rc.JOINT_STATES, rc.STREAM_QOS)
         self.create_subscription(Float64MultiArray, rc.EFFORT_COMMANDS, self._on_command,
@@ -138,6 +140,10 @@ class SimPlant(Node):
         if self.lockstep and self._awaiting:
             self._step_and_publish()
 
+    def stop(self) -> None:
+        """Stop stepping and publishing (the end of a run); commands are still counted."""
+        self.stopped = True
+
     # ----------------------------------------------------------------- stepping
     def _integrate(self, effort):
         self.state = simulate(self.model, self.state, effort, self.publish_period_s,
@@ -146,10 +152,14 @@ class SimPlant(Node):
         self.steps += 1
 
     def _step_and_publish(self):
+        if self.stopped:
+            return
         self._integrate(self.effort)
         self._publish_state()
 
     def _real_time_tick(self):
+        if self.stopped:
+            return
         fresh = time.monotonic() - self._last_command_wall <= self.command_timeout_s
         if not fresh:
             self.zero_effort_steps += 1
@@ -157,6 +167,8 @@ class SimPlant(Node):
         self._publish_state()
 
     def _lockstep_watchdog(self):
+        if self.stopped:
+            return
         if not self._started:
             if self.state_pub.get_subscription_count() >= self.wait_for_subscribers:
                 self._started = True
@@ -193,6 +205,7 @@ class SimPlant(Node):
         self._awaiting = True
         self._wait_since = time.monotonic()
         self.state_pub.publish(msg)
+        self.states_published += 1
 
 
 def main(args=None):

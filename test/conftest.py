@@ -28,3 +28,177 @@ def default_tables(tmp_path_factory):
     tables, trajectories = compile_tables(config)
     path = save_tables(tables, tmp_path_factory.mktemp("tables") / "pendulum_tables.npz")
     return load_tables(path), path, trajectories
+
+
+# ----------------------------------------------------------------------------- ROS fixtures
+import itertools  # noqa: E402
+import json  # noqa: E402
+import time  # noqa: E402
+
+_DOMAINS = itertools.count()
+
+
+def unique_domain_id() -> str:
+    """A domain id unique to this test in this run (0–232 is valid; 100–199 used here)."""
+    return str(100 + (os.getpid() * 7 + next(_DOMAINS)) % 100)
+
+
+def ros_process_env(**extra) -> dict:
+    """Environment of an rclpy child process: loopback-only discovery, a unique domain."""
+    env = dict(os.environ)
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    venv = str(Path(sys.executable).parent.parent)
+    env.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=unique_domain_id(),
+               AMENT_PREFIX_PATH=venv + (":" + env["AMENT_PREFIX_PATH"]
+                                          if env.get("AMENT_PREFIX_PATH") else ""),
+               PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1", **extra)
+    return env
+
+
+@pytest.fixture
+def ros_context():
+    """A private rclpy Context with discovery OFF: in-process nodes only, zero UDP."""
+    os.environ.pop("ROS_LOCALHOST_ONLY", None)
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "OFF"
+    os.environ["ROS_DOMAIN_ID"] = unique_domain_id()
+    venv = str(Path(sys.executable).parent.parent)
+    if venv not in os.environ.get("AMENT_PREFIX_PATH", ""):
+        os.environ["AMENT_PREFIX_PATH"] = venv
+    import rclpy
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    yield context
+    rclpy.try_shutdown(context=context)
+
+
+class Harness:
+    """Nodes in one executor of a test context, plus a probe that plays planner or plant."""
+
+    def __init__(self, context, nodes=()):
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64MultiArray, Header, String
+        from trajectory_msgs.msg import JointTrajectory
+
+        from cell_controller import ros_common as rc
+
+        self.rc = rc
+        self.executor = SingleThreadedExecutor(context=context)
+        self.nodes = list(nodes)
+        for node in self.nodes:
+            self.executor.add_node(node)
+        probe = Node("probe", context=context)
+        self.probe = probe
+        self.statuses, self.fine, self.commands, self.handoffs, self.releases = [], [], [], [], []
+        probe.create_subscription(String, rc.CONTROLLER_STATUS,
+                                  lambda m: self.statuses.append(json.loads(m.data)),
+                                  rc.EVENT_QOS)
+        probe.create_subscription(String, rc.FINE_STATUS,
+                                  lambda m: self.fine.append(json.loads(m.data)), rc.EVENT_QOS)
+        probe.create_subscription(Float64MultiArray, rc.EFFORT_COMMANDS,
+                                  lambda m: self.commands.append(list(m.data)), rc.STREAM_QOS)
+        probe.create_subscription(JointState, rc.HANDOFF, self.handoffs.append, rc.EVENT_QOS)
+        probe.create_subscription(Header, rc.RELEASE_REQUEST, self.releases.append,
+                                  rc.EVENT_QOS)
+        self.target_pub = probe.create_publisher(JointTrajectory, rc.TARGET, rc.LATCHED_QOS)
+        self.state_pub = probe.create_publisher(JointState, rc.JOINT_STATES, rc.STREAM_QOS)
+        self.executor.add_node(probe)
+
+    def add(self, node):
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def remove(self, node):
+        self.executor.remove_node(node)
+        self.nodes.remove(node)
+        node.destroy_node()
+
+    def send_target(self, joints, positions, target_id, velocities=None):
+        from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+        msg = JointTrajectory(joint_names=list(joints), points=[JointTrajectoryPoint(
+            positions=list(positions), velocities=list(velocities or []))])
+        msg.header.frame_id = target_id
+        self.target_pub.publish(msg)
+
+    def send_state(self, stamp_ns, names, positions, velocities):
+        from builtin_interfaces.msg import Time
+        from sensor_msgs.msg import JointState
+        msg = JointState(name=list(names), position=list(positions), velocity=list(velocities))
+        msg.header.stamp = self.rc.ns_to_stamp(stamp_ns, Time)
+        self.state_pub.publish(msg)
+
+    def spin_until(self, predicate, timeout_s=10.0):
+        deadline = time.monotonic() + timeout_s
+        while not predicate():
+            if time.monotonic() > deadline:
+                return False
+            self.executor.spin_once(timeout_sec=0.02)
+        return True
+
+    def spin_for(self, seconds):
+        self.spin_until(lambda: False, seconds)
+
+    def events(self, target_id=None):
+        return [s["event"] for s in self.statuses
+                if target_id is None or s.get("target_id") == target_id]
+
+    def close(self):
+        for node in list(self.nodes):
+            self.remove(node)
+        self.executor.remove_node(self.probe)
+        self.probe.destroy_node()
+        self.executor.shutdown()
+
+
+@pytest.fixture
+def harness(ros_context):
+    h = Harness(ros_context)
+    yield h
+    h.close()
+
+
+# ----------------------------------------------------------------------------- lattice tables
+LATTICE_DT_S = 0.1
+LATTICE_H_X = 0.5 * LATTICE_DT_S ** 2       # u Δt² / 2 with u = 1
+LATTICE_H_V = LATTICE_DT_S                  # u Δt
+
+
+def make_lattice_tables(path, *, unreachable_target=None):
+    """Double-integrator tables on which every cell centre maps onto a cell centre.
+
+    x'' = u, |u| ≤ 1: from (x_i, v_j) one Δt later v_j ± uΔt and x_i + v_j Δt ± uΔt²/2, both on
+    centres of this lattice. So with the plant equal to the model the measured cell sequence
+    is exactly the nominal one. ``unreachable_target``: forbid every cell that can map into
+    that cell (nominal or generalized image), so that no schedule reaches it.
+    """
+    from cell_tables import (CellGrid, CellMapTables, DoubleIntegrator, TransitionTable,
+                             compile_generalized_schedules, compile_schedules, save_tables)
+
+    model = DoubleIntegrator(effort_limit_nm=1.0, joint_name="slider")
+    grid = CellGrid.uniform([-30.5 * LATTICE_H_X, -10.5 * LATTICE_H_V],
+                            [30.5 * LATTICE_H_X, 10.5 * LATTICE_H_V], [61, 21])
+    transitions = TransitionTable.compute(model, grid, dt_cell_s=LATTICE_DT_S,
+                                          integration_step_s=0.01, samples_per_axis=3)
+    forbidden = []
+    if unreachable_target is not None:
+        target = grid.cell_of(unreachable_target)
+        forbidden = sorted({int(c) for c in range(1, grid.n_cells + 1)
+                            if c != target and (target in transitions.image[c]
+                                                or target in transitions.gen_images[c])})
+    targets = list(range(1, grid.n_cells + 1))
+    tables = CellMapTables(
+        model=model, dt_cell_s=LATTICE_DT_S, integration_step_s=0.01, grid=grid,
+        transitions=transitions,
+        schedules=compile_schedules(transitions, targets, forbidden_cells=forbidden),
+        generalized=compile_generalized_schedules(transitions, targets, discount=0.8,
+                                                  forbidden_cells=forbidden),
+        info={"lattice": True})
+    return save_tables(tables, path)
+
+
+@pytest.fixture(scope="session")
+def lattice_tables(tmp_path_factory):
+    return make_lattice_tables(tmp_path_factory.mktemp("lattice") / "lattice.npz")
