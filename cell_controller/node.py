@@ -100,13 +100,17 @@ class CellControllerNode(Node):
     # ----------------------------------------------------------------- status
     def _report(self, phase, event, level, message, decision=None, stamp_ns=None,
                 target_id=None):
+        # Fields about the active target only when the status is about it (not about a
+        # target just received or rejected).
+        active = target_id in (None, self.target_id)
         status = {"stamp_ns": self.gate.last_stamp_ns if stamp_ns is None else stamp_ns,
                   "phase": phase, "event": event, "level": level, "message": message,
                   "target_id": self.target_id if target_id is None else target_id,
                   "owner": self.gate.owner,
-                  "target": list(self.core.target_state or ()),
-                  "target_cell": self.core.target_cell, "replans": self.core.replans,
-                  "target_started_ns": self.target_started_ns}
+                  "target": list(self.core.target_state or ()) if active else [],
+                  "target_cell": self.core.target_cell if active else 0,
+                  "replans": self.core.replans if active else 0,
+                  "target_started_ns": self.target_started_ns if active else None}
         if decision is not None:
             status.update(current_cell=decision.current_cell,
                           anticipated_cell=decision.anticipated_cell,
