@@ -1,0 +1,55 @@
+"""End to end: every node in its own process, talking over loopback DDS (a unique domain)."""
+
+import signal
+import subprocess
+import sys
+
+import pytest
+
+from conftest import REPO, ros_process_env
+
+pytestmark = pytest.mark.ros
+
+
+def _start(module, env, *params, log):
+    args = [sys.executable, "-m", module, "--ros-args"]
+    for p in params:
+        args += ["-p", p]
+    return subprocess.Popen(args, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
+
+
+def test_separate_processes_close_the_loop_and_shut_down_cleanly(default_tables, tmp_path):
+    from cell_controller.analysis import load_run
+
+    _, tables, _ = default_tables
+    tasks = tmp_path / "tasks.yaml"
+    tasks.write_text("joints: [pendulum_joint]\ntimeout_s: 5.0\nsettle: true\ntasks:\n"
+                     "  - {name: swing_right, position: [0.9]}\n"
+                     "  - {name: back_left, position: [-0.3]}\n")
+    recording = tmp_path / "run.mcap"
+    env = ros_process_env()
+    log = (tmp_path / "nodes.log").open("w")
+    procs = [
+        _start("cell_controller.recorder", env, f"output:={recording}", log=log),
+        _start("cell_controller.node", env, f"tables_file:={tables}", log=log),
+        _start("cell_controller.fine_motion_node", env, f"tables_file:={tables}", log=log),
+        _start("sim_plant.node", env, "lockstep:=true", "wait_for_subscribers:=3",
+               "initial_position:=[-0.6]", log=log),
+    ]
+    try:
+        planner = subprocess.run(
+            [sys.executable, "-m", "cell_controller.planner_node", "--ros-args", "-p",
+             f"tasks_file:={tasks}", "-p", "exit_when_done:=true", "-p", "wall_timeout_s:=60.0"],
+            cwd=REPO, env=env, capture_output=True, text=True, timeout=240)
+        assert planner.returncode == 0, planner.stdout + planner.stderr
+        assert planner.stderr.count("succeeded (arrived and settled)") == 2
+    finally:
+        for proc in procs:
+            proc.send_signal(signal.SIGINT)
+        codes = [proc.wait(timeout=30) for proc in procs]
+        log.close()
+    assert codes == [0, 0, 0, 0], (tmp_path / "nodes.log").read_text()[-3000:]
+    run = load_run(recording)        # finalised on SIGINT: a complete, indexed file
+    assert [t[0] for t in run.targets] == ["0:swing_right", "1:back_left"]
+    assert sum(s["event"] == "arrived" for s in run.statuses) == 2
+    assert abs(run.position[-1, 0] - (-0.3)) < 0.05

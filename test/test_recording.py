@@ -1,0 +1,297 @@
+"""Recording to MCAP, recovery, replay, re-simulation and analysis, with real files."""
+
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+import yaml
+from rclpy.parameter import Parameter
+
+from conftest import REPO, ros_process_env
+
+pytestmark = pytest.mark.ros
+
+
+def _read_mcap(path):
+    """(summary, [(topic, decoded)]) with the mcap reader and its ROS 2 decoder."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with open(path, "rb") as handle:
+        reader = make_reader(handle, decoder_factories=[DecoderFactory()])
+        header = reader.get_header()
+        summary = reader.get_summary()
+        messages = [(c.topic, d) for _, c, _, d in reader.iter_decoded_messages()]
+    return header, summary, messages
+
+
+def _read_rosbags(path):
+    from pathlib import Path
+
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([Path(path)]) as reader:
+        return [(c.topic, reader.deserialize(raw, c.msgtype))
+                for c, _, raw in reader.messages()]
+
+
+def test_round_trip_every_message_through_two_independent_readers(harness, ros_context,
+                                                                  tmp_path):
+    from builtin_interfaces.msg import Time
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray, String
+
+    from cell_controller import ros_common as rc
+    from cell_controller.recorder import Recorder
+
+    path = tmp_path / "round.mcap"
+    recorder = harness.add(Recorder(context=ros_context, parameter_overrides=[
+        Parameter("output", value=str(path))]))
+    probe = harness.probe
+    pubs = {rc.JOINT_STATES: probe.create_publisher(JointState, rc.JOINT_STATES, rc.STREAM_QOS),
+            rc.EFFORT_COMMANDS: probe.create_publisher(Float64MultiArray, rc.EFFORT_COMMANDS,
+                                                       rc.STREAM_QOS),
+            rc.DIAGNOSTICS: probe.create_publisher(DiagnosticArray, rc.DIAGNOSTICS,
+                                                   rc.STREAM_QOS),
+            rc.CONTROLLER_STATUS: probe.create_publisher(String, rc.CONTROLLER_STATUS,
+                                                         rc.EVENT_QOS),
+            rc.CLOCK: probe.create_publisher(Clock, rc.CLOCK, rc.STREAM_QOS)}
+    harness.spin_until(lambda: all(p.get_subscription_count() for p in pubs.values()))
+    n = 120
+    for k in range(n):
+        stamp = rc.ns_to_stamp(k * 10_000_000, Time)
+        js = JointState(name=["pendulum_joint"], position=[0.01 * k], velocity=[-0.5 * k],
+                        effort=[15.0 if k % 2 else -15.0])
+        js.header.stamp = stamp
+        pubs[rc.JOINT_STATES].publish(js)
+        pubs[rc.EFFORT_COMMANDS].publish(Float64MultiArray(data=[float(k)]))
+        diag = DiagnosticArray(status=[DiagnosticStatus(
+            level=DiagnosticStatus.WARN, name="cell_controller", message=f"m{k}",
+            values=[KeyValue(key="k", value=str(k))])])
+        diag.header.stamp = stamp
+        pubs[rc.DIAGNOSTICS].publish(diag)
+        pubs[rc.CONTROLLER_STATUS].publish(String(data=f'{{"k": {k}}}'))
+        pubs[rc.CLOCK].publish(Clock(clock=stamp))
+        harness.spin_for(0.002)
+    published = {topic: n for topic in pubs}
+    assert harness.spin_until(lambda: all(recorder.counts[t] == n for t in pubs), 10)
+    harness.remove(recorder)                      # finalises the file
+
+    header, summary, messages = _read_mcap(path)
+    assert header.profile == "ros2"
+    assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
+    assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
+    state_schema = next(s for s in summary.schemas.values()
+                        if s.name == "sensor_msgs/msg/JointState")
+    assert b"=" * 80 + b"\nMSG: std_msgs/Header" in state_schema.data
+    for channel in summary.channels.values():
+        qos = yaml.safe_load(channel.metadata["offered_qos_profiles"])
+        assert qos and qos[0]["reliability"] == "reliable" and "deadline" in qos[0]
+    assert summary.statistics.message_count == sum(published.values())
+    counts = {}
+    for topic, _ in messages:
+        counts[topic] = counts.get(topic, 0) + 1
+    assert counts == published
+    states = [m for t, m in messages if t == rc.JOINT_STATES]
+    assert [s.position[0] for s in states] == [0.01 * k for k in range(n)]
+    diags = [m for t, m in messages if t == rc.DIAGNOSTICS]
+    assert all(d.status[0].level in (1, b"\x01") for d in diags)
+
+    second = _read_rosbags(path)                  # an independent reader, same content
+    assert len(second) == len(messages)
+    assert [m.position[0] for t, m in second if t == rc.JOINT_STATES] == \
+        [s.position[0] for s in states]
+    assert [m.status[0].message for t, m in second if t == rc.DIAGNOSTICS] == \
+        [f"m{k}" for k in range(n)]
+
+
+def _cdr_joint_state(k):
+    from builtin_interfaces.msg import Time
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    from cell_controller import ros_common as rc
+    msg = JointState(name=["pendulum_joint"], position=[float(k)], velocity=[0.0])
+    msg.header.stamp = rc.ns_to_stamp(k * 20_000_000, Time)
+    return serialize_message(msg)
+
+
+@pytest.mark.parametrize("compression", ["none", "lz4", "zstd"])
+def test_split_by_size_and_compression(tmp_path, compression):
+    from cell_controller.mcap_io import McapRecordingWriter, qos_yaml
+
+    writer = McapRecordingWriter(tmp_path / "split.mcap", compression=compression,
+                                 chunk_size_bytes=4096, max_bytes=20_000)
+    writer.add_topic("/joint_states", "sensor_msgs/msg/JointState", qos_yaml([{}]))
+    for k in range(1500):
+        writer.write("/joint_states", _cdr_joint_state(k), 1_000_000 * k)
+    writer.close()
+    assert len(writer.files) > 2 and all(p.name.startswith("split_") for p in writer.files)
+    positions = []
+    for path in writer.files:
+        _, summary, messages = _read_mcap(path)
+        assert summary.statistics.message_count == len(messages)
+        positions += [m.position[0] for _, m in messages]
+    assert positions == [float(k) for k in range(1500)]
+
+
+PUBLISHER = textwrap.dedent("""
+    import sys, time
+    import rclpy
+    from builtin_interfaces.msg import Time
+    from sensor_msgs.msg import JointState
+    from cell_controller import ros_common as rc
+    n, pause_s = int(sys.argv[1]), float(sys.argv[2])
+    rclpy.init()
+    node = rclpy.create_node("publisher")
+    pub = node.create_publisher(JointState, rc.JOINT_STATES, rc.STREAM_QOS)
+    while pub.get_subscription_count() == 0:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    time.sleep(0.5)
+    for k in range(n):
+        msg = JointState(name=["j"], position=[float(k)], velocity=[0.0])
+        msg.header.stamp = rc.ns_to_stamp(k * 10_000_000, Time)
+        pub.publish(msg)
+        time.sleep(0.005)
+    print("published", n, flush=True)
+    time.sleep(pause_s)
+    node.destroy_node()
+    rclpy.try_shutdown()
+""")
+
+
+def _record_subprocess(tmp_path, n, pause_s, **params):
+    env = ros_process_env()
+    path = tmp_path / "sig.mcap"
+    args = [sys.executable, "-m", "cell_controller.recorder", "--ros-args", "-p",
+            f"output:={path}", "-p", "topics:=['/joint_states']"]
+    for key, value in params.items():
+        args += ["-p", f"{key}:={value}"]
+    recorder = subprocess.Popen(args, cwd=REPO, env=env, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT)
+    publisher = subprocess.Popen([sys.executable, "-c", PUBLISHER, str(n), str(pause_s)],
+                                 cwd=REPO, env=env, stdout=subprocess.PIPE, text=True)
+    line = publisher.stdout.readline()
+    assert line.startswith("published"), line
+    return path, recorder, publisher
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_sigint_and_sigterm_finalise_the_file(tmp_path, sig):
+    path, recorder, publisher = _record_subprocess(tmp_path, 200, 3.0)
+    time.sleep(1.0)                      # the last messages arrive
+    recorder.send_signal(sig)
+    assert recorder.wait(timeout=20) == 0, recorder.stdout.read()
+    publisher.kill()
+    publisher.wait()
+    _, summary, messages = _read_mcap(path)
+    assert summary.statistics.message_count == len(messages) == 200
+    assert [m.position[0] for _, m in messages] == [float(k) for k in range(200)]
+
+
+def test_sigkill_leaves_a_file_whose_messages_can_be_recovered(tmp_path):
+    from cell_controller.mcap_io import recover
+
+    path, recorder, publisher = _record_subprocess(tmp_path, 150, 3.0, flush_period_s=0.2)
+    time.sleep(1.0)                      # > flush_period_s since the last message
+    recorder.send_signal(signal.SIGKILL)
+    recorder.wait(timeout=20)
+    publisher.kill()
+    publisher.wait()
+    fixed = tmp_path / "recovered.mcap"
+    count, complete = recover(path, fixed)
+    assert not complete                  # no summary, no footer: killed mid-file
+    assert count == 150
+    _, summary, messages = _read_mcap(fixed)
+    assert [m.position[0] for _, m in messages] == [float(k) for k in range(150)]
+
+    from cell_controller.recorder import recover_main
+    assert recover_main([str(path), str(tmp_path / "again.mcap")]) == 0
+    assert len(_read_mcap(tmp_path / "again.mcap")[2]) == 150
+
+
+def test_replay_keeps_the_recorded_timing_and_selects_topics(harness, ros_context, tmp_path):
+    from rclpy.serialization import serialize_message
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+
+    from cell_controller import ros_common as rc
+    from cell_controller.mcap_io import McapRecordingWriter, qos_yaml
+    from cell_controller.replay import Player
+
+    path = tmp_path / "timed.mcap"
+    writer = McapRecordingWriter(path)
+    writer.add_topic(rc.JOINT_STATES, "sensor_msgs/msg/JointState", qos_yaml([{}]))
+    writer.add_topic(rc.CONTROLLER_STATUS, "std_msgs/msg/String",
+                     qos_yaml([{"durability": "transient_local", "depth": 20}]))
+    spacing_ns = 20_000_000
+    for k in range(30):
+        writer.write(rc.JOINT_STATES, _cdr_joint_state(k), 10**12 + k * spacing_ns)
+        writer.write(rc.CONTROLLER_STATUS, serialize_message(String(data=str(k))),
+                     10**12 + k * spacing_ns)
+    writer.close()
+
+    arrivals, statuses, clocks = [], [], []
+    harness.probe.create_subscription(JointState, rc.JOINT_STATES,
+                                      lambda m: arrivals.append((time.monotonic(),
+                                                                 m.position[0])), rc.STREAM_QOS)
+    harness.probe.create_subscription(String, rc.CONTROLLER_STATUS, statuses.append,
+                                      rc.EVENT_QOS)
+    harness.probe.create_subscription(Clock, rc.CLOCK, clocks.append, rc.STREAM_QOS)
+    player = harness.add(Player(path, rate=2.0, topics=[rc.JOINT_STATES], clock=True,
+                                context=ros_context))
+    assert harness.spin_until(lambda: player.done and len(arrivals) == 30, 10)
+    assert [a[1] for a in arrivals] == [float(k) for k in range(30)]
+    gaps = np.diff([a[0] for a in arrivals])
+    assert np.median(gaps) == pytest.approx(spacing_ns * 1e-9 / 2, abs=0.004)
+    assert arrivals[-1][0] - arrivals[0][0] == pytest.approx(29 * 0.01, abs=0.08)
+    assert statuses == []                                  # not selected
+    assert harness.spin_until(lambda: len(clocks) >= 30)
+    assert clocks[0].clock.sec == 1000                     # the recording's time
+    looped = harness.add(Player(path, rate=20.0, loop=True, context=ros_context))
+    before = len(arrivals)
+    assert harness.spin_until(lambda: len(arrivals) > before + 60, 10)
+    assert not looped.done
+
+
+def test_recorded_default_run_counts_resimulation_and_analysis(ros_context, default_tables,
+                                                                tmp_path):
+    """The default task set through the real nodes, recorded: every task arrives, nothing is
+    lost, the controller's decisions re-simulate exactly, the analysis finds no violation."""
+    from cell_controller.analysis import analyse_file, load_run
+    from cell_controller.bringup import build_nodes, default_config_dir, run_until_done
+    from cell_controller.resimulate import resimulate
+
+    tables, path, _ = default_tables
+    recording = tmp_path / "default.mcap"
+    nodes = build_nodes(path, default_config_dir() / "tasks.yaml", record=recording,
+                        context=ros_context)
+    assert run_until_done(nodes, 300, context=ros_context)
+    plant, planner, recorder = nodes["sim_plant"], nodes["task_planner"], nodes["recorder"]
+    for node in nodes.values():
+        node.destroy_node()
+    results = planner.results
+    assert len(results) == 31 and all(r["status"] == "succeeded" for r in results), results
+    # Counted on both sides: what the plant and the planner sent is what the file holds.
+    run = load_run(recording)
+    assert recorder.counts["/joint_states"] == plant.states_published
+    assert recorder.counts["/effort_controller/commands"] == (plant.commands_received
+                                                              + plant.commands_rejected)
+    assert recorder.counts["/task_planner/result"] == len(results) + 1
+    assert len(run.time_s) == plant.states_published       # no resends in this run
+    assert resimulate(recording, tables).agrees
+    other = resimulate(recording, tables, policy="nominal")
+    assert not other.agrees and other.divergence["recorded"] != other.divergence["resimulated"]
+    report = analyse_file(recording, tables_path=path, plots_dir=tmp_path / "plots")
+    assert report.limit_violations == 0
+    assert [t.outcome for t in report.tasks] == ["arrived"] * 31
+    assert all(t.peak_effort[0] <= tables.model.effort_limit_nm for t in report.tasks)
+    assert all((tmp_path / "plots" / name).read_bytes()[:4] == b"\x89PNG"
+               for name in ("phase_plane_pendulum_joint.png", "time_series.png"))
