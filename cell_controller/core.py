@@ -7,10 +7,10 @@ the cell it is in. Every decision is a handful of integer look-ups into the comp
 
 from __future__ import annotations
 
-import dataclasses
 import enum
 import logging
 import math
+import typing
 
 from cell_tables.cells import SINK
 from cell_tables.errors import ConfigError, DimensionError
@@ -48,9 +48,12 @@ class TargetStatus(enum.Enum):
     INVALID = "invalid"              # wrong length or non-finite values
 
 
-@dataclasses.dataclass(frozen=True)
-class Decision:
-    """One Δt decision. ``input_index`` is None when no bang-bang input is to be applied."""
+class Decision(typing.NamedTuple):
+    """One Δt decision. ``input_index`` is None when no bang-bang input is to be applied.
+
+    A NamedTuple rather than a frozen dataclass: built once per Δt on the hot path, where a
+    frozen dataclass's __init__ alone costs several µs.
+    """
 
     phase: Phase
     event: Event
@@ -60,7 +63,7 @@ class Decision:
     target_cell: int
     steps_to_go: int
     replans: int
-    nominal_cells: tuple = ()        # the plan's anticipated cell sequence, set on (re)plan
+    nominal_cells: tuple = ()        # the anticipated cell sequence, on a target's first plan
 
 
 class CellController:
@@ -171,18 +174,20 @@ class CellController:
             self._reset_plan()
             return self._decision(Event.LOST, None, cell, SINK, UNREACHABLE)
         nominal = ()
-        if event is not Event.ON_PLAN:
-            self.replans += event is Event.REPLANNED
+        if event is Event.PLANNED:
+            # The anticipated cell sequence, for status and recordings: once per target (a
+            # walk of the schedule; replans, on the hot path, look up the next cell only).
             self._planned = True
-            # The anticipated cell sequence, for status and recordings (off the hot path).
             plan = self._schedules.plan(self._slot, cell)
             nominal = plan.cells if plan.status is PlanStatus.OK else ()
+        elif event is Event.REPLANNED:
+            self.replans += 1
         self.phase = Phase.MOVING
         self._prev_slot, self._switches_left = self._schedules.next_state(prev, left, u)
         self._anticipated = anticipated
         return self._decision(event, u, cell, anticipated, steps, nominal)
 
     def _decision(self, event, u, cell, anticipated, steps, nominal=()):
-        return Decision(phase=self.phase, event=event, input_index=u, current_cell=cell,
-                        anticipated_cell=anticipated, target_cell=self.target_cell,
-                        steps_to_go=steps, replans=self.replans, nominal_cells=nominal)
+        # Positional: the hot path (keyword arguments cost measurably here).
+        return Decision(self.phase, event, u, cell, anticipated, self.target_cell, steps,
+                        self.replans, nominal)

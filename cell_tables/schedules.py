@@ -358,11 +358,15 @@ class GeneralizedScheduleTable:
         lists = self._slot_lists.get(slot)
         if lists is None:
             value = self.arrival_value[slot].astype(np.float64)
+            best = self.best_input[slot]
             with np.errstate(divide="ignore"):
-                # Steps-to-go estimate: the T with γ^T = E[γ^T] (exact on a sure path).
-                steps = np.where(value > 0, np.rint(np.log(value) / np.log(self.discount)),
-                                 UNREACHABLE) if self.discount < 1 else np.zeros_like(value)
-            lists = (steps.astype(int).tolist(), self.best_input[slot].tolist())
+                # Steps-to-go estimate: the T with γ^T = E[γ^T] (exact on a sure path),
+                # at least 1 outside the target set; 0 inside it; UNREACHABLE where lost.
+                estimate = (np.rint(np.log(value) / np.log(self.discount))
+                            if self.discount < 1 else np.ones_like(value))
+            steps = np.where(best >= 0, np.maximum(estimate, 1),
+                             np.where(value >= 1.0, 0, UNREACHABLE))
+            lists = (steps.astype(int).tolist(), best.tolist())
             self._slot_lists[slot] = lists
         return lists
 
@@ -373,9 +377,7 @@ class GeneralizedScheduleTable:
         """(input_index, steps_to_go estimate, anticipated_cell), as ScheduleTable.lookup."""
         steps_list, best_list = self._lists(slot)
         u = best_list[cell_id]
-        if u < 0:
-            return u, (0 if steps_list[cell_id] == 0 else UNREACHABLE), SINK
-        return u, max(int(steps_list[cell_id]), 1), self._image_list[cell_id][u]
+        return u, steps_list[cell_id], (self._image_list[cell_id][u] if u >= 0 else SINK)
 
     def plan(self, slot, start_cell, *, max_steps=200, **_ignored) -> Plan:
         """The most probable cell sequence under the policy (for status and reports)."""
