@@ -176,6 +176,7 @@ def main(argv=None) -> int:
             from cell_controller.analysis import analyse_file
             report = analyse_file(args.record, tables_path=args.tables, plots_dir=args.plots)
             print(report.summary_text())
+            print("plots: " + ", ".join(report.plots))
     ok = finished and all(r["status"] == "succeeded" for r in planner.results)
     return 0 if ok else 1
 

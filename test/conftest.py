@@ -188,7 +188,8 @@ def make_lattice_tables(path, *, unreachable_target=None):
         forbidden = sorted({int(c) for c in range(1, grid.n_cells + 1)
                             if c != target and (target in transitions.image[c]
                                                 or target in transitions.gen_images[c])})
-    targets = list(range(1, grid.n_cells + 1))
+    # Targets: the cells at rest (the tests' targets), to keep the fixture fast.
+    targets = sorted({grid.cell_of((k * LATTICE_H_X, 0.0)) for k in range(-30, 31)})
     tables = CellMapTables(
         model=model, dt_cell_s=LATTICE_DT_S, integration_step_s=0.01, grid=grid,
         transitions=transitions,

@@ -85,3 +85,14 @@ def test_core_imports_without_rclpy_or_messages():
     result = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True,
                             text=True, timeout=60)
     assert result.stdout.strip() == "ok", result.stderr
+
+
+def test_launch_file_starts_declared_executables():
+    import ast
+    text = (REPO / "launch" / "cell_mapping_demo.launch.py").read_text()
+    tree = ast.parse(text)           # launch itself is not installable here: check the source
+    started = {node.args[0].value for node in ast.walk(tree)
+               if isinstance(node, ast.Call) and getattr(node.func, "id", "") == "node"}
+    assert started == {"recorder", "sim_plant", "cell_controller", "fine_motion",
+                       "task_planner"}
+    assert started <= _declared_executables()
