@@ -36,8 +36,7 @@ benchmark: venv
 	bash -c 'source scripts/ros_env.sh && benchmark'
 
 lock: venv
-	(echo "# Pinned environment of cell_mapping_control (Python 3.12; regenerate with 'make lock')."; \
-	 $(PY) -m pip freeze --exclude-editable | grep -v '^pip==') > requirements.txt
+	$(PY) scripts/lock_requirements.py requirements.txt
 
 clean:
 	rm -rf build install log $(OUT)
