@@ -41,7 +41,6 @@ setup(
     maintainer_email="maintainers@cell-mapping-control.dev",
     description="Time-optimal gross-motion control by cell-to-cell mapping (ROS 2 Jazzy)",
     license="Apache-2.0",
-    tests_require=["pytest"],
     entry_points={"console_scripts": [f"{name} = {target}"
                                       for name, target in EXECUTABLES.items()]},
 )

@@ -13,15 +13,9 @@ import itertools
 
 import numpy as np
 
-from .errors import DimensionError, expect_shape
+from .errors import DimensionError, expect_shape, readonly
 
 SINK = 0
-
-
-def _readonly(array, dtype):
-    array = np.array(array, dtype=dtype, copy=True)
-    array.flags.writeable = False
-    return array
 
 
 def _axis_lut(edges):
@@ -55,13 +49,13 @@ class CellGrid:
     box_to_cell: np.ndarray
 
     def __post_init__(self):
-        edges = tuple(_readonly(e, np.float64) for e in self.edges)
+        edges = tuple(readonly(e, np.float64) for e in self.edges)
         for axis, e in enumerate(edges):
             if e.ndim != 1 or e.size < 2 or not np.all(np.isfinite(e)) or np.any(np.diff(e) <= 0):
                 raise DimensionError(f"edges[{axis}] must be a finite, strictly increasing 1-D "
                                      f"array of ≥ 2 values, got {e!r}")
         counts = tuple(e.size - 1 for e in edges)
-        box_to_cell = _readonly(self.box_to_cell, np.int32)
+        box_to_cell = readonly(self.box_to_cell, np.int32)
         expect_shape("box_to_cell", box_to_cell, (int(np.prod(counts)),))
         active = box_to_cell[box_to_cell != SINK]
         if not np.array_equal(np.sort(active), np.arange(1, active.size + 1)):
@@ -73,7 +67,7 @@ class CellGrid:
         object.__setattr__(self, "box_to_cell", box_to_cell)
         object.__setattr__(self, "counts", counts)
         object.__setattr__(self, "strides", strides)
-        object.__setattr__(self, "cell_box", _readonly(cell_box, np.int64))
+        object.__setattr__(self, "cell_box", readonly(cell_box, np.int64))
         # Plain-Python copies for the single-state path: bisect on lists beats numpy on scalars.
         object.__setattr__(self, "_edge_lists", tuple(e.tolist() for e in edges))
         object.__setattr__(self, "_box_list", box_to_cell.tolist())

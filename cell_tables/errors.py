@@ -26,6 +26,14 @@ class TableFileError(CellMappingError, OSError):
     """A table file is missing, truncated, corrupted, of another version or mismatched."""
 
 
+def readonly(array, dtype):
+    """A read-only copy of ``array`` as ``dtype`` (arrays held by frozen dataclasses)."""
+    import numpy as np
+    array = np.array(array, dtype=dtype, copy=True)
+    array.flags.writeable = False
+    return array
+
+
 def expect_shape(name, array, shape):
     """Raise :class:`DimensionError` unless ``array.shape`` matches ``shape``.
 

@@ -93,8 +93,20 @@ def _plain(value):
     return value
 
 
+class _OneJoint:
+    """Joint name and effort limit of a one-joint model (fields joint_name, effort_limit_nm)."""
+
+    @property
+    def joint_names(self):
+        return (self.joint_name,)
+
+    @property
+    def effort_limits(self):
+        return np.array([self.effort_limit_nm])
+
+
 @dataclasses.dataclass(frozen=True)
-class Pendulum(Model):
+class Pendulum(_OneJoint, Model):
     """The driven pendulum of the paper: θ̈ = (τ − b θ̇)/(m l²) − (g/l) sin θ.
 
     θ = 0 hangs straight down. The default actuator (τmax = 15 N·m > m g l = 9.81 N·m) can hold
@@ -117,14 +129,6 @@ class Pendulum(Model):
             if not (math.isfinite(value) and value > 0.0):
                 raise ConfigError(f"Pendulum.{name} must be finite and > 0, got {value!r}")
 
-    @property
-    def joint_names(self):
-        return (self.joint_name,)
-
-    @property
-    def effort_limits(self):
-        return np.array([self.effort_limit_nm])
-
     def acceleration(self, q, qd, effort):
         inertia = self.mass_kg * self.length_m ** 2
         return ((effort - self.viscous_friction_nms * qd) / inertia
@@ -135,7 +139,7 @@ class Pendulum(Model):
 
 
 @dataclasses.dataclass(frozen=True)
-class DoubleIntegrator(Model):
+class DoubleIntegrator(_OneJoint, Model):
     """q̈ = τ / m: the test oracle (closed-form minimum time, :func:`double_integrator_min_time`)."""
 
     mass_kg: float = 1.0
@@ -143,14 +147,6 @@ class DoubleIntegrator(Model):
     joint_name: str = "x"
 
     kind = "double_integrator"
-
-    @property
-    def joint_names(self):
-        return (self.joint_name,)
-
-    @property
-    def effort_limits(self):
-        return np.array([self.effort_limit_nm])
 
     def acceleration(self, q, qd, effort):
         return effort / self.mass_kg + 0.0 * q

@@ -21,7 +21,7 @@ import logging
 import numpy as np
 
 from .cells import SINK
-from .errors import DimensionError, expect_shape
+from .errors import DimensionError, expect_shape, readonly
 from .transitions import TransitionTable
 
 _log = logging.getLogger(__name__)
@@ -61,10 +61,31 @@ class Plan:
         return sum(a != b for a, b in zip(self.inputs, self.inputs[1:]))
 
 
-def _readonly(array, dtype):
-    array = np.array(array, dtype=dtype, copy=True)
-    array.flags.writeable = False
-    return array
+def _target_sets(target_sets, n_rows):
+    """Normalise ``target_sets`` (ints or iterables of ints) and check the ids.
+
+    Returns (members (T, k_max) int32 padded with SINK, is_target (T, n_rows) bool).
+    """
+    sets = [[int(t)] if np.isscalar(t) else [int(c) for c in t] for t in target_sets]
+    if not sets or any(not s for s in sets):
+        raise DimensionError("target_sets: expected at least one non-empty set")
+    bad = sorted({c for s in sets for c in s if not 1 <= c < n_rows})
+    if bad:
+        raise DimensionError(f"target cells {bad}: expected ids in 1 … {n_rows - 1}")
+    members = np.zeros((len(sets), max(len(s) for s in sets)), np.int32)
+    is_target = np.zeros((len(sets), n_rows), dtype=bool)
+    for slot, s in enumerate(sets):
+        members[slot, :len(s)] = s
+        is_target[slot, s] = True
+    return members, is_target
+
+
+def _slot_map(members) -> dict:
+    """frozenset of target cells → its first slot."""
+    slots = {}
+    for slot, row in enumerate(members.tolist()):
+        slots.setdefault(frozenset(c for c in row if c != SINK), slot)
+    return slots
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -96,26 +117,23 @@ class ScheduleTable:
     forbidden: np.ndarray
 
     def __post_init__(self):
-        image = _readonly(self.image, np.int32)
-        members = _readonly(self.target_members, np.int32)
-        steps = _readonly(self.steps_to_go, np.int16)
-        best = _readonly(self.best_input, np.int8)
+        image = readonly(self.image, np.int32)
+        members = readonly(self.target_members, np.int32)
+        steps = readonly(self.steps_to_go, np.int16)
+        best = readonly(self.best_input, np.int8)
         n_rows, n_inputs = image.shape
         n_prev = n_inputs + 1
         n_switch = 1 if self.max_switches is None else self.max_switches + 1
         expect_shape("target_members", members, (None, None))
         expect_shape("steps_to_go", steps, (members.shape[0], n_rows, n_prev, n_switch))
         expect_shape("best_input", best, steps.shape)
-        forbidden = _readonly(self.forbidden, bool)
+        forbidden = readonly(self.forbidden, bool)
         expect_shape("forbidden", forbidden, (n_rows,))
         for name, value in (("image", image), ("target_members", members),
                             ("steps_to_go", steps), ("best_input", best),
                             ("forbidden", forbidden)):
             object.__setattr__(self, name, value)
-        slots = {}
-        for slot, row in enumerate(members.tolist()):
-            slots.setdefault(frozenset(c for c in row if c != SINK), slot)
-        object.__setattr__(self, "_slot_of_set", slots)
+        object.__setattr__(self, "_slot_of_set", _slot_map(members))
         # Python copies for the online path (list indexing beats numpy on single elements),
         # made per target slot on first use so that loading stays in milliseconds.
         object.__setattr__(self, "_image_list", image.tolist())
@@ -228,25 +246,12 @@ def compile_schedules(transitions: TransitionTable, target_sets, *, max_switches
     """
     image = transitions.image.astype(np.intp)
     n_rows, n_inputs = image.shape
-    sets = [[int(t)] if np.isscalar(t) else [int(c) for c in t] for t in target_sets]
-    if not sets or any(not s for s in sets):
-        raise DimensionError("target_sets: expected at least one non-empty set")
-    for s in sets:
-        bad = [c for c in s if not 1 <= c < n_rows]
-        if bad:
-            raise DimensionError(f"target cells {bad}: expected ids in 1 … {n_rows - 1}")
     if max_switches is not None and max_switches < 0:
         raise DimensionError(f"max_switches: expected None or ≥ 0 instead of {max_switches}")
+    members, is_target = _target_sets(target_sets, n_rows)
     forbidden = np.zeros(n_rows, dtype=bool)
     forbidden[SINK] = True
     forbidden[list(forbidden_cells)] = True
-
-    k_max = max(len(s) for s in sets)
-    members = np.zeros((len(sets), k_max), np.int32)
-    is_target = np.zeros((len(sets), n_rows), dtype=bool)
-    for slot, s in enumerate(sets):
-        members[slot, :len(s)] = s
-        is_target[slot, s] = True
 
     limited = max_switches is not None
     n_prev, n_switch = n_inputs + 1, (max_switches + 1 if limited else 1)
@@ -264,7 +269,7 @@ def compile_schedules(transitions: TransitionTable, target_sets, *, max_switches
     switch_cost = switched.astype(np.int32)
 
     # Layout (cell, prev, switches, target): every gather below moves contiguous target rows.
-    n_targets = len(sets)
+    n_targets = members.shape[0]
     goal = np.ascontiguousarray(is_target.T)[:, None, None, :]                # (rows,1,1,T)
     blocked = (forbidden[:, None] & ~is_target.T)[:, None, None, :]
     cost = np.where(goal, 0, _INF).astype(np.int32)
@@ -332,20 +337,17 @@ class GeneralizedScheduleTable:
     discount: float
 
     def __post_init__(self):
-        value = _readonly(self.arrival_value, np.float32)
-        best = _readonly(self.best_input, np.int8)
-        image = _readonly(self.most_probable_image, np.int32)
-        members = _readonly(self.target_members, np.int32)
+        value = readonly(self.arrival_value, np.float32)
+        best = readonly(self.best_input, np.int8)
+        image = readonly(self.most_probable_image, np.int32)
+        members = readonly(self.target_members, np.int32)
         expect_shape("best_input", best, value.shape)
         expect_shape("most_probable_image", image, (value.shape[1], None))
         expect_shape("target_members", members, (value.shape[0], None))
         for name, item in (("arrival_value", value), ("best_input", best),
                            ("most_probable_image", image), ("target_members", members)):
             object.__setattr__(self, name, item)
-        slots = {}
-        for slot, row in enumerate(members.tolist()):
-            slots.setdefault(frozenset(c for c in row if c != SINK), slot)
-        object.__setattr__(self, "_slot_of_set", slots)
+        object.__setattr__(self, "_slot_of_set", _slot_map(members))
         object.__setattr__(self, "_image_list", image.tolist())
         object.__setattr__(self, "_slot_lists", {})
 
@@ -410,13 +412,7 @@ def compile_generalized_schedules(transitions: TransitionTable, target_sets, *,
     if not 0.0 < discount <= 1.0:
         raise DimensionError(f"discount: expected 0 < γ ≤ 1 instead of {discount}")
     n_rows = transitions.image.shape[0]
-    sets = [[int(t)] if np.isscalar(t) else [int(c) for c in t] for t in target_sets]
-    k_max = max(len(x) for x in sets)
-    members = np.zeros((len(sets), k_max), np.int32)
-    is_target = np.zeros((len(sets), n_rows), dtype=bool)
-    for slot, x in enumerate(sets):
-        members[slot, :len(x)] = x
-        is_target[slot, x] = True
+    members, is_target = _target_sets(target_sets, n_rows)
     lost = np.zeros(n_rows, dtype=bool)
     lost[SINK] = True
     lost[list(forbidden_cells)] = True
@@ -436,7 +432,7 @@ def compile_generalized_schedules(transitions: TransitionTable, target_sets, *,
         _log.warning("generalized schedules: no convergence after %d sweeps", max_sweeps)
     best = np.argmax(expected, axis=1)
     best = np.where(goal | (value <= 0.0), UNREACHABLE, best)
-    _log.info("generalized schedules: %d target sets, γ = %s, %d sweeps", len(sets),
+    _log.info("generalized schedules: %d target sets, γ = %s, %d sweeps", members.shape[0],
               discount, sweep + 1)
     return GeneralizedScheduleTable(arrival_value=value.T, best_input=best.T,
                                     most_probable_image=gen_images[:, :, 0],

@@ -16,17 +16,11 @@ from pathlib import Path
 import numpy as np
 
 from .cells import SINK, CellGrid
-from .errors import ConfigError, DimensionError, expect_shape
+from .errors import ConfigError, DimensionError, expect_shape, readonly
 from .models import Model, simulate
 from .timing import compute_n_steps
 
 _log = logging.getLogger(__name__)
-
-
-def _readonly(array, dtype):
-    array = np.array(array, dtype=dtype, copy=True)
-    array.flags.writeable = False
-    return array
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -56,7 +50,7 @@ class TransitionTable:
     gen_probs: np.ndarray
 
     def __post_init__(self):
-        image = _readonly(self.image, np.int32)
+        image = readonly(self.image, np.int32)
         if image.ndim != 2:
             raise DimensionError(f"image: expected 2 dimensions instead of {image.ndim}")
         n_rows, n_inputs = image.shape
@@ -64,11 +58,11 @@ class TransitionTable:
             raise DimensionError(f"image: cell ids must lie in 0 … {n_rows - 1}")
         if np.any(image[SINK] != SINK):
             raise DimensionError("image: the sink row must map to the sink")
-        share = _readonly(self.nominal_share, np.float32)
+        share = readonly(self.nominal_share, np.float32)
         expect_shape("nominal_share", share, (n_rows, n_inputs))
-        gen_images = _readonly(self.gen_images, np.int32)
+        gen_images = readonly(self.gen_images, np.int32)
         expect_shape("gen_images", gen_images, (n_rows, n_inputs, None))
-        gen_probs = _readonly(self.gen_probs, np.float32)
+        gen_probs = readonly(self.gen_probs, np.float32)
         expect_shape("gen_probs", gen_probs, gen_images.shape)
         for name, value in (("image", image), ("nominal_share", share),
                             ("gen_images", gen_images), ("gen_probs", gen_probs)):
