@@ -235,8 +235,9 @@ class CellControllerNode(Node):
             self.last_decision_ns = None          # decide afresh at the next good state
             self._report("fault", "bad_state", "error", f"joint state rejected: {state}")
             return
-        if self.core.target_state is None:
-            self._command(self._zero, stamp_ns)   # owner before the target takes effect
+        if self.core.phase is not Phase.MOVING:
+            # In charge, but no target in effect yet (it waits for its activation time).
+            self._command(self._zero, stamp_ns)
             return
         due = (self.last_decision_ns is None
                or stamp_ns - self.last_decision_ns >= self.dt_cell_ns - self.period_ns // 2)

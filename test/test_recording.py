@@ -295,3 +295,15 @@ def test_recorded_default_run_counts_resimulation_and_analysis(ros_context, defa
     assert all(t.peak_effort[0] <= tables.model.effort_limit_nm for t in report.tasks)
     assert all((tmp_path / "plots" / name).read_bytes()[:4] == b"\x89PNG"
                for name in ("phase_plane_pendulum_joint.png", "time_series.png"))
+
+
+def test_split_by_time(tmp_path):
+    from cell_controller.mcap_io import McapRecordingWriter, qos_yaml
+
+    writer = McapRecordingWriter(tmp_path / "timed.mcap", max_duration_s=1.0)
+    writer.add_topic("/joint_states", "sensor_msgs/msg/JointState", qos_yaml([{}]))
+    for k in range(100):                                  # 0.1 s apart: 10 per file
+        writer.write("/joint_states", _cdr_joint_state(k), 100_000_000 * k)
+    writer.close()
+    counts = [len(_read_mcap(p)[2]) for p in writer.files]
+    assert counts == [10] * 10
