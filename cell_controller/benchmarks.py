@@ -104,7 +104,7 @@ def bench_latency(samples: int = 3000, rate_hz: float = 200.0) -> list:
             cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)))
         rclpy.init()
         node = rclpy.create_node("latency_probe")
-        sent, received, releases = {}, [], []
+        received, releases = [], []
         node.create_subscription(Float64MultiArray, rc.EFFORT_COMMANDS,
                                  lambda m: received.append(time.perf_counter_ns()),
                                  rc.STREAM_QOS)

@@ -114,12 +114,13 @@ def drain(executor, quiet_s: float = 0.3, max_s: float = 3.0) -> None:
 def format_summary(results) -> str:
     lines = [f"{'#':>3} {'task':<24} {'result':<10} {'arrival':>8} {'settled':>8} "
              f"{'replans':>7} {'|Δq| final':>10}"]
+    def fmt(result, key, spec):
+        return format(result[key], spec) if result.get(key) is not None else "-"
+
     for r in results:
-        def fmt(key, spec):
-            return format(r[key], spec) if r.get(key) is not None else "-"
         lines.append(f"{r['index']:>3} {r['name']:<24} {r['status']:<10} "
-                     f"{fmt('arrival_time_s', '7.2f')}s {fmt('settle_time_s', '7.2f')}s "
-                     f"{fmt('replans', '>7')} {fmt('position_error', '10.4f')}")
+                     f"{fmt(r, 'arrival_time_s', '7.2f')}s {fmt(r, 'settle_time_s', '7.2f')}s "
+                     f"{fmt(r, 'replans', '>7')} {fmt(r, 'position_error', '10.4f')}")
     ok = sum(r["status"] == "succeeded" for r in results)
     lines.append(f"{ok}/{len(results)} tasks succeeded")
     return "\n".join(lines)

@@ -28,14 +28,13 @@ class FineMotionNode(Node):
                                  read_only=True)
         if not tables_file:
             raise TableFileError("parameter tables_file is required")
-        model = load_tables(tables_file).model
+        tables = load_tables(tables_file)
+        model = tables.model
         n = model.n_joints
         self.joints = rc.declare(self, "joints", list(model.joint_names),
                                  "joint names, in the order of the effort command",
                                  read_only=True)
-        if list(self.joints) != list(model.joint_names):
-            raise TableFileError(f"joints {list(self.joints)} do not match the tables' "
-                                 f"{list(model.joint_names)}")
+        tables.check_matches(joint_names=self.joints)
         kp = rc.declare(self, "kp", [60.0] * n, "proportional gains (N·m/rad)")
         kd = rc.declare(self, "kd", [12.0] * n, "derivative gains (N·m·s/rad)")
         if len(kp) != n or len(kd) != n:

@@ -20,7 +20,6 @@ from pathlib import Path
 
 import numpy as np
 
-from .cells import SINK
 from .config import CompileConfig, load_compile_config
 from .design import design_swath_cells, rest_to_rest_trajectories
 from .errors import CellMappingError

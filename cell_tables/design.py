@@ -105,8 +105,8 @@ def _join(start, target, direction, fwd, bwd, step_s):
     gap = np.where(inside, vf - np.interp(qf, qb_inc, vb_inc), -np.inf)
     crossing = np.flatnonzero((gap[1:] >= 0) & (gap[:-1] < 0))
     if crossing.size == 0:
-        raise ConfigError(f"no one-switch trajectory from {float(start)} to {float(target)} rad within "
-                          f"the horizon: is the effort limit large enough?")
+        raise ConfigError(f"no one-switch trajectory from {float(start)} to {float(target)} rad "
+                          f"within the horizon: is the effort limit large enough?")
     i = crossing[0]
     frac = -gap[i] / (gap[i + 1] - gap[i])
     switch_time_s = (i + frac) * step_s

@@ -185,7 +185,8 @@ def load_tables(path) -> CellMapTables:
                 discount=meta["generalized_discount"])
         tables = CellMapTables(model=model, dt_cell_s=meta["dt_cell_s"],
                                integration_step_s=meta["integration_step_s"], grid=grid,
-                               transitions=transitions, schedules=schedules, generalized=generalized,
+                               transitions=transitions, schedules=schedules,
+                               generalized=generalized,
                                info=meta["info"])
     except (KeyError, TypeError) as exc:
         raise TableFileError(f"{path}: incomplete table file: missing {exc}") from exc

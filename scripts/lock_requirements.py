@@ -25,5 +25,6 @@ for dist in importlib.metadata.distributions():
     if direct_url.exists() and "editable" in direct_url.read_text():
         continue   # this package, installed for development
     lines.append(f"{name}=={dist.version}")
-header = "# Pinned environment of cell_mapping_control (Python 3.12; regenerate with 'make lock').\n"
+header = ("# Pinned environment of cell_mapping_control (Python 3.12; regenerate with "
+          "'make lock').\n")
 Path(sys.argv[1]).write_text(header + "\n".join(sorted(set(lines), key=str.lower)) + "\n")

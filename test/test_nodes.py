@@ -254,7 +254,6 @@ def test_lockstep_runs_are_deterministic(ros_context, default_tables, tmp_path):
     for _ in range(2):
         nodes = build_nodes(path, tasks, context=ros_context)
         assert run_until_done(nodes, 120, context=ros_context)
-        plant = nodes["sim_plant"]
         # Every number the run produced, compared bit for bit (floats from the states).
         outcomes.append([(r["status"], r["arrival_time_s"], r["settle_time_s"],
                           r["position_error"], r["replans"])
