@@ -149,3 +149,61 @@ def bench_latency(samples: int = 3000, rate_hz: float = 200.0) -> list:
     return [("state → command latency through rclpy, two processes (round trip)",
              f"median {np.median(lat):.3f} ms, p99 {np.percentile(lat, 99):.3f} ms, max "
              f"{lat.max():.2f} ms ({lat.size} samples at {rate_hz:.0f} Hz)", "p99 ≤ 1 ms")]
+
+
+def closed_loop_trips(tables, policy, plant_model, *, max_decisions=80):
+    """Core-only closed loop over every task trip (both ways); per trip the Δt steps to the
+    target cell, or None if it was not reached."""
+    from cell_controller.core import CellController, Event
+    from cell_tables.models import simulate
+
+    controller = CellController(tables, policy)
+    starts, targets = tables.info["starts_rad"], tables.info["targets_rad"]
+    trips = [(a, b) for a in starts for b in targets] + [(b, a) for a in starts for b in targets]
+    steps = []
+    for q0, q1 in trips:
+        state = np.array([q0, 0.0])
+        controller.set_target((q1, 0.0))
+        reached = None
+        for k in range(max_decisions):
+            decision = controller.decide(tuple(state))
+            if decision.event is Event.ARRIVED:
+                reached = k
+                break
+            if decision.input_index is None:
+                break
+            state = simulate(plant_model, state, np.array(controller.effort_of(
+                decision.input_index)), tables.dt_cell_s, 0.001)
+        steps.append(((q0, q1), reached))
+    return steps
+
+
+def bench_optimality(config_path) -> list:
+    """Compiled and closed-loop times against the continuous time-optimal ones."""
+    from cell_tables.compile import task_schedule_rows
+    from cell_tables.design import rest_to_rest_trajectories
+
+    with tempfile.TemporaryDirectory() as tmp:
+        tables, _ = _default_tables(config_path, tmp)
+    starts, targets = tables.info["starts_rad"], tables.info["targets_rad"]
+    trajectories = (rest_to_rest_trajectories(tables.model, starts, targets)
+                    + rest_to_rest_trajectories(tables.model, targets, starts))
+    optimum = {(t.start, t.target): t.total_time_s for t in trajectories}
+    rows = task_schedule_rows(tables, trajectories)
+    ratios = [r["time_s"] / r["continuous_optimum_s"] for r in rows if r["steps"]]
+    out = [("compiled minimum-time schedules vs continuous optimum (32 trips)",
+            f"{len(ratios)}/{len(rows)} reachable; time ratio mean {np.mean(ratios):.2f}, "
+            f"range {min(ratios):.2f}–{max(ratios):.2f}", "")]
+    mismatch = tables.model.with_params(mass_kg=tables.model.params()["mass_kg"] * 1.15,
+                                        viscous_friction_nms=0.2)
+    for policy in ("generalized", "nominal"):
+        for label, plant in (("plant = model", tables.model),
+                             ("plant 15 % heavier, friction 0.2", mismatch)):
+            trips = closed_loop_trips(tables, policy, plant)
+            done = [(trip, k) for trip, k in trips if k is not None]
+            ratio = [k * tables.dt_cell_s / optimum[trip] for trip, k in done]
+            out.append((f"closed loop (core), {policy} policy, {label}",
+                        f"{len(done)}/{len(trips)} arrive; mean {np.mean([k for _, k in done]):.1f}"
+                        f" Δt, worst {max(k for _, k in done)} Δt; time ratio to the continuous "
+                        f"optimum mean {np.mean(ratio):.2f}", ""))
+    return out

@@ -2,11 +2,14 @@
 
 Usage::
 
-    benchmark [--config config/pendulum.yaml] [--only core|controller|latency] [--json F]
+    benchmark [--config config/pendulum.yaml] [--only core|controller|optimality|latency]
+              [--json F]
 
 Prints a Markdown table (copy it into the README with the machine and the date). Core:
 compile time and file size of the default tables, load time, state → cell id single and
 batched. Controller: the discrete-event decision per Δt (state → cell → command, core only).
+Optimality: compiled and closed-loop times against the continuous time-optimal trajectories,
+both policies, with the plant equal to the model and mismatched.
 Latency: JointState → command through rclpy between two processes (loopback-only discovery).
 """
 
@@ -76,7 +79,8 @@ def bench_core(config_path) -> list[tuple[str, str, str]]:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="benchmark", description=__doc__.split("\n\n")[0])
     parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
-    parser.add_argument("--only", choices=["core", "controller", "latency"], default=None)
+    parser.add_argument("--only", choices=["core", "controller", "optimality", "latency"],
+                        default=None)
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
     sections = {"core": lambda: bench_core(args.config)}
@@ -86,6 +90,7 @@ def main(argv=None) -> int:
         node_benchmarks = None
     if node_benchmarks is not None:
         sections["controller"] = lambda: node_benchmarks.bench_controller(args.config)
+        sections["optimality"] = lambda: node_benchmarks.bench_optimality(args.config)
         sections["latency"] = node_benchmarks.bench_latency
     rows = []
     for name, fn in sections.items():

@@ -262,3 +262,20 @@ def test_lockstep_runs_are_deterministic(ros_context, default_tables, tmp_path):
             node.destroy_node()
     assert outcomes[0] == outcomes[1]
     assert [r[0] for r in outcomes[0]] == ["succeeded", "succeeded"]
+
+
+def test_real_time_mode_closes_the_loop_and_zeroes_effort_when_commands_stop(
+        harness, ros_context, default_tables):
+    _, path, _ = default_tables
+    nodes = _loop(harness, ros_context, path, plant={"lockstep": False,
+                                                     "initial_position": [-0.6],
+                                                     "command_timeout_s": 0.05})
+    assert harness.spin_until(lambda: nodes["plant"].steps > 5)
+    harness.send_target(["pendulum_joint"], [0.6], "wall")
+    assert harness.spin_until(lambda: "arrived" in harness.events("wall"), 20)
+    plant = nodes["plant"]
+    assert plant.zero_effort_steps <= 2       # only before the first command, if at all
+    harness.remove(nodes["fine"])             # nobody commands any more
+    steps = plant.steps
+    assert harness.spin_until(lambda: plant.steps > steps + 20)
+    assert plant.zero_effort_steps >= 15     # the command timeout applies zero effort
