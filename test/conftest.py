@@ -51,7 +51,10 @@ def ros_process_env(**extra) -> dict:
     env.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=unique_domain_id(),
                AMENT_PREFIX_PATH=venv + (":" + env["AMENT_PREFIX_PATH"]
                                           if env.get("AMENT_PREFIX_PATH") else ""),
-               PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1", **extra)
+               PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1")
+    if extra.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "OFF") not in ("LOCALHOST", "OFF"):
+        raise ValueError("the network rule: discovery stays LOCALHOST or OFF")
+    env.update(extra)
     return env
 
 
