@@ -279,3 +279,42 @@ def test_real_time_mode_closes_the_loop_and_zeroes_effort_when_commands_stop(
     steps = plant.steps
     assert harness.spin_until(lambda: plant.steps > steps + 20)
     assert plant.zero_effort_steps >= 15     # the command timeout applies zero effort
+
+
+def test_measurement_noise_is_seeded_and_leaves_the_true_state_alone(harness, ros_context):
+    from sensor_msgs.msg import JointState
+
+    from cell_controller import ros_common as rc
+    seen = []
+    harness.probe.create_subscription(JointState, rc.JOINT_STATES,
+                                      lambda m: seen.append(m.position[0]), rc.STREAM_QOS)
+    values = []
+    for _ in range(2):
+        plant = harness.add(_node(SimPlant, ros_context, lockstep=True, wait_for_subscribers=1,
+                                  initial_position=[0.5], noise_position_std_rad=0.01,
+                                  noise_seed=7))
+        seen.clear()
+        assert harness.spin_until(lambda: len(seen) >= 1)
+        values.append(seen[0])
+        assert plant.state[0] == 0.5                    # noise is on the measurement only
+        harness.remove(plant)
+    assert values[0] == values[1] != 0.5                # same seed, same noise
+    assert abs(values[0] - 0.5) < 0.05
+
+
+def test_rejected_target_is_an_error_on_diagnostics(harness, ros_context, default_tables):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+    from cell_controller import ros_common as rc
+    _, path, _ = default_tables
+    diagnostics = []
+    harness.probe.create_subscription(DiagnosticArray, rc.DIAGNOSTICS, diagnostics.append,
+                                      rc.STREAM_QOS)
+    harness.add(_node(CellControllerNode, ros_context, tables_file=str(path)))
+    harness.spin_for(0.2)
+    harness.send_target(["pendulum_joint"], [3.0], "far")
+    assert harness.spin_until(lambda: any(d.status[0].level == DiagnosticStatus.ERROR
+                                          for d in diagnostics))
+    status = next(d.status[0] for d in diagnostics if d.status[0].level == DiagnosticStatus.ERROR)
+    assert status.name == "cell_controller" and "outside_swath" in status.message
+    assert {kv.key for kv in status.values} >= {"phase", "event", "target_id"}
