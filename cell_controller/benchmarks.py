@@ -37,40 +37,24 @@ def _percentile(values, q):
 
 def bench_controller(config_path) -> list:
     from cell_controller.core import CellController, Event
-    from cell_tables.models import simulate
-
     with tempfile.TemporaryDirectory() as tmp:
         tables, _ = _default_tables(config_path, tmp)
     controller = CellController(tables)
-    # States at the decision instants of a closed loop (plant = model) over the task set.
-    recorded = []
-    starts, targets = tables.info["starts_rad"], tables.info["targets_rad"]
-    for q0, q1 in [(a, b) for a in starts for b in targets] + [(b, a) for a in starts
-                                                               for b in targets]:
-        state = np.array([q0, 0.0])
-        controller.set_target((q1, 0.0))
-        for _ in range(80):
-            decision = controller.decide(tuple(state))
-            recorded.append(((q1, 0.0), tuple(state.tolist())))
-            if decision.input_index is None:
-                break
-            state = simulate(tables.model, state, np.array(controller.effort_of(
-                decision.input_index)), tables.dt_cell_s, 0.001)
+    # The states at the decision instants of a closed loop (plant = model) over the task set.
+    trips = closed_loop_trips(tables, "generalized", tables.model)
     times, on_plan = [], []
     for _ in range(20):
-        current = None
-        for target, state in recorded:
-            if target != current:
-                controller.set_target(target)
-                current = target
-            t0 = time.perf_counter_ns()
-            decision = controller.decide(state)
-            if decision.input_index is not None:
-                controller.effort_of(decision.input_index)
-            dt = time.perf_counter_ns() - t0
-            times.append(dt)
-            if decision.event is Event.ON_PLAN:
-                on_plan.append(dt)
+        for (_, q1), _, states in trips:
+            controller.set_target((q1, 0.0))
+            for state in states:
+                t0 = time.perf_counter_ns()
+                decision = controller.decide(state)
+                if decision.input_index is not None:
+                    controller.effort_of(decision.input_index)
+                dt = time.perf_counter_ns() - t0
+                times.append(dt)
+                if decision.event is Event.ON_PLAN:
+                    on_plan.append(dt)
     return [("controller decision (state → cell → command, core), all decisions",
              f"median {statistics.median(times) / 1e3:.2f} µs, p99 "
              f"{_percentile(times, 99) / 1e3:.2f} µs ({len(times)} decisions)", "≤ 5 µs"),
@@ -152,30 +136,34 @@ def bench_latency(samples: int = 3000, rate_hz: float = 200.0) -> list:
 
 
 def closed_loop_trips(tables, policy, plant_model, *, max_decisions=80):
-    """Core-only closed loop over every task trip (both ways); per trip the Δt steps to the
-    target cell, or None if it was not reached."""
+    """Core-only closed loop over every task trip (both ways).
+
+    Returns per trip ((start, target), Δt steps to the target cell or None if not reached,
+    the states at the decision instants).
+    """
     from cell_controller.core import CellController, Event
     from cell_tables.models import simulate
 
     controller = CellController(tables, policy)
     starts, targets = tables.info["starts_rad"], tables.info["targets_rad"]
     trips = [(a, b) for a in starts for b in targets] + [(b, a) for a in starts for b in targets]
-    steps = []
+    results = []
     for q0, q1 in trips:
-        state = np.array([q0, 0.0])
+        state = (q0, 0.0)
         controller.set_target((q1, 0.0))
-        reached = None
+        reached, states = None, []
         for k in range(max_decisions):
-            decision = controller.decide(tuple(state))
+            states.append(state)
+            decision = controller.decide(state)
             if decision.event is Event.ARRIVED:
                 reached = k
                 break
             if decision.input_index is None:
                 break
-            state = simulate(plant_model, state, np.array(controller.effort_of(
-                decision.input_index)), tables.dt_cell_s, 0.001)
-        steps.append(((q0, q1), reached))
-    return steps
+            state = tuple(simulate(plant_model, np.array(state), np.array(controller.effort_of(
+                decision.input_index)), tables.dt_cell_s, 0.001).tolist())
+        results.append(((q0, q1), reached, states))
+    return results
 
 
 def bench_optimality(config_path) -> list:
@@ -200,7 +188,7 @@ def bench_optimality(config_path) -> list:
         for label, plant in (("plant = model", tables.model),
                              ("plant 15 % heavier, friction 0.2", mismatch)):
             trips = closed_loop_trips(tables, policy, plant)
-            done = [(trip, k) for trip, k in trips if k is not None]
+            done = [(trip, k) for trip, k, _ in trips if k is not None]
             ratio = [k * tables.dt_cell_s / optimum[trip] for trip, k in done]
             out.append((f"closed loop (core), {policy} policy, {label}",
                         f"{len(done)}/{len(trips)} arrive; mean {np.mean([k for _, k in done]):.1f}"

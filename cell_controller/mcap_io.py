@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import functools
 import logging
 import re
 import time
@@ -48,6 +49,7 @@ def _dependencies(package: str, text: str):
             yield base if "/" in base else f"{package}/{base}"
 
 
+@functools.lru_cache(maxsize=None)
 def message_definition(type_name: str) -> str:
     """rosbag2's schema text for ``pkg/msg/Type``: its ``.msg`` then each dependency once."""
     def canonical(name):

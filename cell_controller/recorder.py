@@ -24,7 +24,7 @@ from cell_tables.errors import ConfigError
 class Recorder(Node):
     def __init__(self, **kwargs):
         super().__init__("recorder", **kwargs)
-        known = rc.topic_types()
+        known = rc.TOPIC_TYPES
         output = rc.declare(self, "output", "run.mcap", "output .mcap path", read_only=True)
         topics = rc.declare(self, "topics", list(known), "topics to record (the package's "
                             "topics; others are typed from the graph)", read_only=True)
@@ -48,7 +48,7 @@ class Recorder(Node):
                                       "split after this long (0: never)", read_only=True,
                                       range_=(0.0, 1e9)))
         self.counts = {topic: 0 for topic in topics}
-        self._qos_known = set()      # topics whose publishers' offered QoS is in the metadata
+        self._qos_known = set()      # topics whose publishers' offered QoS has been looked up
         self._pending = {}
         for topic in topics:
             if topic in known:
@@ -69,16 +69,7 @@ class Recorder(Node):
                                  deep, raw=True)
 
     def _poll(self):
-        # Offered QoS of the real publishers, for the channel metadata (as rosbag2 records it);
-        # types of requested topics outside the package's, once they appear in the graph.
-        for topic, (type_name, _) in list(self.writer.topics.items()):
-            if topic in self._qos_known:
-                continue
-            infos = self.get_publishers_info_by_topic(topic)
-            if infos:
-                self.writer.add_topic(topic, type_name,
-                                      qos_yaml([rc.qos_to_dict(i.qos_profile) for i in infos]))
-                self._qos_known.add(topic)
+        # Types of requested topics outside the package's, once they appear in the graph.
         if self._pending:
             graph = dict(self.get_topic_names_and_types())
             for topic in list(self._pending):
@@ -94,6 +85,15 @@ class Recorder(Node):
         self.writer.maybe_flush()
 
     def _on_message(self, topic, data: bytes):
+        if topic not in self._qos_known:
+            # The channel is written with its first message: record the QoS its publishers
+            # really offer (as rosbag2 does), not the subscription's, before that.
+            self._qos_known.add(topic)
+            infos = self.get_publishers_info_by_topic(topic)
+            if infos:
+                type_name, _ = self.writer.topics[topic]
+                self.writer.add_topic(topic, type_name,
+                                      qos_yaml([rc.qos_to_dict(i.qos_profile) for i in infos]))
         self.writer.write(topic, data, time.time_ns())
         self.counts[topic] += 1
 

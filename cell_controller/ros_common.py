@@ -44,20 +44,19 @@ EVENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-def topic_types():
-    """The package's topics → (message type name, QoS the recorder subscribes with)."""
-    return {
-        JOINT_STATES: ("sensor_msgs/msg/JointState", STREAM_QOS),
-        EFFORT_COMMANDS: ("std_msgs/msg/Float64MultiArray", STREAM_QOS),
-        TARGET: ("trajectory_msgs/msg/JointTrajectory", LATCHED_QOS),
-        CONTROLLER_STATUS: ("std_msgs/msg/String", EVENT_QOS),
-        FINE_STATUS: ("std_msgs/msg/String", EVENT_QOS),
-        HANDOFF: ("sensor_msgs/msg/JointState", EVENT_QOS),
-        RELEASE_REQUEST: ("std_msgs/msg/Header", EVENT_QOS),
-        TASK_RESULT: ("std_msgs/msg/String", EVENT_QOS),
-        DIAGNOSTICS: ("diagnostic_msgs/msg/DiagnosticArray", STREAM_QOS),
-        CLOCK: ("rosgraph_msgs/msg/Clock", STREAM_QOS),
-    }
+#: The package's topics → (message type name, QoS the recorder subscribes with).
+TOPIC_TYPES = {
+    JOINT_STATES: ("sensor_msgs/msg/JointState", STREAM_QOS),
+    EFFORT_COMMANDS: ("std_msgs/msg/Float64MultiArray", STREAM_QOS),
+    TARGET: ("trajectory_msgs/msg/JointTrajectory", LATCHED_QOS),
+    CONTROLLER_STATUS: ("std_msgs/msg/String", EVENT_QOS),
+    FINE_STATUS: ("std_msgs/msg/String", EVENT_QOS),
+    HANDOFF: ("sensor_msgs/msg/JointState", EVENT_QOS),
+    RELEASE_REQUEST: ("std_msgs/msg/Header", EVENT_QOS),
+    TASK_RESULT: ("std_msgs/msg/String", EVENT_QOS),
+    DIAGNOSTICS: ("diagnostic_msgs/msg/DiagnosticArray", STREAM_QOS),
+    CLOCK: ("rosgraph_msgs/msg/Clock", STREAM_QOS),
+}
 
 
 def message_class(type_name: str):

@@ -14,10 +14,11 @@ import dataclasses
 import logging
 
 import numpy as np
+from scipy import ndimage
 
 from .cells import CellGrid
 from .errors import ConfigError, DimensionError
-from .models import Model
+from .models import Model, rk4_step
 
 _log = logging.getLogger(__name__)
 
@@ -44,20 +45,12 @@ class SwathTrajectory:
 
 
 def _integrate_path(model, state, effort, step_s, n_steps, backward):
-    """(n_steps + 1, batch, 2) RK4 samples; ``backward`` integrates the time-reversed flow."""
-    sign = -1.0 if backward else 1.0
-
-    def f(x):
-        return sign * model.derivative(x, effort)
-
+    """(n_steps + 1, batch, 2) RK4 samples; ``backward`` integrates back in time."""
+    h = -step_s if backward else step_s
     out = np.empty((n_steps + 1,) + state.shape)
     out[0] = state
     for i in range(n_steps):
-        k1 = f(state)
-        k2 = f(state + 0.5 * step_s * k1)
-        k3 = f(state + 0.5 * step_s * k2)
-        k4 = f(state + step_s * k3)
-        state = state + (step_s / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        state = rk4_step(model, state, effort, h)
         out[i + 1] = state
     return out
 
@@ -157,27 +150,12 @@ def design_swath_cells(trajectories, *, position_spacing_rad: float, velocity_le
     vel_centres = np.concatenate([-levels[::-1], [0.0], levels])
     edges = (_edges_from_centres(pos_centres), _edges_from_centres(vel_centres))
     full = CellGrid.from_edges(edges)
+    cells = full.cells_of(samples)
+    idx = full.box_indices(cells[cells != 0])
     hit = np.zeros(full.counts, dtype=bool)
-    idx = full.box_indices(full.cells_of(samples)[full.cells_of(samples) != 0])
     hit[idx[:, 0], idx[:, 1]] = True
-    swath = hit.copy()
-    m = swath_margin_cells
-    for di in range(-m, m + 1):
-        for dj in range(-m, m + 1):
-            swath |= np.roll(np.roll(hit, di, axis=0), dj, axis=1) & _roll_valid(hit.shape, di, dj)
+    size = 2 * swath_margin_cells + 1
+    swath = ndimage.binary_dilation(hit, structure=np.ones((size, size), dtype=bool))
     _log.info("designed %d swath cells of a %s box", int(swath.sum()), full.counts)
     return CellGrid.from_edges(edges, swath_mask=swath)
 
-
-def _roll_valid(shape, di, dj):
-    """Mask that drops the wrap-around of np.roll by (di, dj)."""
-    valid = np.ones(shape, dtype=bool)
-    if di > 0:
-        valid[:di, :] = False
-    elif di < 0:
-        valid[di:, :] = False
-    if dj > 0:
-        valid[:, :dj] = False
-    elif dj < 0:
-        valid[:, dj:] = False
-    return valid

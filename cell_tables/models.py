@@ -292,9 +292,14 @@ def simulate(model: Model, state: np.ndarray, effort: np.ndarray, duration_s: fl
     state = np.broadcast_to(state, batch + state.shape[-1:])
     h = duration_s / n_steps
     for _ in range(n_steps):
-        k1 = model.derivative(state, effort)
-        k2 = model.derivative(state + 0.5 * h * k1, effort)
-        k3 = model.derivative(state + 0.5 * h * k2, effort)
-        k4 = model.derivative(state + h * k3, effort)
-        state = state + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        state = rk4_step(model, state, effort, h)
     return state
+
+
+def rk4_step(model: Model, state: np.ndarray, effort: np.ndarray, h: float) -> np.ndarray:
+    """One classic RK4 step of length ``h`` (s); a negative ``h`` integrates backwards."""
+    k1 = model.derivative(state, effort)
+    k2 = model.derivative(state + 0.5 * h * k1, effort)
+    k3 = model.derivative(state + 0.5 * h * k2, effort)
+    k4 = model.derivative(state + h * k3, effort)
+    return state + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)

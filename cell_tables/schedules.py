@@ -80,6 +80,14 @@ def _target_sets(target_sets, n_rows):
     return members, is_target
 
 
+def _blocked_cells(n_rows, forbidden_cells) -> np.ndarray:
+    """(n_rows,) bool: the sink and the forbidden cells (never entered)."""
+    blocked = np.zeros(n_rows, dtype=bool)
+    blocked[SINK] = True
+    blocked[list(forbidden_cells)] = True
+    return blocked
+
+
 def _slot_map(members) -> dict:
     """frozenset of target cells → its first slot."""
     slots = {}
@@ -249,9 +257,7 @@ def compile_schedules(transitions: TransitionTable, target_sets, *, max_switches
     if max_switches is not None and max_switches < 0:
         raise DimensionError(f"max_switches: expected None or ≥ 0 instead of {max_switches}")
     members, is_target = _target_sets(target_sets, n_rows)
-    forbidden = np.zeros(n_rows, dtype=bool)
-    forbidden[SINK] = True
-    forbidden[list(forbidden_cells)] = True
+    forbidden = _blocked_cells(n_rows, forbidden_cells)
 
     limited = max_switches is not None
     n_prev, n_switch = n_inputs + 1, (max_switches + 1 if limited else 1)
@@ -413,9 +419,7 @@ def compile_generalized_schedules(transitions: TransitionTable, target_sets, *,
         raise DimensionError(f"discount: expected 0 < γ ≤ 1 instead of {discount}")
     n_rows = transitions.image.shape[0]
     members, is_target = _target_sets(target_sets, n_rows)
-    lost = np.zeros(n_rows, dtype=bool)
-    lost[SINK] = True
-    lost[list(forbidden_cells)] = True
+    lost = _blocked_cells(n_rows, forbidden_cells)
     gen_images = transitions.gen_images                                # (rows, U, K)
     gen_probs = transitions.gen_probs.astype(np.float64)[..., None]    # (rows, U, K, 1)
     goal = is_target.T                                                 # (rows, T)
