@@ -11,17 +11,17 @@ PACKAGE = "cell_mapping_control"
 EXECUTABLES = {
     "compile_tables": "cell_tables.compile:main",
     "paper_check": "cell_tables.paper:main",
-    "benchmark": "cell_tables.benchmark:main",
-    "sim_plant": "sim_plant.node:main",
-    "cell_controller": "cell_controller.node:main",
-    "fine_motion": "cell_controller.fine_motion_node:main",
-    "task_planner": "cell_controller.planner_node:main",
-    "bringup": "cell_controller.bringup:main",
-    "recorder": "cell_controller.recorder:main",
-    "recover_mcap": "cell_controller.recorder:recover_main",
-    "replay": "cell_controller.replay:main",
-    "analyse_run": "cell_controller.analysis:main",
-    "resimulate": "cell_controller.resimulate:main",
+    "benchmark": "cell_controller.offline.benchmark:main",
+    "sim_plant": "sim_plant.plant:main",
+    "cell_controller": "cell_controller.nodes.cell_controller:main",
+    "fine_motion": "cell_controller.nodes.fine_motion:main",
+    "task_planner": "cell_controller.nodes.task_planner:main",
+    "bringup": "sim_plant.bringup:main",
+    "recorder": "cell_controller.recording.recorder:main",
+    "recover_mcap": "cell_controller.recording.recorder:recover_main",
+    "replay": "cell_controller.recording.replay:main",
+    "analyse_run": "cell_controller.offline.analysis:main",
+    "resimulate": "cell_controller.offline.resimulate:main",
 }
 
 setup(

@@ -18,19 +18,16 @@ import dataclasses
 import sys
 from pathlib import Path
 
+from .resources import config_dir
 from .schedules import PlanStatus, compile_schedules
 from .transitions import TransitionTable
 
-PAPER_DIR = Path(__file__).resolve().parent.parent / "config" / "paper"
 PLUS = 0  # input index of +τ (bang-bang convention, see Model.bang_bang_inputs)
 
 
 def default_paper_dir() -> Path:
     """The shipped copy: next to the sources, or in the installed share/ folder."""
-    if PAPER_DIR.is_dir():
-        return PAPER_DIR
-    from ament_index_python.packages import get_package_share_directory
-    return Path(get_package_share_directory("cell_mapping_control")) / "config" / "paper"
+    return config_dir() / "paper"
 
 
 @dataclasses.dataclass(frozen=True)

@@ -85,7 +85,7 @@ class Harness:
         from std_msgs.msg import Float64MultiArray, Header, String
         from trajectory_msgs.msg import JointTrajectory
 
-        from cell_controller import ros_common as rc
+        from cell_controller.ros import common as rc
 
         self.rc = rc
         self.executor = SingleThreadedExecutor(context=context)

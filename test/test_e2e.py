@@ -19,7 +19,7 @@ def _start(module, env, *params, log):
 
 
 def test_separate_processes_close_the_loop_and_shut_down_cleanly(default_tables, tmp_path):
-    from cell_controller.analysis import load_run
+    from cell_controller.offline.analysis import load_run
 
     _, tables, _ = default_tables
     tasks = tmp_path / "tasks.yaml"
@@ -30,15 +30,15 @@ def test_separate_processes_close_the_loop_and_shut_down_cleanly(default_tables,
     env = ros_process_env()
     log = (tmp_path / "nodes.log").open("w")
     procs = [
-        _start("cell_controller.recorder", env, f"output:={recording}", log=log),
-        _start("cell_controller.node", env, f"tables_file:={tables}", log=log),
-        _start("cell_controller.fine_motion_node", env, f"tables_file:={tables}", log=log),
-        _start("sim_plant.node", env, "lockstep:=true", "wait_for_subscribers:=3",
+        _start("cell_controller.recording.recorder", env, f"output:={recording}", log=log),
+        _start("cell_controller.nodes.cell_controller", env, f"tables_file:={tables}", log=log),
+        _start("cell_controller.nodes.fine_motion", env, f"tables_file:={tables}", log=log),
+        _start("sim_plant.plant", env, "lockstep:=true", "wait_for_subscribers:=3",
                "initial_position:=[-0.6]", log=log),
     ]
     try:
         planner = subprocess.run(
-            [sys.executable, "-m", "cell_controller.planner_node", "--ros-args", "-p",
+            [sys.executable, "-m", "cell_controller.nodes.task_planner", "--ros-args", "-p",
              f"tasks_file:={tasks}", "-p", "exit_when_done:=true", "-p", "wall_timeout_s:=60.0"],
             cwd=REPO, env=env, capture_output=True, text=True, timeout=240)
         assert planner.returncode == 0, planner.stdout + planner.stderr

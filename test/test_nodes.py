@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 from rclpy.parameter import Parameter
 
-from cell_controller.fine_motion_node import FineMotionNode
-from cell_controller.node import CellControllerNode
+from cell_controller.nodes.fine_motion import FineMotionNode
+from cell_controller.nodes.cell_controller import CellControllerNode
 from cell_tables import TableFileError, TimingError
 from conftest import LATTICE_H_X, make_lattice_tables
-from sim_plant.node import SimPlant
+from sim_plant.plant import SimPlant
 
 pytestmark = pytest.mark.ros
 DECISIONS = ("planned", "on_plan", "replanned", "arrived", "lost")
@@ -229,7 +229,7 @@ def test_start_up_refuses_mismatched_or_broken_tables(ros_context, default_table
 def test_sim_plant_drops_bad_commands_and_saturates(harness, ros_context):
     from std_msgs.msg import Float64MultiArray
 
-    from cell_controller import ros_common as rc
+    from cell_controller.ros import common as rc
     plant = harness.add(_node(SimPlant, ros_context, lockstep=True, wait_for_subscribers=0,
                               initial_position=[0.5]))
     pub = harness.probe.create_publisher(Float64MultiArray, rc.EFFORT_COMMANDS, rc.STREAM_QOS)
@@ -244,7 +244,7 @@ def test_sim_plant_drops_bad_commands_and_saturates(harness, ros_context):
 
 
 def test_lockstep_runs_are_deterministic(ros_context, default_tables, tmp_path):
-    from cell_controller.bringup import build_nodes, run_until_done
+    from sim_plant.bringup import build_nodes, run_until_done
 
     _, path, _ = default_tables
     tasks = tmp_path / "tasks.yaml"
@@ -284,7 +284,7 @@ def test_real_time_mode_closes_the_loop_and_zeroes_effort_when_commands_stop(
 def test_measurement_noise_is_seeded_and_leaves_the_true_state_alone(harness, ros_context):
     from sensor_msgs.msg import JointState
 
-    from cell_controller import ros_common as rc
+    from cell_controller.ros import common as rc
     seen = []
     harness.probe.create_subscription(JointState, rc.JOINT_STATES,
                                       lambda m: seen.append(m.position[0]), rc.STREAM_QOS)
@@ -305,7 +305,7 @@ def test_measurement_noise_is_seeded_and_leaves_the_true_state_alone(harness, ro
 def test_rejected_target_is_an_error_on_diagnostics(harness, ros_context, default_tables):
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
-    from cell_controller import ros_common as rc
+    from cell_controller.ros import common as rc
     _, path, _ = default_tables
     diagnostics = []
     harness.probe.create_subscription(DiagnosticArray, rc.DIAGNOSTICS, diagnostics.append,

@@ -80,7 +80,7 @@ def test_core_imports_without_rclpy_or_messages():
             "            raise ImportError('blocked: ' + name)\n"
             "sys.meta_path.insert(0, Block())\n"
             "import cell_tables, cell_tables.compile, cell_tables.paper\n"
-            "import cell_controller.core, cell_controller.fine_motion_core\n"
+            "import cell_controller.core, cell_controller.core.fine_motion\n"
             "print('ok')\n")
     result = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True,
                             text=True, timeout=60)

@@ -47,8 +47,8 @@ def test_round_trip_every_message_through_two_independent_readers(harness, ros_c
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray, String
 
-    from cell_controller import ros_common as rc
-    from cell_controller.recorder import Recorder
+    from cell_controller.ros import common as rc
+    from cell_controller.recording.recorder import Recorder
 
     path = tmp_path / "round.mcap"
     recorder = harness.add(Recorder(context=ros_context, parameter_overrides=[
@@ -79,8 +79,9 @@ def test_round_trip_every_message_through_two_independent_readers(harness, ros_c
         pubs[rc.CONTROLLER_STATUS].publish(String(data=f'{{"k": {k}}}'))
         pubs[rc.CLOCK].publish(Clock(clock=stamp))
         harness.spin_for(0.002)
-    published = {topic: n for topic in pubs}
-    assert harness.spin_until(lambda: all(recorder.counts[t] == n for t in pubs), 10)
+    # The recorder names channels fully resolved, as rosbag2 does.
+    published = {recorder.resolve_topic_name(topic): n for topic in pubs}
+    assert harness.spin_until(lambda: all(recorder.counts[t] == n for t in published), 10)
     harness.remove(recorder)                      # finalises the file
 
     header, summary, messages = _read_mcap(path)
@@ -98,16 +99,16 @@ def test_round_trip_every_message_through_two_independent_readers(harness, ros_c
     for topic, _ in messages:
         counts[topic] = counts.get(topic, 0) + 1
     assert counts == published
-    states = [m for t, m in messages if t == rc.JOINT_STATES]
+    states = [m for t, m in messages if t == "/" + rc.JOINT_STATES]
     assert [s.position[0] for s in states] == [0.01 * k for k in range(n)]
-    diags = [m for t, m in messages if t == rc.DIAGNOSTICS]
+    diags = [m for t, m in messages if t == "/" + rc.DIAGNOSTICS]
     assert all(d.status[0].level in (1, b"\x01") for d in diags)
 
     second = _read_rosbags(path)                  # an independent reader, same content
     assert len(second) == len(messages)
-    assert [m.position[0] for t, m in second if t == rc.JOINT_STATES] == \
+    assert [m.position[0] for t, m in second if t == "/" + rc.JOINT_STATES] == \
         [s.position[0] for s in states]
-    assert [m.status[0].message for t, m in second if t == rc.DIAGNOSTICS] == \
+    assert [m.status[0].message for t, m in second if t == "/" + rc.DIAGNOSTICS] == \
         [f"m{k}" for k in range(n)]
 
 
@@ -116,7 +117,7 @@ def _cdr_joint_state(k):
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
 
-    from cell_controller import ros_common as rc
+    from cell_controller.ros import common as rc
     msg = JointState(name=["pendulum_joint"], position=[float(k)], velocity=[0.0])
     msg.header.stamp = rc.ns_to_stamp(k * 20_000_000, Time)
     return serialize_message(msg)
@@ -124,7 +125,7 @@ def _cdr_joint_state(k):
 
 @pytest.mark.parametrize("compression", ["none", "lz4", "zstd"])
 def test_split_by_size_and_compression(tmp_path, compression):
-    from cell_controller.mcap_io import McapRecordingWriter, qos_yaml
+    from cell_controller.recording.mcap_io import McapRecordingWriter, qos_yaml
 
     writer = McapRecordingWriter(tmp_path / "split.mcap", compression=compression,
                                  chunk_size_bytes=4096, max_bytes=20_000)
@@ -146,7 +147,7 @@ PUBLISHER = textwrap.dedent("""
     import rclpy
     from builtin_interfaces.msg import Time
     from sensor_msgs.msg import JointState
-    from cell_controller import ros_common as rc
+    from cell_controller.ros import common as rc
     n, pause_s = int(sys.argv[1]), float(sys.argv[2])
     rclpy.init()
     node = rclpy.create_node("publisher")
@@ -169,7 +170,7 @@ PUBLISHER = textwrap.dedent("""
 def _record_subprocess(tmp_path, n, pause_s, **params):
     env = ros_process_env()
     path = tmp_path / "sig.mcap"
-    args = [sys.executable, "-m", "cell_controller.recorder", "--ros-args", "-p",
+    args = [sys.executable, "-m", "cell_controller.recording.recorder", "--ros-args", "-p",
             f"output:={path}", "-p", "topics:=['/joint_states']"]
     for key, value in params.items():
         args += ["-p", f"{key}:={value}"]
@@ -196,7 +197,7 @@ def test_sigint_and_sigterm_finalise_the_file(tmp_path, sig):
 
 
 def test_sigkill_leaves_a_file_whose_messages_can_be_recovered(tmp_path):
-    from cell_controller.mcap_io import recover
+    from cell_controller.recording.mcap_io import recover
 
     path, recorder, publisher = _record_subprocess(tmp_path, 150, 3.0, flush_period_s=0.2)
     time.sleep(1.0)                      # > flush_period_s since the last message
@@ -211,7 +212,7 @@ def test_sigkill_leaves_a_file_whose_messages_can_be_recovered(tmp_path):
     _, summary, messages = _read_mcap(fixed)
     assert [m.position[0] for _, m in messages] == [float(k) for k in range(150)]
 
-    from cell_controller.recorder import recover_main
+    from cell_controller.recording.recorder import recover_main
     assert recover_main([str(path), str(tmp_path / "again.mcap")]) == 0
     assert len(_read_mcap(tmp_path / "again.mcap")[2]) == 150
 
@@ -222,9 +223,9 @@ def test_replay_keeps_the_recorded_timing_and_selects_topics(harness, ros_contex
     from sensor_msgs.msg import JointState
     from std_msgs.msg import String
 
-    from cell_controller import ros_common as rc
-    from cell_controller.mcap_io import McapRecordingWriter, qos_yaml
-    from cell_controller.replay import Player
+    from cell_controller.ros import common as rc
+    from cell_controller.recording.mcap_io import McapRecordingWriter, qos_yaml
+    from cell_controller.recording.replay import Player
 
     path = tmp_path / "timed.mcap"
     writer = McapRecordingWriter(path)
@@ -265,9 +266,9 @@ def test_recorded_default_run_counts_resimulation_and_analysis(ros_context, defa
                                                                 tmp_path):
     """The default task set through the real nodes, recorded: every task arrives, nothing is
     lost, the controller's decisions re-simulate exactly, the analysis finds no violation."""
-    from cell_controller.analysis import analyse_file, load_run
-    from cell_controller.bringup import build_nodes, default_config_dir, run_until_done
-    from cell_controller.resimulate import resimulate
+    from cell_controller.offline.analysis import analyse_file, load_run
+    from sim_plant.bringup import build_nodes, default_config_dir, run_until_done
+    from cell_controller.offline.resimulate import resimulate
 
     tables, path, _ = default_tables
     recording = tmp_path / "default.mcap"
@@ -298,7 +299,7 @@ def test_recorded_default_run_counts_resimulation_and_analysis(ros_context, defa
 
 
 def test_split_by_time(tmp_path):
-    from cell_controller.mcap_io import McapRecordingWriter, qos_yaml
+    from cell_controller.recording.mcap_io import McapRecordingWriter, qos_yaml
 
     writer = McapRecordingWriter(tmp_path / "timed.mcap", max_duration_s=1.0)
     writer.add_topic("/joint_states", "sensor_msgs/msg/JointState", qos_yaml([{}]))

@@ -23,7 +23,7 @@ from rclpy.node import Node
 from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from cell_controller import ros_common as rc
+from cell_controller.ros import common as rc
 from cell_tables.errors import ConfigError
 
 _TASK_KEYS = {"name", "position", "velocity", "timeout_s"}
@@ -196,7 +196,7 @@ class TaskPlanner(Node):
 
 
 def main(args=None):
-    return rc.run_node(TaskPlanner, args,
+    return rc.run_node(TaskPlanner, args, usage=rc.node_usage('task_planner', TaskPlanner),
                        until=lambda node: node.exit_when_done and node.done)
 
 

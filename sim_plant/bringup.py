@@ -23,20 +23,15 @@ from rclpy.executors import (ExternalShutdownException, ShutdownException,
                              SingleThreadedExecutor, TimeoutException)
 from rclpy.parameter import Parameter
 
-from cell_controller.fine_motion_node import FineMotionNode
-from cell_controller.node import CellControllerNode
-from cell_controller.planner_node import TaskPlanner
+from cell_controller.nodes.fine_motion import FineMotionNode
+from cell_controller.nodes.cell_controller import CellControllerNode
+from cell_controller.nodes.task_planner import TaskPlanner
 from cell_tables.errors import CellMappingError
-from sim_plant.node import SimPlant
-
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
-
+from cell_tables.resources import config_dir
+from sim_plant.plant import SimPlant
 
 def default_config_dir() -> Path:
-    if (CONFIG_DIR / "nodes.yaml").is_file():
-        return CONFIG_DIR
-    from ament_index_python.packages import get_package_share_directory
-    return Path(get_package_share_directory("cell_mapping_control")) / "config"
+    return config_dir()
 
 
 _NODE_NAMES = {"SimPlant": "sim_plant", "CellControllerNode": "cell_controller",
@@ -63,7 +58,7 @@ def build_nodes(tables, tasks, *, params_file=None, plant_overrides=(), policy=N
 
     nodes = {}
     if record is not None:
-        from cell_controller.recorder import Recorder
+        from cell_controller.recording.recorder import Recorder
         # First, so that it is listening before anything is published.
         nodes["recorder"] = make(Recorder, {"output": str(record), **(recorder_options or {})})
     plant = {"lockstep": lockstep, **dict(plant_overrides)}
@@ -174,7 +169,7 @@ def main(argv=None) -> int:
     if args.record is not None:
         print(f"recording: {args.record}")
         if args.plots is not None:
-            from cell_controller.analysis import analyse_file
+            from cell_controller.offline.analysis import analyse_file
             report = analyse_file(args.record, tables_path=args.tables, plots_dir=args.plots)
             print(report.summary_text())
             print("plots: " + ", ".join(report.plots))

@@ -19,7 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parent.parent
+from cell_tables.resources import config_dir
+
+REPO = Path(__file__).resolve().parents[2]
 
 
 def _default_tables(config_path, tmp):
@@ -36,7 +38,7 @@ def _percentile(values, q):
 
 
 def bench_controller(config_path) -> list:
-    from cell_controller.core import CellController, Event
+    from cell_controller.core.controller import CellController, Event
     with tempfile.TemporaryDirectory() as tmp:
         tables, _ = _default_tables(config_path, tmp)
     controller = CellController(tables)
@@ -78,12 +80,12 @@ def bench_latency(samples: int = 3000, rate_hz: float = 200.0) -> list:
     from std_msgs.msg import Float64MultiArray, Header
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-    from cell_controller import ros_common as rc
+    from cell_controller.ros import common as rc
 
     with tempfile.TemporaryDirectory() as tmp:
-        _, tables_path = _default_tables(REPO / "config" / "pendulum.yaml", tmp)
+        _, tables_path = _default_tables(config_dir() / "pendulum.yaml", tmp)
         child = subprocess.Popen(
-            [sys.executable, "-m", "cell_controller.node", "--ros-args", "-p",
+            [sys.executable, "-m", "cell_controller.nodes.cell_controller", "--ros-args", "-p",
              f"tables_file:={tables_path}", "--log-level", "warn"],
             cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)))
         rclpy.init()
@@ -141,7 +143,7 @@ def closed_loop_trips(tables, policy, plant_model, *, max_decisions=80):
     Returns per trip ((start, target), Δt steps to the target cell or None if not reached,
     the states at the decision instants).
     """
-    from cell_controller.core import CellController, Event
+    from cell_controller.core.controller import CellController, Event
     from cell_tables.models import simulate
 
     controller = CellController(tables, policy)

@@ -26,7 +26,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from cell_controller import ros_common as rc
+from cell_controller.ros import common as rc
 from cell_tables.errors import ConfigError, DimensionError
 from cell_tables.models import MODEL_KINDS, simulate
 from cell_tables.timing import compute_n_steps
@@ -208,7 +208,7 @@ class SimPlant(Node):
 
 
 def main(args=None):
-    return rc.run_node(SimPlant, args)
+    return rc.run_node(SimPlant, args, usage=rc.node_usage('sim_plant', SimPlant))
 
 
 if __name__ == "__main__":

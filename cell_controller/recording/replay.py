@@ -27,7 +27,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from cell_controller import ros_common as rc
+from cell_controller.ros import common as rc
 
 
 def _qos_from_metadata(text: str) -> QoSProfile:

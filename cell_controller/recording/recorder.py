@@ -16,8 +16,8 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-from cell_controller import ros_common as rc
-from cell_controller.mcap_io import COMPRESSION, McapRecordingWriter, qos_yaml, recover
+from cell_controller.ros import common as rc
+from cell_controller.recording.mcap_io import COMPRESSION, McapRecordingWriter, qos_yaml, recover
 from cell_tables.errors import ConfigError
 
 
@@ -47,7 +47,7 @@ class Recorder(Node):
             max_duration_s=rc.declare(self, "max_duration_s", 0.0,
                                       "split after this long (0: never)", read_only=True,
                                       range_=(0.0, 1e9)))
-        self.counts = {topic: 0 for topic in topics}
+        self.counts = {self.resolve_topic_name(topic): 0 for topic in topics}
         self._qos_known = set()      # topics whose publishers' offered QoS has been looked up
         self._pending = {}
         for topic in topics:
@@ -61,6 +61,8 @@ class Recorder(Node):
         self.get_logger().info(f"recording {len(topics)} topics to {output}")
 
     def _subscribe(self, topic, type_name, qos: QoSProfile):
+        # Channels carry the fully resolved name (namespace and remaps applied), as rosbag2's.
+        topic = self.resolve_topic_name(topic)
         msg_type = rc.message_class(type_name)
         self.writer.add_topic(topic, type_name, qos_yaml([rc.qos_to_dict(qos)]))
         # Depth well above any burst: a reliable subscription that keeps everything queued.
@@ -73,14 +75,14 @@ class Recorder(Node):
         if self._pending:
             graph = dict(self.get_topic_names_and_types())
             for topic in list(self._pending):
-                if topic in graph:
+                if self.resolve_topic_name(topic) in graph:
                     infos = self.get_publishers_info_by_topic(topic)
                     # As rosbag2: reliable only if every publisher offers it.
                     reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE
                                    for i in infos)
                     qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE
                                      if reliable else ReliabilityPolicy.BEST_EFFORT)
-                    self._subscribe(topic, graph[topic][0], qos)
+                    self._subscribe(topic, graph[self.resolve_topic_name(topic)][0], qos)
                     del self._pending[topic]
         self.writer.maybe_flush()
 
@@ -103,7 +105,7 @@ class Recorder(Node):
 
 
 def main(args=None):
-    return rc.run_node(Recorder, args)
+    return rc.run_node(Recorder, args, usage=rc.node_usage('recorder', Recorder))
 
 
 def recover_main(argv=None) -> int:

@@ -1,6 +1,6 @@
 """cell_controller: the discrete-event gross-motion controller as a ROS 2 node.
 
-Thin adapter around :class:`cell_controller.core.CellController`: JointState → state, one core
+Thin adapter around :class:`cell_controller.core.controller.CellController`: JointState → state, one core
 decision per Δt, bang-bang effort → ``/effort_controller/commands`` every controller period.
 
 Targets: a one-point ``trajectory_msgs/JointTrajectory`` on ``/cell_controller/joint_trajectory``
@@ -28,10 +28,10 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, Header, String
 from trajectory_msgs.msg import JointTrajectory
 
-from cell_controller import ros_common as rc
-from cell_controller.core import CellController, Event, Phase, TargetStatus
-from cell_controller.handoff import Arrival, OwnershipGate
-from cell_controller.joint_io import StateError, state_from_named
+from cell_controller.ros import common as rc
+from cell_controller.core.controller import CellController, Event, Phase, TargetStatus
+from cell_controller.core.handoff import Arrival, OwnershipGate
+from cell_controller.core.joint_io import StateError, state_from_named
 from cell_tables.errors import TableFileError
 from cell_tables.tablefile import load_tables
 
@@ -285,7 +285,7 @@ class CellControllerNode(Node):
 
 
 def main(args=None):
-    return rc.run_node(CellControllerNode, args)
+    return rc.run_node(CellControllerNode, args, usage=rc.node_usage('cell_controller', CellControllerNode))
 
 
 if __name__ == "__main__":

@@ -17,9 +17,9 @@ import dataclasses
 import json
 import sys
 
-from cell_controller.analysis import read_messages
-from cell_controller.core import CellController, TargetStatus
-from cell_controller.joint_io import state_from_named
+from cell_controller.offline.analysis import read_messages
+from cell_controller.core.controller import CellController, TargetStatus
+from cell_controller.core.joint_io import state_from_named
 
 DECISION_EVENTS = ("planned", "on_plan", "replanned", "arrived", "lost")
 COMPARED = ("event", "input_index", "current_cell", "anticipated_cell", "steps_to_go")

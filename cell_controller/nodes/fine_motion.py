@@ -13,10 +13,10 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, Header, String
 
-from cell_controller import ros_common as rc
-from cell_controller.fine_motion_core import FineMotionController, FineMotionGains
-from cell_controller.handoff import Arrival, OwnershipGate
-from cell_controller.joint_io import StateError, state_from_named
+from cell_controller.ros import common as rc
+from cell_controller.core.fine_motion import FineMotionController, FineMotionGains
+from cell_controller.core.handoff import Arrival, OwnershipGate
+from cell_controller.core.joint_io import StateError, state_from_named
 from cell_tables.errors import DimensionError, TableFileError
 from cell_tables.tablefile import load_tables
 
@@ -148,7 +148,7 @@ class FineMotionNode(Node):
 
 
 def main(args=None):
-    return rc.run_node(FineMotionNode, args)
+    return rc.run_node(FineMotionNode, args, usage=rc.node_usage('fine_motion', FineMotionNode))
 
 
 if __name__ == "__main__":

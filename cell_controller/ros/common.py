@@ -5,7 +5,9 @@ Imported by node modules only (the core never imports this).
 
 from __future__ import annotations
 
+import inspect
 import json
+import sys
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -15,16 +17,17 @@ from std_msgs.msg import String
 
 from cell_tables.errors import CellMappingError
 
-# Topic names (one vocabulary everywhere; remappable with the usual --ros-args -r).
-JOINT_STATES = "/joint_states"
-EFFORT_COMMANDS = "/effort_controller/commands"
-TARGET = "/cell_controller/joint_trajectory"
-CONTROLLER_STATUS = "/cell_controller/status"
-HANDOFF = "/cell_mapping/handoff"
-RELEASE_REQUEST = "/fine_motion/release"
-FINE_STATUS = "/fine_motion/status"
-TASK_RESULT = "/task_planner/result"
-DIAGNOSTICS = "/diagnostics"
+# Topic names, relative: a namespace (``--ros-args -r __ns:=/arm1``) or a remap puts two
+# robots side by side in one graph. /clock stays absolute: ROS time reads it there.
+JOINT_STATES = "joint_states"
+EFFORT_COMMANDS = "effort_controller/commands"
+TARGET = "cell_controller/joint_trajectory"
+CONTROLLER_STATUS = "cell_controller/status"
+HANDOFF = "cell_mapping/handoff"
+RELEASE_REQUEST = "fine_motion/release"
+FINE_STATUS = "fine_motion/status"
+TASK_RESULT = "task_planner/result"
+DIAGNOSTICS = "diagnostics"
 CLOCK = "/clock"
 
 CELL_CONTROLLER = "cell_controller"
@@ -67,7 +70,7 @@ def message_class(type_name: str):
 
 
 def qos_to_dict(qos) -> dict:
-    """A QoSProfile as the plain dict :func:`cell_controller.mcap_io.qos_yaml` takes."""
+    """A QoSProfile as the plain dict :func:`cell_controller.recording.mcap_io.qos_yaml` takes."""
     def duration(d):
         ns = d.nanoseconds
         return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000} if ns > 0 else None
@@ -109,12 +112,34 @@ def json_message(payload: dict) -> String:
     return String(data=json.dumps(payload, separators=(",", ":")))
 
 
-def run_node(node_factory, args=None, until=None) -> int:
+def wants_help(args, usage: str) -> bool:
+    """``--help``/``-h`` before any ``--ros-args``: print ``usage`` and start nothing."""
+    argv = list(sys.argv[1:] if args is None else args)
+    if "--ros-args" in argv:
+        argv = argv[:argv.index("--ros-args")]
+    if "-h" in argv or "--help" in argv:
+        print(usage.strip())
+        return True
+    return False
+
+
+def node_usage(executable: str, node_cls) -> str:
+    """Usage text of a node executable: its class docstring and the ROS arguments idiom."""
+    doc = inspect.getdoc(sys.modules[node_cls.__module__]) or ""
+    return (f"usage: ros2 run cell_mapping_control {executable} [--ros-args -p NAME:=VALUE "
+            f"... -r __ns:=/NAMESPACE]\n\n{doc}\n\nParameters and their defaults: "
+            f"config/nodes.yaml and the README's parameter table.")
+
+
+def run_node(node_factory, args=None, until=None, usage: str | None = None) -> int:
     """The Jazzy main idiom, once: init, build the node, spin, clean up.
 
     ``until(node)``, if given, ends the spin when true and gives the exit status
-    (``node.exit_status``, 0 if absent).
+    (``node.exit_status``, 0 if absent). With ``usage`` given, ``--help`` prints it and
+    returns 0 before rclpy starts.
     """
+    if usage is not None and wants_help(args, usage):
+        return 0
     rclpy.init(args=args)
     try:
         node = node_factory()

@@ -26,7 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "config" / "pendulum.yaml"
+from cell_tables.resources import config_dir
+
+
 
 
 def _best_of(fn, repeats):
@@ -39,9 +41,9 @@ def _best_of(fn, repeats):
 
 
 def bench_core(config_path) -> list[tuple[str, str, str]]:
-    from .compile import compile_tables
-    from .config import load_compile_config
-    from .tablefile import load_tables, save_tables
+    from cell_tables.compile import compile_tables
+    from cell_tables.config import load_compile_config
+    from cell_tables.tablefile import load_tables, save_tables
 
     config = load_compile_config(config_path)
     compile_best, compile_median = _best_of(lambda: compile_tables(config), 3)
@@ -78,14 +80,17 @@ def bench_core(config_path) -> list[tuple[str, str, str]]:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="benchmark", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
+    parser.add_argument("--config", type=Path, default=None,
+                        help="compile configuration (default: the shipped pendulum.yaml)")
     parser.add_argument("--only", choices=["core", "controller", "optimality", "latency"],
                         default=None)
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
+    if args.config is None:
+        args.config = config_dir() / "pendulum.yaml"
     sections = {"core": lambda: bench_core(args.config)}
     try:
-        from cell_controller import benchmarks as node_benchmarks
+        from cell_controller.offline import node_benchmarks
     except ImportError:
         node_benchmarks = None
     if node_benchmarks is not None:

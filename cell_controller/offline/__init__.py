@@ -1,0 +1,1 @@
+"""Offline tools on recordings and tables: analysis, re-simulation, benchmarks."""

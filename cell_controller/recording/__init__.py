@@ -1,0 +1,1 @@
+"""Recording: MCAP I/O (no ROS) and the recorder and replay nodes (ROS)."""

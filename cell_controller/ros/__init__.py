@@ -1,0 +1,1 @@
+"""Needs ROS (rclpy): QoS, topic names, parameters and the main idiom, shared by every node."""

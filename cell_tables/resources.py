@@ -1,0 +1,26 @@
+"""Where the package's shipped files are: next to the sources in a checkout, or in the
+installed ``share/cell_mapping_control/`` of a colcon or pip install."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+PACKAGE = "cell_mapping_control"
+_CHECKOUT_CONFIG = Path(__file__).resolve().parent.parent / "config"
+
+
+def config_dir() -> Path:
+    """The ``config/`` folder: the checkout's, else the install space's share folder."""
+    if (_CHECKOUT_CONFIG / "nodes.yaml").is_file():
+        return _CHECKOUT_CONFIG
+    prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    prefixes.append(sys.prefix)
+    for prefix in prefixes:
+        candidate = Path(prefix) / "share" / PACKAGE / "config"
+        if (candidate / "nodes.yaml").is_file():
+            return candidate
+    from .errors import ConfigError
+    raise ConfigError(f"no config folder of {PACKAGE}: looked in {_CHECKOUT_CONFIG} and in "
+                      f"share/{PACKAGE}/config under {prefixes}")
