@@ -1,0 +1,93 @@
+"""State limits shared by the online controllers (no rclpy).
+
+Two nested boxes per joint, both from the tables (the one source of truth online):
+
+- the **swath box**: the position and velocity range the cells cover. A hold target is always
+  clamped into its position range, so holding never drives the arm further out, and holding
+  at a clamped position brings an arm that left the swath back to where targets are accepted;
+- the **plausible box**: the model's joint limits where it has them, otherwise the swath box
+  widened by its own width on each side. A state beyond it (1e20 rad, say) is a sensor fault,
+  not a place to go: it is refused, never held or commanded towards.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from cell_tables.errors import DimensionError
+
+
+@dataclasses.dataclass(frozen=True)
+class StateLimits:
+    """Per-joint ranges, each (n_joints,) float64 (rad, rad/s).
+
+    ``position_lo/hi`` and ``velocity_abs``: the swath box. ``plausible_lo/hi`` and
+    ``plausible_velocity_abs``: beyond these a state is refused as implausible.
+    """
+
+    position_lo: tuple
+    position_hi: tuple
+    velocity_abs: tuple
+    plausible_lo: tuple
+    plausible_hi: tuple
+    plausible_velocity_abs: tuple
+
+    @classmethod
+    def from_tables(cls, tables) -> "StateLimits":
+        """The swath box of ``tables.grid`` (positions first, then velocities)."""
+        n = tables.model.n_joints
+        edges = tables.grid.edges
+        if len(edges) != 2 * n:
+            raise DimensionError(f"grid: expected {2 * n} axes for {n} joints instead of "
+                                 f"{len(edges)}")
+        lo = np.array([float(edges[j][0]) for j in range(n)])
+        hi = np.array([float(edges[j][-1]) for j in range(n)])
+        v_abs = np.array([max(abs(float(edges[n + j][0])), abs(float(edges[n + j][-1])))
+                          for j in range(n)])
+        joint_limits = getattr(tables.model, "position_limits_rad", None)
+        if joint_limits is not None:
+            p_lo, p_hi = (np.asarray(x, dtype=float) for x in joint_limits)
+        else:
+            width = hi - lo
+            p_lo, p_hi = lo - width, hi + width
+        return cls(tuple(lo), tuple(hi), tuple(v_abs), tuple(p_lo), tuple(p_hi),
+                   tuple(4.0 * v_abs))
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.position_lo)
+
+    def implausible(self, state) -> str | None:
+        """Why ``state`` (q then q̇) cannot be a real measurement, or None if it can be."""
+        n = self.n_joints
+        if len(state) != 2 * n:
+            return f"expected {2 * n} values instead of {len(state)}"
+        for j in range(n):
+            q, qd = state[j], state[n + j]
+            if not (math.isfinite(q) and math.isfinite(qd)):
+                return f"joint {j}: non-finite value"
+            if not self.plausible_lo[j] <= q <= self.plausible_hi[j]:
+                return (f"joint {j}: position {q:.6g} rad outside the plausible range "
+                        f"[{self.plausible_lo[j]:.3g}, {self.plausible_hi[j]:.3g}]")
+            if abs(qd) > self.plausible_velocity_abs[j]:
+                return (f"joint {j}: velocity {qd:.6g} rad/s beyond the plausible "
+                        f"{self.plausible_velocity_abs[j]:.3g}")
+        return None
+
+    def hold_position(self, positions) -> tuple:
+        """``positions`` clamped into the swath's position range (a safe place to hold).
+
+        Raises DimensionError on a wrong length; a non-finite position is replaced by the
+        middle of the range (there is nothing better to hold).
+        """
+        if len(positions) != self.n_joints:
+            raise DimensionError(f"positions: expected {self.n_joints} values instead of "
+                                 f"{len(positions)}")
+        out = []
+        for j, q in enumerate(positions):
+            lo, hi = self.position_lo[j], self.position_hi[j]
+            out.append(0.5 * (lo + hi) if not math.isfinite(q) else min(max(float(q), lo), hi))
+        return tuple(out)
