@@ -53,8 +53,11 @@ class StateLimits:
         else:
             width = hi - lo
             p_lo, p_hi = lo - width, hi + width
-        return cls(tuple(lo), tuple(hi), tuple(v_abs), tuple(p_lo), tuple(p_hi),
-                   tuple(4.0 * v_abs))
+        def floats(values):
+            return tuple(float(x) for x in values)
+
+        return cls(floats(lo), floats(hi), floats(v_abs), floats(p_lo), floats(p_hi),
+                   floats(4.0 * v_abs))
 
     @property
     def n_joints(self) -> int:
