@@ -9,7 +9,14 @@ parameter (``model.mass_kg``, ``model.viscous_friction_nms``, …). Two time mod
   plant waits for one command, then integrates one period and publishes the next state — runs
   are deterministic and as fast as the controllers answer. If no command comes within
   ``lockstep_timeout_s`` (wall time) the state is sent again, and after
-  ``lockstep_max_retries`` the plant steps with zero effort (control lost).
+  ``lockstep_max_retries`` the plant steps with zero effort (control lost). Before each new
+  state it waits (``wait_for_acks``, up to ``ack_timeout_s``) until every matched reliable
+  subscriber has acknowledged the previous one, so a listener in another process (a recorder)
+  never falls behind the publisher's history and loses messages.
+
+The published ``effort`` is the effort applied over the step that led to the state (zero after
+the command timeout). Parameters that set up the model, the time base or the initial state are
+read-only; the others (timeouts, retries, noise, waiting) are honoured when set, validated.
 """
 
 from __future__ import annotations
@@ -20,7 +27,9 @@ import time
 
 import numpy as np
 from builtin_interfaces.msg import Time
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
@@ -53,22 +62,25 @@ class SimPlant(Node):
             overrides[field.name] = tuple(value) if isinstance(default, tuple) else value
         self.model = base.with_params(**overrides)
         n = self.model.n_joints
-        q0 = rc.declare(self, "initial_position", [0.0] * n, "initial joint positions (rad)")
-        qd0 = rc.declare(self, "initial_velocity", [0.0] * n, "initial joint velocities (rad/s)")
+        q0 = rc.declare(self, "initial_position", [0.0] * n, "initial joint positions (rad)",
+                        read_only=True)
+        qd0 = rc.declare(self, "initial_velocity", [0.0] * n, "initial joint velocities (rad/s)",
+                         read_only=True)
         if len(q0) != n or len(qd0) != n:
             raise DimensionError(f"initial_position/initial_velocity: expected {n} values "
                                  f"instead of {len(q0)}/{len(qd0)}")
         self.integration_step_s = rc.declare(self, "integration_step_s", 0.001,
                                              "RK4 step (s); divides publish_period_s",
-                                             range_=(1e-6, 1.0))
+                                             read_only=True, range_=(1e-6, 1.0))
         self.publish_period_s = rc.declare(self, "publish_period_s", 0.01,
                                            "state period = controller period (s)",
-                                           range_=(1e-4, 10.0))
+                                           read_only=True, range_=(1e-4, 10.0))
         compute_n_steps(self.publish_period_s, self.integration_step_s,
                         what="publish_period_s / integration_step_s")
         self.period_ns = int(round(self.publish_period_s * 1e9))
         self.lockstep = rc.declare(self, "lockstep", False,
-                                   "simulated time on /clock, one step per command")
+                                   "simulated time on /clock, one step per command",
+                                   read_only=True)
         self.lockstep_timeout_s = rc.declare(self, "lockstep_timeout_s", 1.0,
                                              "wall time to wait for a command (s)",
                                              range_=(0.001, 60.0))
@@ -87,9 +99,25 @@ class SimPlant(Node):
                                              "measurement noise on q̇ (rad/s)",
                                              range_=(0.0, 100.0))
         self._rng = np.random.default_rng(rc.declare(self, "noise_seed", 0,
-                                                     "seed of the measurement noise"))
+                                                     "seed of the measurement noise (setting "
+                                                     "it restarts the noise sequence)",
+                                                     range_=(0, 2**62)))
+        self.wait_for_acks = rc.declare(self, "wait_for_acks", True,
+                                        "lockstep: before a new state, wait until every "
+                                        "matched reliable subscriber acknowledged the last one")
+        self.ack_timeout_s = rc.declare(self, "ack_timeout_s", 1.0,
+                                        "the longest wait for acknowledgements (wall, s)",
+                                        range_=(0.0, 60.0))
+        self.start_delay_s = rc.declare(self, "start_delay_s", 0.0,
+                                        "lockstep: wait this long (wall, s) after the "
+                                        "subscribers are there, so that the other nodes' "
+                                        "discovery settles too", range_=(0.0, 60.0))
         self.state = np.array(list(q0) + list(qd0), dtype=float)
-        self.effort = np.zeros(n)
+        if not np.all(np.isfinite(self.state)):
+            raise ConfigError(f"initial_position/initial_velocity: expected finite values "
+                              f"instead of {self.state.tolist()}")
+        self.effort = np.zeros(n)            # the latest accepted command, saturated
+        self.applied = np.zeros(n)           # the effort applied over the last step
         self.time_ns = 0
         self.steps = 0
         self.commands_received = 0
@@ -101,21 +129,63 @@ class SimPlant(Node):
         self._retries = 0
         self._wait_since = 0.0
         self._started = False
+        self._subscribers_since = None
+        self.ack_timeouts = 0
+        self.non_finite_steps = 0
         self.stopped = False
 
         self.state_pub = self.create_publisher(JointState, rc.JOINT_STATES, rc.STREAM_QOS)
-        self.create_subscription(Float64MultiArray, rc.EFFORT_COMMANDS, self._on_command,
-                                 rc.STREAM_QOS)
+        self.create_subscription(Float64MultiArray, rc.EFFORT_COMMANDS,
+                                 self._guarded(self._on_command), rc.STREAM_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._watchdog_timer = None
         if self.lockstep:
             self.clock_pub = self.create_publisher(ClockMsg, rc.CLOCK, rc.STREAM_QOS)
-            self.create_timer(min(0.02, self.lockstep_timeout_s / 4), self._lockstep_watchdog,
-                              clock=steady)
+            self._watchdog_timer = self.create_timer(self._watchdog_period(),
+                                                     self._guarded(self._lockstep_watchdog),
+                                                     clock=steady)
         else:
-            self.create_timer(self.publish_period_s, self._real_time_tick)
+            self.create_timer(self.publish_period_s, self._guarded(self._real_time_tick))
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info(
             f"{kind} plant {self.model.params()}, {'lockstep' if self.lockstep else 'real'} "
             f"time, period {self.publish_period_s} s, step {self.integration_step_s} s")
+
+    # ----------------------------------------------------------------- parameters
+    _HONOURED = {"lockstep_timeout_s": "lockstep_timeout_s",
+                 "lockstep_max_retries": "lockstep_max_retries",
+                 "command_timeout_s": "command_timeout_s",
+                 "wait_for_subscribers": "wait_for_subscribers",
+                 "noise_position_std_rad": "noise_position_std",
+                 "noise_velocity_std_rads": "noise_velocity_std",
+                 "wait_for_acks": "wait_for_acks", "ack_timeout_s": "ack_timeout_s",
+                 "start_delay_s": "start_delay_s"}
+
+    def _watchdog_period(self) -> float:
+        return min(0.02, self.lockstep_timeout_s / 4)
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        # Types and ranges are checked by rclpy from the descriptors; read-only ones refused.
+        for param in params:
+            if param.name in self._HONOURED:
+                setattr(self, self._HONOURED[param.name], param.value)
+            elif param.name == "noise_seed":
+                self._rng = np.random.default_rng(param.value)
+        if self._watchdog_timer is not None:
+            self._watchdog_timer.timer_period_ns = int(self._watchdog_period() * 1e9)
+        return SetParametersResult(successful=True)
+
+    def _guarded(self, callback):
+        """An error in a callback is logged and counted; the plant goes on (zero effort)."""
+        def guarded(*args):
+            try:
+                callback(*args)
+            except Exception as exc:  # noqa: BLE001 — the callback boundary
+                self.effort = np.zeros_like(self.effort)
+                self.get_logger().error(f"{callback.__name__}: {type(exc).__name__}: {exc}",
+                                        throttle_duration_sec=1.0)
+        guarded.__name__ = callback.__name__
+        return guarded
 
     # ----------------------------------------------------------------- commands
     def _on_command(self, msg: Float64MultiArray):
@@ -145,10 +215,31 @@ class SimPlant(Node):
 
     # ----------------------------------------------------------------- stepping
     def _integrate(self, effort):
-        self.state = simulate(self.model, self.state, effort, self.publish_period_s,
-                              self.integration_step_s)
+        state = simulate(self.model, self.state, effort, self.publish_period_s,
+                         self.integration_step_s)
+        if np.all(np.isfinite(state)):
+            self.state = state
+        else:                      # never publish a non-finite state: stay where it was
+            self.non_finite_steps += 1
+            self.state[self.model.n_joints:] = 0.0
+            self.get_logger().error(f"integration gave a non-finite state {state.tolist()}; "
+                                    f"kept the last finite position at rest",
+                                    throttle_duration_sec=1.0)
+        self.applied = np.array(effort, dtype=float)
         self.time_ns += self.period_ns
         self.steps += 1
+
+    def _await_acks(self):
+        """Lockstep: the previous state (and clock) acknowledged by every reliable reader."""
+        if not (self.lockstep and self.wait_for_acks and self.states_published):
+            return
+        timeout = Duration(nanoseconds=int(self.ack_timeout_s * 1e9))
+        for publisher in (self.state_pub, self.clock_pub):
+            if not publisher.wait_for_all_acked(timeout):
+                self.ack_timeouts += 1
+                self.get_logger().warning(f"{publisher.topic_name}: not acknowledged by every "
+                                          f"subscriber within {self.ack_timeout_s} s",
+                                          throttle_duration_sec=1.0)
 
     def _step_and_publish(self):
         if self.stopped:
@@ -169,7 +260,13 @@ class SimPlant(Node):
         if self.stopped:
             return
         if not self._started:
-            if self.state_pub.get_subscription_count() >= self.wait_for_subscribers:
+            now = time.monotonic()
+            if self.state_pub.get_subscription_count() < self.wait_for_subscribers:
+                self._subscribers_since = None
+            elif self._subscribers_since is None:
+                self._subscribers_since = now
+            if self._subscribers_since is not None and \
+                    now - self._subscribers_since >= self.start_delay_s:
                 self._started = True
                 self._publish_state()
             return
@@ -189,22 +286,30 @@ class SimPlant(Node):
     def _publish_state(self, resend=False):
         stamp = rc.ns_to_stamp(self.time_ns, Time) if self.lockstep else \
             self.get_clock().now().to_msg()
-        if self.lockstep:
-            self.clock_pub.publish(ClockMsg(clock=stamp))
         n = self.model.n_joints
         measured = self.state.copy()
         if self.noise_position_std > 0 or self.noise_velocity_std > 0:
             measured[:n] += self._rng.normal(0.0, self.noise_position_std, n)
             measured[n:] += self._rng.normal(0.0, self.noise_velocity_std, n)
         msg = JointState(name=list(self.model.joint_names), position=measured[:n].tolist(),
-                         velocity=measured[n:].tolist(), effort=self.effort.tolist())
+                         velocity=measured[n:].tolist(), effort=self.applied.tolist())
         msg.header.stamp = stamp
         if not resend:
             self._retries = 0
+        self._await_acks()
+        if self.lockstep:
+            self.clock_pub.publish(ClockMsg(clock=stamp))
         self._awaiting = True
         self._wait_since = time.monotonic()
         self.state_pub.publish(msg)
         self.states_published += 1
+
+    def destroy_node(self):
+        self.get_logger().info(
+            f"published {self.states_published} states in {self.steps} steps; commands "
+            f"{self.commands_received} accepted, {self.commands_rejected} dropped; "
+            f"{self.zero_effort_steps} zero-effort steps; {self.ack_timeouts} ack time-outs")
+        return super().destroy_node()
 
 
 def main(args=None):

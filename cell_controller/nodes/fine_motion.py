@@ -4,21 +4,47 @@ Active from the first state (holding where the robot is) unless ``hold_on_start`
 takes control on a handoff addressed to it, yields it on a release request (answering with a
 handoff to cell_controller), so that exactly one controller commands the plant. Uses the
 tables' model for gravity compensation (one dynamics implementation).
+
+Safety (every command it publishes is finite and within the model's effort limits):
+
+- a state that is malformed, non-finite or implausible (beyond the tables' plausible box,
+  :class:`cell_controller.core.limits.StateLimits`) gets zero effort and a ``bad_state``
+  status; it is never held or commanded towards;
+- every hold position and handed-over target is clamped into the swath's position range
+  (``target_clamped`` status when that changed it); an implausible or non-finite target is
+  refused (``target_refused``) and the last safe hold stays in force;
+- a stale state stream (no state for ``state_timeout_s``, wall clock) while in charge gives
+  zero effort and a ``state_lost`` status; the next state gives ``state_restored`` and control
+  resumes.
+
+Status (JSON on ``fine_motion/status``): ``stamp_ns``, ``active``, ``target``, ``released``,
+``event`` (``control``, ``released``, ``bad_state``, ``target_clamped``, ``target_refused``,
+``state_lost``, ``state_restored``), ``level``, ``message``; a ``control`` status also has
+``position_error``, ``velocity_error``, ``settled`` and ``effort``.
 """
 
 from __future__ import annotations
 
+import math
+import time
+
 from builtin_interfaces.msg import Time
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, Header, String
 
-from cell_controller.ros import common as rc
 from cell_controller.core.fine_motion import FineMotionController, FineMotionGains
 from cell_controller.core.handoff import Arrival, OwnershipGate
 from cell_controller.core.joint_io import StateError, state_from_named
+from cell_controller.core.limits import StateLimits
+from cell_controller.ros import common as rc
 from cell_tables.errors import DimensionError, TableFileError
 from cell_tables.tablefile import load_tables
+
+#: Parameters that are honoured when set at run time (the others are read-only).
+_GAIN_PARAMETERS = ("kp", "kd", "settle_position_tol_rad", "settle_velocity_tol_rads")
 
 
 class FineMotionNode(Node):
@@ -29,61 +55,164 @@ class FineMotionNode(Node):
         if not tables_file:
             raise TableFileError("parameter tables_file is required")
         tables = load_tables(tables_file)
-        model = tables.model
-        n = model.n_joints
-        self.joints = rc.declare(self, "joints", list(model.joint_names),
+        self.model = tables.model
+        n = self.model.n_joints
+        self.joints = rc.declare(self, "joints", list(self.model.joint_names),
                                  "joint names, in the order of the effort command",
                                  read_only=True)
         tables.check_matches(joint_names=self.joints)
-        kp = rc.declare(self, "kp", [60.0] * n, "proportional gains (N·m/rad)")
-        kd = rc.declare(self, "kd", [12.0] * n, "derivative gains (N·m·s/rad)")
-        if len(kp) != n or len(kd) != n:
-            raise DimensionError(f"kp/kd: expected {n} values instead of {len(kp)}/{len(kd)}")
-        gains = FineMotionGains(
-            kp=tuple(kp), kd=tuple(kd),
-            settle_position_tol_rad=rc.declare(self, "settle_position_tol_rad", 0.03,
-                                               "settled within this position error (rad)",
-                                               range_=(0.0, 10.0)),
-            settle_velocity_tol_rads=rc.declare(self, "settle_velocity_tol_rads", 0.05,
-                                                "and this velocity error (rad/s)",
-                                                range_=(0.0, 100.0)))
-        self.controller = FineMotionController(model, gains)
+        self.limits = StateLimits.from_tables(tables)
+        self._effort_limits = [float(x) for x in self.model.effort_limits]
+        values = {
+            "kp": rc.declare(self, "kp", [60.0] * n, "proportional gains (N·m/rad), ≥ 0"),
+            "kd": rc.declare(self, "kd", [12.0] * n, "derivative gains (N·m·s/rad), ≥ 0"),
+            "settle_position_tol_rad": rc.declare(self, "settle_position_tol_rad", 0.03,
+                                                  "settled within this position error (rad)",
+                                                  range_=(0.0, 10.0)),
+            "settle_velocity_tol_rads": rc.declare(self, "settle_velocity_tol_rads", 0.05,
+                                                   "and this velocity error (rad/s)",
+                                                   range_=(0.0, 100.0))}
+        self.controller = self._make_controller(values)      # raises on bad start-up values
         hold = rc.declare(self, "hold_on_start", True,
-                          "hold the first measured position until a target comes")
+                          "hold the first measured position until a target comes (start-up "
+                          "only)", read_only=True)
+        self.state_timeout_s = rc.declare(self, "state_timeout_s", 0.5,
+                                          "no /joint_states for this long (wall, s) while in "
+                                          "charge = state lost: zero effort",
+                                          range_=(0.001, 60.0))
         self.gate = OwnershipGate(owner=hold)
-        self.hold_pending = hold             # the hold target is the first state seen
+        self.hold_pending = hold             # the hold target is the first good state seen
         self.target = None
         self.yield_at_ns = None              # hand over at the first state from then on
-        self.effort = [0.0] * n
         self._zero = [0.0] * n
+        self.effort = list(self._zero)
+        self.state_lost = False
+        self._last_state_wall = time.monotonic()
+        self.counts = {"bad_state": 0, "target_refused": 0, "target_clamped": 0,
+                       "state_lost": 0, "unsafe_effort": 0}
+        self.received = {"state": 0, "handoff": 0, "release": 0}
 
         self.command_pub = self.create_publisher(Float64MultiArray, rc.EFFORT_COMMANDS,
                                                  rc.STREAM_QOS)
         self.status_pub = self.create_publisher(String, rc.FINE_STATUS, rc.EVENT_QOS)
         self.handoff_pub = self.create_publisher(JointState, rc.HANDOFF, rc.EVENT_QOS)
-        self.create_subscription(JointState, rc.JOINT_STATES, self._on_state, rc.STREAM_QOS)
-        self.create_subscription(JointState, rc.HANDOFF, self._on_handoff, rc.EVENT_QOS)
-        self.create_subscription(Header, rc.RELEASE_REQUEST, self._on_release, rc.EVENT_QOS)
+        self.create_subscription(JointState, rc.JOINT_STATES, self._guarded(self._on_state),
+                                 rc.STREAM_QOS)
+        self.create_subscription(JointState, rc.HANDOFF, self._guarded(self._on_handoff),
+                                 rc.EVENT_QOS)
+        self.create_subscription(Header, rc.RELEASE_REQUEST, self._guarded(self._on_release),
+                                 rc.EVENT_QOS)
+        self._watchdog_timer = self.create_timer(
+            self._watchdog_period(), self._guarded(self._watchdog),
+            clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.add_on_set_parameters_callback(self._on_set_parameters)
 
+    # ----------------------------------------------------------------- parameters
+    def _make_controller(self, values) -> FineMotionController:
+        n = self.model.n_joints
+        kp, kd = list(values["kp"]), list(values["kd"])
+        if len(kp) != n or len(kd) != n:
+            raise DimensionError(f"kp/kd: expected {n} values instead of {len(kp)}/{len(kd)}")
+        if not all(math.isfinite(x) and x >= 0.0 for x in kp + kd):
+            raise DimensionError(f"kp/kd: expected finite gains ≥ 0 instead of {kp}/{kd}")
+        return FineMotionController(self.model, FineMotionGains(
+            kp=tuple(float(x) for x in kp), kd=tuple(float(x) for x in kd),
+            settle_position_tol_rad=float(values["settle_position_tol_rad"]),
+            settle_velocity_tol_rads=float(values["settle_velocity_tol_rads"])))
+
+    def _watchdog_period(self) -> float:
+        return min(0.05, self.state_timeout_s / 4)
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        # Validated first, applied all together: a refused set changes nothing.
+        values = {name: self.get_parameter(name).value for name in _GAIN_PARAMETERS}
+        timeout = self.state_timeout_s
+        for param in params:
+            if param.name in _GAIN_PARAMETERS:
+                values[param.name] = param.value
+            elif param.name == "state_timeout_s":
+                timeout = float(param.value)
+        try:
+            controller = self._make_controller(values)
+        except (DimensionError, TypeError, ValueError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.controller = controller
+        if timeout != self.state_timeout_s:
+            self.state_timeout_s = timeout
+            self._watchdog_timer.timer_period_ns = int(self._watchdog_period() * 1e9)
+        return SetParametersResult(successful=True)
+
+    # ----------------------------------------------------------------- safety
+    def _guarded(self, callback):
+        """Errors at the callback boundary end in zero effort and a status, never an exit."""
+        def guarded(*args):
+            try:
+                callback(*args)
+            except Exception as exc:  # noqa: BLE001 — the boundary: log, go safe, live on
+                self.get_logger().error(f"{callback.__name__}: {type(exc).__name__}: {exc}; "
+                                        f"zero effort", throttle_duration_sec=1.0)
+                try:
+                    if self.gate.owner:
+                        self._command(self._zero, self.gate.last_stamp_ns)
+                    self._publish_event("bad_state", "error",
+                                        f"{type(exc).__name__} in {callback.__name__}: zero "
+                                        f"effort")
+                except Exception:  # noqa: BLE001 — nothing more can be done safely
+                    pass
+        guarded.__name__ = callback.__name__
+        return guarded
+
+    def _safe_target(self, target):
+        """(target clamped into the swath, reason it was changed or None); raises StateError
+        on an implausible target (never held or commanded towards)."""
+        reason = self.limits.implausible(target)
+        if reason is not None:
+            raise StateError(f"implausible target {list(target)}: {reason}")
+        n = len(self.joints)
+        q = self.limits.hold_position(target[:n])
+        qd = tuple(min(max(v, -vmax), vmax)
+                   for v, vmax in zip(target[n:], self.limits.velocity_abs))
+        safe = tuple(q) + qd
+        return safe, (None if safe == tuple(target) else
+                      f"target {list(target)} clamped into the swath: {list(safe)}")
+
+    def _hold_here(self, state):
+        n = len(self.joints)
+        self.target = tuple(self.limits.hold_position(state[:n])) + (0.0,) * n
+        self.hold_pending = False
+
+    # ----------------------------------------------------------------- callbacks
     @property
     def active(self) -> bool:
         return self.gate.owner
 
     def _on_handoff(self, msg: JointState):
+        self.received["handoff"] += 1
         if msg.header.frame_id != rc.FINE_MOTION:
             return
         try:
-            self.target = state_from_named(msg.name, msg.position, msg.velocity, self.joints)
+            target = state_from_named(msg.name, msg.position, msg.velocity, self.joints)
+            self.target, clamped = self._safe_target(target)
             self.hold_pending = False
+            if clamped:
+                self.counts["target_clamped"] += 1
+                self._publish_event("target_clamped", "warn", clamped)
         except StateError as exc:
-            self.get_logger().error(f"handoff with a bad target ({exc}): holding position")
-            self.target, self.hold_pending = None, True
+            # Keep the last safe hold; without one, hold the next good state's position.
+            self.counts["target_refused"] += 1
+            if self.target is None:
+                self.hold_pending = True
+            self._publish_event("target_refused", "error",
+                                f"handoff with a bad target ({exc}): "
+                                + ("holding the next measured position" if self.target is None
+                                   else f"holding {list(self.target)}"))
         self.yield_at_ns = None
         pending = self.gate.take(rc.stamp_to_ns(msg.header.stamp))
         if pending is not None:
             self._control(*pending)
 
     def _on_release(self, msg: Header):
+        self.received["release"] += 1
         activation_ns = rc.stamp_to_ns(msg.stamp)
         if self.gate.owner and self.gate.last_commanded_ns < activation_ns:
             self.yield_at_ns = activation_ns      # hold until the target takes effect
@@ -102,12 +231,20 @@ class FineMotionNode(Node):
         self._publish_status(None, released=was_active)
 
     def _on_state(self, msg: JointState):
+        self.received["state"] += 1
         stamp_ns = rc.stamp_to_ns(msg.header.stamp)
+        self._last_state_wall = time.monotonic()
         try:
             payload = state_from_named(msg.name, msg.position, msg.velocity, self.joints)
+            reason = self.limits.implausible(payload)
+            if reason is not None:
+                payload = StateError(f"implausible state: {reason}")
         except StateError as exc:
             payload = exc
         arrival = self.gate.arrive(stamp_ns, payload)
+        if self.state_lost and arrival is not Arrival.OUT_OF_ORDER:
+            self.state_lost = False
+            self._publish_event("state_restored", "ok", "joint states are back")
         if arrival is Arrival.NEW and self.yield_at_ns is not None \
                 and stamp_ns >= self.yield_at_ns and self.gate.owner:
             self._yield()
@@ -117,33 +254,67 @@ class FineMotionNode(Node):
         elif arrival is Arrival.NEW and self.gate.owns(stamp_ns):
             self._control(stamp_ns, payload)
 
+    def _watchdog(self):
+        if self.state_lost or not self.gate.owner:
+            return
+        if time.monotonic() - self._last_state_wall > self.state_timeout_s:
+            self.state_lost = True
+            self.counts["state_lost"] += 1
+            self._command(self._zero, self.gate.last_commanded_ns)
+            self._publish_event("state_lost", "error",
+                                f"no /joint_states for {self.state_timeout_s} s: zero effort")
+
+    # ----------------------------------------------------------------- commands
     def _command(self, effort, stamp_ns):
-        self.effort = list(effort)
+        effort = [float(x) for x in effort]
+        if len(effort) != len(self._zero) or not all(
+                math.isfinite(x) and abs(x) <= limit
+                for x, limit in zip(effort, self._effort_limits)):
+            # Defence in depth: the law saturates, but nothing unsafe ever leaves this node.
+            self.counts["unsafe_effort"] += 1
+            self.get_logger().error(f"effort {effort} not finite or beyond the limits "
+                                    f"{self._effort_limits}: zero effort instead",
+                                    throttle_duration_sec=1.0)
+            effort = list(self._zero)
+        self.effort = effort
         self.command_pub.publish(Float64MultiArray(data=self.effort))
         self.gate.commanded(stamp_ns)
 
     def _control(self, stamp_ns, state):
         if isinstance(state, StateError):
             self._command(self._zero, stamp_ns)
-            self.get_logger().error(f"joint state rejected ({state}): zero effort",
-                                    throttle_duration_sec=1.0)
+            self.counts["bad_state"] += 1
+            self._publish_event("bad_state", "error", f"joint state rejected ({state}): zero "
+                                                      f"effort")
             return
         if self.hold_pending or self.target is None:
-            n = len(self.joints)
-            self.target = tuple(state[:n]) + (0.0,) * n
-            self.hold_pending = False
+            self._hold_here(state)
         effort = self.controller.effort(state, self.target)
         self._command(effort.tolist(), stamp_ns)
-        self._publish_status(state, effort=effort)
+        self._publish_status(state, effort=self.effort)
+
+    # ----------------------------------------------------------------- status
+    def _status(self, event, level="ok", message="", released=False):
+        return {"stamp_ns": self.gate.last_stamp_ns, "active": self.active,
+                "target": list(self.target or ()), "released": released, "event": event,
+                "level": level, "message": message}
+
+    def _publish_event(self, event, level, message):
+        # One call site per severity: rclpy refuses a severity change at one call site.
+        if level == "warn":
+            self.get_logger().warning(message, throttle_duration_sec=1.0)
+        elif level != "ok":
+            self.get_logger().error(message, throttle_duration_sec=1.0)
+        self.status_pub.publish(rc.json_message(self._status(event, level, message)))
 
     def _publish_status(self, state, effort=None, released=False):
-        status = {"stamp_ns": self.gate.last_stamp_ns, "active": self.active,
-                  "target": list(self.target or ()), "released": released}
+        status = self._status("control" if state is not None else "released",
+                              released=released)
         if state is not None:
             position_error, velocity_error = self.controller.errors(state, self.target)
             status.update(position_error=position_error, velocity_error=velocity_error,
                           settled=self.controller.settled(state, self.target),
-                          effort=effort.tolist())
+                          effort=list(effort))
         self.status_pub.publish(rc.json_message(status))
 
 
