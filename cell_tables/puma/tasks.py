@@ -1,0 +1,161 @@
+"""The PUMA 560 task set: named rest configurations and rest-to-rest moves between them.
+
+Read from ``config/puma560_tasks.yaml`` (documented there). The loader rejects unknown or
+missing keys, configurations outside the joint limits, moves between unknown or equal
+configurations, duplicate moves, and moves whose per-joint travel leaves ``move_range_rad``;
+every message names the file and the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import yaml
+
+from ..errors import ConfigError
+
+#: Top-level keys of a task file.
+_KEYS = ("configurations", "move_range_rad", "moves")
+N_JOINTS = 3
+
+
+@dataclasses.dataclass(frozen=True)
+class PumaTask:
+    """One rest-to-rest move. Positions are (3,) tuples of float, rad, joints 1–3."""
+
+    name: str
+    start_name: str
+    target_name: str
+    start_rad: tuple
+    target_rad: tuple
+
+    @property
+    def displacement_rad(self) -> tuple:
+        """target − start per joint (rad)."""
+        return tuple(t - s for s, t in zip(self.start_rad, self.target_rad))
+
+
+@dataclasses.dataclass(frozen=True)
+class PumaTaskSet:
+    """Configurations as ``((name, (q1, q2, q3)), …)`` in file order, tasks in tour order."""
+
+    configurations: tuple
+    tasks: tuple
+    move_range_rad: tuple
+    source: str = ""
+
+    def configuration(self, name) -> tuple:
+        """The (3,) rest position (rad) of configuration ``name``; unknown names raise."""
+        for candidate, position in self.configurations:
+            if candidate == name:
+                return position
+        raise ConfigError(f"{self.source}: no configuration {name!r}; expected one of "
+                          f"{[c for c, _ in self.configurations]}")
+
+    def task(self, name) -> PumaTask:
+        """The task called ``name``; unknown names raise."""
+        for task in self.tasks:
+            if task.name == name:
+                return task
+        raise ConfigError(f"{self.source}: no task {name!r}; expected one of "
+                          f"{[t.name for t in self.tasks]}")
+
+    @property
+    def is_tour(self) -> bool:
+        """Whether every task starts where the previous one ended (back-to-back runnable)."""
+        return all(a.target_name == b.start_name for a, b in zip(self.tasks, self.tasks[1:]))
+
+
+def default_tasks_file() -> Path:
+    """``config/puma560_tasks.yaml`` of the checkout or the install space."""
+    from ..resources import config_dir
+    return config_dir() / "puma560_tasks.yaml"
+
+
+def load_puma_tasks(path=None, position_limits_rad=None) -> PumaTaskSet:
+    """Read and check a task file (default: :func:`default_tasks_file`).
+
+    ``position_limits_rad``: ``(lo, hi)`` per joint (rad) every configuration must lie within;
+    default the joint limits of :class:`cell_tables.puma.Puma560`.
+    """
+    path = Path(path) if path is not None else default_tasks_file()
+    if position_limits_rad is None:
+        from .dynamics import Puma560
+        position_limits_rad = Puma560().position_limits_rad
+    lo_limits, hi_limits = (tuple(float(x) for x in v) for v in position_limits_rad)
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f"{path}: cannot read task file: {exc}") from exc
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{path}: expected a mapping at the top level")
+    unknown = sorted(set(doc) - set(_KEYS))
+    if unknown:
+        raise ConfigError(f"{path}: unknown key(s) {unknown}; expected {sorted(_KEYS)}")
+    missing = sorted(set(_KEYS) - set(doc))
+    if missing:
+        raise ConfigError(f"{path}: missing key(s) {missing}")
+
+    move_range = _numbers(doc["move_range_rad"], 2, f"{path}: move_range_rad")
+    if not 0.0 <= move_range[0] <= move_range[1]:
+        raise ConfigError(f"{path}: move_range_rad must be [min, max] with 0 ≤ min ≤ max, got "
+                          f"{list(move_range)}")
+
+    configurations = doc["configurations"]
+    if not isinstance(configurations, dict) or not configurations:
+        raise ConfigError(f"{path}: configurations must be a non-empty mapping name: [q1, q2, "
+                          f"q3], got {configurations!r}")
+    positions = {}
+    for name, value in configurations.items():
+        where = f"{path}: configurations.{name}"
+        position = _numbers(value, N_JOINTS, where)
+        for j, (q, lo, hi) in enumerate(zip(position, lo_limits, hi_limits)):
+            if not lo <= q <= hi:
+                raise ConfigError(f"{where}: joint {j + 1} at {q:.6g} rad is outside its limits "
+                                  f"[{lo:.6g}, {hi:.6g}] rad")
+        positions[str(name)] = position
+
+    moves = doc["moves"]
+    if not isinstance(moves, list) or not moves:
+        raise ConfigError(f"{path}: moves must be a non-empty list of [from, to]")
+    tasks, seen = [], set()
+    for i, move in enumerate(moves):
+        where = f"{path}: moves[{i}]"
+        if not (isinstance(move, list) and len(move) == 2
+                and all(isinstance(m, str) for m in move)):
+            raise ConfigError(f"{where}: expected [from, to] (two configuration names), got "
+                              f"{move!r}")
+        start, target = move
+        for name in move:
+            if name not in positions:
+                raise ConfigError(f"{where}: unknown configuration {name!r}; expected one of "
+                                  f"{sorted(positions)}")
+        if start == target:
+            raise ConfigError(f"{where}: from and to are both {start!r}")
+        if (start, target) in seen:
+            raise ConfigError(f"{where}: duplicate move {start!r} → {target!r}")
+        seen.add((start, target))
+        task = PumaTask(f"{start}_to_{target}", start, target, positions[start], positions[target])
+        for j, travel in enumerate(task.displacement_rad):
+            if not move_range[0] <= abs(travel) <= move_range[1]:
+                raise ConfigError(f"{where}: joint {j + 1} travels {abs(travel):.6g} rad, "
+                                  f"outside move_range_rad [{move_range[0]:g}, "
+                                  f"{move_range[1]:g}]")
+        tasks.append(task)
+    return PumaTaskSet(configurations=tuple(positions.items()), tasks=tuple(tasks),
+                       move_range_rad=move_range, source=str(path))
+
+
+def _numbers(value, length, where) -> tuple:
+    """``value`` as a tuple of ``length`` finite floats, or ConfigError naming ``where``."""
+    if not isinstance(value, list) or len(value) != length:
+        raise ConfigError(f"{where}: expected a list of {length} numbers, got {value!r}")
+    out = []
+    for item in value:
+        if isinstance(item, bool) or not isinstance(item, (int, float)) \
+                or not math.isfinite(item):
+            raise ConfigError(f"{where}: expected finite numbers, got {item!r}")
+        out.append(float(item))
+    return tuple(out)

@@ -1,0 +1,65 @@
+"""The PUMA's minimum-time OCP: its dynamics against Pinocchio, and one small task solved."""
+
+import numpy as np
+import pytest
+
+from cell_tables.puma.dynamics import Puma560
+
+casadi = pytest.importorskip("casadi")
+pytest.importorskip("pinocchio")
+
+from cell_tables.puma.ocp import (max_rest_acceleration, min_time_lower_bound,  # noqa: E402
+                                  ocp_dynamics_error, resimulate, solve_min_time)
+
+
+@pytest.mark.parametrize("params", [{}, {"payload_kg": 2.0, "viscous_friction_nms": (5.8, 9.5, 4.0)}])
+def test_ocp_dynamics_match_pinocchio(params):
+    assert ocp_dynamics_error(Puma560(**params), n_states=300, seed=4) < 1e-9
+
+
+def test_resimulate_is_the_pinocchio_rk4_of_the_model():
+    model = Puma560()
+    efforts = np.array([[50.0, 100.0, -40.0], [-50.0, -100.0, 40.0]])
+    start = np.array([0.0, 1.0, -1.0, 0.0, 0.0, 0.0])
+    states = resimulate(model, start, efforts, 0.05, 5)
+    from cell_tables.models import simulate
+    step_one = simulate(model, start, efforts[0], 0.05, 0.01)
+    np.testing.assert_allclose(states[1], step_one, rtol=0, atol=1e-9)
+    assert states.shape == (3, 6)
+
+
+def test_lower_bound_is_each_joint_a_double_integrator():
+    model = Puma560()
+    a = max_rest_acceleration(model)
+    assert a.shape == (3,) and np.all(a > 0)
+    start, target = np.zeros(3), np.array([0.0, 0.9, 0.0])
+    assert min_time_lower_bound(model, start, target) == pytest.approx(2 * np.sqrt(0.9 / a[1]))
+
+
+@pytest.mark.slow
+def test_small_task_solved_reaches_target_above_lower_bound():
+    model = Puma560()
+    start, target = np.array([-0.2, 1.0, -1.2]), np.array([0.2, 1.4, -1.6])
+    solution = solve_min_time(model, start, target, n_intervals=20, substeps=2,
+                              resim_substeps=8, task_name="small")
+    assert solution.success, solution.solver_status
+    assert solution.resim_final_error < 1e-4          # rad and rad/s, at T*
+    assert solution.resim_max_deviation < 1e-4
+    assert solution.final_time_s >= solution.lower_bound_s
+    assert solution.lower_bound_s == pytest.approx(min_time_lower_bound(model, start, target))
+    assert np.all(solution.peak_effort_fraction <= 1.0 + 1e-6)
+    lo, hi = model.position_limits_rad
+    assert np.all(solution.states[:, :3] >= np.array(lo) - 1e-9)
+    assert np.all(solution.states[:, :3] <= np.array(hi) + 1e-9)
+    np.testing.assert_allclose(solution.states[0], np.r_[start, np.zeros(3)], atol=1e-9)
+    np.testing.assert_allclose(solution.states[-1], np.r_[target, np.zeros(3)], atol=1e-9)
+    assert solution.time_s.shape == (21,) and solution.efforts.shape == (20, 3)
+    assert solution.time_s[-1] == pytest.approx(solution.final_time_s)
+    # Minimum time with box efforts is bang-bang: most intervals sit at a limit.
+    at_limit = np.abs(solution.efforts) >= 0.999 * model.effort_limits
+    assert at_limit.mean() > 0.7
+    # A slower move is feasible too, so the optimum cannot be beaten by its own tightening.
+    slow = solve_min_time(model, start, target, n_intervals=20,
+                          velocity_limits_rad_s=(1.0, 1.0, 1.0))
+    assert slow.success and slow.final_time_s > solution.final_time_s
+    assert np.all(slow.peak_velocity_rad_s <= 1.0 + 1e-6)

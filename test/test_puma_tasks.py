@@ -1,0 +1,76 @@
+"""The PUMA 560 task set of config/puma560_tasks.yaml and its loader's checks."""
+
+import numpy as np
+import pytest
+
+from cell_tables.errors import ConfigError
+from cell_tables.puma import Puma560, load_puma_tasks
+from cell_tables.puma.tasks import default_tasks_file
+
+GOOD = """\
+move_range_rad: [0.3, 1.5]
+configurations:
+  a: [0.0, 0.5, -1.0]
+  b: [0.5, 1.0, -0.5]
+moves:
+  - [a, b]
+  - [b, a]
+"""
+
+
+def write(tmp_path, text):
+    path = tmp_path / "tasks.yaml"
+    path.write_text(text)
+    return path
+
+
+def test_default_task_set_is_documented_size_and_within_limits():
+    tasks = load_puma_tasks()
+    assert len(tasks.configurations) >= 4 and len(tasks.tasks) >= 12
+    assert tasks.is_tour
+    lo, hi = Puma560().position_limits_rad
+    for _, position in tasks.configurations:
+        assert np.all(np.array(lo) <= position) and np.all(np.array(position) <= hi)
+    for task in tasks.tasks:
+        travel = np.abs(task.displacement_rad)
+        assert np.all(travel >= 0.3) and np.all(travel <= 1.5), task.name
+        assert task.name == f"{task.start_name}_to_{task.target_name}"
+        assert tasks.configuration(task.start_name) == task.start_rad
+    assert len({t.name for t in tasks.tasks}) == len(tasks.tasks)
+    assert tasks.task(tasks.tasks[3].name) is tasks.tasks[3]
+    assert default_tasks_file().name == "puma560_tasks.yaml"
+
+
+def test_small_file_loads(tmp_path):
+    tasks = load_puma_tasks(write(tmp_path, GOOD))
+    assert [t.name for t in tasks.tasks] == ["a_to_b", "b_to_a"]
+    assert tasks.tasks[0].displacement_rad == (0.5, 0.5, 0.5)
+    with pytest.raises(ConfigError, match="no task"):
+        tasks.task("c_to_a")
+
+
+@pytest.mark.parametrize("change, message", [
+    (("move_range_rad: [0.3, 1.5]", "move_range_rad: [0.3, 1.5]\nspeed: 1"), "unknown key"),
+    (("moves:\n  - [a, b]\n  - [b, a]\n", ""), "missing key"),
+    (("a: [0.0, 0.5, -1.0]", "a: [0.0, 4.5, -1.0]"), "joint 2 at 4.5 rad is outside"),
+    (("a: [0.0, 0.5, -1.0]", "a: [0.0, 0.5]"), "list of 3 numbers"),
+    (("a: [0.0, 0.5, -1.0]", "a: [0.0, .nan, -1.0]"), "finite"),
+    (("- [b, a]", "- [b, c]"), "unknown configuration 'c'"),
+    (("- [b, a]", "- [b, b]"), "both 'b'"),
+    (("- [b, a]", "- [a, b]"), "duplicate move"),
+    (("- [b, a]", "- [b]"), r"\[from, to\]"),
+    (("move_range_rad: [0.3, 1.5]", "move_range_rad: [0.6, 1.5]"), "joint 1 travels 0.5"),
+    (("move_range_rad: [0.3, 1.5]", "move_range_rad: [1.5, 0.3]"), "0 ≤ min ≤ max"),
+])
+def test_loader_rejects(tmp_path, change, message):
+    old, new = change
+    assert old in GOOD
+    with pytest.raises(ConfigError, match=message) as caught:
+        load_puma_tasks(write(tmp_path, GOOD.replace(old, new)))
+    assert "tasks.yaml" in str(caught.value)
+
+
+def test_limits_come_from_the_model(tmp_path):
+    tight = Puma560(position_hi_rad=(0.4, 3.0, 0.0))
+    with pytest.raises(ConfigError, match="joint 1 at 0.5 rad"):
+        load_puma_tasks(write(tmp_path, GOOD), position_limits_rad=tight.position_limits_rad)
