@@ -6,10 +6,13 @@ Usage::
                 [--settle-position-tol-rad 0.03 --settle-velocity-tol-rads 0.05]
 
 Per task (target id): time to arrival (handoff to fine motion) and to settling within the
-stated tolerance (and staying there until the next target), the measured cell sequence against
+stated tolerance (and staying there until the next target), both also over the continuous
+rest-to-rest minimum time T* (:mod:`cell_tables.optimum`, from the position when the target
+took effect to the target; one-joint frictionless models), the measured cell sequence against
 the nominal one planned first, replans, peak commanded and applied effort, and limit
-violations. Plots: the trajectory over the cell boundaries in each joint's (q, q̇) plane with
-the anticipated cells marked; q, q̇ and τ against plant time with the handoffs marked.
+violations; the medians of the ratios. Plots: the trajectory over the cell boundaries in
+each joint's (q, q̇) plane with the anticipated cells marked; q, q̇ and τ against plant time
+with the handoffs marked.
 """
 
 from __future__ import annotations
@@ -108,6 +111,10 @@ class TaskReport:
     nominal_cells: list
     measured_cells: list
     peak_effort: list             # per joint, applied, N·m
+    start_state: list | None = None       # measured when the target took effect
+    optimum_s: float | None = None        # T* from start_state's position, at rest, to target
+    arrival_ratio: float | None = None    # arrival_time_s / optimum_s
+    settled_ratio: float | None = None    # settle_time_s / optimum_s
 
 
 @dataclasses.dataclass
@@ -119,16 +126,40 @@ class RunReport:
     settle_position_tol_rad: float
     settle_velocity_tol_rads: float
 
+    def ratio_medians(self):
+        """(median arrival/T*, median settled/T*) over the tasks with T*; a task that did not
+        arrive / settle counts as ∞. None where no task has a T*."""
+        def median(values):
+            return float(np.median(values)) if values else None
+
+        with_optimum = [t for t in self.tasks if t.optimum_s]
+        return (median([np.inf if t.arrival_ratio is None else t.arrival_ratio
+                        for t in with_optimum]),
+                median([np.inf if t.settled_ratio is None else t.settled_ratio
+                        for t in with_optimum]))
+
     def summary_text(self) -> str:
-        lines = [f"{'task':<28} {'outcome':<9} {'arrival':>8} {'settled':>8} {'replans':>7} "
-                 f"{'on plan':>8} {'peak τ':>8}"]
+        lines = [f"{'task':<28} {'outcome':<9} {'arrival':>8} {'settled':>8} {'T*':>7} "
+                 f"{'arr/T*':>6} {'set/T*':>6} {'replans':>7} {'on plan':>8} {'peak τ':>8}"]
+
+        def fmt(x):
+            return f"{x:7.2f}s" if x is not None else "       -"
+
+        def ratio(x):
+            return f"{x:6.2f}" if x is not None else "     -"
+
         for t in self.tasks:
-            def fmt(x):
-                return f"{x:7.2f}s" if x is not None else "       -"
             share = (f"{t.on_plan_decisions}/{t.decisions}" if t.decisions else "-")
+            optimum = f"{t.optimum_s:6.3f}s" if t.optimum_s else "      -"
             lines.append(f"{t.target_id:<28} {t.outcome:<9} {fmt(t.arrival_time_s)} "
-                         f"{fmt(t.settle_time_s)} {t.replans:>7} {share:>8} "
+                         f"{fmt(t.settle_time_s)} {optimum} {ratio(t.arrival_ratio)} "
+                         f"{ratio(t.settled_ratio)} {t.replans:>7} {share:>8} "
                          f"{max(t.peak_effort, default=0.0):8.2f}")
+        arrival, settled = self.ratio_medians()
+        if settled is not None:
+            n_optimum = sum(bool(t.optimum_s) for t in self.tasks)
+            lines.append(f"over the continuous optimum T*: arrival median {arrival:.3f}, "
+                         f"settled median {settled:.3f} ({n_optimum} tasks)")
         lines.append(f"peak commanded effort {self.peak_command} N·m (limits "
                      f"{self.effort_limits}); limit violations: {self.limit_violations}")
         lines.append(f"settled = within {self.settle_position_tol_rad} rad and "
@@ -139,8 +170,27 @@ class RunReport:
         return dataclasses.asdict(self)
 
 
+def _optimum_at_start(model, run, start_s, q_ref):
+    """(start state, T*) for a task whose target took effect at ``start_s``; T* None unless
+    the model is a one-joint model that :mod:`cell_tables.optimum` covers."""
+    if start_s is None or run.time_s.size == 0:
+        return None, None
+    k = min(int(np.searchsorted(run.time_s, start_s - 1e-9)), run.time_s.size - 1)
+    start_state = run.position[k].tolist() + run.velocity[k].tolist()
+    if model is None or len(q_ref) != 1:
+        return start_state, None
+    from cell_tables.errors import CellMappingError
+    from cell_tables.optimum import rest_to_rest_optimum
+    try:
+        optimum = rest_to_rest_optimum(model, run.position[k][0], q_ref[0]).total_time_s
+    except CellMappingError:
+        return start_state, None
+    return start_state, (optimum if optimum > 0 else None)
+
+
 def analyse(run: RunData, effort_limits, *, settle_position_tol_rad=0.03,
-            settle_velocity_tol_rads=0.05) -> RunReport:
+            settle_velocity_tol_rads=0.05, model=None) -> RunReport:
+    """Per-task report of ``run``; with ``model`` (the tables' model) also the ratios to T*."""
     limits = np.asarray(effort_limits, dtype=float)
     target_ids = [t[0] for t in run.targets]
     target_of = {t[0]: t for t in run.targets}
@@ -187,15 +237,20 @@ def analyse(run: RunData, effort_limits, *, settle_position_tol_rad=0.03,
         planned = next((s for s in mine if s.get("event") == "planned"), None)
         peak = (np.abs(run.applied_effort[window]).max(axis=0).tolist() if window.any()
                 else [0.0] * len(limits))
+        arrival_time = None if arrival is None or start is None else arrival - start
+        start_state, optimum = _optimum_at_start(model, run, start, q_ref)
         tasks.append(TaskReport(
             target_id=tid, target=list(q_ref), outcome=outcome, start_s=start,
-            arrival_time_s=None if arrival is None or start is None else arrival - start,
+            arrival_time_s=arrival_time,
             settle_time_s=settle, replans=max((s.get("replans", 0) for s in mine), default=0),
             decisions=len(decisions),
             on_plan_decisions=sum(s["event"] == "on_plan" for s in decisions),
             nominal_cells=(planned or {}).get("nominal_cells", []),
             measured_cells=[s["current_cell"] for s in decisions if "current_cell" in s],
-            peak_effort=peak))
+            peak_effort=peak, start_state=start_state, optimum_s=optimum,
+            arrival_ratio=(arrival_time / optimum if optimum and arrival_time is not None
+                           else None),
+            settled_ratio=settle / optimum if optimum and settle is not None else None))
     commanded = np.abs(run.commands).max(axis=0) if run.commands.size else limits * 0
     # A violation: an applied or a commanded effort beyond the limit (expected: none).
     violations = int((np.abs(run.applied_effort) > limits + 1e-9).any(axis=1).sum()
@@ -277,7 +332,8 @@ def analyse_file(path, *, tables_path=None, plots_dir=None, settle_position_tol_
     limits = (tables.model.effort_limits.tolist() if tables is not None
               else np.abs(run.applied_effort).max(axis=0).tolist())
     report = analyse(run, limits, settle_position_tol_rad=settle_position_tol_rad,
-                     settle_velocity_tol_rads=settle_velocity_tol_rads)
+                     settle_velocity_tol_rads=settle_velocity_tol_rads,
+                     model=tables.model if tables is not None else None)
     if plots_dir is not None:
         report.plots = [str(p) for p in plot_run(run, tables, plots_dir)]
     return report

@@ -2,14 +2,19 @@
 
 Usage::
 
-    benchmark [--config config/pendulum.yaml] [--only core|controller|optimality|latency]
-              [--json F]
+    benchmark [--config config/pendulum.yaml]
+              [--only core|controller|optimality|sweep|latency]
+              [--seed N] [--n-random N] [--plots DIR] [--json F]
 
-Prints a Markdown table (copy it into the README with the machine and the date). Core:
+Prints Markdown tables (copy them into the README with the machine and the date). Core:
 compile time and file size of the default tables, load time, state → cell id single and
 batched. Controller: the discrete-event decision per Δt (state → cell → command, core only).
-Optimality: compiled and closed-loop times against the continuous time-optimal trajectories,
-both policies, with the plant equal to the model and mismatched.
+Optimality: side by side in one closed loop (10 ms hold, RK4 at 1 ms) — this package for each
+policy, the tuned saturated PD with gravity compensation, the uniform-grid DP at equal and 4×
+table bytes — on the 32 default trips and seeded random tasks, plant = model and mismatched
+(mass ±20 %, friction 0.3 N·m·s, position noise 0.005 rad): settled/T* and arrival/T*, T*
+from ``cell_tables.optimum``. Sweep (only with ``--only sweep``): the ratio against Δt and
+the cell count. ``--plots DIR`` writes the PNGs of both.
 Latency: JointState → command through rclpy between two processes (loopback-only discovery).
 """
 
@@ -82,10 +87,16 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="benchmark", description=__doc__.split("\n\n")[0])
     parser.add_argument("--config", type=Path, default=None,
                         help="compile configuration (default: the shipped pendulum.yaml)")
-    parser.add_argument("--only", choices=["core", "controller", "optimality", "latency"],
-                        default=None)
+    parser.add_argument("--only", choices=["core", "controller", "optimality", "sweep",
+                                           "latency"], default=None)
+    parser.add_argument("--seed", type=int, default=None,
+                        help="seed of the random task set (default: the fixed benchmark seed)")
+    parser.add_argument("--n-random", type=int, default=100,
+                        help="number of seeded random rest-to-rest tasks (default 100)")
+    parser.add_argument("--plots", type=Path, default=None, help="folder for the PNG plots")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
+    details = {}
     if args.config is None:
         args.config = config_dir() / "pendulum.yaml"
     sections = {"core": lambda: bench_core(args.config)}
@@ -95,21 +106,59 @@ def main(argv=None) -> int:
         node_benchmarks = None
     if node_benchmarks is not None:
         sections["controller"] = lambda: node_benchmarks.bench_controller(args.config)
-        sections["optimality"] = lambda: node_benchmarks.bench_optimality(args.config)
+        sections["optimality"] = lambda: node_benchmarks.bench_optimality(
+            args.config, seed=args.seed, n_random=args.n_random, plots_dir=args.plots,
+            json_out=details.setdefault("optimality", {}))
+        sections["sweep"] = lambda: _sweep_rows(node_benchmarks, args, details)
         sections["latency"] = node_benchmarks.bench_latency
     rows = []
     for name, fn in sections.items():
-        if args.only in (None, name):
+        # The sweep compiles a dozen tables: only when asked for.
+        if args.only == name or (args.only is None and name != "sweep"):
             rows.extend(fn())
-    print(f"Machine: {platform.machine()}, {platform.processor() or 'cpu'}, "
-          f"{_cpu_count()} cores, Python {platform.python_version()}; "
-          f"date {time.strftime('%Y-%m-%d')}")
+    print(f"Machine: {_machine()}; date {time.strftime('%Y-%m-%d')}")
     print("| measurement | result | target |\n|---|---|---|")
     for what, result, target in rows:
         print(f"| {what} | {result} | {target} |")
     if args.json:
-        args.json.write_text(json.dumps(rows, indent=1))
+        args.json.write_text(json.dumps({"machine": _machine(), "date": time.strftime(
+            "%Y-%m-%d"), "rows": rows, **details}, indent=1, default=_jsonable))
     return 0
+
+
+def _sweep_rows(node_benchmarks, args, details):
+    out = node_benchmarks.sweep(args.config, plots_dir=args.plots)
+    details["sweep"] = out
+    rows = []
+    for p in out["points"]:
+        what = f"sweep Δt {p['dt_cell_s']} s, position spacing {p['position_spacing_rad']} rad"
+        if "error" in p:
+            rows.append((what, f"compile failed: {p['error']}", ""))
+        else:
+            rows.append((what, f"{p['n_cells']} cells, {p['table_bytes'] / 1024:.0f} KiB; "
+                         f"settled/T* median {p['settled']['median']:.3f}, arrival/T* median "
+                         f"{p['arrival']['median']:.3f}", ""))
+    return rows
+
+
+def _machine():
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{model}, {_cpu_count()} cores, Python {platform.python_version()}"
+
+
+def _jsonable(value):
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return str(value)
 
 
 def _cpu_count():

@@ -2,6 +2,11 @@
 
 - controller: the core's decision per Δt — state → cell → schedule look-up → command —
   timed over the states of a closed-loop simulation of the default task set.
+- optimality: the side-by-side run of issue 7 (:func:`side_by_side`): this package's
+  controller for each policy, the tuned saturated PD and the uniform-grid DP at equal and 4×
+  table bytes, on the default trips and seeded random tasks, plant = model and mismatched,
+  against the continuous optimum T* of :mod:`cell_tables.optimum`; :func:`sweep`: how the
+  ratio moves with Δt and the cell count.
 - latency: JointState published → effort command received, through rclpy between two
   processes (the real cell_controller node in a child process; this process plays the
   plant and fine motion), loopback-only discovery on a domain of its own.
@@ -9,6 +14,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import os
 import statistics
 import subprocess
@@ -39,16 +46,26 @@ def _percentile(values, q):
 
 def bench_controller(config_path) -> list:
     from cell_controller.core.controller import CellController, Event
+    from cell_tables.tasksets import default_trips
+
+    from .closed_loop import CellMappingLoop, run_tasks
     with tempfile.TemporaryDirectory() as tmp:
         tables, _ = _default_tables(config_path, tmp)
     controller = CellController(tables)
     # The states at the decision instants of a closed loop (plant = model) over the task set.
-    trips = closed_loop_trips(tables, "generalized", tables.model)
+    loops = []
+    trips = default_trips(_load_config(config_path))
+
+    def factory():
+        loops.append(CellMappingLoop(tables, "generalized"))
+        return loops[-1]
+
+    run_tasks(factory, tables.model, trips)
     times, on_plan = [], []
     for _ in range(20):
-        for (_, q1), _, states in trips:
-            controller.set_target((q1, 0.0))
-            for state in states:
+        for task, loop in zip(trips, loops):
+            controller.set_target(task.target_state)
+            for state in loop.decision_states:
                 t0 = time.perf_counter_ns()
                 decision = controller.decide(state)
                 if decision.input_index is not None:
@@ -63,6 +80,11 @@ def bench_controller(config_path) -> list:
             ("controller decision, on-plan steps only (no replan)",
              f"median {statistics.median(on_plan) / 1e3:.2f} µs, p99 "
              f"{_percentile(on_plan, 99) / 1e3:.2f} µs", "")]
+
+
+def _load_config(config_path):
+    from cell_tables.config import load_compile_config
+    return load_compile_config(config_path)
 
 
 def bench_latency(samples: int = 3000, rate_hz: float = 200.0) -> list:
@@ -137,63 +159,277 @@ def bench_latency(samples: int = 3000, rate_hz: float = 200.0) -> list:
              f"{lat.max():.2f} ms ({lat.size} samples at {rate_hz:.0f} Hz)", "p99 ≤ 1 ms")]
 
 
-def closed_loop_trips(tables, policy, plant_model, *, max_decisions=80):
-    """Core-only closed loop over every task trip (both ways).
-
-    Returns per trip ((start, target), Δt steps to the target cell or None if not reached,
-    the states at the decision instants).
-    """
-    from cell_controller.core.controller import CellController, Event
-    from cell_tables.models import simulate
-
-    controller = CellController(tables, policy)
-    starts, targets = tables.info["starts_rad"], tables.info["targets_rad"]
-    trips = [(a, b) for a in starts for b in targets] + [(b, a) for a in starts for b in targets]
-    results = []
-    for q0, q1 in trips:
-        state = (q0, 0.0)
-        controller.set_target((q1, 0.0))
-        reached, states = None, []
-        for k in range(max_decisions):
-            states.append(state)
-            decision = controller.decide(state)
-            if decision.event is Event.ARRIVED:
-                reached = k
-                break
-            if decision.input_index is None:
-                break
-            state = tuple(simulate(plant_model, np.array(state), np.array(controller.effort_of(
-                decision.input_index)), tables.dt_cell_s, 0.001).tolist())
-        results.append(((q0, q1), reached, states))
-    return results
+# ------------------------------------------------------------------ optimality, side by side
+#: Model mismatch of issue 7: mass ±20 % (sign drawn per task), viscous friction, noise.
+MISMATCH_MASS_FACTORS = (0.8, 1.2)
+MISMATCH_FRICTION_NMS = 0.3
+MISMATCH_NOISE_STD_RAD = 0.005
+#: Largest grid-DP resolution tried (nodes per axis); a larger budget is capped (reported).
+DP_MAX_NODES_PER_AXIS = 513
 
 
-def bench_optimality(config_path) -> list:
-    """Compiled and closed-loop times against the continuous time-optimal ones."""
-    from cell_tables.compile import task_schedule_rows
-    from cell_tables.design import rest_to_rest_trajectories
+def _compile_ours(config, task_set):
+    """(tables, table bytes, compile s, how): tables for ``task_set`` if the compile takes a
+    task set (by a parameter named task_set or tasks), else the default tables."""
+    import inspect
 
+    from cell_tables.compile import compile_tables
+    from cell_tables.tablefile import load_tables, save_tables
+
+    params = inspect.signature(compile_tables).parameters
+    kwargs, how = {}, "default tables (the compile takes no task set)"
+    for name in ("task_set", "tasks"):
+        if name in params and task_set is not None:
+            kwargs, how = {name: task_set}, "compiled for these tasks"
+            break
+    t0 = time.perf_counter()
+    result = compile_tables(config, **kwargs)
+    compile_s = time.perf_counter() - t0
+    tables = result[0] if isinstance(result, tuple) else result
     with tempfile.TemporaryDirectory() as tmp:
-        tables, _ = _default_tables(config_path, tmp)
-    starts, targets = tables.info["starts_rad"], tables.info["targets_rad"]
-    trajectories = (rest_to_rest_trajectories(tables.model, starts, targets)
-                    + rest_to_rest_trajectories(tables.model, targets, starts))
-    optimum = {(t.start, t.target): t.total_time_s for t in trajectories}
-    rows = task_schedule_rows(tables, trajectories)
-    ratios = [r["time_s"] / r["continuous_optimum_s"] for r in rows if r["steps"]]
-    out = [("compiled minimum-time schedules vs continuous optimum (32 trips)",
-            f"{len(ratios)}/{len(rows)} reachable; time ratio mean {np.mean(ratios):.2f}, "
-            f"range {min(ratios):.2f}–{max(ratios):.2f}", "")]
-    mismatch = tables.model.with_params(mass_kg=tables.model.params()["mass_kg"] * 1.15,
-                                        viscous_friction_nms=0.2)
-    for policy in ("generalized", "nominal"):
-        for label, plant in (("plant = model", tables.model),
-                             ("plant 15 % heavier, friction 0.2", mismatch)):
-            trips = closed_loop_trips(tables, policy, plant)
-            done = [(trip, k) for trip, k, _ in trips if k is not None]
-            ratio = [k * tables.dt_cell_s / optimum[trip] for trip, k in done]
-            out.append((f"closed loop (core), {policy} policy, {label}",
-                        f"{len(done)}/{len(trips)} arrive; mean {np.mean([k for _, k in done]):.1f}"
-                        f" Δt, worst {max(k for _, k in done)} Δt; time ratio to the continuous "
-                        f"optimum mean {np.mean(ratio):.2f}", ""))
+        path = save_tables(tables, Path(tmp) / "tables.npz")
+        size = path.stat().st_size
+        tables = load_tables(path)
+    return tables, size, compile_s, how
+
+
+def _mismatch_plants(model, n_tasks, seed):
+    """One plant per task: mass × 0.8 or × 1.2 (seeded), viscous friction 0.3 N·m·s."""
+    rng = np.random.default_rng(seed)
+    factors = rng.choice(MISMATCH_MASS_FACTORS, size=n_tasks)
+    mass = model.params()["mass_kg"]
+    return [model.with_params(mass_kg=mass * f, viscous_friction_nms=MISMATCH_FRICTION_NMS)
+            for f in factors]
+
+
+def _time_effort_us(make_controller, outcomes, tasks, max_calls=20000):
+    """Median µs of one ``effort`` call (a fresh controller per task, the recorded states)."""
+    times = []
+    for task, outcome in zip(tasks, outcomes):
+        controller = make_controller()
+        controller.reset(task.target_state)
+        for k, state in enumerate(outcome.states[:-1]):
+            t0 = time.perf_counter_ns()
+            controller.effort(k * 0.01, state)
+            times.append(time.perf_counter_ns() - t0)
+        if len(times) >= max_calls:
+            break
+    return statistics.median(times) / 1e3 if times else math.nan
+
+
+def side_by_side(config_path, *, seed=None, n_random=100, mismatch=True, plots_dir=None,
+                 log=None) -> dict:
+    """Every controller on the 32 default trips and ``n_random`` seeded random tasks, plant =
+    model and mismatched: settled/T* and arrival/T*, table bytes, compile s, decision µs.
+
+    Returns a JSON-able dict: ``results`` (one entry per controller × task set × plant, with
+    per-task ratios), ``notes`` and the facts of the run.
+    """
+    from cell_controller.core.controller import CellController
+    from cell_tables.optimum import rest_to_rest_optimum
+    from cell_tables.tasksets import (DEFAULT_SEED, default_position_range, default_trips,
+                                      random_tasks)
+
+    from . import peers
+    from .closed_loop import (CellMappingLoop, LoopSettings, RatioSummary, ratios_to_optimum,
+                              run_tasks)
+
+    log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    seed = DEFAULT_SEED if seed is None else int(seed)
+    config = _load_config(config_path)
+    model = config.model
+    task_sets = [default_trips(config),
+                 random_tasks(n_random, seed, position_range_rad=default_position_range(config))]
+    settings = LoopSettings()
+    noisy = dataclasses.replace(settings, noise_position_std_rad=MISMATCH_NOISE_STD_RAD,
+                                noise_seed=seed + 2)
+    notes, results, trajectories = [], [], {}
+    optimum = {ts.name: [rest_to_rest_optimum(model, t.start_rad, t.target_rad).total_time_s
+                         for t in ts] for ts in task_sets}
+    log("tuning the saturated PD on the default trips ...")
+    tuning = peers.tune_pd(model, task_sets[0], optimum[task_sets[0].name], settings)
+    notes.append(f"PD tuned on the default trips (plant = model): kp {tuning.gains.kp:.1f}, "
+                 f"kd {tuning.gains.kd:.1f}, median settled/T* {tuning.median_ratio:.3f}, "
+                 f"{tuning.tuning_s:.1f} s")
+
+    def record(controller, detail, ts, plant_label, outcomes, table_bytes, compile_s,
+               decision_us):
+        settled, arrival = ratios_to_optimum(outcomes, optimum[ts.name])
+        entry = {"controller": controller, "detail": detail, "task_set": ts.name,
+                 "plant": plant_label, "n_tasks": len(ts),
+                 "settled": dataclasses.asdict(RatioSummary.of(settled)),
+                 "arrival": dataclasses.asdict(RatioSummary.of(arrival)),
+                 "table_bytes": table_bytes, "compile_s": compile_s,
+                 "decision_us": decision_us,
+                 "peak_effort_nm": max(o.peak_effort for o in outcomes),
+                 "effort_limit_nm": float(model.effort_limits.max()),
+                 "per_task": [{"start_rad": t.start_rad, "target_rad": t.target_rad,
+                               "optimum_s": opt, "settled_ratio": s, "arrival_ratio": a}
+                              for t, opt, s, a in zip(ts, optimum[ts.name], settled, arrival)]}
+        results.append(entry)
+        if plant_label == "model":
+            trajectories[(controller, ts.name)] = outcomes
+        log(f"  {controller:<28} {ts.name:<16} {plant_label:<9} settled/T* median "
+            f"{entry['settled']['median']:.3f} worst {entry['settled']['worst']:.3f} "
+            f"({entry['settled']['count']}/{len(ts)} settled)")
+
+    for ts in task_sets:
+        log(f"task set {ts.name}: {len(ts)} tasks")
+        plants = [("model", model, settings)]
+        if mismatch:
+            plants.append(("mismatch", _mismatch_plants(model, len(ts), seed + 1), noisy))
+        tables, ours_bytes, ours_compile_s, how = _compile_ours(
+            config, None if ts.name == "default_trips" else ts)
+        notes.append(f"{ts.name}: this package's tables: {how}")
+        for policy in CellController.POLICIES:
+            label = f"cell mapping, {policy}"
+            try:
+                CellController(tables, policy)
+            except Exception as exc:    # a policy the tables were not compiled for
+                notes.append(f"{label}: skipped ({exc})")
+                continue
+            for plant_label, plant, loop_settings in plants:
+                loops = []
+
+                def factory(policy=policy):
+                    loops.append(CellMappingLoop(tables, policy))
+                    return loops[-1]
+
+                outcomes = run_tasks(factory, plant, ts, loop_settings)
+                decision_ns = [x for loop in loops for x in loop.decision_ns]
+                record(label, how, ts, plant_label, outcomes, ours_bytes, ours_compile_s,
+                       statistics.median(decision_ns) / 1e3 if decision_ns else math.nan)
+        pd_label = f"saturated PD + gravity (kp {tuning.gains.kp:.0f}, kd {tuning.gains.kd:.0f})"
+        for plant_label, plant, loop_settings in plants:
+            outcomes = run_tasks(peers.SaturatedPD.from_gains(model, tuning.gains), plant, ts,
+                                 loop_settings)
+            us = _time_effort_us(lambda: peers.SaturatedPD.from_gains(model, tuning.gains),
+                                 outcomes, ts)
+            record(pd_label, "tuned by grid search", ts, plant_label, outcomes, 0,
+                   tuning.tuning_s, us)
+        targets = np.unique(ts.targets_rad)
+        box = peers.dp_box_for(model, ts.position_range_rad)
+        compiled = {}
+        for factor in (1, 4):
+            n = peers.grid_counts_for_budget(factor * ours_bytes, targets.size)
+            capped = n > DP_MAX_NODES_PER_AXIS
+            n = min(n, DP_MAX_NODES_PER_AXIS)
+            if n not in compiled:
+                log(f"  grid DP {n}² for {targets.size} targets ({factor}× our bytes) ...")
+                compiled[n] = peers.compile_grid_dp(model, targets, nodes_per_axis=n, box=box,
+                                                    keep_value=False)
+            policy_dp = compiled[n]
+            label = f"grid DP, {factor}× our bytes ({n}²)"
+            if capped:
+                notes.append(f"{ts.name}: {label}: capped at {n}² nodes (the budget allows "
+                             f"more)")
+            for plant_label, plant, loop_settings in plants:
+                outcomes = run_tasks(lambda: peers.GridDPController(policy_dp), plant, ts,
+                                     loop_settings)
+                us = _time_effort_us(lambda: peers.GridDPController(policy_dp), outcomes, ts)
+                record(label, f"{n}×{n} nodes, 1 bit per node and target", ts, plant_label,
+                       outcomes, policy_dp.table_bytes, policy_dp.compile_s, us)
+    out = {"seed": seed, "n_random": n_random, "settings": dataclasses.asdict(settings),
+           "mismatch": {"mass_factors": MISMATCH_MASS_FACTORS,
+                        "viscous_friction_nms": MISMATCH_FRICTION_NMS,
+                        "noise_position_std_rad": MISMATCH_NOISE_STD_RAD},
+           "pd_gains": dataclasses.asdict(tuning.gains), "notes": notes, "results": results}
+    if plots_dir is not None:
+        from . import benchmark_plots
+        out["plots"] = [str(p) for p in benchmark_plots.write_side_by_side_plots(
+            out, trajectories, task_sets, model, plots_dir)]
     return out
+
+
+def side_by_side_markdown(out: dict) -> str:
+    """The side-by-side results as a Markdown table (one row per controller × set × plant)."""
+    def ratio(summary):
+        if summary["count"] == 0:
+            return "– | – | 0 | 0"
+        worst = "∞" if not math.isfinite(summary["worst"]) else f"{summary['worst']:.3f}"
+        return (f"{summary['median']:.3f} | {worst} | {summary['within_1_05']} | "
+                f"{summary['within_1_10']}")
+
+    lines = ["| controller | tasks | plant | settled/T* median | worst | ≤ 1.05 | ≤ 1.10 | "
+             "arrival/T* median | worst | ≤ 1.05 | ≤ 1.10 | settled | table bytes | "
+             "compile s | decision µs |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in out["results"]:
+        lines.append(f"| {r['controller']} | {r['task_set']} | {r['plant']} | "
+                     f"{ratio(r['settled'])} | {ratio(r['arrival'])} | "
+                     f"{r['settled']['count']}/{r['n_tasks']} | {r['table_bytes']:,} | "
+                     f"{r['compile_s']:.2f} | {r['decision_us']:.2f} |")
+    lines += [f"- {note}" for note in out["notes"]]
+    return "\n".join(lines)
+
+
+def bench_optimality(config_path, *, seed=None, n_random=100, plots_dir=None,
+                     json_out=None) -> list:
+    """The side-by-side run as benchmark rows (its Markdown table printed first)."""
+    out = side_by_side(config_path, seed=seed, n_random=n_random, plots_dir=plots_dir)
+    print(side_by_side_markdown(out))
+    print()
+    if json_out is not None:
+        json_out.update(out)
+    rows = []
+    for r in out["results"]:
+        s = r["settled"]
+        rows.append((f"{r['controller']}, {r['task_set']}, plant = {r['plant']}: settled/T*",
+                     f"median {s['median']:.3f}, worst {s['worst']:.3f}, "
+                     f"{s['count']}/{r['n_tasks']} settled", ""))
+    return rows
+
+
+# ------------------------------------------------------------------------------- the sweep
+def sweep(config_path, *, dt_cell_values_s=(0.02, 0.03, 0.04, 0.05, 0.06),
+          position_spacings_rad=(0.16, 0.08, 0.04), policy="generalized", plots_dir=None,
+          log=None) -> dict:
+    """How settled/T* (default trips, plant = model) moves with Δt and the cell count."""
+    from cell_tables.errors import CellMappingError
+    from cell_tables.optimum import rest_to_rest_optimum
+    from cell_tables.tasksets import default_trips
+
+    from .closed_loop import CellMappingLoop, RatioSummary, ratios_to_optimum, run_tasks
+
+    log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    base = _load_config(config_path)
+    trips = default_trips(base)
+    optimum = [rest_to_rest_optimum(base.model, t.start_rad, t.target_rad).total_time_s
+               for t in trips]
+    points = []
+    for spacing in position_spacings_rad:
+        for dt in dt_cell_values_s:
+            point = {"dt_cell_s": dt, "position_spacing_rad": spacing}
+            try:
+                config = dataclasses.replace(base, dt_cell_s=dt, position_spacing_rad=spacing)
+                tables, size, compile_s, _ = _compile_ours(config, None)
+                pol = policy if policy in _policies(tables) else "nominal"
+                outcomes = run_tasks(lambda: CellMappingLoop(tables, pol), tables.model, trips)
+                settled, arrival = ratios_to_optimum(outcomes, optimum)
+                point.update(n_cells=tables.grid.n_cells, table_bytes=size,
+                             compile_s=compile_s, policy=pol,
+                             settled=dataclasses.asdict(RatioSummary.of(settled)),
+                             arrival=dataclasses.asdict(RatioSummary.of(arrival)))
+            except (CellMappingError, TypeError, ValueError) as exc:
+                point["error"] = f"{type(exc).__name__}: {exc}"
+            log(f"  Δt {dt} s, spacing {spacing} rad: "
+                + (point.get("error") or f"{point['n_cells']} cells, settled/T* median "
+                   f"{point['settled']['median']:.3f}"))
+            points.append(point)
+    out = {"policy": policy, "points": points}
+    if plots_dir is not None:
+        from . import benchmark_plots
+        out["plots"] = [str(benchmark_plots.write_sweep_plot(out, plots_dir))]
+    return out
+
+
+def _policies(tables):
+    from cell_controller.core.controller import CellController
+    ok = []
+    for policy in CellController.POLICIES:
+        try:
+            CellController(tables, policy)
+            ok.append(policy)
+        except Exception:       # not compiled for this policy
+            pass
+    return ok

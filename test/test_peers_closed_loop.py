@@ -1,0 +1,119 @@
+"""The benchmark's closed-loop harness and its peers: limits, outcomes as values, a coarse
+grid DP reaching every target. Deterministic; no timing is asserted."""
+
+import numpy as np
+import pytest
+
+from cell_controller.offline.closed_loop import (LoopSettings, RatioSummary, run_tasks,
+                                                 settle_times)
+from cell_controller.offline.peers import (GridDPController, SaturatedPD, compile_grid_dp,
+                                           dp_box_for, grid_counts_for_budget)
+from cell_tables.models import Pendulum
+from cell_tables.optimum import rest_to_rest_optimum
+from cell_tables.tasksets import RestToRestTask, random_tasks
+
+MODEL = Pendulum()
+TASKS = [RestToRestTask(-1.2, 0.9), RestToRestTask(0.6, -0.3), RestToRestTask(1.0, 1.1)]
+SHORT = LoopSettings(window_s=1.5)
+
+
+class NeverArrives:
+    """A gross-motion controller that never hands off and asks for twice the limit."""
+
+    has_handoff = True
+    handoff_time_s = None
+
+    def reset(self, target_state):
+        pass
+
+    def effort(self, t_s, state):
+        return np.array([30.0 if state[0] < 0 else -30.0])
+
+
+def test_pd_never_exceeds_the_limit_and_settles():
+    outcomes = run_tasks(lambda: SaturatedPD(MODEL, 90.0, 16.0), MODEL, TASKS, SHORT)
+    for o in outcomes:
+        assert o.peak_effort <= MODEL.effort_limit_nm
+        assert np.all(np.abs(o.efforts) <= MODEL.effort_limit_nm)
+        assert o.settled and o.arrival_time_s <= o.settled_time_s
+        assert np.allclose(o.states[-1], o.target_state, atol=0.03)
+
+
+def test_batch_and_per_task_paths_agree():
+    per_task = run_tasks(lambda: SaturatedPD(MODEL, 90.0, 16.0), MODEL, TASKS, SHORT)
+    batch = run_tasks(SaturatedPD(MODEL, 90.0, 16.0), MODEL, TASKS, SHORT)
+    for a, b in zip(per_task, batch):
+        assert np.array_equal(a.states, b.states)
+        assert a.settled_time_s == b.settled_time_s
+
+
+def test_a_controller_that_never_arrives_is_not_settled():
+    outcomes = run_tasks(NeverArrives, MODEL, TASKS, SHORT)
+    assert all(o.arrival_time_s is None and o.settled_time_s is None for o in outcomes)
+    # Its commands beyond the limit are reported as commanded, not hidden.
+    assert max(o.peak_effort for o in outcomes) == 30.0
+    summary = RatioSummary.of([None] * len(outcomes))
+    assert summary.count == 0 and summary.median == float("inf")
+
+
+def test_noise_is_seeded():
+    noisy = LoopSettings(window_s=0.5, noise_position_std_rad=0.005, noise_seed=3)
+    first = run_tasks(lambda: SaturatedPD(MODEL, 90.0, 16.0), MODEL, TASKS, noisy)
+    again = run_tasks(lambda: SaturatedPD(MODEL, 90.0, 16.0), MODEL, TASKS, noisy)
+    quiet = run_tasks(lambda: SaturatedPD(MODEL, 90.0, 16.0), MODEL, TASKS,
+                      LoopSettings(window_s=0.5))
+    assert all(np.array_equal(a.states, b.states) for a, b in zip(first, again))
+    assert not all(np.array_equal(a.states, b.states) for a, b in zip(first, quiet))
+
+
+def test_settle_times_for_good():
+    settings = LoopSettings()
+    times = np.arange(6) * 0.01
+    states = np.array([[0.5, 0], [0.99, 0], [1.0, 0], [1.2, 0], [1.0, 0], [1.0, 0]])
+    entry, settled = settle_times(times, states, (1.0, 0.0), settings)
+    assert entry == 0.01 and settled == 0.04          # it left the box at 0.03
+    entry, settled = settle_times(times, states[:4], (1.0, 0.0), settings)
+    assert settled is None
+
+
+def test_grid_budget():
+    assert grid_counts_for_budget(1301, 1) == 101     # 101² bits = 1276 bytes
+    assert grid_counts_for_budget(4 * 1301 * 8, 8) == 203
+    assert grid_counts_for_budget(10, 1) == 7         # 49 ≤ 80 bits
+    assert grid_counts_for_budget(2, 1) == 5          # never below 5²
+
+
+def test_coarse_grid_dp_reaches_every_target():
+    tasks = list(random_tasks(6, 11, position_range_rad=(-1.2, 1.2)))
+    targets = np.unique([t.target_rad for t in tasks])
+    box = dp_box_for(MODEL, (-1.2, 1.2))
+    policy = compile_grid_dp(MODEL, targets, nodes_per_axis=101, box=box)
+    assert policy.table_bytes == targets.size * ((101 * 101 + 7) // 8)
+    outcomes = run_tasks(lambda: GridDPController(policy), MODEL, tasks,
+                         LoopSettings(window_s=2.0))
+    for task, o in zip(tasks, outcomes):
+        optimum = rest_to_rest_optimum(MODEL, task.start_rad, task.target_rad).total_time_s
+        assert o.settled, task
+        assert o.settled_time_s >= optimum - 0.01     # no controller beats T* (10 ms grid)
+        assert o.peak_effort <= MODEL.effort_limit_nm
+    # The value function: 0 at the target at rest, unreachable outside its range.
+    slot = 0
+    assert policy.value_s[slot].min() == 0.0
+
+
+def test_grid_dp_rejects_an_uncompiled_target():
+    from cell_tables.errors import ConfigError
+    policy = compile_grid_dp(MODEL, [0.3], nodes_per_axis=21, box=dp_box_for(MODEL, (-1, 1)))
+    with pytest.raises(ConfigError):
+        GridDPController(policy).reset((0.4, 0.0))
+
+
+def test_cell_mapping_loop_on_the_default_tables(default_tables):
+    from cell_controller.offline.closed_loop import cell_mapping_factory
+    tables = default_tables[0]
+    outcomes = run_tasks(cell_mapping_factory(tables, "generalized"), tables.model, TASKS[:2],
+                         LoopSettings(window_s=2.5))
+    for o in outcomes:
+        assert o.peak_effort <= tables.model.effort_limits[0]
+        assert o.arrival_time_s is not None
+        assert o.settled_time_s is None or o.settled_time_s >= o.arrival_time_s
