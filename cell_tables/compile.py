@@ -20,14 +20,30 @@ from pathlib import Path
 
 import numpy as np
 
+from .cells import SINK
 from .config import CompileConfig, load_compile_config
-from .design import design_swath_cells, rest_to_rest_trajectories
-from .errors import CellMappingError
-from .schedules import compile_generalized_schedules, compile_schedules
+from .design import design_rest_cells, design_swath_cells, rest_to_rest_trajectories
+from .errors import CellMappingError, ConfigError
+from .schedules import (UNREACHABLE, PlanStatus, compile_expected_time_schedules,
+                        compile_generalized_schedules, compile_schedules)
 from .tablefile import CellMapTables, save_tables
 from .transitions import TransitionTable
 
 _log = logging.getLogger(__name__)
+
+
+class UnreachableTaskError(CellMappingError):
+    """The compiled tables leave some task of the design unreachable.
+
+    ``tasks`` lists (start_rad, target_rad, policy) of every unreachable task; the message
+    names them all (e.g. a Δt too small for the cells' simple cell mapping).
+    """
+
+    def __init__(self, tasks, hint=""):
+        self.tasks = tuple(tasks)
+        listed = ", ".join(f"{a:+.4g} → {b:+.4g} rad ({policy})" for a, b, policy in self.tasks)
+        super().__init__(f"{len(self.tasks)} task(s) unreachable in the compiled tables: "
+                         f"{listed}" + (f". {hint}" if hint else ""))
 
 
 def rest_cell(tables_or_grid, position_rad: float) -> int:
@@ -36,56 +52,129 @@ def rest_cell(tables_or_grid, position_rad: float) -> int:
     return grid.cell_of((position_rad, 0.0))
 
 
-def compile_tables(config: CompileConfig, progress=None) -> tuple[CellMapTables, list]:
+def task_pairs(config: CompileConfig, tasks=None) -> list[tuple[float, float]]:
+    """(start_rad, target_rad) of every task: ``tasks`` (pairs, or objects with ``start_rad``
+    and ``target_rad`` such as a tasksets.TaskSet) or the configuration's trips."""
+    if tasks is None:
+        pairs = [(a, b) for a in config.starts_rad for b in config.targets_rad if a != b]
+        if config.return_trips:
+            pairs += [(b, a) for a in config.starts_rad for b in config.targets_rad if a != b]
+        return pairs
+    return [(float(t.start_rad), float(t.target_rad)) if hasattr(t, "start_rad")
+            else (float(t[0]), float(t[1])) for t in tasks]
+
+
+def rest_target_sets(grid, target_positions, radius_rad: float) -> list[list[int]]:
+    """Per target position: the cells of the rest velocity row (the velocity cell holding
+    q̇ = 0) whose position centres lie within ``radius_rad`` of it (at least its own cell)."""
+    q_centres = 0.5 * (grid.edges[0][1:] + grid.edges[0][:-1])
+    v_row = int(np.searchsorted(grid.edges[1], 0.0, side="right") - 1)
+    sets = []
+    for q in target_positions:
+        near = np.flatnonzero(np.abs(q_centres - q) <= radius_rad + 1e-9)
+        cells = {int(grid.box_to_cell[i * grid.strides[0] + v_row * grid.strides[1]])
+                 for i in near} | {rest_cell(grid, q)}
+        sets.append(sorted(cells - {SINK}))
+    return sets
+
+
+def compile_tables(config: CompileConfig, progress=None, *, tasks=None
+                   ) -> tuple[CellMapTables, list]:
     """Run the whole offline pipeline; returns the tables and the swath trajectories.
 
+    ``tasks``: the rest-to-rest tasks to compile for (pairs or a tasksets.TaskSet; default:
+    the configuration's trips). With ``cells.kind: rest_to_rest`` and ``target_cells: task``
+    every task target gets a position cell centred on it and a target set of its own.
     ``progress(stage_name)`` is called as each stage begins (for a progress display).
+    Raises :class:`UnreachableTaskError` if a task's start cannot reach its target.
     """
     def stage(name):
         _log.info("stage: %s", name)
         if progress is not None:
             progress(name)
 
+    pairs = task_pairs(config, tasks)
+    if not pairs:
+        raise ConfigError("no tasks to compile for")
+    target_positions = sorted({b for _, b in pairs})
     stage("time-optimal swath trajectories")
     trajectories = rest_to_rest_trajectories(config.model, config.starts_rad, config.targets_rad)
     if config.return_trips:
         trajectories += rest_to_rest_trajectories(config.model, config.targets_rad,
                                                   config.starts_rad)
     stage("cells")
-    rest_points = [(q, 0.0) for q in config.starts_rad + config.targets_rad]
-    grid = design_swath_cells(trajectories, position_spacing_rad=config.position_spacing_rad,
-                              velocity_levels=config.velocity_levels,
-                              swath_margin_cells=config.swath_margin_cells,
-                              rest_points=rest_points)
+    if config.cell_kind == "rest_to_rest":
+        low, high = config.resolved_position_range()
+        grid, _ = design_rest_cells(config.model, (low, high), target_positions,
+                                    **config.cells)
+    else:
+        rest_points = [(q, 0.0) for q in config.starts_rad + config.targets_rad]
+        grid = design_swath_cells(trajectories, rest_points=rest_points, **config.cells)
     stage("transitions")
     transitions = TransitionTable.compute(config.model, grid, dt_cell_s=config.dt_cell_s,
                                           integration_step_s=config.integration_step_s,
-                                          samples_per_axis=config.samples_per_axis)
-    task_targets = [rest_cell(grid, q) for q in config.targets_rad]
+                                          samples_per_axis=config.samples_per_axis,
+                                          mapping=config.mapping)
     if config.target_cells == "all":
-        target_sets = list(range(1, grid.n_cells + 1))
+        target_sets = [[c] for c in range(1, grid.n_cells + 1)]
+        target_states = grid.centres()[1:]
     else:
-        target_sets = sorted(set(task_targets))
+        target_sets = rest_target_sets(grid, target_positions,
+                                       config.target_position_radius_rad)
+        target_states = np.array([(q, 0.0) for q in target_positions])
     stage("schedules")
-    schedules = compile_schedules(transitions, target_sets, max_switches=config.max_switches,
-                                  forbidden_cells=config.forbidden_cells)
-    generalized = None
-    if config.generalized_discount is not None:
-        stage("generalized-mapping schedules")
+    schedules = None
+    if config.nominal:
+        schedules = compile_schedules(transitions, target_sets,
+                                      max_switches=config.max_switches,
+                                      forbidden_cells=config.forbidden_cells)
+    stage("generalized-mapping schedules")
+    if config.generalized_objective == "expected_time":
+        generalized = compile_expected_time_schedules(transitions, target_sets,
+                                                      forbidden_cells=config.forbidden_cells)
+    else:
         generalized = compile_generalized_schedules(transitions, target_sets,
                                                     discount=config.generalized_discount,
                                                     forbidden_cells=config.forbidden_cells)
     info = {"starts_rad": list(config.starts_rad), "targets_rad": list(config.targets_rad),
+            "tasks": [list(p) for p in pairs],
             "start_cells": [rest_cell(grid, q) for q in config.starts_rad],
-            "target_cells": task_targets, "samples_per_axis": config.samples_per_axis,
-            "config": config.source,
+            "target_cells": [rest_cell(grid, q) for q in config.targets_rad],
+            "samples_per_axis": config.samples_per_axis, "mapping": config.mapping,
+            "cell_kind": config.cell_kind, "config": config.source,
             "continuous_optimum_s": {f"{t.start}->{t.target}": t.total_time_s
                                      for t in trajectories}}
     tables = CellMapTables(model=config.model, dt_cell_s=config.dt_cell_s,
                            integration_step_s=config.integration_step_s, grid=grid,
-                           transitions=transitions, schedules=schedules, generalized=generalized,
-                           info=info)
+                           transitions=transitions, schedules=schedules,
+                           generalized=generalized, info=info, target_states=target_states,
+                           store_transitions=config.store_transitions)
+    check_tasks_reachable(tables, pairs)
     return tables, trajectories
+
+
+def check_tasks_reachable(tables: CellMapTables, pairs) -> None:
+    """Raise :class:`UnreachableTaskError` naming every task a compiled policy cannot do."""
+    bad = []
+    for start, target in pairs:
+        start_cell = rest_cell(tables, start)
+        slot = tables.slot_for_target((target, 0.0))
+        for policy, table in (("generalized", tables.generalized),
+                              ("nominal", tables.schedules)):
+            if table is None:
+                continue
+            if start_cell == SINK or slot is None:
+                bad.append((start, target, policy))
+                continue
+            u, steps, _ = table.lookup(slot, start_cell, table.fresh_prev_slot,
+                                       table.fresh_switches)
+            if steps != 0 and u == UNREACHABLE:
+                bad.append((start, target, policy))
+    if bad:
+        raise UnreachableTaskError(
+            bad, hint=f"Δt = {tables.dt_cell_s} s with {tables.grid.n_cells} cells: the simple "
+            "cell mapping needs a Δt long enough to leave a cell; use the generalized "
+            "expected-time schedules, refine the cells or change Δt")
 
 
 def write_transitions_report(tables: CellMapTables, path) -> None:
@@ -102,17 +191,37 @@ def write_transitions_report(tables: CellMapTables, path) -> None:
 
 
 def task_schedule_rows(tables: CellMapTables, trajectories) -> list[dict]:
-    """Per start → target of the task: the compiled schedule against the continuous optimum."""
+    """Per task: the compiled schedule against the continuous optimum of the design step.
+
+    With nominal schedules, the nominal plan (steps, switches, cells); otherwise the
+    generalized schedules' expected time from the start cell (when the compile kept it).
+    The tasks are ``trajectories``' start → target pairs, or the tables' ``info["tasks"]``.
+    """
+    optimum = {(t.start, t.target): t.total_time_s for t in trajectories}
+    pairs = list(optimum) or [tuple(p) for p in tables.info.get("tasks", [])]
     rows = []
-    for traj in trajectories:
-        start, target = rest_cell(tables, traj.start), rest_cell(tables, traj.target)
-        slot = tables.schedules.slot_of(target)
-        plan = tables.schedules.plan(slot, start)
-        rows.append({"start_rad": traj.start, "target_rad": traj.target, "start_cell": start,
-                     "target_cell": target, "status": plan.status.value, "steps": plan.steps,
-                     "time_s": round(plan.steps * tables.dt_cell_s, 6),
-                     "continuous_optimum_s": round(traj.total_time_s, 4),
-                     "switches": plan.switches, "cells": " ".join(map(str, plan.cells))})
+    for start_rad, target_rad in pairs:
+        start = rest_cell(tables, start_rad)
+        slot = tables.slot_for_target((target_rad, 0.0))
+        row = {"start_rad": start_rad, "target_rad": target_rad, "start_cell": start,
+               "target_cell": rest_cell(tables, target_rad), "slot": slot}
+        if slot is None or start == SINK:
+            row.update(status=PlanStatus.UNREACHABLE.value, steps=0, time_s=0.0)
+        elif tables.schedules is not None:
+            plan = tables.schedules.plan(slot, start)
+            row.update(status=plan.status.value, steps=plan.steps,
+                       time_s=round(plan.steps * tables.dt_cell_s, 6), switches=plan.switches,
+                       cells=" ".join(map(str, plan.cells)))
+        else:
+            table = tables.generalized
+            reached = bool(table.lookup(slot, start)[0] >= 0 or table.lookup(slot, start)[1] == 0)
+            expected = getattr(table, "expected_steps", None)
+            steps = float(expected[slot, start]) if expected is not None and reached else 0.0
+            row.update(status=(PlanStatus.OK if reached else PlanStatus.UNREACHABLE).value,
+                       steps=round(steps, 2), time_s=round(steps * tables.dt_cell_s, 6))
+        if (start_rad, target_rad) in optimum:
+            row["continuous_optimum_s"] = round(optimum[(start_rad, target_rad)], 4)
+        rows.append(row)
     return rows
 
 
@@ -181,7 +290,8 @@ def main(argv=None) -> int:
             write_transitions_report(tables, out_dir / "transitions_report.csv")
             rows = task_schedule_rows(tables, trajectories)
             with (out_dir / "task_schedules.csv").open("w", newline="") as handle:
-                writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
+                fields = list(dict.fromkeys(k for r in rows for k in r))
+                writer = csv.DictWriter(handle, fieldnames=fields)
                 writer.writeheader()
                 writer.writerows(rows)
             if not args.no_plot:
@@ -190,11 +300,14 @@ def main(argv=None) -> int:
         print(f"cmc-compile: error: {exc}", file=sys.stderr)
         return 2
     reached = sum(r["status"] == "ok" for r in rows)
-    print(f"{tables.grid.n_cells} cells, {tables.schedules.n_targets} target sets, compiled in "
+    print(f"{tables.grid.n_cells} cells, {tables.n_targets} target sets, compiled in "
           f"{compile_s:.2f} s → {table_path} ({table_path.stat().st_size / 1024:.0f} KiB)")
-    print(f"task: {reached}/{len(rows)} start→target pairs reachable; "
-          f"worst ratio to the continuous optimum "
-          f"{max(r['time_s'] / r['continuous_optimum_s'] for r in rows if r['steps']):.2f}")
+    ratios = [r["time_s"] / r["continuous_optimum_s"] for r in rows
+              if r["steps"] and r.get("continuous_optimum_s")]
+    kind = "nominal" if tables.schedules is not None else "expected"
+    print(f"task: {reached}/{len(rows)} start→target pairs reachable"
+          + (f"; {kind} time / design-step optimum: median {np.median(ratios):.3f}, worst "
+             f"{max(ratios):.3f}" if ratios else ""))
     print(f"reports: {out_dir / 'transitions_report.csv'}, {out_dir / 'task_schedules.csv'}"
           + ("" if args.no_plot else f", {out_dir / 'cells.png'}"))
     return 0

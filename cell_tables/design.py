@@ -159,3 +159,95 @@ def design_swath_cells(trajectories, *, position_spacing_rad: float, velocity_le
     _log.info("designed %d swath cells of a %s box", int(swath.sum()), full.counts)
     return CellGrid.from_edges(edges, swath_mask=swath)
 
+
+
+def position_centres(anchors, low, high, *, spacing_rad: float, min_spacing_rad: float,
+                     margin_rad: float) -> np.ndarray:
+    """Position cell centres: one on every anchor, gaps filled no wider than ``spacing_rad``.
+
+    Anchors closer than ``min_spacing_rad`` share one centre at their mean (a target cell
+    narrower than that could not be landed in); the centres run ``margin_rad`` beyond
+    [low, high] (overshoot and mismatch stay inside the swath).
+    """
+    if not 0 < min_spacing_rad <= spacing_rad:
+        raise ConfigError(f"expected 0 < min_position_spacing_rad ≤ position_spacing_rad "
+                          f"instead of {min_spacing_rad} and {spacing_rad}")
+    points = np.unique(np.concatenate([np.asarray(anchors, float), [low, high]]))
+    merged = [[points[0]]]
+    for x in points[1:]:
+        if x - np.mean(merged[-1]) < min_spacing_rad:
+            merged[-1].append(x)
+        else:
+            merged.append([x])
+    centres = [float(np.mean(group)) for group in merged]
+    filled = [centres[0]]
+    for nxt in centres[1:]:
+        gaps = int(np.ceil((nxt - filled[-1]) / spacing_rad - 1e-9))
+        filled.extend(np.linspace(filled[-1], nxt, gaps + 1)[1:])
+    n_extra = int(np.ceil(margin_rad / spacing_rad - 1e-9))
+    before = filled[0] - spacing_rad * np.arange(n_extra, 0, -1)
+    after = filled[-1] + spacing_rad * np.arange(1, n_extra + 1)
+    return np.concatenate([before, filled, after])
+
+
+def velocity_edges(max_speed_rads: float, *, zero_width_rads: float,
+                   spacing_rads: float) -> np.ndarray:
+    """Symmetric velocity edges: a cell of ``zero_width_rads`` centred on rest, then cells of
+    ``spacing_rads`` out to beyond ``max_speed_rads``.
+
+    The rest cell is the velocity band of the target sets: wide enough that a Δt step of full
+    effort (a velocity change of up to (τmax + m g l)/(m l²)·Δt) cannot jump over it.
+    """
+    if zero_width_rads <= 0 or spacing_rads <= 0 or max_speed_rads <= 0:
+        raise ConfigError("velocity widths and the speed range must be > 0")
+    n = int(np.ceil((max_speed_rads - 0.5 * zero_width_rads) / spacing_rads - 1e-9))
+    upper = 0.5 * zero_width_rads + spacing_rads * np.arange(max(n, 0) + 1)
+    return np.concatenate([-upper[::-1], upper])
+
+
+def design_rest_cells(model: Model, position_range_rad, anchors_rad, *,
+                      position_spacing_rad: float, min_position_spacing_rad: float,
+                      velocity_zero_width_rads: float, velocity_spacing_rads: float,
+                      position_margin_rad: float, velocity_margin_cells: int,
+                      swath_anchor_spacing_rad: float = 0.1):
+    """Cells for every rest-to-rest move inside ``position_range_rad`` (1-joint models).
+
+    The swath is every cell that a one-switch time-optimal trajectory between two rest
+    positions of the range passes (rest positions every ``swath_anchor_spacing_rad``), with the holes between those trajectories filled, dilated by one position cell
+    and ``velocity_margin_cells`` velocity cells. Position centres lie on every anchor (the
+    task targets: a target set centred on its target), velocity cells are finest at rest.
+
+    Returns (grid, trajectories): the CellGrid and the trajectories of the anchors' envelope.
+    """
+    low, high = (float(x) for x in position_range_rad)
+    if not high > low:
+        raise ConfigError(f"position range: expected low < high instead of {low}, {high}")
+    anchors = np.asarray(anchors_rad, float)
+    outside = anchors[(anchors < low - 1e-12) | (anchors > high + 1e-12)]
+    if outside.size:
+        raise ConfigError(f"task positions {outside.tolist()} lie outside the position range "
+                          f"[{low}, {high}]")
+    # Rest positions every swath_anchor_spacing_rad: the moves between the range's ends bound
+    # every other one (A > g/l: a full-effort arc from further away is faster everywhere).
+    rests = np.linspace(low, high, int(np.ceil((high - low) / swath_anchor_spacing_rad)) + 1)
+    trajectories = rest_to_rest_trajectories(model, rests, rests)
+    samples = np.vstack([t.states for t in trajectories])
+    max_speed = float(np.max(np.abs(samples[:, 1])))
+    q_centres = position_centres(anchors, low, high, spacing_rad=position_spacing_rad,
+                                 min_spacing_rad=min_position_spacing_rad,
+                                 margin_rad=position_margin_rad)
+    v_edges = velocity_edges(max_speed + velocity_margin_cells * velocity_spacing_rads,
+                             zero_width_rads=velocity_zero_width_rads,
+                             spacing_rads=velocity_spacing_rads)
+    edges = (_edges_from_centres(q_centres), v_edges)
+    full = CellGrid.from_edges(edges)
+    rest_states = np.stack([q_centres, np.zeros_like(q_centres)], axis=-1)
+    cells = full.cells_of(np.vstack([samples, rest_states]))
+    idx = full.box_indices(cells[cells != 0])
+    hit = np.zeros(full.counts, dtype=bool)
+    hit[idx[:, 0], idx[:, 1]] = True
+    hit = ndimage.binary_fill_holes(hit)
+    structure = np.ones((3, 2 * velocity_margin_cells + 1), dtype=bool)
+    swath = ndimage.binary_dilation(hit, structure=structure)
+    _log.info("designed %d rest-to-rest cells of a %s box", int(swath.sum()), full.counts)
+    return CellGrid.from_edges(edges, swath_mask=swath), trajectories

@@ -441,3 +441,192 @@ def compile_generalized_schedules(transitions: TransitionTable, target_sets, *,
     return GeneralizedScheduleTable(arrival_value=value.T, best_input=best.T,
                                     most_probable_image=gen_images[:, :, 0],
                                     target_members=members, discount=float(discount))
+
+
+#: ``steps_to_go`` reported by :class:`ExpectedTimeScheduleTable` outside the target set: the
+#: expected time is not stored in table files (it would not compress), so it is unknown online.
+STEPS_NOT_STORED = -1
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ExpectedTimeScheduleTable:
+    """Minimum expected time to the target set on the generalized cell mapping.
+
+    The generalized mapping read as a Markov chain (the Markov-chain approximation of Kushner
+    and Dupuis): from every cell, the input that minimises the expected number of Δt steps to
+    the target set (a stochastic shortest path; the sink and forbidden cells cost
+    ``penalty_steps``). The values are real, so there are no integer-step ties near the
+    switching surfaces, and a Δt much shorter than a cell's crossing time is fine (a cell's
+    self-transition is eliminated exactly: E[T] = (1 + Σ_{j≠i} p_j E_j) / (1 − p_ii)). The
+    policy is stationary: one input per cell and target, nothing else is needed online.
+
+    Offers the look-up interface of :class:`ScheduleTable` (``lookup``, ``next_state``,
+    ``plan``), so the online controller runs it like the others.
+
+    Attributes
+    ----------
+    best_input : ndarray
+        (n_targets, n_cells + 1) int8: the input index to apply, ``UNREACHABLE`` where the
+        target set cannot be reached and inside it.
+    at_target : ndarray
+        (n_targets, n_cells + 1) bool: the target sets as a mask (derived from
+        ``target_members``).
+    image : ndarray
+        (n_cells + 1, n_inputs) int32: the cell of each centre's image (the anticipated cell).
+    target_members : ndarray
+        (n_targets, k_max) int32, padded with ``SINK``.
+    expected_steps : ndarray or None
+        (n_targets, n_cells + 1) float32 expected Δt steps (``penalty_steps`` where
+        unreachable), kept from the compile for reports and tests; not stored in table files.
+    """
+
+    best_input: np.ndarray
+    image: np.ndarray
+    target_members: np.ndarray
+    expected_steps: np.ndarray | None = None
+
+    def __post_init__(self):
+        best = readonly(self.best_input, np.int8)
+        image = readonly(self.image, np.int32)
+        members = readonly(self.target_members, np.int32)
+        expect_shape("image", image, (best.shape[1], None))
+        expect_shape("target_members", members, (best.shape[0], None))
+        _, at_target = _target_sets([[c for c in row if c != SINK] for row in members.tolist()],
+                                    best.shape[1])
+        for name, item in (("best_input", best), ("image", image),
+                           ("target_members", members), ("at_target", readonly(at_target, bool))):
+            object.__setattr__(self, name, item)
+        if self.expected_steps is not None:
+            steps = readonly(self.expected_steps, np.float32)
+            expect_shape("expected_steps", steps, best.shape)
+            object.__setattr__(self, "expected_steps", steps)
+        object.__setattr__(self, "_slot_of_set", _slot_map(members))
+        object.__setattr__(self, "_image_list", image.tolist())
+        object.__setattr__(self, "_slot_lists", {})
+
+    n_targets = ScheduleTable.n_targets
+    slot_of = ScheduleTable.slot_of
+    fresh_prev_slot = 0
+    fresh_switches = 0
+
+    @property
+    def n_inputs(self) -> int:
+        return self.image.shape[1]
+
+    def reachable(self, slot: int) -> np.ndarray:
+        """(n_cells + 1,) bool: cells from which target set ``slot`` is reached (or in it)."""
+        return (self.best_input[slot] >= 0) | self.at_target[slot]
+
+    def _lists(self, slot):
+        lists = self._slot_lists.get(slot)
+        if lists is None:
+            best = self.best_input[slot]
+            steps = np.where(self.at_target[slot], 0,
+                             np.where(best >= 0, STEPS_NOT_STORED, UNREACHABLE))
+            lists = (steps.tolist(), best.tolist())
+            self._slot_lists[slot] = lists
+        return lists
+
+    def next_state(self, prev_slot, switches_left, input_index):
+        return 0, 0
+
+    def lookup(self, slot, cell_id, prev_slot=0, switches_left=0):
+        """(input_index, steps_to_go, anticipated_cell), as :meth:`ScheduleTable.lookup`.
+
+        ``steps_to_go`` is 0 in the target set, ``UNREACHABLE`` with no route and
+        ``STEPS_NOT_STORED`` otherwise.
+        """
+        steps_list, best_list = self._lists(slot)
+        u = best_list[cell_id]
+        return u, steps_list[cell_id], (self._image_list[cell_id][u] if u >= 0 else SINK)
+
+    plan = GeneralizedScheduleTable.plan
+
+
+def probability_matrices(transitions: TransitionTable):
+    """One (n_cells + 1)² CSR matrix of the generalized mapping per input (float64).
+
+    Row ``SINK`` is empty (the sink is handled by the caller).
+    """
+    import scipy.sparse as sparse
+
+    images, probs = transitions.gen_images, transitions.gen_probs.astype(np.float64)
+    n_rows, n_inputs, k = images.shape
+    rows = np.repeat(np.arange(1, n_rows), k)
+    out = []
+    for u in range(n_inputs):
+        matrix = sparse.csr_matrix((probs[1:, u].ravel(), (rows, images[1:, u].ravel())),
+                                   shape=(n_rows, n_rows))
+        matrix.sum_duplicates()
+        matrix.eliminate_zeros()
+        out.append(matrix)
+    return out
+
+
+def compile_expected_time_schedules(transitions: TransitionTable, target_sets, *,
+                                    forbidden_cells=(), penalty_steps: float = 1.0e4,
+                                    tolerance_steps: float = 1e-3,
+                                    max_sweeps: int = 20_000) -> ExpectedTimeScheduleTable:
+    """Value iteration for :class:`ExpectedTimeScheduleTable`, vectorised over target sets.
+
+    Each sweep is one sparse product per input with the (cells × targets) value matrix.
+    A step whose nominal image (the cell the centre maps into) lies in the target set counts
+    as arriving, as online arrival is judged by the cell the state is in. Ties go to the
+    lower input index. Cells whose expected time reaches ``penalty_steps`` / 2 are
+    unreachable (``UNREACHABLE``): from there the sink or a forbidden cell is as likely as
+    not, or the chain never leaves.
+    """
+    import scipy.sparse as sparse
+
+    if not penalty_steps > 1:
+        raise DimensionError(f"penalty_steps: expected > 1 instead of {penalty_steps}")
+    n_rows, n_inputs = transitions.image.shape
+    members, is_target = _target_sets(target_sets, n_rows)
+    lost = _blocked_cells(n_rows, forbidden_cells)
+    goal = np.ascontiguousarray(is_target.T)                           # (rows, T)
+    lost_rows = lost[:, None] & ~goal
+    dtype = np.float32
+    cap = dtype(penalty_steps)
+    off_diagonal, inv_leave, arrive = [], [], []
+    for u, matrix in enumerate(probability_matrices(transitions)):
+        stay = matrix.diagonal()
+        matrix = (matrix - sparse.diags(stay)).tocsr()
+        matrix.eliminate_zeros()
+        off_diagonal.append(matrix.astype(dtype))
+        with np.errstate(divide="ignore"):
+            inv = np.where(stay < 1.0 - 1e-9, 1.0 / np.maximum(1.0 - stay, 1e-300), np.inf)
+        inv_leave.append(inv.astype(dtype)[:, None])
+        arrive.append(np.nonzero(goal[transitions.image[:, u]]))     # (rows, targets) pairs
+    goal_at = np.nonzero(goal)
+    lost_at = np.nonzero(lost_rows)
+    value = np.zeros(goal.shape, dtype)
+    value[lost_at] = cap
+    change = np.empty_like(value)
+    # In-place updates: the sparse products are a small part of a sweep, the elementwise
+    # passes over the (cells × targets) matrix the rest.
+    for sweep in range(max_sweeps):
+        candidates = []
+        for matrix, inv, hit in zip(off_diagonal, inv_leave, arrive):
+            q = matrix @ value
+            q += 1
+            with np.errstate(invalid="ignore", over="ignore"):
+                q *= inv                      # a cell that never leaves: inf, capped below
+            np.minimum(q, cap, out=q)
+            q[hit] = 1
+            candidates.append(q)
+        new = np.minimum(candidates[0], candidates[1]) if len(candidates) == 2 \
+            else np.minimum.reduce(candidates)
+        new[goal_at] = 0
+        new[lost_at] = cap
+        np.subtract(new, value, out=change)
+        np.abs(change, out=change)
+        value = new
+        if float(change.max()) < tolerance_steps:
+            break
+    else:
+        _log.warning("expected-time schedules: no convergence after %d sweeps", max_sweeps)
+    best = np.argmin(np.stack(candidates), axis=0).astype(np.int8)         # (rows, T)
+    best = np.where(goal | (value >= 0.5 * cap), UNREACHABLE, best)
+    _log.info("expected-time schedules: %d target sets, %d sweeps", members.shape[0], sweep + 1)
+    return ExpectedTimeScheduleTable(best_input=best.T, image=transitions.image,
+                                     target_members=members, expected_steps=value.T)

@@ -1,9 +1,19 @@
 """The table file: integer online tables plus the metadata that makes them checkable.
 
-Format ``cell_mapping_tables`` version 1: an uncompressed NumPy ``.npz`` archive (loads in
-milliseconds, memory-friendly, readable without this package) whose member ``meta`` holds UTF-8
-JSON: format, version, model kind and parameters, joint names, Δt, integration step, inputs,
-target sets, compile options and a SHA-256 checksum over the metadata and every array.
+Format ``cell_mapping_tables`` version 2: a deflate-compressed NumPy ``.npz`` archive
+(readable without this package) whose member ``meta`` holds UTF-8 JSON: format, version,
+model kind and parameters, joint names, Δt, integration step, inputs, target sets, compile
+options, which parts are present, and a SHA-256 checksum over the metadata and every array.
+
+Members: ``edges_<axis>``, ``swath_mask`` (the box cells in the swath, bit-packed; the cell
+numbering is rebuilt from it), ``target_members``, ``target_states``, ``forbidden``; then,
+when compiled: the nominal schedules (``steps_to_go``, ``best_input``), the discounted
+generalized schedules (``generalized_value``, ``generalized_best_input``) or the expected-time
+schedules (``policy_bits``: per target, bit planes over the cells — plane 0 "reachable", then
+the input index bits — packed with ``np.packbits``; the two input regions of a target compress
+to a few hundred bytes), and the transitions (``image``, ``nominal_share``, ``gen_images``,
+``gen_probs``) when stored. Without stored transitions the nominal image (the anticipated cell)
+is recomputed from the model at load, bit for bit as at compile time.
 """
 
 from __future__ import annotations
@@ -19,16 +29,16 @@ from pathlib import Path
 import numpy as np
 
 from .cells import CellGrid
-from .errors import CellMappingError, TableFileError
+from .errors import CellMappingError, DimensionError, TableFileError, expect_shape, readonly
 from .models import Model, model_from_config
-from .schedules import GeneralizedScheduleTable, ScheduleTable
+from .schedules import ExpectedTimeScheduleTable, GeneralizedScheduleTable, ScheduleTable
 from .timing import compute_n_steps
-from .transitions import TransitionTable
+from .transitions import TransitionTable, nominal_image
 
 _log = logging.getLogger(__name__)
 
 FORMAT_NAME = "cell_mapping_tables"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -52,14 +62,59 @@ class CellMapTables:
     dt_cell_s: float
     integration_step_s: float
     grid: CellGrid
-    transitions: TransitionTable
-    schedules: ScheduleTable
-    generalized: GeneralizedScheduleTable | None = None
+    transitions: TransitionTable | None
+    schedules: ScheduleTable | None
+    generalized: GeneralizedScheduleTable | ExpectedTimeScheduleTable | None = None
     info: dict = dataclasses.field(default_factory=dict)
+    target_states: np.ndarray | None = None
+    store_transitions: bool = True
 
     def __post_init__(self):
         compute_n_steps(self.dt_cell_s, self.integration_step_s,
                         what="dt_cell_s / integration_step_s")
+        tables = [t for t in (self.schedules, self.generalized) if t is not None]
+        if not tables:
+            raise TableFileError("tables without any schedules: compile nominal or "
+                                 "generalized schedules")
+        members = tables[0].target_members
+        if any(not np.array_equal(t.target_members, members) for t in tables[1:]):
+            raise DimensionError("nominal and generalized schedules must have the same "
+                                 "target sets")
+        if self.target_states is None:
+            first = members[:, 0]
+            states = self.grid.centres()[first]
+        else:
+            states = np.asarray(self.target_states, dtype=np.float64)
+        expect_shape("target_states", states, (members.shape[0], self.grid.n_dims))
+        object.__setattr__(self, "target_states", readonly(states, np.float64))
+        slots_of_cell = {}
+        for slot, row in enumerate(members.tolist()):
+            for cell in row:
+                if cell:
+                    slots_of_cell.setdefault(cell, []).append(slot)
+        object.__setattr__(self, "_slots_of_cell", slots_of_cell)
+        object.__setattr__(self, "_target_list", states.tolist())
+
+    @property
+    def target_members(self) -> np.ndarray:
+        """(n_targets, k_max) int32: the cells of each target set, padded with ``SINK``."""
+        return (self.generalized or self.schedules).target_members
+
+    @property
+    def n_targets(self) -> int:
+        return self.target_members.shape[0]
+
+    def slot_for_target(self, target_state):
+        """The target set serving ``target_state``: among the sets holding its cell, the one
+        whose compiled target state is nearest (None if no set holds the cell)."""
+        slots = self._slots_of_cell.get(self.grid.cell_of(target_state))
+        if not slots:
+            return None
+        if len(slots) == 1:
+            return slots[0]
+        targets = self._target_list
+        return min(slots, key=lambda s: sum((a - b) ** 2 for a, b in
+                                            zip(targets[s], target_state)))
 
     @property
     def joint_names(self):
@@ -84,19 +139,45 @@ class CellMapTables:
                                what="table dt_cell_s / controller_period_s")
 
 
+def _pack_policy(table: ExpectedTimeScheduleTable) -> np.ndarray:
+    """(n_targets, planes, ceil(rows / 8)) uint8 bit planes: reachable, then input bits."""
+    best = table.best_input.astype(np.int16)
+    n_bits = max(1, int(np.ceil(np.log2(max(table.n_inputs, 2)))))
+    planes = [best >= 0] + [(np.maximum(best, 0) >> b) & 1 for b in range(n_bits)]
+    return np.packbits(np.stack(planes, axis=1).astype(np.uint8), axis=-1)
+
+
+def _unpack_policy(bits: np.ndarray, n_rows: int) -> np.ndarray:
+    planes = np.unpackbits(bits, axis=-1, count=n_rows).astype(np.int16)
+    best = np.zeros((bits.shape[0], n_rows), np.int16)
+    for b in range(planes.shape[1] - 1):
+        best |= planes[:, b + 1] << b
+    return np.where(planes[:, 0] > 0, best, -1).astype(np.int8)
+
+
 def _arrays(tables: CellMapTables) -> dict:
-    arrays = {f"edges_{axis}": e for axis, e in enumerate(tables.grid.edges)}
-    arrays.update(box_to_cell=tables.grid.box_to_cell, image=tables.transitions.image,
-                  nominal_share=tables.transitions.nominal_share,
-                  gen_images=tables.transitions.gen_images,
-                  gen_probs=tables.transitions.gen_probs,
-                  target_members=tables.schedules.target_members,
-                  steps_to_go=tables.schedules.steps_to_go,
-                  best_input=tables.schedules.best_input,
-                  forbidden=tables.schedules.forbidden)
-    if tables.generalized is not None:
+    grid = tables.grid
+    arrays = {f"edges_{axis}": e for axis, e in enumerate(grid.edges)}
+    arrays.update(swath_mask=np.packbits(grid.box_to_cell != 0),
+                  target_members=tables.target_members,
+                  target_states=tables.target_states)
+    forbidden = np.zeros(grid.n_cells + 1, bool)
+    forbidden[0] = True
+    if tables.schedules is not None:
+        forbidden = tables.schedules.forbidden
+        arrays.update(steps_to_go=tables.schedules.steps_to_go,
+                      best_input=tables.schedules.best_input)
+    arrays["forbidden"] = np.packbits(forbidden)
+    if tables.store_transitions and tables.transitions is not None:
+        arrays.update(image=tables.transitions.image,
+                      nominal_share=tables.transitions.nominal_share,
+                      gen_images=tables.transitions.gen_images,
+                      gen_probs=tables.transitions.gen_probs)
+    if isinstance(tables.generalized, GeneralizedScheduleTable):
         arrays.update(generalized_value=tables.generalized.arrival_value,
                       generalized_best_input=tables.generalized.best_input)
+    elif isinstance(tables.generalized, ExpectedTimeScheduleTable):
+        arrays["policy_bits"] = _pack_policy(tables.generalized)
     return arrays
 
 
@@ -120,14 +201,22 @@ def save_tables(tables: CellMapTables, path) -> Path:
         "dt_cell_s": tables.dt_cell_s, "integration_step_s": tables.integration_step_s,
         "inputs_nm": tables.model.bang_bang_inputs().tolist(),
         "n_dims": tables.grid.n_dims,
-        "max_switches": tables.schedules.max_switches,
-        "generalized_discount": (None if tables.generalized is None
-                                 else tables.generalized.discount),
+        "n_cells": tables.grid.n_cells,
+        "n_inputs": int(tables.model.bang_bang_inputs().shape[0]),
+        "nominal": tables.schedules is not None,
+        "max_switches": None if tables.schedules is None else tables.schedules.max_switches,
+        "generalized": (None if tables.generalized is None else
+                        "discounted_arrival" if isinstance(tables.generalized,
+                                                           GeneralizedScheduleTable)
+                        else "expected_time"),
+        "generalized_discount": getattr(tables.generalized, "discount", None),
+        "transitions_stored": "image" in arrays,
         "info": tables.info,
     }
     meta["checksum_sha256"] = _checksum(meta, arrays)
     buffer = io.BytesIO()
-    np.savez(buffer, meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays)
+    np.savez_compressed(buffer, meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8),
+                        **arrays)
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_bytes(buffer.getvalue())
     tmp.replace(path)
@@ -163,36 +252,58 @@ def load_tables(path) -> CellMapTables:
                              f"{actual}): the file is corrupted or was edited")
     try:
         model = model_from_config(meta["model"]["kind"], meta["model"]["params"])
-        grid = CellGrid(edges=tuple(contents[f"edges_{a}"] for a in range(meta["n_dims"])),
-                        box_to_cell=contents["box_to_cell"])
-        transitions = TransitionTable(image=contents["image"],
-                                      nominal_share=contents["nominal_share"],
-                                      gen_images=contents["gen_images"],
-                                      gen_probs=contents["gen_probs"])
-        schedules = ScheduleTable(image=contents["image"],
-                                  target_members=contents["target_members"],
-                                  steps_to_go=contents["steps_to_go"],
-                                  best_input=contents["best_input"],
-                                  max_switches=meta["max_switches"],
-                                  forbidden=contents["forbidden"])
+        edges = tuple(contents[f"edges_{a}"] for a in range(meta["n_dims"]))
+        counts = tuple(e.size - 1 for e in edges)
+        mask = np.unpackbits(contents["swath_mask"], count=int(np.prod(counts))).astype(bool)
+        grid = CellGrid.from_edges(edges, swath_mask=mask.reshape(counts))
+        n_rows = grid.n_cells + 1
+        if grid.n_cells != meta["n_cells"]:
+            raise TableFileError(f"{path}: swath has {grid.n_cells} cells, metadata "
+                                 f"{meta['n_cells']}")
+        forbidden = np.unpackbits(contents["forbidden"], count=n_rows).astype(bool)
+        members = contents["target_members"]
+        transitions = None
+        if meta["transitions_stored"]:
+            transitions = TransitionTable(image=contents["image"],
+                                          nominal_share=contents["nominal_share"],
+                                          gen_images=contents["gen_images"],
+                                          gen_probs=contents["gen_probs"])
+            image = transitions.image
+        else:
+            image = nominal_image(model, grid, dt_cell_s=meta["dt_cell_s"],
+                                  integration_step_s=meta["integration_step_s"])
+        schedules = None
+        if meta["nominal"]:
+            schedules = ScheduleTable(image=image, target_members=members,
+                                      steps_to_go=contents["steps_to_go"],
+                                      best_input=contents["best_input"],
+                                      max_switches=meta["max_switches"], forbidden=forbidden)
         generalized = None
-        if meta["generalized_discount"] is not None:
+        if meta["generalized"] == "discounted_arrival":
+            most_probable = (transitions.gen_images[:, :, 0] if transitions is not None
+                             else image)
             generalized = GeneralizedScheduleTable(
                 arrival_value=contents["generalized_value"],
                 best_input=contents["generalized_best_input"],
-                most_probable_image=contents["gen_images"][:, :, 0],
-                target_members=contents["target_members"],
+                most_probable_image=most_probable, target_members=members,
                 discount=meta["generalized_discount"])
+        elif meta["generalized"] == "expected_time":
+            generalized = ExpectedTimeScheduleTable(
+                best_input=_unpack_policy(contents["policy_bits"], n_rows), image=image,
+                target_members=members)
         tables = CellMapTables(model=model, dt_cell_s=meta["dt_cell_s"],
                                integration_step_s=meta["integration_step_s"], grid=grid,
                                transitions=transitions, schedules=schedules,
-                               generalized=generalized,
-                               info=meta["info"])
+                               generalized=generalized, info=meta["info"],
+                               target_states=contents["target_states"],
+                               store_transitions=transitions is not None)
     except (KeyError, TypeError) as exc:
         raise TableFileError(f"{path}: incomplete table file: missing {exc}") from exc
+    except TableFileError:
+        raise
     except CellMappingError as exc:
         raise TableFileError(f"{path}: inconsistent tables: {exc}") from exc
-    if grid.n_cells != transitions.n_cells:
+    if transitions is not None and grid.n_cells != transitions.n_cells:
         raise TableFileError(f"{path}: grid has {grid.n_cells} cells, transitions "
                              f"{transitions.n_cells}")
     return tables

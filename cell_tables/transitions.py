@@ -1,9 +1,16 @@
 """Cell-to-cell transition tables: Hsu's simple cell mapping and the generalized mapping.
 
 For every regular cell and every bang-bang input the state is integrated for one interval Δt
-(``dt_cell_s``): from the cell centre for the simple (nominal) mapping, and from a sub-grid of
-sample points for the generalized, probabilistic mapping, whose probabilities are the shares of
-sample points landing in each image cell (the percentages of the paper's Table 1).
+(``dt_cell_s``): from the cell centre for the simple (nominal) mapping. The generalized,
+probabilistic mapping comes in two kinds (``mapping``):
+
+- ``"samples"``: a sub-grid of sample points per cell; the probabilities are the shares of
+  sample points landing in each image cell (the percentages of the paper's Table 1).
+- ``"interpolation"``: the centre's image is shared among the cells whose centres surround it,
+  with multilinear (barycentric) weights: the Markov-chain approximation of Kushner and
+  Dupuis. Its first moment is exact, so a Δt much shorter than a cell's crossing time does not
+  get stuck (a centre whose image stays in its own cell still moves in expectation), and it
+  costs one integration per cell and input, with 2^d images per row whatever the cell count.
 """
 
 from __future__ import annotations
@@ -79,28 +86,29 @@ class TransitionTable:
     # ----------------------------------------------------------------- constructors
     @classmethod
     def compute(cls, model: Model, grid: CellGrid, *, dt_cell_s: float,
-                integration_step_s: float, samples_per_axis: int = 5) -> "TransitionTable":
+                integration_step_s: float, samples_per_axis: int = 5,
+                mapping: str = "samples") -> "TransitionTable":
         """Integrate every cell under every bang-bang input of ``model`` for ``dt_cell_s``.
 
         Vectorised over cells, inputs and sample points (one batched RK4 run each for the
-        centres and for the samples).
+        centres and for the samples). ``mapping`` is ``"samples"`` or ``"interpolation"``
+        (module docstring); ``samples_per_axis`` is used by ``"samples"`` only.
         """
-        compute_n_steps(dt_cell_s, integration_step_s, what="dt_cell_s / integration_step_s")
-        if grid.n_dims != 2 * model.n_joints:
-            raise DimensionError(f"grid: expected {2 * model.n_joints} axes for "
-                                 f"{model.n_joints} joints instead of {grid.n_dims}")
-        inputs = model.bang_bang_inputs()                      # (U, n)
-        n_inputs = inputs.shape[0]
-        centres = grid.centres()[1:]                           # (N, d)
-        end = simulate(model, centres[:, None, :], inputs[None, :, :], dt_cell_s,
-                       integration_step_s)                     # (N, U, d)
+        if mapping not in MAPPINGS:
+            raise ConfigError(f"mapping: expected one of {MAPPINGS} instead of {mapping!r}")
+        end = centre_images(model, grid, dt_cell_s=dt_cell_s,
+                            integration_step_s=integration_step_s)    # (N, U, d)
+        n_inputs = end.shape[1]
         image = np.vstack([np.zeros((1, n_inputs), np.int32), grid.cells_of(end)])
-
-        samples = grid.sample_points(samples_per_axis)         # (N, M, d)
-        end_samples = simulate(model, samples[:, None, :, :], inputs[None, :, None, :],
-                               dt_cell_s, integration_step_s)  # (N, U, M, d)
-        sample_cells = grid.cells_of(end_samples)              # (N, U, M)
-        gen_images, gen_probs = _distribution(sample_cells, grid.n_cells + 1)
+        if mapping == "interpolation":
+            gen_images, gen_probs = _interpolation(grid, end)
+        else:
+            inputs = model.bang_bang_inputs()                      # (U, n)
+            samples = grid.sample_points(samples_per_axis)         # (N, M, d)
+            end_samples = simulate(model, samples[:, None, :, :], inputs[None, :, None, :],
+                                   dt_cell_s, integration_step_s)  # (N, U, M, d)
+            sample_cells = grid.cells_of(end_samples)              # (N, U, M)
+            gen_images, gen_probs = _distribution(sample_cells, grid.n_cells + 1)
         gen_images = np.concatenate([np.zeros((1,) + gen_images.shape[1:], np.int32),
                                      gen_images])
         gen_probs = np.concatenate([np.zeros((1,) + gen_probs.shape[1:], np.float32),
@@ -108,8 +116,8 @@ class TransitionTable:
         gen_probs[0, :, 0] = 1.0  # the sink maps to itself with certainty
         share = np.where(gen_images == image[:, :, None], gen_probs, 0.0).sum(axis=-1)
         share[SINK] = 1.0
-        _log.info("transitions: %d cells × %d inputs, %d samples each, k_max %d",
-                  grid.n_cells, n_inputs, sample_cells.shape[-1], gen_images.shape[-1])
+        _log.info("transitions (%s): %d cells × %d inputs, k_max %d", mapping, grid.n_cells,
+                  n_inputs, gen_images.shape[-1])
         return cls(image=image, nominal_share=share, gen_images=gen_images,
                    gen_probs=gen_probs)
 
@@ -148,6 +156,87 @@ class TransitionTable:
         """Table-1-like rows: (cell_id, [(image, percent) per input])."""
         return [(c, [(int(self.image[c, u]), float(100.0 * self.nominal_share[c, u]))
                      for u in range(self.n_inputs)]) for c in range(1, self.n_cells + 1)]
+
+
+MAPPINGS = ("samples", "interpolation")
+
+
+def centre_images(model: Model, grid: CellGrid, *, dt_cell_s: float,
+                  integration_step_s: float) -> np.ndarray:
+    """(n_cells, n_inputs, d) float64: every cell centre after ``dt_cell_s`` under each input."""
+    compute_n_steps(dt_cell_s, integration_step_s, what="dt_cell_s / integration_step_s")
+    if grid.n_dims != 2 * model.n_joints:
+        raise DimensionError(f"grid: expected {2 * model.n_joints} axes for "
+                             f"{model.n_joints} joints instead of {grid.n_dims}")
+    inputs = model.bang_bang_inputs()                                  # (U, n)
+    centres = grid.centres()[1:]                                       # (N, d)
+    return simulate(model, centres[:, None, :], inputs[None, :, :], dt_cell_s,
+                    integration_step_s)
+
+
+def nominal_image(model: Model, grid: CellGrid, *, dt_cell_s: float,
+                  integration_step_s: float) -> np.ndarray:
+    """(n_cells + 1, n_inputs) int32: the simple cell mapping (centre images), sink row 0."""
+    end = centre_images(model, grid, dt_cell_s=dt_cell_s, integration_step_s=integration_step_s)
+    return np.vstack([np.zeros((1, end.shape[1]), np.int32), grid.cells_of(end)])
+
+
+def _interpolation(grid: CellGrid, end):
+    """Multilinear weights of image points ``end`` (N, U, d) over the surrounding centres.
+
+    On each axis the point lies between two adjacent box-cell centres (clamped at the box's
+    outer centres); the 2^d corner cells get the product weights. A corner outside the swath
+    or an image outside the box is the sink. Returns (images, probs), each (N+1, U, 2^d)
+    without the sink row (added by the caller), most probable first.
+    """
+    n_cells, n_inputs, n_dims = end.shape
+    flat = end.reshape(-1, n_dims)
+    lower_idx, frac = [], []
+    for axis, edges in enumerate(grid.edges):
+        centres = 0.5 * (edges[1:] + edges[:-1])
+        x = flat[:, axis]
+        if centres.size == 1:
+            lower_idx.append(np.zeros(x.shape, np.int64))
+            frac.append(np.zeros(x.shape))
+            continue
+        k = np.clip(np.searchsorted(centres, x, side="right") - 1, 0, centres.size - 2)
+        lower_idx.append(k)
+        frac.append(np.clip((x - centres[k]) / (centres[k + 1] - centres[k]), 0.0, 1.0))
+    with np.errstate(invalid="ignore"):
+        outside = ~np.all([(flat[:, a] >= e[0]) & (flat[:, a] < e[-1])
+                           for a, e in enumerate(grid.edges)], axis=0)
+    corners = np.array(list(np.ndindex(*(2,) * n_dims)))              # (2^d, d)
+    images = np.empty((flat.shape[0], corners.shape[0]), np.int32)
+    probs = np.empty((flat.shape[0], corners.shape[0]), np.float64)
+    for c, corner in enumerate(corners):
+        box = np.zeros(flat.shape[0], np.int64)
+        weight = np.ones(flat.shape[0])
+        for axis in range(n_dims):
+            idx = np.minimum(lower_idx[axis] + corner[axis], grid.counts[axis] - 1)
+            box += idx * grid.strides[axis]
+            weight *= frac[axis] if corner[axis] else 1.0 - frac[axis]
+        images[:, c] = np.where(outside, SINK, grid.box_to_cell[box])
+        probs[:, c] = weight
+    # Merge duplicates (clamped corners, several corners in the sink) via the sample path.
+    rows = np.repeat(np.arange(flat.shape[0]), corners.shape[0])
+    n_rows = grid.n_cells + 1
+    keys = rows * n_rows + images.ravel().astype(np.int64)
+    uniq, inverse = np.unique(keys, return_inverse=True)
+    mass = np.bincount(inverse, weights=probs.ravel())
+    key_row, key_cell = uniq // n_rows, uniq % n_rows
+    keep = mass > 1e-9
+    key_row, key_cell, mass = key_row[keep], key_cell[keep], mass[keep]
+    order = np.lexsort((key_cell, -mass, key_row))
+    key_row, key_cell, mass = key_row[order], key_cell[order], mass[order]
+    starts = np.searchsorted(key_row, np.arange(flat.shape[0]))
+    rank = np.arange(key_row.size) - starts[key_row]
+    k_max = int(rank.max()) + 1
+    out_images = np.zeros((flat.shape[0], k_max), np.int32)
+    out_probs = np.zeros((flat.shape[0], k_max), np.float32)
+    out_images[key_row, rank] = key_cell
+    out_probs[key_row, rank] = mass
+    return (out_images.reshape(n_cells, n_inputs, k_max),
+            out_probs.reshape(n_cells, n_inputs, k_max))
 
 
 def _distribution(sample_cells, n_rows):

@@ -37,15 +37,17 @@ def test_bad_config_is_refused(tmp_path, edit, match):
         load_compile_config(_edited(tmp_path, edit))
 
 
-def test_default_task_is_reachable_and_near_continuous_optimum(default_tables):
-    from cell_tables.compile import task_schedule_rows
+def test_default_task_is_reachable_and_near_continuous_optimum():
+    from cell_tables.compile import compile_tables, task_schedule_rows
 
-    tables, _, trajectories = default_tables
+    # In memory: the expected times are kept by the compile (table files do not store them).
+    tables, trajectories = compile_tables(load_compile_config(DEFAULT_CONFIG))
     rows = task_schedule_rows(tables, trajectories)
     assert len(rows) == 32 and all(r["status"] == PlanStatus.OK.value for r in rows)
     for r in rows:
-        # Cells are coarse: the schedule may arrive in the target cell a little early or late.
-        assert 0.6 * r["continuous_optimum_s"] <= r["time_s"] <= 2.0 * r["continuous_optimum_s"]
+        # Expected time into the target set (±0.03 rad of the target: it may be a little
+        # early) against the design step's continuous optimum.
+        assert 0.9 * r["continuous_optimum_s"] <= r["time_s"] <= 1.15 * r["continuous_optimum_s"]
 
 
 def test_swath_cells_cover_trajectories(default_tables):
@@ -73,4 +75,68 @@ def test_compile_command_reports_config_errors(tmp_path, capsys):
     bad = _edited(tmp_path, lambda d: d["timing"].update(integration_step_s=0.003))
     assert compile_main(["--config", str(bad), "--out-dir", str(tmp_path)]) == 2
     err = capsys.readouterr().err
-    assert "0.05" in err and "0.003" in err
+    assert "0.01" in err and "0.003" in err
+
+
+def _old_cells(d, dt_cell_s):
+    """The first design (coarse quantile cells, nominal + discounted schedules) at Δt."""
+    d["timing"].update(dt_cell_s=dt_cell_s, integration_step_s=0.005)
+    d["cells"] = {"kind": "trajectory_quantiles", "position_spacing_rad": 0.08,
+                  "velocity_levels": 5, "swath_margin_cells": 2}
+    d["transitions"].update(mapping="samples")
+    d["schedules"].update(nominal=True, generalized_objective="discounted_arrival",
+                          generalized_discount=0.8)
+
+
+def test_old_cells_still_compile_at_their_dt(tmp_path):
+    from cell_tables.compile import compile_tables
+    tables, _ = compile_tables(load_compile_config(_edited(tmp_path,
+                                                           lambda d: _old_cells(d, 0.05))))
+    assert tables.schedules is not None and tables.generalized.discount == 0.8
+
+
+def test_unreachable_design_fails_naming_the_tasks(tmp_path, capsys):
+    from cell_tables.compile import UnreachableTaskError, compile_tables
+    from cell_tables.errors import CellMappingError
+    # Δt = 0.02 s is too short for the old cells' simple cell mapping: centres map into
+    # their own cells, so no nominal schedule leaves the start (this crashed before).
+    path = _edited(tmp_path, lambda d: _old_cells(d, 0.02))
+    with pytest.raises(UnreachableTaskError) as err:
+        compile_tables(load_compile_config(path))
+    assert isinstance(err.value, CellMappingError)
+    assert len(err.value.tasks) == 32
+    assert "-1.2 → +0.3 rad (nominal)" in str(err.value) and "Δt = 0.02 s" in str(err.value)
+    assert compile_main(["--config", str(path), "--out-dir", str(tmp_path / "o")]) == 2
+    assert "unreachable" in capsys.readouterr().err
+
+
+def test_forbidden_cells_that_cut_a_task_off_fail_the_compile(tmp_path):
+    from cell_tables.compile import UnreachableTaskError, compile_tables, rest_cell
+    from cell_tables.design import design_rest_cells
+    config = load_compile_config(DEFAULT_CONFIG)
+    grid, _ = design_rest_cells(config.model, config.resolved_position_range(),
+                                sorted(set(config.targets_rad + config.starts_rad)),
+                                **config.cells)
+    blocked = rest_cell(grid, -1.2)
+    path = _edited(tmp_path, lambda d: d["schedules"].update(forbidden_cells=[blocked]))
+    with pytest.raises(UnreachableTaskError, match=r"-1\.2 →"):
+        compile_tables(load_compile_config(path))
+
+
+@pytest.mark.parametrize("spacing", [0.04, 0.02, 0.015])
+def test_refinement_keeps_every_task_reachable(tmp_path, spacing):
+    """Finer position cells (and random targets between the configured ones): every task of
+    the design stays reachable (compile_tables checks and raises otherwise)."""
+    from cell_tables.compile import compile_tables, task_pairs
+    from cell_tables.tasksets import random_tasks
+    config = load_compile_config(_edited(tmp_path, lambda d: d["cells"].update(
+        position_spacing_rad=spacing, min_position_spacing_rad=min(spacing, 0.012))))
+    tasks = task_pairs(config) + [(t.start_rad, t.target_rad) for t in random_tasks(12, 3)]
+    tables, _ = compile_tables(config, tasks=tasks)
+    for start, target in tasks:
+        slot = tables.slot_for_target((target, 0.0))
+        assert slot is not None
+        assert tables.generalized.reachable(slot)[tables.grid.cell_of((start, 0.0))]
+        # A position centre on every target: the target set is centred on it.
+        centre = tables.grid.centres()[tables.grid.cell_of((target, 0.0))][0]
+        assert abs(centre - target) <= 0.012

@@ -167,9 +167,18 @@ def test_generalized_discount_trades_certainty_for_speed(gamma, expected_input):
     assert result.arrival_value[0, 1] == pytest.approx(max(0.7 * gamma, gamma ** 3))
 
 
+def _default_transitions(tables, mapping="samples"):
+    # The default tables do not store their transitions: recompute them on the same cells.
+    return TransitionTable.compute(tables.model, tables.grid, dt_cell_s=tables.dt_cell_s,
+                                   integration_step_s=tables.integration_step_s,
+                                   samples_per_axis=3, mapping=mapping)
+
+
 def test_generalized_values_are_bounded_and_forbidden_cells_lose(default_tables):
     tables, _, _ = default_tables
-    value = tables.generalized.arrival_value
+    transitions = _default_transitions(tables)
+    targets = [int(c) for c in tables.target_members[:2, 0]]
+    value = compile_generalized_schedules(transitions, targets, discount=0.8).arrival_value
     assert np.all((value >= 0) & (value <= 1))
     assert np.all(value[:, SINK] == 0)
     table = _gen_table({(1, 0): [(2, 1.0)], (2, 0): [(3, 1.0)]})
@@ -177,14 +186,16 @@ def test_generalized_values_are_bounded_and_forbidden_cells_lose(default_tables)
     assert blocked.arrival_value[0, 1] == 0 and blocked.best_input[0, 1] == UNREACHABLE
 
 
-def test_generalized_mapping_rows_are_distributions(default_tables):
+@pytest.mark.parametrize("mapping", ["samples", "interpolation"])
+def test_generalized_mapping_rows_are_distributions(default_tables, mapping):
     tables, _, _ = default_tables
-    probs = tables.transitions.gen_probs
+    transitions = _default_transitions(tables, mapping)
+    probs = transitions.gen_probs
     assert np.allclose(probs.sum(axis=-1), 1.0, atol=1e-6)
-    share = tables.transitions.nominal_share[1:]
+    share = transitions.nominal_share[1:]
     assert np.all((share >= 0) & (share <= 1))
     # The nominal image is among the generalized images whenever its share is positive.
-    gen = tables.transitions.gen_images
-    image = tables.transitions.image
+    gen = transitions.gen_images
+    image = transitions.image
     has = (gen == image[:, :, None]).any(axis=-1)
-    assert np.all(has[tables.transitions.nominal_share > 0])
+    assert np.all(has[transitions.nominal_share > 0])

@@ -13,12 +13,11 @@ def test_save_load_round_trip_is_equal(default_tables, tmp_path):
     tables, _, _ = default_tables
     again = load_tables(save_tables(tables, tmp_path / "t.npz"))
     assert again.grid.same_as(tables.grid)
-    for name in ("image", "nominal_share", "gen_images", "gen_probs"):
-        assert np.array_equal(getattr(again.transitions, name), getattr(tables.transitions, name))
-    for name in ("steps_to_go", "best_input", "target_members", "forbidden"):
-        assert np.array_equal(getattr(again.schedules, name), getattr(tables.schedules, name))
-    assert np.array_equal(again.generalized.arrival_value, tables.generalized.arrival_value)
-    assert np.array_equal(again.generalized.best_input, tables.generalized.best_input)
+    assert tables.transitions is None and tables.schedules is None    # not stored by default
+    for name in ("best_input", "image", "target_members", "at_target"):
+        assert np.array_equal(getattr(again.generalized, name),
+                              getattr(tables.generalized, name))
+    assert np.array_equal(again.target_states, tables.target_states)
     assert again.model == tables.model and again.dt_cell_s == tables.dt_cell_s
     assert again.info == tables.info
     # Deterministic compile: the same bytes twice.
@@ -27,19 +26,40 @@ def test_save_load_round_trip_is_equal(default_tables, tmp_path):
 
 def test_online_tables_are_integers(default_tables):
     tables, _, _ = default_tables
-    assert tables.schedules.steps_to_go.dtype == np.int16
-    assert tables.schedules.best_input.dtype == np.int8
-    assert tables.transitions.image.dtype == np.int32
+    assert tables.generalized.best_input.dtype == np.int8
+    assert tables.generalized.image.dtype == np.int32
     assert tables.grid.box_to_cell.dtype == np.int32
+
+
+def test_default_tables_are_small_and_policy_bits_round_trip(default_tables, tmp_path):
+    from cell_tables.tablefile import _pack_policy, _unpack_policy
+    tables, path, _ = default_tables
+    assert path.stat().st_size <= 64 * 1024
+    best = tables.generalized.best_input
+    assert np.array_equal(_unpack_policy(_pack_policy(tables.generalized), best.shape[1]), best)
+
+
+def test_tables_with_every_part_round_trip(tmp_path):
+    # Nominal + discounted generalized schedules and stored transitions (the other layout).
+    from conftest import make_lattice_tables
+    path = make_lattice_tables(tmp_path / "lattice.npz")
+    tables = load_tables(path)
+    again = load_tables(save_tables(tables, tmp_path / "again.npz"))
+    for name in ("image", "nominal_share", "gen_images", "gen_probs"):
+        assert np.array_equal(getattr(again.transitions, name), getattr(tables.transitions, name))
+    for name in ("steps_to_go", "best_input", "target_members", "forbidden"):
+        assert np.array_equal(getattr(again.schedules, name), getattr(tables.schedules, name))
+    assert np.array_equal(again.generalized.arrival_value, tables.generalized.arrival_value)
+    assert np.array_equal(again.generalized.best_input, tables.generalized.best_input)
 
 
 def test_flipped_byte_is_refused(default_tables, tmp_path):
     _, path, _ = default_tables
     data = bytearray(path.read_bytes())
-    # Flip a byte inside the steps_to_go member's data (not the zip directory).
+    # Flip a byte inside the policy member's data (not the zip directory).
     with zipfile.ZipFile(path) as z:
-        info = z.getinfo("steps_to_go.npy")
-    data[info.header_offset + 200] ^= 0x01
+        info = z.getinfo("policy_bits.npy")
+    data[info.header_offset + len(info.FileHeader()) + info.compress_size // 2] ^= 0x01
     bad = tmp_path / "flipped.npz"
     bad.write_bytes(bytes(data))
     with pytest.raises(TableFileError, match="checksum mismatch|corrupted"):
@@ -62,7 +82,7 @@ def _rewrite_meta(path, out, edit):
     meta = json.loads(contents["meta"].tobytes())
     edit(meta)
     contents["meta"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
-    np.savez(out, **contents)
+    np.savez_compressed(out, **contents)
     return out
 
 
@@ -81,7 +101,8 @@ def test_other_version_and_edited_metadata_are_refused(default_tables, tmp_path)
 
 def test_mismatched_joints_model_or_period_are_refused(default_tables):
     tables, _, _ = default_tables
-    assert tables.check_matches(joint_names=["pendulum_joint"], controller_period_s=0.01) == 5
+    assert tables.check_matches(joint_names=["pendulum_joint"], controller_period_s=0.01) == 1
+    assert tables.check_matches(controller_period_s=0.005) == 2
     with pytest.raises(TableFileError, match="joints"):
         tables.check_matches(joint_names=["elbow"])
     with pytest.raises(TableFileError, match="model"):

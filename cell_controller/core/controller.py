@@ -74,9 +74,14 @@ class CellController:
     tables : CellMapTables
         Loaded once at start-up.
     policy : {"generalized", "nominal"}
-        ``"generalized"``: the generalized-mapping schedules (robust to where in a cell the
-        state is; the default). ``"nominal"``: the simple-cell-mapping minimum-time schedules
-        of the paper, with their switch bookkeeping.
+        ``"generalized"``: the generalized-mapping schedules, whichever objective they were
+        compiled for (minimum expected time by default; robust to where in a cell the state
+        is). ``"nominal"``: the simple-cell-mapping minimum-time schedules of the paper, with
+        their switch bookkeeping (compiled only with ``schedules.nominal: true``).
+
+    A target state is served by the compiled target set that holds its cell (the nearest
+    compiled target if several do): arrival is entering that set, then fine motion takes the
+    state to the exact target.
     """
 
     POLICIES = ("generalized", "nominal")
@@ -85,9 +90,12 @@ class CellController:
         if policy == "generalized":
             if tables.generalized is None:
                 raise ConfigError("policy 'generalized' needs tables compiled with "
-                                  "schedules.generalized_discount set")
+                                  "generalized schedules")
             self._schedules = tables.generalized
         elif policy == "nominal":
+            if tables.schedules is None:
+                raise ConfigError("policy 'nominal' needs tables compiled with "
+                                  "schedules.nominal: true")
             self._schedules = tables.schedules
         else:
             raise ConfigError(f"policy: expected one of {self.POLICIES} instead of {policy!r}")
@@ -120,7 +128,7 @@ class CellController:
         cell = self._grid.cell_of(target_state)
         if cell == SINK:
             return TargetStatus.OUTSIDE_SWATH, None, cell
-        slot = self._schedules.slot_of(cell)
+        slot = self.tables.slot_for_target(target_state)
         if slot is None:
             return TargetStatus.NO_SCHEDULE, None, cell
         return TargetStatus.ACCEPTED, slot, cell

@@ -1,0 +1,88 @@
+"""The controller core in closed loop on the default tables (no ROS): deterministic oracles."""
+
+import math
+
+import numpy as np
+import pytest
+
+from cell_controller.core.controller import CellController, Event, TargetStatus
+from cell_controller.core.fine_motion import FineMotionController, FineMotionGains
+from cell_tables.models import simulate
+
+
+def _rest_to_rest_optimum(q0, q1, accel=15.0, g=9.81):
+    """T* of the frictionless pendulum (m = l = 1): switch angle from the energy balance,
+    each arc by a midpoint quadrature in s with q = q_end ± s² (no endpoint singularity)."""
+    if q1 < q0:
+        q0, q1 = -q0, -q1
+    qs = 0.5 * (q0 + q1) + g * (math.cos(q0) - math.cos(q1)) / (2 * accel)
+
+    def arc(q_rest, length, sign):
+        s = (np.arange(20000) + 0.5) * math.sqrt(length) / 20000
+        q = q_rest + sign * s * s
+        speed = np.sqrt(2 * (accel * s * s + g * (np.cos(q) - math.cos(q_rest))))
+        return float(np.sum(2 * s / speed) * math.sqrt(length) / 20000)
+
+    return arc(q0, qs - q0, 1.0) + arc(q1, q1 - qs, -1.0)
+
+
+def _run(tables, q0, q1, plant, window_s=2.0):
+    controller = CellController(tables, "generalized")
+    fine = FineMotionController(tables.model, FineMotionGains())
+    assert controller.set_target((q1, 0.0)) is TargetStatus.ACCEPTED
+    state, arrived, in_fine, inside = np.array([q0, 0.0]), None, False, []
+    for k in range(int(round(window_s / 0.01))):
+        inside.append(abs(state[0] - q1) <= 0.03 and abs(state[1]) <= 0.05)
+        if not in_fine:
+            decision = controller.decide(tuple(state))
+            if decision.event is Event.ARRIVED:
+                in_fine, arrived = True, k * 0.01
+            else:
+                assert decision.input_index is not None, decision
+                effort = np.array(controller.effort_of(decision.input_index))
+        if in_fine:
+            effort = fine.effort(state, (q1, 0.0))
+        assert np.all(np.abs(effort) <= 15.0)
+        state = simulate(plant, state, effort, 0.01, 0.001)
+    inside = np.array(inside)
+    assert inside[-1], "settled for good by the end of the window"
+    settled = (np.flatnonzero(~inside)[-1] + 1) * 0.01
+    return arrived, settled
+
+
+def test_optimum_helper_matches_the_reference_value():
+    assert _rest_to_rest_optimum(-1.2, 0.3) == pytest.approx(0.556881, abs=2e-5)
+
+
+@pytest.mark.parametrize("q0, q1", [(-1.2, 1.2), (-0.3, 0.3), (0.9, -0.6), (1.2, -0.3)])
+def test_default_trips_settle_near_the_continuous_optimum(default_tables, q0, q1):
+    tables, _, _ = default_tables
+    arrived, settled = _run(tables, q0, q1, tables.model)
+    t_star = _rest_to_rest_optimum(q0, q1)
+    # Deterministic (plant = model, no noise); measured 1.00–1.10 over the 32 trips.
+    assert arrived is not None and arrived <= 1.10 * t_star
+    assert settled <= 1.12 * t_star
+
+
+def test_trip_settles_under_mismatch(default_tables):
+    tables, _, _ = default_tables
+    heavy = tables.model.with_params(mass_kg=1.2, viscous_friction_nms=0.3)
+    arrived, settled = _run(tables, -1.2, 0.9, heavy)
+    assert arrived is not None and settled <= 1.3 * _rest_to_rest_optimum(-1.2, 0.9)
+
+
+def test_targets_are_served_by_the_set_holding_their_cell(default_tables):
+    tables, _, _ = default_tables
+    controller = CellController(tables)
+    # Inside the target set of 0.6 rad (±0.03): accepted; between targets: no schedule.
+    assert controller.set_target((0.61, 0.0)) is TargetStatus.ACCEPTED
+    assert tables.target_states[controller._slot][0] == pytest.approx(0.6)
+    assert controller.check_target((0.75, 0.0)) is TargetStatus.NO_SCHEDULE
+    assert controller.check_target((5.0, 0.0)) is TargetStatus.OUTSIDE_SWATH
+
+
+def test_nominal_policy_needs_nominal_schedules(default_tables):
+    from cell_tables.errors import ConfigError
+    tables, _, _ = default_tables
+    with pytest.raises(ConfigError, match="nominal"):
+        CellController(tables, "nominal")
