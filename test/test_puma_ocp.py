@@ -12,7 +12,8 @@ from cell_tables.puma.ocp import (max_rest_acceleration, min_time_lower_bound,  
                                   ocp_dynamics_error, resimulate, solve_min_time)
 
 
-@pytest.mark.parametrize("params", [{}, {"payload_kg": 2.0, "viscous_friction_nms": (5.8, 9.5, 4.0)}])
+@pytest.mark.parametrize("params", [
+    {}, {"payload_kg": 2.0, "viscous_friction_nms": (5.8, 9.5, 4.0)}])
 def test_ocp_dynamics_match_pinocchio(params):
     assert ocp_dynamics_error(Puma560(**params), n_states=300, seed=4) < 1e-9
 

@@ -18,9 +18,11 @@ Pinocchio at random states and raises :class:`ClosedFormError` if any differs by
 1e-10 relative, so a structural change to the model (an axis that is no longer vertical, say)
 cannot silently produce a wrong closed form.
 
-The same generated coefficients are evaluated with numpy (batched, for the compiler) or as a
-CasADi expression (for the optimal-control problem of :mod:`.ocp`): one code path,
-:meth:`ClosedFormDynamics._evaluate`, serves both.
+From the coefficients the generator writes one Python source text (:attr:`ClosedFormDynamics.
+source`: straight-line +, −, ×, ÷ and cos/sin, only the non-zero terms, the mass matrix solved by
+its adjugate). That one text is compiled three ways: under numpy for batches (the compiler's
+default path), under numba as a parallel kernel (optional, ~5× faster), and under CasADi as the
+symbolic dynamics of the optimal-control problem of :mod:`.ocp`.
 
 Friction is a parameter of :class:`Puma560`, not of the rigid body: viscous b·q̇ plus Coulomb
 Tc⁺ (q̇ > 0) / Tc⁻ (q̇ < 0), zero at q̇ = 0 (no stiction model). :func:`published_friction`
@@ -281,7 +283,7 @@ def _numba_kernel(scalar_function, function):
     return numba.njit(parallel=True)(namespace["kernel"])
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)   # arrays: compare .source instead
 class ClosedFormDynamics:
     """M(q), C(q, q̇)q̇ and g(q) of a 3-joint arm as generated trigonometric series.
 

@@ -32,7 +32,7 @@ _IPOPT = {"print_level": 0, "tol": 1e-9, "acceptable_tol": 1e-7, "max_iter": 300
           "sb": "yes"}
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)   # holds arrays
 class MinTimeSolution:
     """A minimum-time rest-to-rest trajectory of the OCP and its re-simulation.
 
