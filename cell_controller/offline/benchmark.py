@@ -131,7 +131,7 @@ def _sweep_rows(node_benchmarks, args, details):
     details["sweep"] = out
     rows = []
     for p in out["points"]:
-        what = f"sweep Δt {p['dt_cell_s']} s, position spacing {p['position_spacing_rad']} rad"
+        what = f"sweep Δt {p['dt_cell_s']} s, cell spacings × {p['spacing_scale']}"
         if "error" in p:
             rows.append((what, f"compile failed: {p['error']}", ""))
         else:

@@ -89,14 +89,14 @@ def write_sweep_plot(sweep: dict, plots_dir):
     plots_dir = Path(plots_dir)
     plots_dir.mkdir(parents=True, exist_ok=True)
     fig, (ax_dt, ax_cells) = plt.subplots(1, 2, figsize=(12, 4.5), dpi=110)
-    spacings = sorted({p["position_spacing_rad"] for p in sweep["points"]}, reverse=True)
-    for spacing in spacings:
-        pts = [p for p in sweep["points"] if p["position_spacing_rad"] == spacing
+    scales = sorted({p["spacing_scale"] for p in sweep["points"]}, reverse=True)
+    for scale in scales:
+        pts = [p for p in sweep["points"] if p["spacing_scale"] == scale
                and "settled" in p and math.isfinite(p["settled"]["median"])]
         if not pts:
             continue
         ax_dt.plot([p["dt_cell_s"] for p in pts], [p["settled"]["median"] for p in pts],
-                   marker="o", label=f"spacing {spacing} rad")
+                   marker="o", label=f"cell spacings × {scale}")
         ax_dt.plot([p["dt_cell_s"] for p in pts], [p["arrival"]["median"] for p in pts],
                    marker=".", linestyle=":", color=ax_dt.lines[-1].get_color())
     dts = sorted({p["dt_cell_s"] for p in sweep["points"]})
@@ -114,7 +114,7 @@ def write_sweep_plot(sweep: dict, plots_dir):
     ax_cells.set_xlabel("cell count (settled)")
     ax_cells.set_xscale("log")
     fig.suptitle(f"{sweep['policy']} policy, plant = model; missing points: compile failed "
-                 f"or not every trip settled")
+                 f"or fewer than half the trips settled")
     fig.tight_layout()
     path = plots_dir / "sweep_dt_cells.png"
     fig.savefig(path)

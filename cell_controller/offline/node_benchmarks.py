@@ -177,11 +177,13 @@ def _compile_ours(config, task_set):
     from cell_tables.tablefile import load_tables, save_tables
 
     params = inspect.signature(compile_tables).parameters
-    kwargs, how = {}, "default tables (the compile takes no task set)"
-    for name in ("task_set", "tasks"):
-        if name in params and task_set is not None:
-            kwargs, how = {name: task_set}, "compiled for these tasks"
-            break
+    kwargs, how = {}, "the default tables (the configuration's trips)"
+    if task_set is not None:
+        how = "the default tables (this compile takes no task set)"
+        for name in ("task_set", "tasks"):
+            if name in params:
+                kwargs, how = {name: task_set}, "compiled for these tasks"
+                break
     t0 = time.perf_counter()
     result = compile_tables(config, **kwargs)
     compile_s = time.perf_counter() - t0
@@ -381,10 +383,25 @@ def bench_optimality(config_path, *, seed=None, n_random=100, plots_dir=None,
 
 
 # ------------------------------------------------------------------------------- the sweep
-def sweep(config_path, *, dt_cell_values_s=(0.02, 0.03, 0.04, 0.05, 0.06),
-          position_spacings_rad=(0.16, 0.08, 0.04), policy="generalized", plots_dir=None,
+def _design_variant(base, dt_cell_s, spacing_scale):
+    """``base`` with another Δt and every cell spacing (keys ``*spacing_rad(s)``) scaled."""
+    cells = getattr(base, "cells", None)
+    if isinstance(cells, dict):
+        scaled = {k: v * spacing_scale if k.endswith(("spacing_rad", "spacing_rads")) else v
+                  for k, v in cells.items()}
+        return dataclasses.replace(base, dt_cell_s=dt_cell_s, cells=scaled)
+    return dataclasses.replace(base, dt_cell_s=dt_cell_s,
+                               position_spacing_rad=base.position_spacing_rad * spacing_scale)
+
+
+def sweep(config_path, *, dt_cell_values_s=(0.01, 0.02, 0.03, 0.05),
+          spacing_scales=(2.0, 1.0, 0.5), policy="generalized", plots_dir=None,
           log=None) -> dict:
-    """How settled/T* (default trips, plant = model) moves with Δt and the cell count."""
+    """How settled/T* (default trips, plant = model) moves with Δt and the cell count.
+
+    The cell count is varied by scaling every cell spacing of the configuration's design;
+    a design that fails to compile (e.g. a task left unreachable) is reported as such.
+    """
     from cell_tables.errors import CellMappingError
     from cell_tables.optimum import rest_to_rest_optimum
     from cell_tables.tasksets import default_trips
@@ -397,22 +414,22 @@ def sweep(config_path, *, dt_cell_values_s=(0.02, 0.03, 0.04, 0.05, 0.06),
     optimum = [rest_to_rest_optimum(base.model, t.start_rad, t.target_rad).total_time_s
                for t in trips]
     points = []
-    for spacing in position_spacings_rad:
+    for scale in spacing_scales:
         for dt in dt_cell_values_s:
-            point = {"dt_cell_s": dt, "position_spacing_rad": spacing}
+            point = {"dt_cell_s": dt, "spacing_scale": scale}
             try:
-                config = dataclasses.replace(base, dt_cell_s=dt, position_spacing_rad=spacing)
+                config = _design_variant(base, dt, scale)
                 tables, size, compile_s, _ = _compile_ours(config, None)
                 pol = policy if policy in _policies(tables) else "nominal"
                 outcomes = run_tasks(lambda: CellMappingLoop(tables, pol), tables.model, trips)
                 settled, arrival = ratios_to_optimum(outcomes, optimum)
-                point.update(n_cells=tables.grid.n_cells, table_bytes=size,
+                point.update(n_cells=int(tables.grid.n_cells), table_bytes=size,
                              compile_s=compile_s, policy=pol,
                              settled=dataclasses.asdict(RatioSummary.of(settled)),
                              arrival=dataclasses.asdict(RatioSummary.of(arrival)))
             except (CellMappingError, TypeError, ValueError) as exc:
                 point["error"] = f"{type(exc).__name__}: {exc}"
-            log(f"  Δt {dt} s, spacing {spacing} rad: "
+            log(f"  Δt {dt} s, spacings × {scale}: "
                 + (point.get("error") or f"{point['n_cells']} cells, settled/T* median "
                    f"{point['settled']['median']:.3f}"))
             points.append(point)
