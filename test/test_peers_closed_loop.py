@@ -117,3 +117,25 @@ def test_cell_mapping_loop_on_the_default_tables(default_tables):
         assert o.peak_effort <= tables.model.effort_limits[0]
         assert o.arrival_time_s is not None
         assert o.settled_time_s is None or o.settled_time_s >= o.arrival_time_s
+
+
+@pytest.mark.slow
+def test_side_by_side_smoke():
+    """The benchmark's side-by-side run on a tiny random set: every controller reported on
+    both task sets and plants, nothing beyond the limit, the Markdown table complete."""
+    from conftest import DEFAULT_CONFIG
+    from cell_controller.offline.node_benchmarks import side_by_side, side_by_side_markdown
+
+    out = side_by_side(DEFAULT_CONFIG, seed=5, n_random=4, log=lambda _: None)
+    sets = {r["task_set"] for r in out["results"]}
+    assert sets == {"default_trips", "random_5"}
+    kinds = {r["controller"].split(",")[0].split(" (")[0] for r in out["results"]}
+    assert {"cell mapping", "saturated PD + gravity", "grid DP"} <= kinds
+    for r in out["results"]:
+        assert r["peak_effort_nm"] <= r["effort_limit_nm"]
+        assert len(r["per_task"]) == r["n_tasks"]
+        assert r["plant"] in ("model", "mismatch")
+    pd = [r for r in out["results"] if r["controller"].startswith("saturated PD")]
+    assert all(r["settled"]["count"] == r["n_tasks"] for r in pd)
+    table = side_by_side_markdown(out)
+    assert table.count("\n| ") == len(out["results"])     # one row each, after the header
