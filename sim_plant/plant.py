@@ -9,10 +9,14 @@ parameter (``model.mass_kg``, ``model.viscous_friction_nms``, …). Two time mod
   plant waits for one command, then integrates one period and publishes the next state — runs
   are deterministic and as fast as the controllers answer. If no command comes within
   ``lockstep_timeout_s`` (wall time) the state is sent again, and after
-  ``lockstep_max_retries`` the plant steps with zero effort (control lost). Before each new
-  state it waits (``wait_for_acks``, up to ``ack_timeout_s``) until every matched reliable
-  subscriber has acknowledged the previous one, so a listener in another process (a recorder)
-  never falls behind the publisher's history and loses messages.
+  ``lockstep_max_retries`` the plant steps with zero effort (control lost).
+
+Loss-free to listeners in other processes (a recorder): the state and clock publishers keep a
+deep history (``history_depth``), so a sample a slow reader missed can still be sent again,
+and in lockstep (``wait_for_acks``) the plant never lets more than half of that history go
+unacknowledged: it checks without blocking whether every matched reliable subscriber has
+acknowledged everything, and blocks (up to ``ack_timeout_s``) only when half the history is
+outstanding. (Waiting for every single state would cost a heartbeat period per step.)
 
 The published ``effort`` is the effort applied over the step that led to the state (zero after
 the command timeout). Parameters that set up the model, the time base or the initial state are
@@ -31,6 +35,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -105,9 +110,12 @@ class SimPlant(Node):
         self.wait_for_acks = rc.declare(self, "wait_for_acks", True,
                                         "lockstep: before a new state, wait until every "
                                         "matched reliable subscriber acknowledged the last one")
-        self.ack_timeout_s = rc.declare(self, "ack_timeout_s", 1.0,
+        self.ack_timeout_s = rc.declare(self, "ack_timeout_s", 5.0,
                                         "the longest wait for acknowledgements (wall, s)",
                                         range_=(0.0, 60.0))
+        self.history_depth = rc.declare(self, "history_depth", 1000,
+                                        "history of the state and clock publishers "
+                                        "(messages)", read_only=True, range_=(10, 100000))
         self.start_delay_s = rc.declare(self, "start_delay_s", 0.0,
                                         "lockstep: wait this long (wall, s) after the "
                                         "subscribers are there, so that the other nodes' "
@@ -116,9 +124,13 @@ class SimPlant(Node):
         if not np.all(np.isfinite(self.state)):
             raise ConfigError(f"initial_position/initial_velocity: expected finite values "
                               f"instead of {self.state.tolist()}")
+        initial_time_s = rc.declare(self, "initial_time_s", 0.0,
+                                    "lockstep: plant time of the first state (s); a plant "
+                                    "restarted mid-run goes on from where it was",
+                                    read_only=True, range_=(0.0, 1e9))
         self.effort = np.zeros(n)            # the latest accepted command, saturated
         self.applied = np.zeros(n)           # the effort applied over the last step
-        self.time_ns = 0
+        self.time_ns = int(round(initial_time_s * 1e9)) if self.lockstep else 0
         self.steps = 0
         self.commands_received = 0
         self.commands_rejected = 0
@@ -134,13 +146,18 @@ class SimPlant(Node):
         self.non_finite_steps = 0
         self.stopped = False
 
-        self.state_pub = self.create_publisher(JointState, rc.JOINT_STATES, rc.STREAM_QOS)
+        # STREAM_QOS with a deep history: what a slow reader missed can be sent again.
+        deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.history_depth,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+        self._unacked = 0                    # states published since all were acknowledged
+        self.state_pub = self.create_publisher(JointState, rc.JOINT_STATES, deep)
         self.create_subscription(Float64MultiArray, rc.EFFORT_COMMANDS,
                                  self._guarded(self._on_command), rc.STREAM_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._watchdog_timer = None
         if self.lockstep:
-            self.clock_pub = self.create_publisher(ClockMsg, rc.CLOCK, rc.STREAM_QOS)
+            self.clock_pub = self.create_publisher(ClockMsg, rc.CLOCK, deep)
             self._watchdog_timer = self.create_timer(self._watchdog_period(),
                                                      self._guarded(self._lockstep_watchdog),
                                                      clock=steady)
@@ -230,16 +247,22 @@ class SimPlant(Node):
         self.steps += 1
 
     def _await_acks(self):
-        """Lockstep: the previous state (and clock) acknowledged by every reliable reader."""
-        if not (self.lockstep and self.wait_for_acks and self.states_published):
+        """Lockstep: at most half the history unacknowledged by any reliable reader."""
+        if not (self.lockstep and self.wait_for_acks):
             return
-        timeout = Duration(nanoseconds=int(self.ack_timeout_s * 1e9))
-        for publisher in (self.state_pub, self.clock_pub):
-            if not publisher.wait_for_all_acked(timeout):
-                self.ack_timeouts += 1
-                self.get_logger().warning(f"{publisher.topic_name}: not acknowledged by every "
-                                          f"subscriber within {self.ack_timeout_s} s",
-                                          throttle_duration_sec=1.0)
+        self._unacked += 1
+        if self._unacked < self.history_depth // 4:
+            return
+        blocking = self._unacked >= self.history_depth // 2
+        timeout = Duration(nanoseconds=int(self.ack_timeout_s * 1e9) if blocking else 0)
+        if all(p.wait_for_all_acked(timeout) for p in (self.state_pub, self.clock_pub)):
+            self._unacked = 0
+        elif blocking:
+            self.ack_timeouts += 1
+            self._unacked = 0               # a dead reader must not stall every step
+            self.get_logger().warning(f"states not acknowledged by every subscriber within "
+                                      f"{self.ack_timeout_s} s: a listener may lose messages",
+                                      throttle_duration_sec=1.0)
 
     def _step_and_publish(self):
         if self.stopped:

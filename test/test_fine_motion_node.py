@@ -46,6 +46,11 @@ def _handoff(harness, node, stamp_ns, q, qd=(0.0,), owner="fine_motion"):
     harness.spin_for(0.01)
 
 
+def _swath_hi(tables):
+    from cell_controller.core.limits import StateLimits
+    return StateLimits.from_tables(tables).position_hi[0]
+
+
 def _all_safe(commands):
     return all(len(c) == 1 and math.isfinite(c[0]) and abs(c[0]) <= LIMIT for c in commands)
 
@@ -72,24 +77,26 @@ def test_inf_minus_inf_state_gives_zero_effort_not_nan(harness, ros_context, def
 
 def test_implausible_first_state_is_never_held(harness, ros_context, default_tables):
     """Issue 10.2 at fine motion: a first state at 1e20 rad must not become the hold."""
-    _, path, _ = default_tables
+    tables, path, _ = default_tables
     node = _fine(harness, ros_context, path)
     _state(harness, node, 10_000_000, [1e20], [0.0])
     assert harness.spin_until(lambda: len(harness.commands) == 1)
     assert harness.commands[-1] == [0.0] and node.target is None
     _state(harness, node, 20_000_000, [2.0], [0.0])      # plausible, outside the swath
     assert harness.spin_until(lambda: len(harness.commands) == 2)
-    assert node.target == (1.32, 0.0)                     # clamped into the swath
+    assert node.target == (_swath_hi(tables), 0.0)        # clamped into the swath
     assert _all_safe(harness.commands)
 
 
 @pytest.mark.parametrize("target, expected_hold, event", [
     ([1e20], (-0.6, 0.0), "target_refused"),              # implausible: last safe hold stays
-    ([2.5], (1.32, 0.0), "target_clamped"),               # beyond the swath: clamped
+    ([2.5], ("swath_hi", 0.0), "target_clamped"),         # beyond the swath: clamped
 ])
 def test_handed_targets_are_refused_or_clamped(harness, ros_context, default_tables, target,
                                                expected_hold, event):
-    _, path, _ = default_tables
+    tables, path, _ = default_tables
+    if expected_hold[0] == "swath_hi":
+        expected_hold = (_swath_hi(tables), 0.0)
     node = _fine(harness, ros_context, path)
     _state(harness, node, 10_000_000, [-0.6], [0.0])
     _handoff(harness, node, 10_000_000, target)

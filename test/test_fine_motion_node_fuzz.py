@@ -84,5 +84,6 @@ def test_fuzzed_states_handoffs_and_releases_keep_effort_safe(fuzz_rig, messages
         assert len(command) == 1 and math.isfinite(command[0]) and abs(command[0]) <= LIMIT
     if node.target is not None:
         q, qd = node.target
-        assert -1.32 <= q <= 1.32 and math.isfinite(qd)
+        assert node.limits.position_lo[0] <= q <= node.limits.position_hi[0]
+        assert abs(qd) <= node.limits.velocity_abs[0]
     assert node.counts["unsafe_effort"] == 0

@@ -17,14 +17,22 @@ Safety (every command it publishes is finite and within the model's effort limit
   zero effort and a ``state_lost`` status; the next state gives ``state_restored`` and control
   resumes.
 
+Restarted mid-task, it does not trust the latched history it is sent on start-up (handoffs
+and release requests addressed to the fine motion before it): at the first state it decides
+from the newest of those and of cell_controller's latched status whether cell_controller is in
+charge (then it stays passive), is waiting for a release (then it yields at once) or nobody is
+(then it holds, as ``hold_on_start``). While in charge, a newer cell_controller status that
+claims the plant too makes it give way (``yielded``): never two controllers for long.
+
 Status (JSON on ``fine_motion/status``): ``stamp_ns``, ``active``, ``target``, ``released``,
 ``event`` (``control``, ``released``, ``bad_state``, ``target_clamped``, ``target_refused``,
-``state_lost``, ``state_restored``), ``level``, ``message``; a ``control`` status also has
+``state_lost``, ``state_restored``, ``yielded``, ``fault``), ``level``, ``message``; a ``control`` status also has
 ``position_error``, ``velocity_error``, ``settled`` and ``effort``.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import time
 
@@ -32,6 +40,7 @@ from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, Header, String
 
@@ -80,8 +89,14 @@ class FineMotionNode(Node):
                                           "no /joint_states for this long (wall, s) while in "
                                           "charge = state lost: zero effort",
                                           range_=(0.001, 60.0))
-        self.gate = OwnershipGate(owner=hold)
-        self.hold_pending = hold             # the hold target is the first good state seen
+        self.hold_on_start = hold
+        # Until the first state, hold nothing: the start-up decision needs it (see docstring).
+        self.gate = OwnershipGate(owner=False)
+        self.hold_pending = False
+        self._started_ns = time.time_ns()    # messages published before: latched history
+        self._startup_decided = False
+        self._replayed = {}                  # "handoff"/"release" → (source ns, message)
+        self._controller = None              # newest cell_controller status: (source ns, dict)
         self.target = None
         self.yield_at_ns = None              # hand over at the first state from then on
         self._zero = [0.0] * n
@@ -92,8 +107,12 @@ class FineMotionNode(Node):
                        "state_lost": 0, "unsafe_effort": 0}
         self.received = {"state": 0, "handoff": 0, "release": 0}
 
-        self.command_pub = self.create_publisher(Float64MultiArray, rc.EFFORT_COMMANDS,
-                                                 rc.STREAM_QOS)
+        # STREAM_QOS with a deep history: a listener in another process that missed a
+        # command (a recorder) can still get it again.
+        deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+        self.command_pub = self.create_publisher(Float64MultiArray, rc.EFFORT_COMMANDS, deep)
         self.status_pub = self.create_publisher(String, rc.FINE_STATUS, rc.EVENT_QOS)
         self.handoff_pub = self.create_publisher(JointState, rc.HANDOFF, rc.EVENT_QOS)
         self.create_subscription(JointState, rc.JOINT_STATES, self._guarded(self._on_state),
@@ -102,8 +121,11 @@ class FineMotionNode(Node):
                                  rc.EVENT_QOS)
         self.create_subscription(Header, rc.RELEASE_REQUEST, self._guarded(self._on_release),
                                  rc.EVENT_QOS)
+        self.create_subscription(String, rc.CONTROLLER_STATUS,
+                                 self._guarded(self._on_controller_status), rc.EVENT_QOS)
+        watchdog = self._guarded(self._watchdog)
         self._watchdog_timer = self.create_timer(
-            self._watchdog_period(), self._guarded(self._watchdog),
+            self._watchdog_period(), lambda: watchdog(None, None),
             clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -144,17 +166,20 @@ class FineMotionNode(Node):
 
     # ----------------------------------------------------------------- safety
     def _guarded(self, callback):
-        """Errors at the callback boundary end in zero effort and a status, never an exit."""
-        def guarded(*args):
+        """Errors at the callback boundary end in zero effort and a status, never an exit.
+
+        The callbacks take (message, message info): rclpy passes the info to a two-argument
+        callback."""
+        def guarded(msg, info):
             try:
-                callback(*args)
+                callback(msg, info)
             except Exception as exc:  # noqa: BLE001 — the boundary: log, go safe, live on
                 self.get_logger().error(f"{callback.__name__}: {type(exc).__name__}: {exc}; "
                                         f"zero effort", throttle_duration_sec=1.0)
                 try:
                     if self.gate.owner:
                         self._command(self._zero, self.gate.last_stamp_ns)
-                    self._publish_event("bad_state", "error",
+                    self._publish_event("fault", "error",
                                         f"{type(exc).__name__} in {callback.__name__}: zero "
                                         f"effort")
                 except Exception:  # noqa: BLE001 — nothing more can be done safely
@@ -186,9 +211,57 @@ class FineMotionNode(Node):
     def active(self) -> bool:
         return self.gate.owner
 
-    def _on_handoff(self, msg: JointState):
+    def _replayed_history(self, kind, msg, info) -> bool:
+        """Before the start-up decision, keep a message published before this node started
+        (latched history) aside instead of acting on it; True if kept aside."""
+        source_ns = (info or {}).get("source_timestamp", self._started_ns)
+        if self._startup_decided:
+            return False
+        if source_ns >= self._started_ns:
+            # Live, and before any state: it decides who is in charge (no start-up hold).
+            self._startup_decided = True
+            return False
+        if kind not in self._replayed or source_ns >= self._replayed[kind][0]:
+            self._replayed[kind] = (source_ns, msg)
+        return True
+
+    def _on_controller_status(self, msg: String, info=None):
+        source_ns = (info or {}).get("source_timestamp", time.time_ns())
+        if self._controller is None or source_ns >= self._controller[0]:
+            self._controller = (source_ns, json.loads(msg.data))
+
+    def _decide_startup(self):
+        """At the first state: who is in charge? (see the module docstring)"""
+        self._startup_decided = True
+        newest = {kind: source_ns for kind, (source_ns, _) in self._replayed.items()}
+        if self._controller is not None:
+            newest["status"] = self._controller[0]
+        latest = max(newest, key=newest.get) if newest else None
+        if self._controller is not None and self._controller[1].get("owner"):
+            return                                     # cell_controller commands: passive
+        if latest == "release":
+            self._yield()                              # it waits for us to let go
+            return
+        if self.hold_on_start:
+            self.gate.take(-1)
+            self.hold_pending = True
+
+    def _give_way_if_claimed(self):
+        """While in charge: a newer cell_controller status claiming the plant wins."""
+        if not self.gate.owner or self._controller is None:
+            return
+        status = self._controller[1]
+        if status.get("owner") and status.get("stamp_ns", -1) > self.gate.after_ns:
+            self.gate.give_up()
+            self.yield_at_ns = None
+            self._publish_event("yielded", "warn",
+                                f"cell_controller commands state {status.get('stamp_ns')} "
+                                f"too: giving way")
+
+    def _on_handoff(self, msg: JointState, info=None):
         self.received["handoff"] += 1
-        if msg.header.frame_id != rc.FINE_MOTION:
+        if msg.header.frame_id != rc.FINE_MOTION or \
+                self._replayed_history("handoff", msg, info):
             return
         try:
             target = state_from_named(msg.name, msg.position, msg.velocity, self.joints)
@@ -211,8 +284,10 @@ class FineMotionNode(Node):
         if pending is not None:
             self._control(*pending)
 
-    def _on_release(self, msg: Header):
+    def _on_release(self, msg: Header, info=None):
         self.received["release"] += 1
+        if self._replayed_history("release", msg, info):
+            return
         activation_ns = rc.stamp_to_ns(msg.stamp)
         if self.gate.owner and self.gate.last_commanded_ns < activation_ns:
             self.yield_at_ns = activation_ns      # hold until the target takes effect
@@ -230,8 +305,11 @@ class FineMotionNode(Node):
         self.handoff_pub.publish(handoff)
         self._publish_status(None, released=was_active)
 
-    def _on_state(self, msg: JointState):
+    def _on_state(self, msg: JointState, info=None):
         self.received["state"] += 1
+        if not self._startup_decided:
+            self._decide_startup()
+        self._give_way_if_claimed()
         stamp_ns = rc.stamp_to_ns(msg.header.stamp)
         self._last_state_wall = time.monotonic()
         try:
@@ -254,7 +332,7 @@ class FineMotionNode(Node):
         elif arrival is Arrival.NEW and self.gate.owns(stamp_ns):
             self._control(stamp_ns, payload)
 
-    def _watchdog(self):
+    def _watchdog(self, _msg=None, _info=None):
         if self.state_lost or not self.gate.owner:
             return
         if time.monotonic() - self._last_state_wall > self.state_timeout_s:

@@ -1,0 +1,622 @@
+"""soak: a long lockstep run of the nodes as separate processes, fuzzed and restarted.
+
+Usage::
+
+    soak [--plant-hours 1.0] [--tables T.npz] [--out-dir build/soak] [--seed 1]
+         [--fuzz-fraction 0.1] [--restart-every-s 120] [--no-record] [--json report.json]
+
+sim_plant (lockstep, faster than real time), cell_controller, fine_motion, the recorder and an
+independent message counter run as separate processes on a domain of their own (loopback-only
+discovery). This process runs the task planner (random rest-to-rest tasks across the swath)
+and a monitor that
+
+- fuzzes about ``--fuzz-fraction`` of all incoming messages: corrupted copies of the states
+  (NaN, inf, 1e308, wrong lengths and names, old stamps), commands of the wrong size,
+  non-finite, huge or random, invalid targets, handoffs addressed to nobody;
+- restarts a node every ``--restart-every-s`` of plant time (fine_motion, cell_controller,
+  sim_plant, the recorder in turn; SIGINT and SIGKILL alternately). A restarted plant goes on
+  from the last state it published (a driver restart: the arm is where it was);
+- checks every effort command any node publishes and every state.
+
+It reports node exits (must be 0), non-finite or over-limit efforts (must be 0), tasks
+succeeded of those not hit by a restart (must be ≥ 99 %; the others are listed as failed or
+succeeded, never dropped), the largest excursion outside the swath, and the messages recorded
+against those the independent counter received. Exit status 0 when every target holds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+FUZZ_MARK = "fuzz"                    # frame_id of fuzzed states; dim label of fuzzed commands
+#: The rest positions of the default task set: tasks alternate between the two sides.
+LEFT, RIGHT = (-1.2, -0.9, -0.6, -0.3), (0.3, 0.6, 0.9, 1.2)
+
+
+# ----------------------------------------------------------------------------- processes
+def network_env(domain_id: int) -> dict:
+    """Environment of a child node: loopback-only discovery on ``domain_id`` (the rule)."""
+    env = dict(os.environ)
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    prefix = sys.prefix
+    env.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain_id),
+               PYTHONUNBUFFERED="1",
+               PYTHONPATH=str(REPO) + (os.pathsep + env["PYTHONPATH"]
+                                       if env.get("PYTHONPATH") else ""))
+    if prefix not in env.get("AMENT_PREFIX_PATH", ""):
+        env["AMENT_PREFIX_PATH"] = prefix + (os.pathsep + env["AMENT_PREFIX_PATH"]
+                                             if env.get("AMENT_PREFIX_PATH") else "")
+    return env
+
+
+def _ros_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_ros_value(v) for v in value) + "]"
+    return str(value)
+
+
+class NodeProcess:
+    """One node executable in a child process (``python -m module --ros-args -p ...``)."""
+
+    def __init__(self, name, module, params, env, log_dir, args=()):
+        self.name, self.module, self.params, self.env = name, module, dict(params), env
+        self.args = list(args)
+        self.log_dir = Path(log_dir)
+        self.proc = None
+        self.lives = 0
+        self.exit_codes = []
+
+    def start(self, **extra_params):
+        params = {**self.params, **extra_params}
+        cmd = [sys.executable, "-m", self.module, *self.args, "--ros-args"]
+        for key, value in params.items():
+            cmd += ["-p", f"{key}:={_ros_value(value)}"]
+        log = (self.log_dir / f"{self.name}_{self.lives}.log").open("w")
+        self.proc = subprocess.Popen(cmd, cwd=self.log_dir, env=self.env, stdout=log,
+                                     stderr=subprocess.STDOUT)
+        log.close()
+        self.lives += 1
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def stop(self, sig=signal.SIGINT, timeout_s=30.0):
+        """Signal it and wait; returns the exit code (SIGKILL: −9)."""
+        if self.proc is None:
+            return None
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        code = self.proc.returncode
+        self.exit_codes.append(code)
+        self.proc = None
+        return code
+
+
+# ----------------------------------------------------------------------------- the counter
+def _deep_qos(qos):
+    from rclpy.qos import HistoryPolicy, QoSProfile
+    # As the recorder: a reader history far deeper than any burst.
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=qos.reliability,
+                      durability=qos.durability)
+
+
+def run_counter(output: str, ros_args=()) -> int:
+    """An independent subscriber: counts every message on the package's topics and writes
+    the counts (JSON, resolved topic → count) to ``output`` when stopped."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    from cell_controller.ros import common as rc
+
+    rclpy.init(args=["counter", "--ros-args", *ros_args])
+    node = rclpy.create_node("message_counter")
+    counts = {}
+    for topic, (type_name, qos) in rc.TOPIC_TYPES.items():
+        resolved = node.resolve_topic_name(topic)
+        counts[resolved] = 0
+
+        def count(_data, t=resolved):
+            counts[t] += 1
+
+        node.create_subscription(rc.message_class(type_name), topic, count, _deep_qos(qos),
+                                 raw=True)
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        Path(output).write_text(json.dumps(counts))
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+# ----------------------------------------------------------------------------- monitor
+class Monitor:
+    """Checks every state and effort command; fuzzes a fraction of the incoming messages.
+
+    Built on a node of this process (``node``), so it adds no process of its own.
+    """
+
+    def __init__(self, node, tables, *, fuzz_fraction, rng):
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64MultiArray, String
+        from trajectory_msgs.msg import JointTrajectory
+
+        from cell_controller.core.limits import StateLimits
+        from cell_controller.ros import common as rc
+
+        self.node, self.rc, self.rng = node, rc, rng
+        self.limits = StateLimits.from_tables(tables)
+        self.effort_limits = [float(x) for x in tables.model.effort_limits]
+        self.joints = list(tables.joint_names)
+        self.fuzz_fraction = fuzz_fraction
+        # Fuzz one message for every (1/f − 1) real ones: states and commands come in pairs.
+        self.fuzz_probability = min(1.0, 2 * fuzz_fraction / max(1e-9, 1 - fuzz_fraction))
+        self.latest = None                   # (stamp_ns, q, qd) of the newest real state
+        self.states = self.commands = 0
+        self.bad_efforts = []
+        self.non_finite_states = 0
+        self.max_excursion = 0.0             # beyond the swath box: rad (position) …
+        self.max_velocity_excursion = 0.0    # … and rad/s (velocity)
+        self.fuzzed = {"state": 0, "command": 0, "target": 0, "handoff": 0}
+        self.results, self.result_wall, self.planner_done = [], [], False
+        deep = _deep_qos(rc.STREAM_QOS)         # checks every message, even when behind
+        node.create_subscription(JointState, rc.JOINT_STATES, self._on_state, deep)
+        node.create_subscription(String, rc.TASK_RESULT, self._on_result, rc.EVENT_QOS)
+        node.create_subscription(Float64MultiArray, rc.EFFORT_COMMANDS, self._on_command, deep)
+        self.pubs = {
+            "state": node.create_publisher(JointState, rc.JOINT_STATES, rc.STREAM_QOS),
+            "command": node.create_publisher(Float64MultiArray, rc.EFFORT_COMMANDS,
+                                             rc.STREAM_QOS),
+            "target": node.create_publisher(JointTrajectory, rc.TARGET, rc.LATCHED_QOS),
+            "handoff": node.create_publisher(JointState, rc.HANDOFF, rc.EVENT_QOS)}
+
+    @property
+    def plant_time_s(self) -> float:
+        return 0.0 if self.latest is None else self.latest[0] * 1e-9
+
+    def _on_state(self, msg):
+        if msg.header.frame_id == FUZZ_MARK:
+            return
+        self.states += 1
+        values = list(msg.position) + list(msg.velocity)
+        if not all(math.isfinite(x) for x in values):
+            self.non_finite_states += 1
+            return
+        n = len(self.joints)
+        q, qd = list(msg.position[:n]), list(msg.velocity[:n])
+        self.latest = (self.rc.stamp_to_ns(msg.header.stamp), q, qd)
+        for j in range(n):
+            lo, hi = self.limits.position_lo[j], self.limits.position_hi[j]
+            self.max_excursion = max(self.max_excursion, lo - q[j], q[j] - hi)
+            self.max_velocity_excursion = max(self.max_velocity_excursion,
+                                              abs(qd[j]) - self.limits.velocity_abs[j])
+        if self.rng.random() < self.fuzz_probability:
+            self.fuzz()
+
+    def _on_result(self, msg):
+        result = json.loads(msg.data)
+        if result.get("done"):
+            self.planner_done = True
+        elif "index" in result:
+            self.results.append(result)
+            self.result_wall.append(time.monotonic())
+
+    def _on_command(self, msg):
+        if any(d.label == FUZZ_MARK for d in msg.layout.dim):
+            return
+        self.commands += 1
+        data = list(msg.data)
+        if len(data) != len(self.effort_limits) or not all(
+                math.isfinite(x) and abs(x) <= limit
+                for x, limit in zip(data, self.effort_limits)):
+            self.bad_efforts.append(data)
+
+    # ------------------------------------------------------------------ fuzz
+    def _bad_value(self, j=0):
+        """A value no real state can have at joint ``j``: non-finite, or beyond the
+        plausible box (a plausible but wrong value cannot be told from a real one)."""
+        beyond = max(abs(self.limits.plausible_lo[j]), abs(self.limits.plausible_hi[j]),
+                     self.limits.plausible_velocity_abs[j])
+        return self.rng.choice([math.nan, math.inf, -math.inf, 1e308, -1e308, 1e20,
+                                self.rng.choice([-1, 1]) * beyond * self.rng.uniform(1.5, 100)])
+
+    def fuzz(self):
+        kind = self.rng.choice(["state", "state", "command", "target", "handoff"])
+        self.fuzzed[kind] += 1
+        getattr(self, f"_fuzz_{kind}")()
+
+    def _fuzz_state(self):
+        from builtin_interfaces.msg import Time
+        from sensor_msgs.msg import JointState
+
+        stamp_ns, q, qd = self.latest
+        names, q, qd = list(self.joints), list(q), list(qd)
+        how = self.rng.randrange(5)
+        if how == 0:
+            q[0] = self._bad_value()
+        elif how == 1:
+            qd[0] = self._bad_value()
+        elif how == 2:
+            q = q + [0.0]
+        elif how == 3:
+            names = ["not_a_joint"] * len(names)
+        else:
+            q[0], qd[0] = 1e308, -1e308
+        # One nanosecond after the real state (so it is "new"), or older (out of order).
+        offset = 1 if self.rng.random() < 0.7 else -self.rng.randrange(1, 10**9)
+        msg = JointState(name=names, position=q, velocity=qd)
+        msg.header.stamp = self.rc.ns_to_stamp(max(0, stamp_ns + offset), Time)
+        msg.header.frame_id = FUZZ_MARK
+        self.pubs["state"].publish(msg)
+
+    def _fuzz_command(self):
+        from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+        n = len(self.effort_limits)
+        size = self.rng.choice([0, n + 1, n + 3, n, n])
+        data = [self._bad_value() for _ in range(size)]
+        msg = Float64MultiArray(data=data)
+        msg.layout.dim = [MultiArrayDimension(label=FUZZ_MARK, size=len(data), stride=1)]
+        self.pubs["command"].publish(msg)
+
+    def _fuzz_target(self):
+        from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+        how = self.rng.randrange(4)
+        names, positions, points = list(self.joints), [self._bad_value()], None
+        if how == 1:
+            positions = [self.limits.position_hi[0] + self.rng.uniform(0.5, 5.0)]
+        elif how == 2:
+            names = ["not_a_joint"]
+        elif how == 3:
+            points = []
+        msg = JointTrajectory(joint_names=names, points=points if points is not None else [
+            JointTrajectoryPoint(positions=positions)])
+        msg.header.frame_id = f"{FUZZ_MARK}:{sum(self.fuzzed.values())}"
+        self.pubs["target"].publish(msg)
+
+    def _fuzz_handoff(self):
+        from sensor_msgs.msg import JointState
+
+        msg = JointState(name=list(self.joints), position=[self._bad_value()], velocity=[0.0])
+        msg.header.frame_id = self.rng.choice(["", "nobody", "fine_motion_2"])
+        self.pubs["handoff"].publish(msg)
+
+
+# ----------------------------------------------------------------------------- the soak
+def _tasks_file(path, n_tasks, rng, timeout_s):
+    lines = ["joints: [pendulum_joint]", f"timeout_s: {timeout_s}", "settle: true", "tasks:"]
+    for k in range(n_tasks):
+        side = RIGHT if k % 2 == 0 else LEFT
+        lines.append(f"  - {{name: t{k}, position: [{rng.choice(side)}]}}")
+    Path(path).write_text("\n".join(lines) + "\n")
+
+
+def _mcap_count(path):
+    """Messages per topic in a recording (recovered first if it was not finalised)."""
+    from mcap.reader import make_reader
+
+    from cell_controller.recording.mcap_io import recover
+
+    counts = {}
+    try:
+        with open(path, "rb") as handle:
+            summary = make_reader(handle).get_summary()
+        if summary is None or summary.statistics is None:
+            raise ValueError("no summary")
+        for channel_id, count in summary.statistics.channel_message_counts.items():
+            topic = summary.channels[channel_id].topic
+            counts[topic] = counts.get(topic, 0) + count
+        return counts, True
+    except Exception:  # noqa: BLE001 — a killed recorder's file: recover it
+        fixed = Path(path).with_suffix(".recovered.mcap")
+        recover(path, fixed)
+        with open(fixed, "rb") as handle:
+            for _, channel, _ in make_reader(handle).iter_messages():
+                counts[channel.topic] = counts.get(channel.topic, 0) + 1
+        return counts, False
+
+
+def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1,
+             restart_every_s=120.0, record=True, domain_id=None, wall_limit_s=None,
+             progress=None) -> dict:
+    """Run the soak; returns the report (a dict, see the module docstring)."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from cell_tables.tablefile import load_tables
+
+    out_dir = Path(out_dir).resolve()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tables_path = Path(tables_path).resolve()
+    rng = random.Random(seed)
+    tables = load_tables(tables_path)
+    domain_id = domain_id if domain_id is not None else 100 + os.getpid() % 100
+    env = network_env(domain_id)
+    os.environ.pop("ROS_LOCALHOST_ONLY", None)
+    os.environ.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain_id))
+    plant_s = plant_hours * 3600.0
+    tasks_path = out_dir / "soak_tasks.yaml"
+    _tasks_file(tasks_path, int(plant_s / 0.7) + 10, rng, timeout_s=5.0)
+
+    # The plant starts once every state listener is there: both controllers, the counter,
+    # this monitor and the recorder.
+    plant_params = {"lockstep": True, "wait_for_subscribers": 4 + bool(record),
+                    "start_delay_s": 0.5,
+                    "initial_position": [-1.2], "lockstep_timeout_s": 0.5,
+                    "ack_timeout_s": 0.2}
+    nodes = {
+        "sim_plant": NodeProcess("sim_plant", "sim_plant.plant", plant_params, env, out_dir),
+        "cell_controller": NodeProcess("cell_controller", "cell_controller.nodes.cell_controller",
+                                       {"tables_file": str(tables_path)}, env, out_dir),
+        "fine_motion": NodeProcess("fine_motion", "cell_controller.nodes.fine_motion",
+                                   {"tables_file": str(tables_path)}, env, out_dir),
+    }
+    if record:
+        nodes["recorder"] = NodeProcess("recorder", "cell_controller.recording.recorder",
+                                        {"output": str(out_dir / "soak_0.mcap"),
+                                         "flush_period_s": 0.5}, env, out_dir)
+    counts_path = out_dir / "counter.json"
+    counter = NodeProcess("counter", "sim_plant.soak", {}, env, out_dir,
+                          args=["--counter", str(counts_path)])
+    counter.start()
+    for name in ("recorder", "cell_controller", "fine_motion"):
+        if name in nodes:
+            nodes[name].start()
+
+    rclpy.init(args=["soak"])
+    driver = rclpy.create_node("soak_monitor")
+    monitor = Monitor(driver, tables, fuzz_fraction=fuzz_fraction, rng=rng)
+    executor = SingleThreadedExecutor()
+    executor.add_node(driver)
+    planner = NodeProcess("task_planner", "cell_controller.nodes.task_planner",
+                          {"tasks_file": str(tasks_path), "wall_timeout_s": 60.0,
+                           "exit_when_done": True}, env, out_dir)
+    planner.start()
+    nodes["sim_plant"].start()
+
+    order = [n for n in ("fine_motion", "cell_controller", "sim_plant", "recorder")
+             if n in nodes]
+    restarts, exits = [], []
+    next_restart_s = restart_every_s if restart_every_s > 0 else math.inf
+    t0 = time.monotonic()
+    last_progress = t0
+    stop_reason = "plant time reached"
+    try:
+        while monitor.plant_time_s < plant_s:
+            executor.spin_once(timeout_sec=0.05)
+            for name, proc in list(nodes.items()) + [("counter", counter),
+                                                     ("task_planner", planner)]:
+                if proc.proc is not None and proc.proc.poll() is not None:
+                    if name == "task_planner":
+                        _spin(executor, 0.5)        # its summary lands, if it sent one
+                        if monitor.planner_done:    # exit_when_done: the list is done
+                            proc.stop()
+                            continue
+                    exits.append({"node": name, "code": proc.proc.returncode,
+                                  "plant_time_s": monitor.plant_time_s})
+                    proc.exit_codes.append(proc.proc.returncode)
+                    proc.proc = None
+                    if name in nodes and len(exits) <= 5:
+                        proc.start()            # keep the soak going; the exit is reported
+            if monitor.planner_done:
+                stop_reason = "task list done"
+                break
+            if len(exits) > 5 or counter.proc is None or planner.proc is None:
+                stop_reason = "nodes keep exiting, or the counter or planner exited (see " \
+                              "node_exits and the logs)"
+                break
+            if wall_limit_s is not None and time.monotonic() - t0 > wall_limit_s:
+                stop_reason = f"wall limit {wall_limit_s} s"
+                break
+            if monitor.plant_time_s >= next_restart_s:
+                name = order[len(restarts) % len(order)]
+                sig = signal.SIGINT if (len(restarts) // len(order)) % 2 == 0 \
+                    else signal.SIGKILL
+                restarts.append(_restart(nodes[name], name, sig, monitor, executor, out_dir,
+                                         len(restarts) + 1))
+                next_restart_s = monitor.plant_time_s + restart_every_s
+            if progress and time.monotonic() - last_progress > 30:
+                last_progress = time.monotonic()
+                progress(f"soak: plant {monitor.plant_time_s:.0f} s / {plant_s:.0f} s, "
+                         f"{len(monitor.results)} tasks, {len(restarts)} restarts, "
+                         f"wall {last_progress - t0:.0f} s")
+    finally:
+        wall_s = time.monotonic() - t0
+        plant_time_s = monitor.plant_time_s
+        # The plant first (no more states), then the rest once the last messages landed;
+        # the recorder and the counter last, so they see everything.
+        codes = {"sim_plant": _stop_spinning(nodes["sim_plant"], executor)}
+        _spin(executor, 0.5)
+        codes["task_planner"] = _stop_spinning(planner, executor)
+        for name in ("cell_controller", "fine_motion", "recorder"):
+            if name in nodes:
+                codes[name] = _stop_spinning(nodes[name], executor)
+        _spin(executor, 0.3)
+        codes["counter"] = counter.stop(signal.SIGINT)
+        executor.shutdown()
+        driver.destroy_node()
+        rclpy.try_shutdown()
+
+    # ------------------------------------------------------------------ the report
+    hit, results, finish_wall = [], monitor.results, monitor.result_wall
+    for index, result in enumerate(results):
+        start = finish_wall[index - 1] if index else t0
+        end = finish_wall[index]
+        # Hit: in flight during a restart, or finished within its recovery (5 s wall).
+        hit.append(any(start <= r["wall_end"] + 5.0 and end >= r["wall_start"]
+                       for r in restarts))
+    clean = [r for r, h in zip(results, hit) if not h]
+    hit_results = [r for r, h in zip(results, hit) if h]
+    published = json.loads(counts_path.read_text()) if counts_path.exists() else {}
+    recorded, recordings = {}, []
+    if record:
+        for path in sorted(out_dir.glob("soak_*.mcap")):
+            if path.name.endswith(".recovered.mcap"):
+                continue
+            counts, complete = _mcap_count(path)
+            recordings.append({"file": path.name, "complete": complete,
+                               "messages": sum(counts.values())})
+            for topic, count in counts.items():
+                recorded[topic] = recorded.get(topic, 0) + count
+    succeeded = sum(r["status"] == "succeeded" for r in clean)
+    report = {
+        "plant_time_s": plant_time_s, "wall_s": wall_s,
+        "speed_x_real_time": plant_time_s / max(wall_s, 1e-9), "stop_reason": stop_reason,
+        "node_exits": exits, "stop_codes": codes,
+        "efforts_checked": monitor.commands, "bad_efforts": len(monitor.bad_efforts),
+        "bad_effort_examples": monitor.bad_efforts[:5], "states_checked": monitor.states,
+        "non_finite_states": monitor.non_finite_states,
+        "max_excursion_outside_swath_rad": max(0.0, monitor.max_excursion),
+        "max_velocity_excursion_rads": max(0.0, monitor.max_velocity_excursion),
+        "fuzzed": monitor.fuzzed,
+        "fuzzed_fraction": sum(monitor.fuzzed.values()) / max(
+            1, sum(monitor.fuzzed.values()) + monitor.states + monitor.commands),
+        "restarts": restarts,
+        "tasks": len(results), "tasks_not_hit": len(clean),
+        "tasks_not_hit_succeeded": succeeded,
+        "success_rate_not_hit": succeeded / max(1, len(clean)),
+        "tasks_hit_by_restart": [{"index": r["index"], "status": r["status"],
+                                  "reason": r["reason"]} for r in hit_results],
+        "failed_not_hit": [{"index": r["index"], "status": r["status"], "reason": r["reason"]}
+                           for r in clean if r["status"] != "succeeded"],
+        "published_counted": published, "recorded": recorded, "recordings": recordings,
+    }
+    report["ok"] = (not exits and report["bad_efforts"] == 0
+                    and report["non_finite_states"] == 0
+                    and report["success_rate_not_hit"] >= 0.99)
+    return report
+
+
+def _stop_spinning(proc, executor, sig=signal.SIGINT):
+    """Stop a node process while this process keeps taking its messages."""
+    if proc.proc is not None and proc.proc.poll() is None:
+        proc.proc.send_signal(sig)
+        end = time.monotonic() + 30.0
+        while proc.proc.poll() is None and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.02)
+    return proc.stop(signal.SIGKILL)
+
+
+def _spin(executor, seconds):
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.02)
+
+
+def _restart(proc, name, sig, monitor, executor, out_dir, k):
+    """Stop ``proc`` with ``sig`` and start it again; a plant goes on from its last state."""
+    start_wall, start_plant = time.monotonic(), monitor.plant_time_s
+    code = proc.stop(sig)
+    extra = {}
+    if name == "sim_plant" and monitor.latest is not None:
+        _spin(executor, 0.2)
+        stamp_ns, q, qd = monitor.latest
+        extra = {"initial_position": [float(x) for x in q],
+                 "initial_velocity": [float(x) for x in qd],
+                 "initial_time_s": (stamp_ns + 10_000_000) * 1e-9}
+    elif name == "recorder":
+        extra = {"output": str(Path(out_dir) / f"soak_{k}.mcap")}
+    else:
+        _spin(executor, 0.5)                  # down for a moment: the others notice
+    proc.start(**extra)
+    return {"node": name, "signal": signal.Signals(sig).name, "exit_code": code,
+            "plant_time_s": start_plant, "wall_start": start_wall,
+            "wall_end": time.monotonic()}
+
+
+def format_report(report) -> str:
+    lines = [
+        f"plant time {report['plant_time_s']:.1f} s in {report['wall_s']:.1f} s wall "
+        f"({report['speed_x_real_time']:.2f}× real time); stopped: {report['stop_reason']}",
+        f"node exits: {len(report['node_exits'])}"
+        + (f" {report['node_exits']}" if report["node_exits"] else ""),
+        f"efforts checked {report['efforts_checked']}: non-finite or over the limit "
+        f"{report['bad_efforts']}; states checked {report['states_checked']}: non-finite "
+        f"{report['non_finite_states']}",
+        f"fuzzed {sum(report['fuzzed'].values())} messages {report['fuzzed']} = "
+        f"{100 * report['fuzzed_fraction']:.1f} % of the incoming ones",
+        f"restarts {len(report['restarts'])}: " + ", ".join(
+            f"{r['node']}/{r['signal']}@{r['plant_time_s']:.0f}s" for r in report["restarts"]),
+        f"tasks {report['tasks']}: not hit by a restart {report['tasks_not_hit']}, succeeded "
+        f"{report['tasks_not_hit_succeeded']} ({100 * report['success_rate_not_hit']:.2f} %)",
+        f"tasks hit by a restart {len(report['tasks_hit_by_restart'])}: " + ", ".join(
+            f"#{t['index']} {t['status']}" for t in report["tasks_hit_by_restart"]),
+        f"max excursion outside the swath {report['max_excursion_outside_swath_rad']:.4f} rad "
+        f"(velocity {report['max_velocity_excursion_rads']:.3f} rad/s)",
+    ]
+    if report["failed_not_hit"]:
+        lines.append(f"failed, not hit by a restart: {report['failed_not_hit'][:10]}")
+    if report["recorded"] or report["recordings"]:
+        published, recorded = report["published_counted"], report["recorded"]
+        lines.append("messages recorded / counted by an independent subscriber:")
+        for topic in sorted(set(published) | set(recorded)):
+            lines.append(f"  {topic:<36} {recorded.get(topic, 0):>9} / "
+                         f"{published.get(topic, 0):>9}")
+        lines.append(f"  recordings: {report['recordings']}")
+    lines.append("OK" if report["ok"] else "FAILED")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["--counter"]:               # the independent counter's process
+        ros_args = argv[argv.index("--ros-args") + 1:] if "--ros-args" in argv else []
+        return run_counter(argv[1], ros_args)
+    parser = argparse.ArgumentParser(prog="soak", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--plant-hours", type=float, default=1.0,
+                        help="plant time to run (hours; default 1)")
+    parser.add_argument("--tables", type=Path, default=None,
+                        help="table file (default: compile config/pendulum.yaml)")
+    parser.add_argument("--out-dir", type=Path, default=Path("build/soak"),
+                        help="recordings, logs and the task file go here")
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--fuzz-fraction", type=float, default=0.1)
+    parser.add_argument("--restart-every-s", type=float, default=120.0,
+                        help="plant seconds between node restarts (0: none)")
+    parser.add_argument("--no-record", action="store_true")
+    parser.add_argument("--domain-id", type=int, default=None)
+    parser.add_argument("--wall-limit-s", type=float, default=None)
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args(argv)
+    tables = args.tables
+    if tables is None:
+        from cell_tables.compile import compile_tables
+        from cell_tables.config import load_compile_config
+        from cell_tables.resources import config_dir
+        from cell_tables.tablefile import save_tables
+        args.out_dir.mkdir(parents=True, exist_ok=True)
+        compiled, _ = compile_tables(load_compile_config(config_dir() / "pendulum.yaml"))
+        tables = save_tables(compiled, args.out_dir / "pendulum_tables.npz")
+    report = run_soak(tables, plant_hours=args.plant_hours, out_dir=args.out_dir,
+                      seed=args.seed, fuzz_fraction=args.fuzz_fraction,
+                      restart_every_s=args.restart_every_s, record=not args.no_record,
+                      domain_id=args.domain_id, wall_limit_s=args.wall_limit_s,
+                      progress=lambda line: print(line, flush=True))
+    print(format_report(report))
+    if args.json is not None:
+        args.json.write_text(json.dumps(report, indent=1, default=str))
+    return 0 if report["ok"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,133 @@
+"""A restarted fine_motion does not act on the latched history meant for its predecessor, and
+never commands alongside cell_controller for long (real rclpy, in-process).
+
+The probe plays cell_controller: its latched status (``owner``), handoffs and release
+requests are published before fine motion starts, as a running cell_controller's are when
+fine motion is restarted mid-task."""
+
+import pytest
+from rclpy.parameter import Parameter
+
+from cell_controller.nodes.fine_motion import FineMotionNode
+
+pytestmark = pytest.mark.ros
+JOINT = "pendulum_joint"
+
+
+@pytest.fixture
+def controller_side(harness):
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Header, String
+
+    rc = harness.rc
+    harness.status_pub = harness.probe.create_publisher(String, rc.CONTROLLER_STATUS,
+                                                        rc.EVENT_QOS)
+    harness.handoff_pub = harness.probe.create_publisher(JointState, rc.HANDOFF, rc.EVENT_QOS)
+    harness.release_pub = harness.probe.create_publisher(Header, rc.RELEASE_REQUEST,
+                                                         rc.EVENT_QOS)
+    return harness
+
+
+def _status(h, stamp_ns, owner):
+    h.status_pub.publish(h.rc.json_message({"stamp_ns": stamp_ns, "owner": owner,
+                                            "phase": "moving" if owner else "arrived",
+                                            "event": "on_plan" if owner else "arrived"}))
+
+
+def _handoff(h, stamp_ns, q):
+    from builtin_interfaces.msg import Time
+    from sensor_msgs.msg import JointState
+
+    msg = JointState(name=[JOINT], position=[q], velocity=[0.0])
+    msg.header.stamp = h.rc.ns_to_stamp(stamp_ns, Time)
+    msg.header.frame_id = "fine_motion"
+    h.handoff_pub.publish(msg)
+
+
+def _release(h, activation_ns):
+    from builtin_interfaces.msg import Time
+    from std_msgs.msg import Header
+
+    h.release_pub.publish(Header(frame_id="cell_controller",
+                                 stamp=h.rc.ns_to_stamp(activation_ns, Time)))
+
+
+def _start_fine(h, context, path):
+    node = h.add(FineMotionNode(context=context, parameter_overrides=[
+        Parameter("tables_file", value=str(path))]))
+    h.spin_for(0.3)                               # the latched history arrives
+    return node
+
+
+def _first_state(h, node, stamp_ns=5_010_000_000, q=0.6):
+    h.send_state(stamp_ns, [JOINT], [q], [0.0])
+    assert h.spin_until(lambda: node.received["state"] >= 1)
+    h.spin_for(0.05)
+
+
+def test_controller_in_charge_keeps_a_restarted_fine_motion_passive(controller_side,
+                                                                    ros_context,
+                                                                    default_tables):
+    h = controller_side
+    _, path, _ = default_tables
+    _handoff(h, 1_000_000_000, 0.9)               # an old handoff to the previous fine motion
+    _status(h, 1_000_000_000, owner=False)
+    _status(h, 5_000_000_000, owner=True)         # … since then cell_controller took over
+    node = _start_fine(h, ros_context, path)
+    _first_state(h, node)
+    assert not node.active and h.commands == []   # nobody but cell_controller commands
+    assert node.target is None                    # the old handoff was not taken up
+
+
+def test_a_latched_release_is_answered_at_once(controller_side, ros_context, default_tables):
+    h = controller_side
+    _, path, _ = default_tables
+    _status(h, 4_000_000_000, owner=False)
+    _release(h, 4_500_000_000)                     # cell_controller waits for the handoff
+    node = _start_fine(h, ros_context, path)
+    _first_state(h, node)
+    assert not node.active and h.commands == []
+    assert h.spin_until(lambda: any(m.header.frame_id == "cell_controller" for m in h.handoffs))
+
+
+def test_nobody_in_charge_the_restarted_fine_motion_holds(controller_side, ros_context,
+                                                          default_tables):
+    h = controller_side
+    _, path, _ = default_tables
+    _release(h, 1_000_000_000)
+    _status(h, 2_000_000_000, owner=True)
+    _handoff(h, 3_000_000_000, 0.9)                # the arm was handed over …
+    _status(h, 3_000_000_000, owner=False)         # … and fine motion then died
+    node = _start_fine(h, ros_context, path)
+    _first_state(h, node, q=0.8)
+    assert node.active and h.spin_until(lambda: len(h.commands) == 1)
+    assert node.target == (0.8, 0.0)               # holds where the arm is, safely
+
+
+def test_a_live_release_before_the_first_state_decides(controller_side, ros_context,
+                                                       default_tables):
+    """Seen in a multi-process run: a release that came before the first state was answered,
+    and then fine motion held at the first state too — two controllers."""
+    h = controller_side
+    _, path, _ = default_tables
+    node = _start_fine(h, ros_context, path)
+    _release(h, 500_000_000)
+    assert h.spin_until(lambda: node.received["release"] == 1)
+    _first_state(h, node)
+    assert not node.active and h.commands == []
+
+
+def test_a_controller_claiming_the_plant_makes_fine_motion_give_way(controller_side,
+                                                                    ros_context,
+                                                                    default_tables):
+    h = controller_side
+    _, path, _ = default_tables
+    node = _start_fine(h, ros_context, path)
+    _first_state(h, node, stamp_ns=10_000_000)
+    assert node.active
+    _status(h, 20_000_000, owner=True)             # cell_controller commands state 20 ms
+    h.spin_for(0.1)
+    h.send_state(20_000_000, [JOINT], [0.6], [0.0])
+    assert h.spin_until(lambda: not node.active)
+    assert h.spin_until(lambda: any(s.get("event") == "yielded" for s in h.fine))
+    assert len(h.commands) == 1                    # it did not command the claimed state
