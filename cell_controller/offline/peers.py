@@ -189,25 +189,38 @@ class GridDPPolicy:
         hit = np.flatnonzero(np.abs(self.target_positions_rad - target_position_rad) < 1e-9)
         return int(hit[0]) if hit.size else None
 
-    def _bit(self, slot, i, j):
-        node = i * self.counts[1] + j
-        return (int(self.bits[slot, node >> 3]) >> (7 - (node & 7))) & 1
-
-    def input_bit(self, slot: int, state) -> int:
-        """The input index (0: +τmax, 1: −τmax) for ``state``: the bilinear vote of the bits
-        of the four nodes around it (−τmax if their weight is over one half)."""
+    def grid_coordinates(self, state):
+        """(x, y): ``state`` in node units, clipped into the grid."""
         n_q, n_v = self.counts
         x = (float(state[0]) - self.lows[0]) / (self.highs[0] - self.lows[0]) * (n_q - 1)
         y = (float(state[1]) - self.lows[1]) / (self.highs[1] - self.lows[1]) * (n_v - 1)
-        x = min(max(x, 0.0), n_q - 1.000001)
-        y = min(max(y, 0.0), n_v - 1.000001)
-        i, j = int(x), int(y)
-        fx, fy = x - i, y - j
-        if self.nearest_node:
-            return self._bit(slot, i + (fx >= 0.5), j + (fy >= 0.5))
-        vote = ((1 - fx) * ((1 - fy) * self._bit(slot, i, j) + fy * self._bit(slot, i, j + 1))
-                + fx * ((1 - fy) * self._bit(slot, i + 1, j) + fy * self._bit(slot, i + 1, j + 1)))
-        return 1 if vote > 0.5 else 0
+        return min(max(x, 0.0), n_q - 1.000001), min(max(y, 0.0), n_v - 1.000001)
+
+    def input_bit(self, slot: int, state) -> int:
+        """The input index (0: +τmax, 1: −τmax) for ``state``: the bilinear vote of the bits
+        of the four nodes around it (−τmax if their weight is over one half), or the nearest
+        node's bit if ``nearest_node``."""
+        x, y = self.grid_coordinates(state)
+        return _vote(self.bits[slot].tobytes(), self.counts[1], x, y, self.nearest_node)
+
+
+def _vote(row: bytes, n_v: int, x: float, y: float, nearest: bool) -> int:
+    """The policy's input at node coordinates (x, y) from one target's packed bits ``row``."""
+    i, j = int(x), int(y)
+    fx, fy = x - i, y - j
+    if nearest:
+        node = (i + (fx >= 0.5)) * n_v + j + (fy >= 0.5)
+        return (row[node >> 3] >> (7 - (node & 7))) & 1
+    node = i * n_v + j
+    b00 = (row[node >> 3] >> (7 - (node & 7))) & 1
+    node += 1
+    b01 = (row[node >> 3] >> (7 - (node & 7))) & 1
+    node += n_v
+    b11 = (row[node >> 3] >> (7 - (node & 7))) & 1
+    node -= 1
+    b10 = (row[node >> 3] >> (7 - (node & 7))) & 1
+    vote = (1 - fx) * ((1 - fy) * b00 + fy * b01) + fx * ((1 - fy) * b10 + fy * b11)
+    return 1 if vote > 0.5 else 0
 
 
 def _bilinear_matrix(points, lows, steps, counts):
@@ -341,6 +354,7 @@ class GridDPController:
                               f"{self.policy.target_positions_rad.tolist()}")
         self.target_state = (float(target_state[0]), 0.0)
         self.handoff_time_s = None
+        self._row = self.policy.bits[self.slot].tobytes()     # the hot path reads bytes
 
     def effort(self, t_s, state) -> np.ndarray:
         p = self.policy
@@ -350,7 +364,8 @@ class GridDPController:
             self.handoff_time_s = float(t_s)
         if self.handoff_time_s is not None:
             return self.fine.effort(state, self.target_state)
-        return self._inputs[p.input_bit(self.slot, state)]
+        x, y = p.grid_coordinates(state)
+        return self._inputs[_vote(self._row, p.counts[1], x, y, p.nearest_node)]
 
 
 def dp_box_for(model: Model, position_range_rad, *, position_margin_rad: float = 0.2,
