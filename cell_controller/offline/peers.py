@@ -110,18 +110,20 @@ def tune_pd(model: Model, tasks, optimum_s, settings: LoopSettings = LoopSetting
             kp_grid=None, kd_grid=None, refine: bool = True) -> PDTuning:
     """Grid search over (kp, kd) for the best median settled/T* on ``tasks`` (plant = model).
 
-    A logarithmic grid (kp 10…1000, kd 1…100 by default), then a finer grid around the best
-    pair if ``refine``.
+    A logarithmic grid (kp 10…1000, kd 1…100 by default), then a finer grid (×0.6…1.6, the
+    best pair included) around the best pair if ``refine``. The median moves in steps of the
+    10 ms period, so the surface is rough: the fine grid matters.
     """
     t0 = time.perf_counter()
-    kp_grid = np.geomspace(10.0, 1000.0, 13) if kp_grid is None else np.asarray(kp_grid, float)
-    kd_grid = np.geomspace(1.0, 100.0, 13) if kd_grid is None else np.asarray(kd_grid, float)
+    kp_grid = np.geomspace(10.0, 1000.0, 17) if kp_grid is None else np.asarray(kp_grid, float)
+    kd_grid = np.geomspace(1.0, 100.0, 17) if kd_grid is None else np.asarray(kd_grid, float)
     medians = _pd_grid_medians(model, tasks, optimum_s, kp_grid, kd_grid, settings)
     i, j = np.unravel_index(np.argmin(medians), medians.shape)
     best = (kp_grid[i], kd_grid[j], medians[i, j])
     if refine:
-        kp_fine = kp_grid[i] * np.geomspace(0.7, 1.4, 9)
-        kd_fine = kd_grid[j] * np.geomspace(0.7, 1.4, 9)
+        factors = np.geomspace(0.6, 1.6, 15)
+        factors[np.argmin(np.abs(np.log(factors)))] = 1.0
+        kp_fine, kd_fine = kp_grid[i] * factors, kd_grid[j] * factors
         fine = _pd_grid_medians(model, tasks, optimum_s, kp_fine, kd_fine, settings)
         a, b = np.unravel_index(np.argmin(fine), fine.shape)
         if fine[a, b] < best[2]:
