@@ -12,8 +12,9 @@ generalized schedules (``generalized_value``, ``generalized_best_input``) or the
 schedules (``policy_bits``: per target, bit planes over the cells — plane 0 "reachable", then
 the input index bits — packed with ``np.packbits``; the two input regions of a target compress
 to a few hundred bytes), and the transitions (``image``, ``nominal_share``, ``gen_images``,
-``gen_probs``) when stored. Without stored transitions the nominal image (the anticipated cell)
-is recomputed from the model at load, bit for bit as at compile time.
+``gen_probs``) when stored; without them only the nominal image (the anticipated cell), as
+per-axis box-index steps ``image_box_delta`` (int8, −128 on axis 0: the sink) or, if a step
+does not fit, as ``nominal_image``.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from .errors import CellMappingError, DimensionError, TableFileError, expect_sha
 from .models import Model, model_from_config
 from .schedules import ExpectedTimeScheduleTable, GeneralizedScheduleTable, ScheduleTable
 from .timing import compute_n_steps
-from .transitions import TransitionTable, nominal_image
+from .transitions import TransitionTable
 
 _log = logging.getLogger(__name__)
 
@@ -155,6 +156,43 @@ def _unpack_policy(bits: np.ndarray, n_rows: int) -> np.ndarray:
     return np.where(planes[:, 0] > 0, best, -1).astype(np.int8)
 
 
+#: ``image_box_delta`` marks an image in the sink with this value on axis 0.
+_SINK_DELTA = -128
+
+
+def _pack_image(grid: CellGrid, image: np.ndarray) -> dict:
+    """The nominal image as per-axis box-index steps (int8: they compress to ~1 byte per
+    cell), or the plain int32 image when some step does not fit."""
+    rows = np.arange(image.shape[0])
+    here = np.zeros((image.shape[0], grid.n_dims), np.int64)
+    here[1:] = grid.box_indices(rows[1:])
+    delta = np.zeros(image.shape + (grid.n_dims,), np.int64)
+    for u in range(image.shape[1]):
+        inside = image[:, u] != 0
+        delta[inside, u] = grid.box_indices(image[inside, u]) - here[inside]
+        delta[~inside, u, 0] = _SINK_DELTA
+    inside = image != 0
+    if np.all(np.abs(delta[inside]) <= 127):
+        return {"image_box_delta": delta.astype(np.int8)}
+    return {"nominal_image": image}
+
+
+def _unpack_image(grid: CellGrid, contents: dict) -> np.ndarray:
+    if "nominal_image" in contents:
+        return contents["nominal_image"]
+    delta = contents["image_box_delta"].astype(np.int64)
+    n_rows, n_inputs, _ = delta.shape
+    here = np.zeros((n_rows, grid.n_dims), np.int64)
+    here[1:] = grid.box_indices(np.arange(1, n_rows))
+    image = np.zeros((n_rows, n_inputs), np.int32)
+    for u in range(n_inputs):
+        inside = delta[:, u, 0] != _SINK_DELTA
+        inside[0] = False
+        box = np.ravel_multi_index(tuple((here[inside] + delta[inside, u]).T), grid.counts)
+        image[inside, u] = grid.box_to_cell[box]
+    return image
+
+
 def _arrays(tables: CellMapTables) -> dict:
     grid = tables.grid
     arrays = {f"edges_{axis}": e for axis, e in enumerate(grid.edges)}
@@ -173,6 +211,14 @@ def _arrays(tables: CellMapTables) -> dict:
                       nominal_share=tables.transitions.nominal_share,
                       gen_images=tables.transitions.gen_images,
                       gen_probs=tables.transitions.gen_probs)
+    else:
+        # Only the anticipated cells: the nominal image (the discounted generalized table's
+        # most probable image when it is the only schedule).
+        image = (tables.schedules.image if tables.schedules is not None
+                 else getattr(tables.generalized, "image", None))
+        if image is None:
+            image = tables.generalized.most_probable_image
+        arrays.update(_pack_image(grid, image))
     if isinstance(tables.generalized, GeneralizedScheduleTable):
         arrays.update(generalized_value=tables.generalized.arrival_value,
                       generalized_best_input=tables.generalized.best_input)
@@ -270,8 +316,7 @@ def load_tables(path) -> CellMapTables:
                                           gen_probs=contents["gen_probs"])
             image = transitions.image
         else:
-            image = nominal_image(model, grid, dt_cell_s=meta["dt_cell_s"],
-                                  integration_step_s=meta["integration_step_s"])
+            image = _unpack_image(grid, contents)
         schedules = None
         if meta["nominal"]:
             schedules = ScheduleTable(image=image, target_members=members,

@@ -3,13 +3,13 @@
 τ = sat(g(q) + Kp (q* − q) + Kd (q̇* − q̇)), saturated at the model's effort limits. It takes over
 in the target set, where the state is already close, brings it to the target and holds it.
 
-The default gains are overdamped on purpose (for m l² = 1: poles at about −1.5 /s and
-−98 /s). The fast pole brakes the arrival velocity (up to half the rest cell's width, 0.125
+The default gains are overdamped on purpose (for m l² = 1: poles at about −1 /s and
+−99 /s). The fast pole brakes the arrival velocity (up to half the rest cell's width, 0.125
 rad/s) within one or two 10 ms periods; the slow pole then creeps the last few hundredths of a
-radian at |q̇| ≈ 1.5 |q* − q| < 0.05 rad/s, so a state that arrives within the settle box stays
-in it. Kd Δt / (m l²) = 1 is the deadbeat limit of the velocity loop under a 10 ms hold; a
-±20 % inertia error keeps it stable, and Kp = 150 holds a 20 % gravity error at
-m g l sin q · 0.2 / Kp ≤ 0.013 rad.
+radian at |q̇| ≈ |q* − q| · Kp/Kd < 0.05 rad/s, so a state that arrives within the settle box
+stays in it. Kd Δt / (m l²) = 1 is the deadbeat limit of the velocity loop under a 10 ms hold;
+a ±20 % inertia error keeps it stable, and Kp = 100 holds a 20 % gravity error within
+m g l sin q · 0.2 / Kp ≤ 0.02 rad (the settle box is 0.03).
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from cell_tables.models import Model
 class FineMotionGains:
     """Per-joint gains (N·m/rad, N·m·s/rad) and the tolerances that count as settled."""
 
-    kp: tuple = (150.0,)
+    kp: tuple = (100.0,)
     kd: tuple = (100.0,)
     settle_position_tol_rad: float = 0.02
     settle_velocity_tol_rads: float = 0.05
