@@ -86,3 +86,36 @@ def test_nominal_policy_needs_nominal_schedules(default_tables):
     tables, _, _ = default_tables
     with pytest.raises(ConfigError, match="nominal"):
         CellController(tables, "nominal")
+
+
+@pytest.fixture(scope="module")
+def compiled_in_memory():
+    from cell_tables.compile import compile_tables
+    from cell_tables.config import load_compile_config
+    from conftest import DEFAULT_CONFIG
+    tables, _ = compile_tables(load_compile_config(DEFAULT_CONFIG))
+    return tables
+
+
+@pytest.mark.parametrize("q0, q1", [(-1.2, 0.3), (0.6, -0.9)])
+def test_expected_time_falls_along_the_closed_loop(compiled_in_memory, q0, q1):
+    """Along a closed-loop trip (plant = model) the compiled expected steps-to-go of the
+    visited cells fall: by at least 3 over every 5 decisions, and the start's value is the
+    trip's length within 10 %."""
+    tables = compiled_in_memory
+    controller = CellController(tables)
+    controller.set_target((q1, 0.0))
+    slot = controller._slot
+    value = tables.generalized.expected_steps[slot]
+    state, values = np.array([q0, 0.0]), []
+    for _ in range(200):
+        decision = controller.decide(tuple(state))
+        if decision.event is Event.ARRIVED:
+            break
+        values.append(float(value[decision.current_cell]))
+        state = simulate(tables.model, state, np.array(controller.effort_of(
+            decision.input_index)), 0.01, 0.001)
+    values = np.array(values)
+    assert decision.event is Event.ARRIVED
+    assert np.all(values[:-5] - values[5:] >= 3.0)
+    assert values[0] == pytest.approx(len(values), rel=0.1)

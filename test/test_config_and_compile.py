@@ -1,6 +1,8 @@
 import csv
 import shutil
 
+import numpy as np
+
 import pytest
 import yaml
 
@@ -140,3 +142,19 @@ def test_refinement_keeps_every_task_reachable(tmp_path, spacing):
         # A position centre on every target: the target set is centred on it.
         centre = tables.grid.centres()[tables.grid.cell_of((target, 0.0))][0]
         assert abs(centre - target) <= 0.012
+
+
+def test_every_cell_as_a_target_and_the_samples_mapping_stay_available(tmp_path):
+    from cell_tables.compile import compile_tables
+    from cell_tables.tablefile import load_tables, save_tables
+
+    def edit(d):
+        _old_cells(d, 0.05)
+        d["schedules"].update(nominal=False, generalized_objective="expected_time",
+                              target_cells="all")
+    tables, _ = compile_tables(load_compile_config(_edited(tmp_path, edit)))
+    assert tables.n_targets == tables.grid.n_cells
+    again = load_tables(save_tables(tables, tmp_path / "all.npz"))
+    cell = again.grid.cell_of((0.3, 0.0))
+    assert again.slot_for_target(again.grid.centres()[cell]) == cell - 1
+    assert np.array_equal(again.generalized.best_input, tables.generalized.best_input)
