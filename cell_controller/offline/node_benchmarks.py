@@ -195,6 +195,14 @@ def _compile_ours(config, task_set):
     return tables, size, compile_s, how
 
 
+def _config_with_policy(config, policy):
+    """``config`` with the boolean field named ``policy`` switched on (e.g. ``nominal``: also
+    compile the simple-cell-mapping schedules), or None if it has no such field."""
+    if not isinstance(getattr(config, policy, None), bool):
+        return None
+    return dataclasses.replace(config, **{policy: True})
+
+
 def _mismatch_plants(model, n_tasks, seed):
     """One plant per task: mass × 0.8 or × 1.2 (seeded), viscous friction 0.3 N·m·s."""
     rng = np.random.default_rng(seed)
@@ -205,7 +213,9 @@ def _mismatch_plants(model, n_tasks, seed):
 
 
 def _time_effort_us(make_controller, outcomes, tasks, max_calls=20000):
-    """Median µs of one ``effort`` call (a fresh controller per task, the recorded states)."""
+    """Median µs of one ``effort`` call (a fresh controller per task, the recorded states);
+    for a controller with a handoff only the calls before it (the gross-motion decisions, as
+    for ours, whose fine motion is not timed either)."""
     times = []
     for task, outcome in zip(tasks, outcomes):
         controller = make_controller()
@@ -213,7 +223,10 @@ def _time_effort_us(make_controller, outcomes, tasks, max_calls=20000):
         for k, state in enumerate(outcome.states[:-1]):
             t0 = time.perf_counter_ns()
             controller.effort(k * 0.01, state)
-            times.append(time.perf_counter_ns() - t0)
+            dt_ns = time.perf_counter_ns() - t0
+            if getattr(controller, "handoff_time_s", None) is not None:
+                break
+            times.append(dt_ns)
         if len(times) >= max_calls:
             break
     return statistics.median(times) / 1e3 if times else math.nan
@@ -232,9 +245,11 @@ def side_by_side(config_path, *, seed=None, n_random=100, mismatch=True, plots_d
     from cell_tables.tasksets import (DEFAULT_SEED, default_position_range, default_trips,
                                       random_tasks)
 
+    from cell_controller.core.fine_motion import FineMotionGains
+
     from . import peers
-    from .closed_loop import (CellMappingLoop, LoopSettings, RatioSummary, ratios_to_optimum,
-                              run_tasks)
+    from .closed_loop import (CellMappingLoop, LoopSettings, RatioSummary,
+                              fine_motion_gains_from_nodes_config, ratios_to_optimum, run_tasks)
 
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     seed = DEFAULT_SEED if seed is None else int(seed)
@@ -246,6 +261,13 @@ def side_by_side(config_path, *, seed=None, n_random=100, mismatch=True, plots_d
     noisy = dataclasses.replace(settings, noise_position_std_rad=MISMATCH_NOISE_STD_RAD,
                                 noise_seed=seed + 2)
     notes, results, trajectories = [], [], {}
+    gains = fine_motion_gains_from_nodes_config()
+    notes.append(f"cell mapping: fine motion kp {list(gains.kp)}, kd {list(gains.kd)} "
+                 f"(config/nodes.yaml, as the demo runs it)")
+    core_defaults = FineMotionGains()
+    if (tuple(gains.kp), tuple(gains.kd)) != (tuple(core_defaults.kp), tuple(core_defaults.kd)):
+        notes.append(f"NOTE: config/nodes.yaml's fine-motion gains differ from the core's "
+                     f"defaults (kp {list(core_defaults.kp)}, kd {list(core_defaults.kd)})")
     optimum = {ts.name: [rest_to_rest_optimum(model, t.start_rad, t.target_rad).total_time_s
                          for t in ts] for ts in task_sets}
     log("tuning the saturated PD on the default trips ...")
@@ -285,21 +307,35 @@ def side_by_side(config_path, *, seed=None, n_random=100, mismatch=True, plots_d
         notes.append(f"{ts.name}: this package's tables: {how}")
         for policy in CellController.POLICIES:
             label = f"cell mapping, {policy}"
+            policy_tables, policy_bytes, policy_compile_s, policy_how = \
+                tables, ours_bytes, ours_compile_s, how
             try:
                 CellController(tables, policy)
-            except Exception as exc:    # a policy the tables were not compiled for
-                notes.append(f"{label}: skipped ({exc})")
-                continue
+            except Exception as exc:    # a policy the default tables were not compiled for
+                variant = _config_with_policy(config, policy)
+                if variant is None:
+                    notes.append(f"{ts.name}: {label}: skipped ({exc})")
+                    continue
+                try:
+                    policy_tables, policy_bytes, policy_compile_s, policy_how = _compile_ours(
+                        variant, None if ts.name == "default_trips" else ts)
+                    CellController(policy_tables, policy)
+                except Exception as exc2:   # the variant's compile refused: say why
+                    notes.append(f"{ts.name}: {label}: skipped ({exc2})")
+                    continue
+                policy_how += f", with schedules.{policy}: true"
+                notes.append(f"{ts.name}: {label}: {policy_how}")
             for plant_label, plant, loop_settings in plants:
                 loops = []
 
-                def factory(policy=policy):
-                    loops.append(CellMappingLoop(tables, policy))
+                def factory(policy=policy, policy_tables=policy_tables):
+                    loops.append(CellMappingLoop(policy_tables, policy, gains))
                     return loops[-1]
 
                 outcomes = run_tasks(factory, plant, ts, loop_settings)
                 decision_ns = [x for loop in loops for x in loop.decision_ns]
-                record(label, how, ts, plant_label, outcomes, ours_bytes, ours_compile_s,
+                record(label, policy_how, ts, plant_label, outcomes, policy_bytes,
+                       policy_compile_s,
                        statistics.median(decision_ns) / 1e3 if decision_ns else math.nan)
         pd_label = f"saturated PD + gravity (kp {tuning.gains.kp:.0f}, kd {tuning.gains.kd:.0f})"
         for plant_label, plant, loop_settings in plants:
