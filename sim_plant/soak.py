@@ -11,8 +11,12 @@ discovery). This process runs the task planner (random rest-to-rest tasks across
 and a monitor that
 
 - fuzzes about ``--fuzz-fraction`` of all incoming messages: corrupted copies of the states
-  (NaN, inf, 1e308, wrong lengths and names, old stamps), commands of the wrong size,
-  non-finite, huge or random, invalid targets, handoffs addressed to nobody;
+  (NaN, inf, 1e308, implausible values, wrong lengths and names; older stamps), commands of
+  the wrong size or non-finite, invalid targets (NaN, outside the swath, unknown joints, no
+  points), handoffs addressed to nobody. In lockstep every command is a plant step, so fuzz
+  that the nodes rightly answer with a command (a bad state with a new stamp) or a finite
+  hostile command would shift the loop by a step for good; those are covered by the nodes'
+  fuzz tests instead;
 - restarts a node every ``--restart-every-s`` of plant time (fine_motion, cell_controller,
   sim_plant, the recorder in turn; SIGINT and SIGKILL alternately). A restarted plant goes on
   from the last state it published (a driver restart: the arm is where it was);
@@ -117,9 +121,10 @@ def _deep_qos(qos):
                       durability=qos.durability)
 
 
-def run_counter(output: str, ros_args=()) -> int:
+def run_counter(output: str, ros_args=(), times=False) -> int:
     """An independent subscriber: counts every message on the package's topics and writes
-    the counts (JSON, resolved topic → count) to ``output`` when stopped."""
+    the counts (JSON, resolved topic → count) to ``output`` when stopped; with ``times``,
+    also each message's arrival (wall ns) to ``<output>.times.json``."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
@@ -127,13 +132,16 @@ def run_counter(output: str, ros_args=()) -> int:
 
     rclpy.init(args=["counter", "--ros-args", *ros_args])
     node = rclpy.create_node("message_counter")
-    counts = {}
+    counts, arrivals = {}, {}
     for topic, (type_name, qos) in rc.TOPIC_TYPES.items():
         resolved = node.resolve_topic_name(topic)
         counts[resolved] = 0
+        arrivals[resolved] = []
 
         def count(_data, t=resolved):
             counts[t] += 1
+            if times:
+                arrivals[t].append(time.time_ns())
 
         node.create_subscription(rc.message_class(type_name), topic, count, _deep_qos(qos),
                                  raw=True)
@@ -143,6 +151,8 @@ def run_counter(output: str, ros_args=()) -> int:
         pass
     finally:
         Path(output).write_text(json.dumps(counts))
+        if times:
+            Path(f"{output}.times.json").write_text(json.dumps(arrivals))
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
@@ -155,7 +165,10 @@ class Monitor:
     Built on a node of this process (``node``), so it adds no process of its own.
     """
 
-    def __init__(self, node, tables, *, fuzz_fraction, rng):
+    #: What is fuzzed, with weights (states twice: they are half the incoming messages).
+    KINDS = ("state", "state", "command", "target", "handoff")
+
+    def __init__(self, node, tables, *, fuzz_fraction, rng, kinds=KINDS):
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray, String
         from trajectory_msgs.msg import JointTrajectory
@@ -167,7 +180,7 @@ class Monitor:
         self.limits = StateLimits.from_tables(tables)
         self.effort_limits = [float(x) for x in tables.model.effort_limits]
         self.joints = list(tables.joint_names)
-        self.fuzz_fraction = fuzz_fraction
+        self.fuzz_fraction, self.kinds = fuzz_fraction, tuple(kinds)
         # Fuzz one message for every (1/f − 1) real ones: states and commands come in pairs.
         self.fuzz_probability = min(1.0, 2 * fuzz_fraction / max(1e-9, 1 - fuzz_fraction))
         self.latest = None                   # (stamp_ns, q, qd) of the newest real state
@@ -240,7 +253,7 @@ class Monitor:
                                 self.rng.choice([-1, 1]) * beyond * self.rng.uniform(1.5, 100)])
 
     def fuzz(self):
-        kind = self.rng.choice(["state", "state", "command", "target", "handoff"])
+        kind = self.rng.choice(self.kinds)
         self.fuzzed[kind] += 1
         getattr(self, f"_fuzz_{kind}")()
 
@@ -261,8 +274,11 @@ class Monitor:
             names = ["not_a_joint"] * len(names)
         else:
             q[0], qd[0] = 1e308, -1e308
-        # One nanosecond after the real state (so it is "new"), or older (out of order).
-        offset = 1 if self.rng.random() < 0.7 else -self.rng.randrange(1, 10**9)
+        # Older than the real state (out of order, dropped). A newer stamp would be answered
+        # with a zero command, and in lockstep every command is a plant step: the loop would
+        # run a command behind from then on (commands carry no stamp). The nodes' own fuzz
+        # tests send new-stamped bad states.
+        offset = -self.rng.randrange(1, 10**9)
         msg = JointState(name=names, position=q, velocity=qd)
         msg.header.stamp = self.rc.ns_to_stamp(max(0, stamp_ns + offset), Time)
         msg.header.frame_id = FUZZ_MARK
@@ -271,9 +287,12 @@ class Monitor:
     def _fuzz_command(self):
         from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
+        # Commands the plant must drop: wrong sizes, non-finite values. (A finite one would be
+        # a hostile controller: saturated, but in lockstep an extra plant step, as above.)
         n = len(self.effort_limits)
         size = self.rng.choice([0, n + 1, n + 3, n, n])
-        data = [self._bad_value() for _ in range(size)]
+        data = [self.rng.choice([math.nan, math.inf, -math.inf])
+                for _ in range(size)]
         msg = Float64MultiArray(data=data)
         msg.layout.dim = [MultiArrayDimension(label=FUZZ_MARK, size=len(data), stride=1)]
         self.pubs["command"].publish(msg)
@@ -338,8 +357,13 @@ def _mcap_count(path):
 
 def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1,
              restart_every_s=120.0, record=True, domain_id=None, wall_limit_s=None,
-             progress=None) -> dict:
-    """Run the soak; returns the report (a dict, see the module docstring)."""
+             progress=None, restart_plan=None, counter_times=False,
+             fuzz_kinds=Monitor.KINDS) -> dict:
+    """Run the soak; returns the report (a dict, see the module docstring).
+
+    ``restart_plan``: [(plant time s, node name, signal)] instead of the round robin every
+    ``restart_every_s``. ``counter_times``: the counter also writes each arrival time.
+    """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
@@ -377,7 +401,8 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
                                          "flush_period_s": 0.5}, env, out_dir)
     counts_path = out_dir / "counter.json"
     counter = NodeProcess("counter", "sim_plant.soak", {}, env, out_dir,
-                          args=["--counter", str(counts_path)])
+                          args=["--counter", str(counts_path)]
+                          + (["--times"] if counter_times else []))
     counter.start()
     for name in ("recorder", "cell_controller", "fine_motion"):
         if name in nodes:
@@ -385,7 +410,7 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
 
     rclpy.init(args=["soak"])
     driver = rclpy.create_node("soak_monitor")
-    monitor = Monitor(driver, tables, fuzz_fraction=fuzz_fraction, rng=rng)
+    monitor = Monitor(driver, tables, fuzz_fraction=fuzz_fraction, rng=rng, kinds=fuzz_kinds)
     executor = SingleThreadedExecutor()
     executor.add_node(driver)
     planner = NodeProcess("task_planner", "cell_controller.nodes.task_planner",
@@ -397,7 +422,10 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
     order = [n for n in ("fine_motion", "cell_controller", "sim_plant", "recorder")
              if n in nodes]
     restarts, exits = [], []
-    next_restart_s = restart_every_s if restart_every_s > 0 else math.inf
+    plan = sorted(restart_plan or [], key=lambda item: item[0])
+    next_restart_s = (plan[0][0] if plan else
+                      restart_every_s if restart_every_s > 0 and restart_plan is None
+                      else math.inf)
     t0 = time.monotonic()
     last_progress = t0
     stop_reason = "plant time reached"
@@ -429,12 +457,16 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
                 stop_reason = f"wall limit {wall_limit_s} s"
                 break
             if monitor.plant_time_s >= next_restart_s:
-                name = order[len(restarts) % len(order)]
-                sig = signal.SIGINT if (len(restarts) // len(order)) % 2 == 0 \
-                    else signal.SIGKILL
+                if plan:
+                    _, name, sig = plan.pop(0)
+                    next_restart_s = plan[0][0] if plan else math.inf
+                else:
+                    name = order[len(restarts) % len(order)]
+                    sig = signal.SIGINT if (len(restarts) // len(order)) % 2 == 0 \
+                        else signal.SIGKILL
+                    next_restart_s = monitor.plant_time_s + restart_every_s
                 restarts.append(_restart(nodes[name], name, sig, monitor, executor, out_dir,
                                          len(restarts) + 1))
-                next_restart_s = monitor.plant_time_s + restart_every_s
             if progress and time.monotonic() - last_progress > 30:
                 last_progress = time.monotonic()
                 progress(f"soak: plant {monitor.plant_time_s:.0f} s / {plant_s:.0f} s, "
@@ -478,6 +510,11 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
                                "messages": sum(counts.values())})
             for topic, count in counts.items():
                 recorded[topic] = recorded.get(topic, 0) + count
+    plant_states = 0
+    for log in out_dir.glob("sim_plant_*.log"):
+        for line in log.read_text(errors="replace").splitlines():
+            if "] published " in line and " states in " in line:
+                plant_states += int(line.split("] published ")[1].split()[0])
     succeeded = sum(r["status"] == "succeeded" for r in clean)
     report = {
         "plant_time_s": plant_time_s, "wall_s": wall_s,
@@ -500,6 +537,7 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
         "failed_not_hit": [{"index": r["index"], "status": r["status"], "reason": r["reason"]}
                            for r in clean if r["status"] != "succeeded"],
         "published_counted": published, "recorded": recorded, "recordings": recordings,
+        "plant_states_published": plant_states,
     }
     report["ok"] = (not exits and report["bad_efforts"] == 0
                     and report["non_finite_states"] == 0
@@ -581,7 +619,7 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["--counter"]:               # the independent counter's process
         ros_args = argv[argv.index("--ros-args") + 1:] if "--ros-args" in argv else []
-        return run_counter(argv[1], ros_args)
+        return run_counter(argv[1], ros_args, times="--times" in argv)
     parser = argparse.ArgumentParser(prog="soak", description=__doc__.split("\n\n")[0])
     parser.add_argument("--plant-hours", type=float, default=1.0,
                         help="plant time to run (hours; default 1)")
@@ -593,6 +631,8 @@ def main(argv=None) -> int:
     parser.add_argument("--fuzz-fraction", type=float, default=0.1)
     parser.add_argument("--restart-every-s", type=float, default=120.0,
                         help="plant seconds between node restarts (0: none)")
+    parser.add_argument("--fuzz-kinds", nargs="+", default=list(Monitor.KINDS),
+                        choices=sorted(set(Monitor.KINDS)), help="what to fuzz")
     parser.add_argument("--no-record", action="store_true")
     parser.add_argument("--domain-id", type=int, default=None)
     parser.add_argument("--wall-limit-s", type=float, default=None)
@@ -611,7 +651,8 @@ def main(argv=None) -> int:
                       seed=args.seed, fuzz_fraction=args.fuzz_fraction,
                       restart_every_s=args.restart_every_s, record=not args.no_record,
                       domain_id=args.domain_id, wall_limit_s=args.wall_limit_s,
-                      progress=lambda line: print(line, flush=True))
+                      progress=lambda line: print(line, flush=True),
+                      fuzz_kinds=tuple(args.fuzz_kinds))
     print(format_report(report))
     if args.json is not None:
         args.json.write_text(json.dumps(report, indent=1, default=str))

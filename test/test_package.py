@@ -13,7 +13,8 @@ from conftest import REPO
 VENV_BIN = Path(sys.executable).parent
 EXPECTED_EXECUTABLES = {"compile_tables", "paper_check", "benchmark", "sim_plant",
                         "cell_controller", "fine_motion", "task_planner", "bringup",
-                        "recorder", "recover_mcap", "replay", "analyse_run", "resimulate"}
+                        "recorder", "recover_mcap", "replay", "analyse_run", "resimulate",
+                        "soak"}
 
 
 def _declared_executables():
