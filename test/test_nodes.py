@@ -104,7 +104,11 @@ def test_new_target_preempts_the_current_one(harness, ros_context, default_table
     assert harness.spin_until(lambda: len(_decisions(harness, "first")) >= 3, 20)
     harness.send_target(["pendulum_joint"], [0.3], "second")
     assert harness.spin_until(lambda: "arrived" in harness.events("second"), 20)
-    assert "preempted" in harness.events("second")
+    # The replaced target ends with its own status (phase preempted); the new one is planned.
+    assert harness.events("first")[-1] == "preempted"
+    assert [s["phase"] for s in harness.statuses if s.get("target_id") == "first"][-1] == \
+        "preempted"
+    assert "planned" in harness.events("second")
     assert "arrived" not in harness.events("first")
     _assert_one_command_per_step(nodes["plant"])
 

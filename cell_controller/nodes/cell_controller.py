@@ -1,42 +1,62 @@
 """cell_controller: the discrete-event gross-motion controller as a ROS 2 node.
 
-Thin adapter around :class:`cell_controller.core.controller.CellController`: JointState → state, one core
-decision per Δt, bang-bang effort → ``/effort_controller/commands`` every controller period.
+Thin adapter: messages → plain values → one :class:`cell_controller.core.supervisor.Supervisor`
+call → messages. The supervisor (ROS-free) holds activation times, the Δt cadence,
+pre-emption, ownership and holding on loss; :class:`CellController` takes the Δt decisions.
 
-Targets: a one-point ``trajectory_msgs/JointTrajectory`` on ``/cell_controller/joint_trajectory``
+Targets: a one-point ``trajectory_msgs/JointTrajectory`` on ``cell_controller/joint_trajectory``
 whose ``header.stamp`` is, as for joint_trajectory_controller, the time (the plant's clock) at
-which it takes effect — 0 for at once; ``header.frame_id`` is echoed as ``target_id``.
+which it takes effect — 0 for at once; ``header.frame_id`` is echoed as ``target_id``. Both a
+volatile publisher (``ros2 topic pub``) and a latched (transient local) one, such as
+task_planner, are heard: two subscriptions, deduplicated.
 
 Handoff protocol (exactly one controller commands the plant at any time): a message on
-``/cell_mapping/handoff`` (JointState) gives control to ``header.frame_id`` for every state
+``cell_mapping/handoff`` (JointState) gives control to ``header.frame_id`` for every state
 newer than ``header.stamp`` (the last state the old owner commanded), with the target in
 name/position/velocity. For a new target while fine motion holds, the controller asks it to
-yield on ``/fine_motion/release`` (``header.stamp``: the target's activation time); fine motion
-hands over at the first state from then on. Activation times make lockstep runs with a
-planner deterministic: every switch happens at a stated plant time, not when a message lands.
+yield on ``fine_motion/release`` (``header.stamp``: the target's activation time), again for
+every newer target and every ``release_retry_s`` until fine motion answers; fine motion hands
+over at the first state from then on. Every hold handed to fine motion lies in the swath.
+
+Status: JSON on ``cell_controller/status`` (events: the closed set
+:class:`~cell_controller.core.supervisor.StatusEvent`), and the same fields as
+``diagnostic_msgs`` key-values on ``diagnostics`` for ``ros2 topic echo`` and standard tools.
 """
 
 from __future__ import annotations
 
+import collections
+import json
 import time
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, Header, String
 from trajectory_msgs.msg import JointTrajectory
 
-from cell_controller.ros import common as rc
-from cell_controller.core.controller import CellController, Event, Phase, TargetStatus
-from cell_controller.core.handoff import Arrival, OwnershipGate
+from cell_controller.core.controller import CellController
 from cell_controller.core.joint_io import StateError, state_from_named
-from cell_tables.errors import TableFileError
+from cell_controller.core.limits import StateLimits
+from cell_controller.core.supervisor import (STATUS_KEYS, Command, Handoff, ReleaseRequest,
+                                             Status, Supervisor)
+from cell_controller.ros import common as rc
+from cell_tables.errors import CellMappingError, ConfigError, TableFileError
 from cell_tables.tablefile import load_tables
 
 _LEVEL = {"ok": DiagnosticStatus.OK, "warn": DiagnosticStatus.WARN,
           "error": DiagnosticStatus.ERROR}
+_SEEN_TARGETS = 64          # deduplication window of the two target subscriptions
+
+
+def _text(value) -> str:
+    # Every key on every diagnostics message (empty where it does not apply), plain text.
+    if value is None:
+        return ""
+    return value if isinstance(value, str) else json.dumps(value)
 
 
 class CellControllerNode(Node):
@@ -50,8 +70,8 @@ class CellControllerNode(Node):
             raise TableFileError("parameter tables_file is required")
         self.tables = load_tables(tables_file)          # once, at start-up
         self.joints = rc.declare(self, "joints", list(self.tables.joint_names),
-                                 "joint names, in the order of the effort command",
-                                 read_only=True)
+                                 "joint names, in the order of the effort command; must be "
+                                 "the tables' and those of /joint_states", read_only=True)
         self.controller_period_s = rc.declare(self, "controller_period_s", 0.01,
                                               "period of /joint_states and of the commands "
                                               "(s); divides the tables' Δt",
@@ -60,25 +80,24 @@ class CellControllerNode(Node):
             joint_names=self.joints, controller_period_s=self.controller_period_s)
         policy = rc.declare(self, "policy", "generalized",
                             "schedules: generalized (robust, default) or nominal (the paper's "
-                            "simple cell mapping)", read_only=True)
-        self.state_timeout_s = rc.declare(self, "state_timeout_s", 0.5,
-                                          "no /joint_states for this long (wall) = state lost",
-                                          range_=(0.001, 60.0))
-        self.core = CellController(self.tables, policy)
-        self.dt_cell_ns = int(round(self.tables.dt_cell_s * 1e9))
-        self.period_ns = int(round(self.controller_period_s * 1e9))
-        self._zero = [0.0] * len(self.joints)
-
-        self.gate = OwnershipGate(owner=False)   # fine motion holds at start
-        self.awaiting_release = False
-        self.pending = None                      # (activation_ns, target state, target id)
-        self.last_decision_ns = None
-        self.effort = self._zero
-        self.target_id = ""
-        self.target_started_ns = None
-        self.state_lost = False
-        self._last_state_wall = time.monotonic()
-        self.status = {}
+                            "simple cell mapping); can be set between targets")
+        state_timeout_s = rc.declare(self, "state_timeout_s", 0.5,
+                                     "no /joint_states for this long (wall) while in charge = "
+                                     "state lost: zero effort", range_=(0.001, 60.0))
+        release_retry_s = rc.declare(self, "release_retry_s", 0.5,
+                                     "resend an unanswered release request to fine motion "
+                                     "after this long (wall, s)", range_=(0.01, 60.0))
+        self.executor_kind = rc.declare_executor(self)
+        self.supervisor = Supervisor(CellController(self.tables, policy),
+                                     StateLimits.from_tables(self.tables),
+                                     self.controller_period_s, state_timeout_s=state_timeout_s,
+                                     release_retry_s=release_retry_s)
+        rc.honour_parameters(self, {"policy": self._set_policy,
+                                    "state_timeout_s": self._set_state_timeout,
+                                    "release_retry_s": self._set_release_retry})
+        self.counts = collections.Counter()       # messages handled, per input (tests, fuzz)
+        self._seen_targets = collections.OrderedDict()
+        self._release_wall_ns = None
 
         self.command_pub = self.create_publisher(Float64MultiArray, rc.EFFORT_COMMANDS,
                                                  rc.STREAM_QOS)
@@ -87,205 +106,163 @@ class CellControllerNode(Node):
         self.handoff_pub = self.create_publisher(JointState, rc.HANDOFF, rc.EVENT_QOS)
         self.release_pub = self.create_publisher(Header, rc.RELEASE_REQUEST, rc.EVENT_QOS)
         self.create_subscription(JointState, rc.JOINT_STATES, self._on_state, rc.STREAM_QOS)
-        self.create_subscription(JointTrajectory, rc.TARGET, self._on_target, rc.LATCHED_QOS)
+        # Targets from a volatile publisher (ros2 topic pub, as joint_trajectory_controller
+        # takes them) and the latched ones of a planner, also for a late-joining controller.
+        # A transient-local publisher reaches both subscriptions: deduplicated in _on_target.
+        # The latched one cannot match a volatile publisher; that is expected, not a warning.
+        self.create_subscription(JointTrajectory, rc.TARGET, self._on_target,
+                                 rc.TARGET_VOLATILE_QOS)
+        self.create_subscription(JointTrajectory, rc.TARGET, self._on_target, rc.LATCHED_QOS,
+                                 event_callbacks=SubscriptionEventCallbacks(
+                                     incompatible_qos=self._on_incompatible_target_qos))
         self.create_subscription(JointState, rc.HANDOFF, self._on_handoff, rc.EVENT_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(0.05, self._watchdog, clock=steady)
+        self.create_timer(0.05, self._on_tick, clock=steady)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
         self.get_logger().info(
             f"{self.tables.grid.n_cells} cells, Δt {self.tables.dt_cell_s} s = "
-            f"{self.periods_per_cell_step} × {self.controller_period_s} s, policy {policy}")
-        self._report("idle", Event.NONE.value, "ok", "waiting for a target")
+            f"{self.periods_per_cell_step} × {self.controller_period_s} s, policy {policy}, "
+            f"joints {self.joints}")
+        self._emit(self.supervisor.started())
 
-    # ----------------------------------------------------------------- status
-    def _report(self, phase, event, level, message, decision=None, stamp_ns=None,
-                target_id=None):
-        # Fields about the active target only when the status is about it (not about a
-        # target just received or rejected).
-        active = target_id in (None, self.target_id)
-        status = {"stamp_ns": self.gate.last_stamp_ns if stamp_ns is None else stamp_ns,
-                  "phase": phase, "event": event, "level": level, "message": message,
-                  "target_id": self.target_id if target_id is None else target_id,
-                  "owner": self.gate.owner,
-                  "target": list(self.core.target_state or ()) if active else [],
-                  "target_cell": self.core.target_cell if active else 0,
-                  "replans": self.core.replans if active else 0,
-                  "target_started_ns": self.target_started_ns if active else None}
-        if decision is not None:
-            status.update(current_cell=decision.current_cell,
-                          anticipated_cell=decision.anticipated_cell,
-                          steps_to_go=decision.steps_to_go, input_index=decision.input_index,
-                          effort=list(self.effort))
-            if decision.nominal_cells:
-                status["nominal_cells"] = list(decision.nominal_cells)
-        changed = (status["phase"], status["event"]) != (self.status.get("phase"),
-                                                         self.status.get("event"))
-        self.status = status
-        self.status_pub.publish(rc.json_message(status))
-        if changed or level != "ok":
-            self._publish_diagnostics()
-        if level != "ok":
-            log = self.get_logger().warning if level == "warn" else self.get_logger().error
-            log(message, throttle_duration_sec=1.0)
+    # ----------------------------------------------------------------- parameters
+    def _set_policy(self, value):
+        if value not in CellController.POLICIES:
+            raise ConfigError(f"policy: expected one of {CellController.POLICIES} instead of "
+                              f"{value!r}")
+        if value != self.supervisor.policy and (self.supervisor.pending is not None
+                                                or self.supervisor.core.phase.value
+                                                == "moving"):
+            raise ConfigError("policy: can change only between targets")
+        return lambda: self.supervisor.set_policy(value)
 
-    def _publish_diagnostics(self):
-        s = self.status
+    def _set_state_timeout(self, value):
+        return lambda: setattr(self.supervisor, "state_timeout_s", float(value))
+
+    def _set_release_retry(self, value):
+        return lambda: setattr(self.supervisor, "release_retry_s", float(value))
+
+    @property
+    def gate(self):
+        return self.supervisor.gate
+
+    # ----------------------------------------------------------------- outputs
+    def _emit(self, actions):
+        for action in actions:
+            if type(action) is Command:
+                self.command_pub.publish(Float64MultiArray(data=list(action.effort)))
+            elif type(action) is Status:
+                self._publish_status(action.payload)
+            elif type(action) is Handoff:
+                n = len(self.joints)
+                msg = JointState(name=list(self.joints), position=list(action.target[:n]),
+                                 velocity=list(action.target[n:]))
+                msg.header.stamp = rc.ns_to_stamp(action.after_ns, Time)
+                msg.header.frame_id = rc.FINE_MOTION
+                self.handoff_pub.publish(msg)
+            elif type(action) is ReleaseRequest:
+                if self._release_wall_ns is None:
+                    self._release_wall_ns = time.time_ns()
+                self.release_pub.publish(Header(frame_id=rc.CELL_CONTROLLER, stamp=rc.ns_to_stamp(
+                    action.activation_ns, Time)))
+
+    def _publish_status(self, payload):
+        self.status_pub.publish(rc.json_message(payload))
+        self._publish_diagnostics(payload)
+        # One call site per severity: rclpy refuses a severity change at one call site.
+        level = payload["level"]
+        if level == "error":
+            self.get_logger().error(payload["message"], throttle_duration_sec=1.0)
+        elif level == "warn":
+            self.get_logger().warning(payload["message"], throttle_duration_sec=1.0)
+
+    def _publish_diagnostics(self, payload=None):
+        s = payload if payload is not None else self.supervisor.last_status
+        if not s:
+            return
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.status = [DiagnosticStatus(
-            level=_LEVEL[s.get("level", "ok")], name="cell_controller",
-            message=f"{s.get('phase')}: {s.get('message')}", hardware_id="cell_mapping_control",
-            values=[KeyValue(key=k, value=str(v)) for k, v in s.items()])]
+            level=_LEVEL[s["level"]], name=self.get_fully_qualified_name().lstrip("/"),
+            message=f"{s['phase']}/{s['event']}: {s['message']}",
+            hardware_id="cell_mapping_control",
+            values=[KeyValue(key=k, value=_text(s.get(k))) for k in STATUS_KEYS])]
         self.diag_pub.publish(msg)
 
-    # ----------------------------------------------------------------- commands
-    def _command(self, effort, stamp_ns):
-        self.effort = list(effort)
-        self.command_pub.publish(Float64MultiArray(data=self.effort))
-        self.gate.commanded(stamp_ns)
-
-    def _hand_to_fine_motion(self, stamp_ns, target_state):
-        msg = JointState(name=list(self.joints),
-                         position=list(target_state[:len(self.joints)]),
-                         velocity=list(target_state[len(self.joints):]))
-        msg.header.stamp = rc.ns_to_stamp(self.gate.give_up(), Time)
-        msg.header.frame_id = rc.FINE_MOTION
-        self.handoff_pub.publish(msg)
-
     # ----------------------------------------------------------------- callbacks
-    def _on_target(self, msg: JointTrajectory):
-        target_id = msg.header.frame_id or str(rc.stamp_to_ns(msg.header.stamp))
+    def _guarded(self, call, *args):
+        """The callback boundary: a domain error ends in a safe state and a status."""
+        try:
+            actions = call(*args)
+        except CellMappingError as exc:
+            self.counts["faults"] += 1
+            actions = self.supervisor.fault(f"{type(exc).__name__}: {exc}", time.monotonic())
+        self._emit(actions)
+
+    def _on_state(self, msg: JointState):
+        self.counts["states"] += 1
+        stamp_ns = rc.stamp_to_ns(msg.header.stamp)
+        try:
+            state, error = state_from_named(msg.name, msg.position, msg.velocity,
+                                            self.joints), None
+        except StateError as exc:
+            state, error = None, str(exc)
+        self._guarded(self.supervisor.on_state, stamp_ns, state, time.monotonic(), error)
+
+    def _on_target(self, msg: JointTrajectory, info: dict):
+        # Two arguments: rclpy then passes the message info (source timestamp, sequence).
+        stamp_ns = rc.stamp_to_ns(msg.header.stamp)
+        if info is not None:
+            key = (info.get("source_timestamp"), info.get("publication_sequence_number"),
+                   msg.header.frame_id, stamp_ns)
+            if key in self._seen_targets:
+                return                        # the same message through the other subscription
+            self._seen_targets[key] = None
+            if len(self._seen_targets) > _SEEN_TARGETS:
+                self._seen_targets.popitem(last=False)
+        self.counts["targets"] += 1
+        target_id = msg.header.frame_id or str(stamp_ns)
         try:
             if not msg.points:
                 raise StateError("trajectory has no points")
             point = msg.points[-1]   # the goal: a one-point trajectory, or its last point
-            target = state_from_named(msg.joint_names, point.positions, point.velocities,
-                                      self.joints)
+            target, error = state_from_named(msg.joint_names, point.positions,
+                                             point.velocities, self.joints), None
         except StateError as exc:
-            self._report("rejected", "rejected", "error", f"target {target_id}: {exc}",
-                         target_id=target_id)
-            return
-        result = self.core.check_target(target)
-        if result is not TargetStatus.ACCEPTED:
-            # The previous target, if any, stays in force; nothing is handed over.
-            self._report("rejected", result.value, "error",
-                         f"target {target_id} {list(target)} rejected: {result.value}",
-                         target_id=target_id)
-            return
-        activation_ns = rc.stamp_to_ns(msg.header.stamp)
-        self.pending = (activation_ns, target, target_id)
-        self._report(self.status.get("phase", "idle"), "target_received", "ok",
-                     f"target {target_id} {list(target)} takes effect at "
-                     f"{activation_ns * 1e-9:.3f} s", target_id=target_id)
-        if not self.gate.owner and not self.awaiting_release:
-            self.awaiting_release = True
-            self.release_pub.publish(Header(frame_id=rc.CELL_CONTROLLER,
-                                            stamp=rc.ns_to_stamp(activation_ns, Time)))
-        # As owner, the target takes effect at the first state from activation_ns (_control).
+            target, error = None, str(exc)
+        self._guarded(self.supervisor.on_target, stamp_ns, target, target_id, time.monotonic(),
+                      error)
 
-    def _activate_pending(self):
-        activation_ns, target, target_id = self.pending
-        self.pending = None
-        moving = self.core.phase is Phase.MOVING
-        self.core.set_target(target)
-        self.target_id = target_id
-        self.target_started_ns = None
-        self.last_decision_ns = None
-        if moving:
-            self._report("moving", "preempted", "ok", f"new target {target_id}: replanning")
+    def _on_incompatible_target_qos(self, _info):
+        self.get_logger().debug("a volatile target publisher: heard on the volatile "
+                                "subscription")
 
-    def _on_handoff(self, msg: JointState):
-        if msg.header.frame_id != rc.CELL_CONTROLLER or not self.awaiting_release:
+    def _on_handoff(self, msg: JointState, info: dict):
+        self.counts["handoffs"] += 1
+        if msg.header.frame_id != rc.CELL_CONTROLLER or not self.supervisor.awaiting_release:
             return
-        self.awaiting_release = False
-        latest = self.gate.take(rc.stamp_to_ns(msg.header.stamp))
-        if latest is not None:
-            self._control(*latest)
+        sent = info.get("source_timestamp") if info is not None else None
+        if sent and self._release_wall_ns is not None and sent < self._release_wall_ns:
+            return        # an old handoff (latched history) from before this request: stale
+        self._guarded(self.supervisor.on_handoff, rc.stamp_to_ns(msg.header.stamp),
+                      time.monotonic())
+        if not self.supervisor.awaiting_release:
+            self._release_wall_ns = None
 
-    def _on_state(self, msg: JointState):
-        stamp_ns = rc.stamp_to_ns(msg.header.stamp)
-        self._last_state_wall = time.monotonic()
-        try:
-            payload = state_from_named(msg.name, msg.position, msg.velocity, self.joints)
-        except StateError as exc:
-            payload = exc
-        arrival = self.gate.arrive(stamp_ns, payload)
-        if arrival is Arrival.OUT_OF_ORDER:
-            self._report(self.status.get("phase", "idle"), "out_of_order", "warn",
-                         f"state stamp {stamp_ns} ns older than {self.gate.last_stamp_ns} ns: "
-                         f"dropped")
-            return
-        if arrival is Arrival.RESEND:
-            if self.gate.owns(stamp_ns):
-                self._command(self.effort, stamp_ns)   # the plant did not get it: again
-            return
-        if self.state_lost:
-            self.state_lost = False
-            self.last_decision_ns = None      # replan from wherever it is now
-            self._report(self.status.get("phase", "idle"), "state_restored", "ok",
-                         "joint states are back")
-        if self.gate.owns(stamp_ns):
-            self._control(stamp_ns, payload)
+    def _on_tick(self):
+        self._guarded(self.supervisor.tick, time.monotonic())
 
-    def _control(self, stamp_ns, state):
-        if self.pending is not None and stamp_ns >= self.pending[0]:
-            self._activate_pending()
-        if isinstance(state, StateError):
-            self._command(self._zero, stamp_ns)   # the state is unusable: no drive
-            self.last_decision_ns = None          # decide afresh at the next good state
-            self._report("fault", "bad_state", "error", f"joint state rejected: {state}")
-            return
-        if self.core.phase is not Phase.MOVING:
-            # In charge, but no target in effect yet (it waits for its activation time).
-            self._command(self._zero, stamp_ns)
-            return
-        due = (self.last_decision_ns is None
-               or stamp_ns - self.last_decision_ns >= self.dt_cell_ns - self.period_ns // 2)
-        if not due:
-            self._command(self.effort, stamp_ns)      # hold the input for the rest of Δt
-            return
-        self.last_decision_ns = stamp_ns
-        if self.target_started_ns is None:
-            self.target_started_ns = stamp_ns
-        decision = self.core.decide(state)
-        if decision.input_index is None and self.pending is not None:
-            # Done with this target while the next one waits: take it up now rather than
-            # hand over and back (which could cross the release request in flight).
-            self._activate_pending()
-            self._control(stamp_ns, state)
-            return
-        if decision.event is Event.ARRIVED:
-            self._hand_to_fine_motion(stamp_ns, self.core.target_state)
-            self._report(Phase.ARRIVED.value, Event.ARRIVED.value, "ok",
-                         f"in target cell {decision.current_cell}: handed to fine motion",
-                         decision, stamp_ns)
-            return
-        if decision.input_index is None:
-            # Unreachable or outside the swath: fine motion holds the current position.
-            n = len(self.joints)
-            hold = tuple(state[:n]) + (0.0,) * n
-            self._hand_to_fine_motion(stamp_ns, hold)
-            self._report(decision.phase.value, Event.LOST.value, "error",
-                         f"{decision.phase.value} from cell {decision.current_cell}: holding",
-                         decision, stamp_ns)
-            return
-        self._command(self.core.effort_of(decision.input_index), stamp_ns)
-        self._report(Phase.MOVING.value, decision.event.value, "ok",
-                     f"cell {decision.current_cell} → {decision.anticipated_cell}, "
-                     f"{decision.steps_to_go} Δt to go", decision, stamp_ns)
-
-    def _watchdog(self):
-        if self.state_lost or not self.gate.owner:
-            return
-        if time.monotonic() - self._last_state_wall > self.state_timeout_s:
-            self.state_lost = True
-            self._command(self._zero, self.gate.last_commanded_ns)
-            self._report("fault", "state_lost", "error",
-                         f"no /joint_states for {self.state_timeout_s} s: zero effort")
+    def on_shutdown(self):
+        """Before the node goes: fine motion holds a safe position, statuses end."""
+        from rclpy.duration import Duration
+        self._emit(self.supervisor.shutdown())
+        for pub in (self.handoff_pub, self.status_pub):
+            pub.wait_for_all_acked(Duration(seconds=0.5))   # delivered before the node goes
 
 
 def main(args=None):
-    return rc.run_node(CellControllerNode, args, usage=rc.node_usage('cell_controller', CellControllerNode))
+    return rc.run_node(CellControllerNode, args,
+                       usage=rc.node_usage("cell_controller", CellControllerNode))
 
 
 if __name__ == "__main__":

@@ -28,6 +28,9 @@ from cell_tables.errors import ConfigError
 
 _TASK_KEYS = {"name", "position", "velocity", "timeout_s"}
 _FILE_KEYS = {"joints", "timeout_s", "settle", "tasks"}
+#: Controller status phases that end a task (cell_controller.core.supervisor.StatusPhase).
+_NEVER_IN_EFFECT = {"rejected", "superseded"}
+_FAILED = {"unreachable", "outside_swath", "preempted", "stopped"}
 
 
 def load_tasks(path):
@@ -78,6 +81,13 @@ class TaskPlanner(Node):
         self.first_activation_s = rc.declare(self, "first_activation_s", 0.5,
                                              "plant time at which the first target takes "
                                              "effect (s)", range_=(0.0, 3600.0))
+        self.executor_kind = rc.declare_executor(self)
+        rc.honour_parameters(self, {
+            "wall_timeout_s": lambda v: lambda: setattr(self, "wall_timeout_s", float(v)),
+            "activation_lead_s": lambda v: lambda: setattr(self, "activation_lead_s",
+                                                           float(v)),
+            "first_activation_s": lambda v: lambda: setattr(self, "first_activation_s",
+                                                            float(v))})
         self.results = []
         self.done = False
         self.exit_status = 0
@@ -163,10 +173,12 @@ class TaskPlanner(Node):
             current["started_ns"] = status["target_started_ns"]
         if self._plant_time_check(status["stamp_ns"]):
             return
-        if status["phase"] == "rejected":
+        # Every status names its own target's phase (a received target is "pending").
+        phase = status.get("phase")
+        if phase in _NEVER_IN_EFFECT:
             self._finish("rejected", status["message"])
-        elif status["event"] == "lost":
-            self._finish("failed", status["message"], replans=status["replans"])
+        elif phase in _FAILED:
+            self._finish("failed", status["message"], replans=status.get("replans"))
         elif status["event"] == "arrived":
             current["arrived"] = status
             if not self.settle:

@@ -1,13 +1,16 @@
-"""resimulate: feed a recorded run's states into the controller core; compare its decisions.
+"""resimulate: replay a recorded run's messages into the supervisor; compare its decisions.
 
 Usage::
 
-    resimulate run.mcap --tables T.npz [--policy generalized]
+    resimulate run.mcap --tables T.npz [--policy generalized] [--controller-period-s 0.01]
+               [--namespace /arm1]
 
-A regression harness: for every decision the recorded controller took (its status messages),
-the state recorded at that stamp goes into a fresh :class:`CellController` with the same
-targets in the same order; the first decision that differs (event, input, current or
-anticipated cell, steps to go) is reported. Exit status 0 when all agree.
+A regression harness for table, controller or supervisor changes: the recorded targets,
+joint states and fine motion's handoffs go, in the order they were recorded, into a fresh
+:class:`cell_controller.core.supervisor.Supervisor` — the same implementation the node runs —
+and every Δt decision it takes (its decision statuses) is compared with the recorded
+controller's: the first that differs (stamp, target, event, input, current or anticipated
+cell, steps to go) is reported. Exit status 0 when all agree.
 """
 
 from __future__ import annotations
@@ -17,12 +20,14 @@ import dataclasses
 import json
 import sys
 
+from cell_controller.core.controller import CellController
+from cell_controller.core.joint_io import StateError, state_from_named
+from cell_controller.core.supervisor import Status, Supervisor
 from cell_controller.offline.analysis import read_messages
-from cell_controller.core.controller import CellController, TargetStatus
-from cell_controller.core.joint_io import state_from_named
 
 DECISION_EVENTS = ("planned", "on_plan", "replanned", "arrived", "lost")
-COMPARED = ("event", "input_index", "current_cell", "anticipated_cell", "steps_to_go")
+COMPARED = ("stamp_ns", "target_id", "event", "input_index", "current_cell",
+            "anticipated_cell", "steps_to_go")
 
 
 @dataclasses.dataclass
@@ -35,45 +40,74 @@ class ResimulationResult:
         return self.divergence is None
 
 
-def resimulate(recording, tables, policy="generalized") -> ResimulationResult:
-    states, statuses, targets = {}, [], {}
-    for topic, _, msg in read_messages(recording, topics=["/joint_states",
-                                                          "/cell_controller/status",
-                                                          "/cell_controller/joint_trajectory"]):
-        if topic == "/joint_states":
-            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-            states.setdefault(stamp, state_from_named(msg.name, msg.position, msg.velocity,
-                                                      tables.joint_names))
-        elif topic == "/cell_controller/status":
-            statuses.append(json.loads(msg.data))
-        else:
-            point = msg.points[-1]
-            targets[msg.header.frame_id] = state_from_named(
-                msg.joint_names, point.positions, point.velocities, tables.joint_names)
-    core = CellController(tables, policy)
-    current_target, count = None, 0
-    for status in statuses:
-        if status.get("event") not in DECISION_EVENTS or "current_cell" not in status:
+def _ns(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def _decision(payload) -> dict | None:
+    if payload.get("event") not in DECISION_EVENTS or payload.get("current_cell") is None:
+        return None
+    return {k: payload.get(k) for k in COMPARED}
+
+
+def resimulate(recording, tables, policy="generalized", controller_period_s=0.01,
+               namespace="/") -> ResimulationResult:
+    prefix = "/" + namespace.strip("/") + "/" if namespace.strip("/") else "/"
+    topics = {prefix + "joint_states": "state", prefix + "cell_controller/status": "status",
+              prefix + "cell_controller/joint_trajectory": "target",
+              prefix + "cell_mapping/handoff": "handoff"}
+    supervisor = Supervisor.from_tables(tables, policy, controller_period_s,
+                                        state_timeout_s=float("inf"))
+    joints = tables.joint_names
+    recorded, mine = [], []
+    for topic, log_time_ns, msg in read_messages(recording, topics=list(topics)):
+        kind, now_s = topics[topic], log_time_ns * 1e-9
+        if kind == "status":
+            decision = _decision(json.loads(msg.data))
+            if decision is not None:
+                recorded.append(decision)
             continue
-        if status["target_id"] != current_target:
-            current_target = status["target_id"]
-            if core.set_target(targets[current_target]) is not TargetStatus.ACCEPTED:
-                return ResimulationResult(count, {"stamp_ns": status["stamp_ns"],
-                                                  "target_id": current_target,
-                                                  "recorded": "accepted",
-                                                  "resimulated": "rejected"})
-        decision = core.decide(states[status["stamp_ns"]])
-        mine = {"event": decision.event.value, "input_index": decision.input_index,
-                "current_cell": decision.current_cell,
-                "anticipated_cell": decision.anticipated_cell,
-                "steps_to_go": decision.steps_to_go}
-        recorded = {k: status.get(k) for k in COMPARED}
-        count += 1
-        if mine != recorded:
-            return ResimulationResult(count, {"stamp_ns": status["stamp_ns"],
-                                              "target_id": current_target,
-                                              "recorded": recorded, "resimulated": mine})
-    return ResimulationResult(count, None)
+        if kind == "state":
+            try:
+                state, error = state_from_named(msg.name, msg.position, msg.velocity,
+                                                joints), None
+            except StateError as exc:
+                state, error = None, str(exc)
+            actions = supervisor.on_state(_ns(msg.header.stamp), state, now_s, error)
+        elif kind == "target":
+            try:
+                if not msg.points:
+                    raise StateError("trajectory has no points")
+                point = msg.points[-1]
+                target, error = state_from_named(msg.joint_names, point.positions,
+                                                 point.velocities, joints), None
+            except StateError as exc:
+                target, error = None, str(exc)
+            actions = supervisor.on_target(_ns(msg.header.stamp), target,
+                                           msg.header.frame_id or str(_ns(msg.header.stamp)),
+                                           now_s, error)
+        elif msg.header.frame_id == "cell_controller":
+            actions = supervisor.on_handoff(_ns(msg.header.stamp), now_s)
+        else:
+            continue
+        for action in actions:
+            if type(action) is Status:
+                decision = _decision(action.payload)
+                if decision is not None:
+                    mine.append(decision)
+    for count, (rec, sim) in enumerate(zip(recorded, mine), start=1):
+        if rec != sim:
+            return ResimulationResult(count, {"stamp_ns": rec["stamp_ns"],
+                                              "target_id": rec["target_id"],
+                                              "recorded": rec, "resimulated": sim})
+    if len(recorded) != len(mine):
+        longer = recorded if len(recorded) > len(mine) else mine
+        extra = longer[min(len(recorded), len(mine))]
+        return ResimulationResult(min(len(recorded), len(mine)), {
+            "stamp_ns": extra["stamp_ns"], "target_id": extra["target_id"],
+            "recorded": extra if longer is recorded else None,
+            "resimulated": extra if longer is mine else None})
+    return ResimulationResult(len(recorded), None)
 
 
 def main(argv=None) -> int:
@@ -83,8 +117,11 @@ def main(argv=None) -> int:
     parser.add_argument("recording")
     parser.add_argument("--tables", required=True)
     parser.add_argument("--policy", choices=CellController.POLICIES, default="generalized")
+    parser.add_argument("--controller-period-s", type=float, default=0.01)
+    parser.add_argument("--namespace", default="/", help="the recorded robot's namespace")
     args = parser.parse_args(argv)
-    result = resimulate(args.recording, load_tables(args.tables), args.policy)
+    result = resimulate(args.recording, load_tables(args.tables), args.policy,
+                        args.controller_period_s, args.namespace)
     if result.agrees:
         print(f"{result.decisions} decisions re-simulated: all agree with the recording")
         return 0

@@ -15,7 +15,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
-from cell_tables.errors import CellMappingError
+from cell_tables.errors import CellMappingError, ConfigError
 
 # Topic names, relative: a namespace (``--ros-args -r __ns:=/arm1``) or a remap puts two
 # robots side by side in one graph. /clock stays absolute: ROS time reads it there.
@@ -41,6 +41,11 @@ STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: Targets from a volatile publisher (``ros2 topic pub``'s default), as
+#: joint_trajectory_controller subscribes: the system default QoS, depth 10.
+TARGET_VOLATILE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                                 reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.VOLATILE)
 #: Status and handoff events: reliable, a late joiner gets the recent ones.
 EVENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20,
                        reliability=ReliabilityPolicy.RELIABLE,
@@ -108,6 +113,57 @@ def declare(node, name, default, description, *, read_only=False, range_=None):
     return node.declare_parameter(name, default, descriptor).value
 
 
+def honour_parameters(node, appliers: dict) -> None:
+    """Honour ``ros2 param set`` for the parameters named in ``appliers``.
+
+    ``appliers[name](value)`` validates the new value and returns a callable that applies it,
+    or raises CellMappingError / ValueError / TypeError with the reason. A set is checked in
+    full before anything is applied, so that a refused set changes nothing. Parameters declared
+    read-only are refused by rclpy with its own reason; give every other parameter an
+    applier.
+    """
+    from rcl_interfaces.msg import SetParametersResult
+
+    def on_set(params):
+        apply = []
+        for param in params:
+            if param.name in appliers:
+                try:
+                    apply.append(appliers[param.name](param.value))
+                except (CellMappingError, ValueError, TypeError) as exc:
+                    return SetParametersResult(successful=False, reason=str(exc))
+        for fn in apply:
+            fn()
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(on_set)
+
+
+#: Executors a node can spin in (``executor`` parameter).
+EXECUTORS = ("single_threaded", "events")
+
+
+def declare_executor(node) -> str:
+    """Declare the read-only ``executor`` parameter; return its value (checked)."""
+    kind = declare(node, "executor", "single_threaded",
+                   "executor run_node spins this node in: single_threaded, or events "
+                   "(rclpy.experimental.EventsExecutor)", read_only=True)
+    if kind not in EXECUTORS:
+        raise ConfigError(f"executor: expected one of {EXECUTORS} instead of {kind!r}")
+    return kind
+
+
+def make_executor(kind: str = "single_threaded", context=None):
+    """A SingleThreadedExecutor, or rclpy's experimental EventsExecutor (``events``)."""
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    if kind == "single_threaded":
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor(context=context)
+    raise ConfigError(f"executor: expected one of {EXECUTORS} instead of {kind!r}")
+
+
 def json_message(payload: dict) -> String:
     return String(data=json.dumps(payload, separators=(",", ":")))
 
@@ -136,26 +192,50 @@ def run_node(node_factory, args=None, until=None, usage: str | None = None) -> i
 
     ``until(node)``, if given, ends the spin when true and gives the exit status
     (``node.exit_status``, 0 if absent). With ``usage`` given, ``--help`` prints it and
-    returns 0 before rclpy starts.
+    returns 0 before rclpy starts. The node spins in the executor its ``executor_kind``
+    names (:func:`declare_executor`; single-threaded if absent). A node class with an
+    ``on_shutdown()`` method gets it called on SIGINT or SIGTERM while the context is still
+    up, so that it can leave the robot in a safe state (rclpy's own signal handlers, which
+    shut the context down first, are not installed for it).
     """
     if usage is not None and wants_help(args, usage):
         return 0
-    rclpy.init(args=args)
+    graceful = callable(getattr(node_factory, "on_shutdown", None))
+    if graceful:
+        import signal
+
+        from rclpy.signals import SignalHandlerOptions
+
+        def interrupt(signum, frame):
+            raise KeyboardInterrupt(signum)
+
+        # Both, explicitly: a background process may have inherited SIGINT ignored.
+        signal.signal(signal.SIGINT, interrupt)
+        signal.signal(signal.SIGTERM, interrupt)
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    else:
+        rclpy.init(args=args)
     try:
         node = node_factory()
+        executor = make_executor(getattr(node, "executor_kind", "single_threaded"))
     except CellMappingError as exc:  # start-up misconfiguration: say why, exit non-zero
         rclpy.logging.get_logger("cell_mapping_control").fatal(str(exc))
         rclpy.try_shutdown()
         return 2
+    executor.add_node(node)
     try:
-        if until is None:
-            rclpy.spin(node)
-        else:
-            while rclpy.ok() and not until(node):
-                rclpy.spin_once(node, timeout_sec=0.1)
+        while rclpy.ok() and not (until is not None and until(node)):
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        if graceful and rclpy.ok():
+            try:
+                node.on_shutdown()
+                executor.spin_once(timeout_sec=0.05)    # let the last messages go out
+            except Exception as exc:  # noqa: BLE001 — shutting down: report, carry on
+                node.get_logger().error(f"on_shutdown: {exc}")
+        executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
     return getattr(node, "exit_status", 0)
