@@ -84,12 +84,17 @@ def default_trips(config) -> TaskSet:
                   if a != b]
     positions = starts + targets
     return TaskSet(name="default_trips", tasks=tuple(tasks),
-                   position_range_rad=(min(positions), max(positions)))
+                   position_range_rad=(float(min(positions)), float(max(positions))))
 
 
 def default_position_range(config) -> tuple:
-    """(low, high) rad: the span of ``config``'s starts and targets (the designed swath's
-    position range at rest)."""
+    """(low, high) rad: the rest positions ``config``'s swath is designed for — its
+    ``resolved_position_range()`` where the configuration has one, else the span of its
+    starts and targets."""
+    resolved = getattr(config, "resolved_position_range", None)
+    if callable(resolved):
+        low, high = resolved()
+        return (float(low), float(high))
     positions = tuple(config.starts_rad) + tuple(config.targets_rad)
     return (float(min(positions)), float(max(positions)))
 
