@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import platform
 import statistics
 import sys
@@ -54,11 +55,14 @@ def bench_core(config_path) -> list[tuple[str, str, str]]:
     compile_best, compile_median = _best_of(lambda: compile_tables(config), 3)
     tables, _ = compile_tables(config)
     rows = [("compile default pendulum tables", f"{compile_best:.3f} s (median "
-             f"{compile_median:.3f} s)", "< 2 s")]
+             f"{compile_median:.3f} s)", "≤ 10 s")]
+    # Whichever schedules the tables hold (the nominal ones are optional).
+    schedules = next(s for s in (tables.generalized, tables.schedules) if s is not None)
     with tempfile.TemporaryDirectory() as tmp:
         path = save_tables(tables, Path(tmp) / "tables.npz")
-        rows.append(("table file size", f"{path.stat().st_size / 1024:.0f} KiB "
-                     f"({tables.grid.n_cells} cells, {tables.schedules.n_targets} targets)", ""))
+        rows.append(("table file size", f"{path.stat().st_size / 1024:.1f} KiB "
+                     f"({tables.grid.n_cells} cells, {schedules.n_targets} targets)",
+                     "≤ 64 KiB"))
         load_best, load_median = _best_of(lambda: load_tables(path), 20)
         rows.append(("load table file (validated, checksum)",
                      f"{load_best * 1e3:.2f} ms (median {load_median * 1e3:.2f} ms)", "< 10 ms"))
@@ -121,8 +125,10 @@ def main(argv=None) -> int:
     for what, result, target in rows:
         print(f"| {what} | {result} | {target} |")
     if args.json:
-        args.json.write_text(json.dumps({"machine": _machine(), "date": time.strftime(
-            "%Y-%m-%d"), "rows": rows, **details}, indent=1, default=_jsonable))
+        # Strict JSON: a non-finite ratio (a task that did not settle) is written as null.
+        args.json.write_text(json.dumps(_finite_or_null({
+            "machine": _machine(), "date": time.strftime("%Y-%m-%d"), "rows": rows,
+            **details}), indent=1, default=_jsonable, allow_nan=False))
     return 0
 
 
@@ -151,6 +157,16 @@ def _machine():
     except OSError:
         pass
     return f"{model}, {_cpu_count()} cores, Python {platform.python_version()}"
+
+
+def _finite_or_null(value):
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite_or_null(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite_or_null(v) for v in value]
+    return value
 
 
 def _jsonable(value):
