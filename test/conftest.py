@@ -78,8 +78,7 @@ def ros_context():
 class Harness:
     """Nodes in one executor of a test context, plus a probe that plays planner or plant."""
 
-    def __init__(self, context, nodes=()):
-        from rclpy.executors import SingleThreadedExecutor
+    def __init__(self, context, nodes=(), executor_kind="single_threaded"):
         from rclpy.node import Node
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray, Header, String
@@ -88,7 +87,7 @@ class Harness:
         from cell_controller.ros import common as rc
 
         self.rc = rc
-        self.executor = SingleThreadedExecutor(context=context)
+        self.executor = rc.make_executor(executor_kind, context=context)
         self.nodes = list(nodes)
         for node in self.nodes:
             self.executor.add_node(node)
@@ -119,11 +118,13 @@ class Harness:
         self.nodes.remove(node)
         node.destroy_node()
 
-    def send_target(self, joints, positions, target_id, velocities=None):
+    def send_target(self, joints, positions, target_id, velocities=None, stamp_ns=0):
+        from builtin_interfaces.msg import Time
         from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
         msg = JointTrajectory(joint_names=list(joints), points=[JointTrajectoryPoint(
             positions=list(positions), velocities=list(velocities or []))])
         msg.header.frame_id = target_id
+        msg.header.stamp = self.rc.ns_to_stamp(stamp_ns, Time)
         self.target_pub.publish(msg)
 
     def send_state(self, stamp_ns, names, positions, velocities):

@@ -26,6 +26,9 @@ class StateLimits:
 
     ``position_lo/hi`` and ``velocity_abs``: the swath box. ``plausible_lo/hi`` and
     ``plausible_velocity_abs``: beyond these a state is refused as implausible.
+    ``hold_lo/hi``: the centres of the outermost position cells, where holds are clamped
+    (strictly inside the swath: a hold on its very edge would be in no cell); None: the
+    swath box itself.
     """
 
     position_lo: tuple
@@ -34,6 +37,8 @@ class StateLimits:
     plausible_lo: tuple
     plausible_hi: tuple
     plausible_velocity_abs: tuple
+    hold_lo: tuple | None = None
+    hold_hi: tuple | None = None
 
     @classmethod
     def from_tables(cls, tables) -> "StateLimits":
@@ -56,8 +61,10 @@ class StateLimits:
         def floats(values):
             return tuple(float(x) for x in values)
 
+        hold_lo = [0.5 * (float(edges[j][0]) + float(edges[j][1])) for j in range(n)]
+        hold_hi = [0.5 * (float(edges[j][-2]) + float(edges[j][-1])) for j in range(n)]
         return cls(floats(lo), floats(hi), floats(v_abs), floats(p_lo), floats(p_hi),
-                   floats(4.0 * v_abs))
+                   floats(4.0 * v_abs), floats(hold_lo), floats(hold_hi))
 
     @property
     def n_joints(self) -> int:
@@ -81,7 +88,8 @@ class StateLimits:
         return None
 
     def hold_position(self, positions) -> tuple:
-        """``positions`` clamped into the swath's position range (a safe place to hold).
+        """``positions`` clamped into the swath's position range (a safe place to hold):
+        between the centres of its outermost cells.
 
         Raises DimensionError on a wrong length; a non-finite position is replaced by the
         middle of the range (there is nothing better to hold).
@@ -90,7 +98,9 @@ class StateLimits:
             raise DimensionError(f"positions: expected {self.n_joints} values instead of "
                                  f"{len(positions)}")
         out = []
+        lo_all = self.hold_lo if self.hold_lo is not None else self.position_lo
+        hi_all = self.hold_hi if self.hold_hi is not None else self.position_hi
         for j, q in enumerate(positions):
-            lo, hi = self.position_lo[j], self.position_hi[j]
+            lo, hi = lo_all[j], hi_all[j]
             out.append(0.5 * (lo + hi) if not math.isfinite(q) else min(max(float(q), lo), hi))
         return tuple(out)

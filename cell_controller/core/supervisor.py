@@ -31,6 +31,7 @@ import typing
 from cell_controller.core.controller import CellController, Event, Phase, TargetStatus
 from cell_controller.core.handoff import Arrival, OwnershipGate
 from cell_controller.core.limits import StateLimits
+from cell_tables.cells import SINK
 from cell_tables.errors import ConfigError
 
 
@@ -125,6 +126,9 @@ class Status(typing.NamedTuple):
         return self.payload["level"]
 
 
+_HOLD_SEARCH_STEPS = 64
+
+
 class _BadState(typing.NamedTuple):
     reason: str
 
@@ -191,16 +195,25 @@ class Supervisor:
     def policy(self) -> str:
         return self.core.policy
 
-    def set_policy(self, policy: str) -> None:
-        """Switch schedules between targets; raises ConfigError while a target is in effect
-        or pending, or for an unknown policy."""
+    def policy_change(self, policy: str):
+        """Check a switch of schedules; returns a callable that applies it. Raises
+        ConfigError while a target is in effect or pending, for an unknown policy, or for
+        schedules the tables do not have."""
         if policy == self.core.policy:
-            return
+            return lambda: None
         if self.core.phase is Phase.MOVING or self.pending is not None:
             raise ConfigError(f"policy: can change only between targets (target "
                               f"{self.pending.target_id if self.pending else self.target_id} "
                               f"is in effect or pending)")
-        self.core = CellController(self.core.tables, policy)
+        core = CellController(self.core.tables, policy)
+
+        def apply():
+            self.core = core
+        return apply
+
+    def set_policy(self, policy: str) -> None:
+        """Switch schedules between targets (see :meth:`policy_change`)."""
+        self.policy_change(policy)()
 
     # ----------------------------------------------------------------- inputs
     def started(self) -> list:
@@ -422,12 +435,27 @@ class Supervisor:
 
     def _hand_to_fine_motion(self, out, positions, velocities=None) -> tuple:
         """Hand control over with a hold target inside the swath; returns the target."""
-        q = self.limits.hold_position(positions)
+        q = self._hold_in_a_cell(self.limits.hold_position(positions))
         qd = tuple(float(v) if math.isfinite(v) else 0.0 for v in velocities) \
             if velocities is not None else (0.0,) * self.n_joints
         target = q + qd
         out.append(Handoff(self.gate.give_up(), target))
         return target
+
+    def _hold_in_a_cell(self, q) -> tuple:
+        """``q`` if at rest there is in a swath cell; else the first such position on the way
+        to the middle of the swath (the swath mask need not fill its box)."""
+        grid, rest = self.core.tables.grid, (0.0,) * self.n_joints
+        if grid.cell_of(q + rest) != SINK:
+            return q
+        middle = [0.5 * (lo + hi) for lo, hi in zip(self.limits.position_lo,
+                                                     self.limits.position_hi)]
+        for k in range(1, _HOLD_SEARCH_STEPS + 1):
+            f = k / _HOLD_SEARCH_STEPS
+            candidate = tuple(a + f * (m - a) for a, m in zip(q, middle))
+            if grid.cell_of(candidate + rest) != SINK:
+                return candidate
+        return q
 
     def _release(self, out, now_s):
         self._release_sent_s = now_s

@@ -44,12 +44,13 @@ from cell_controller.core.limits import StateLimits
 from cell_controller.core.supervisor import (STATUS_KEYS, Command, Handoff, ReleaseRequest,
                                              Status, Supervisor)
 from cell_controller.ros import common as rc
-from cell_tables.errors import CellMappingError, ConfigError, TableFileError
+from cell_tables.errors import CellMappingError, TableFileError
 from cell_tables.tablefile import load_tables
 
 _LEVEL = {"ok": DiagnosticStatus.OK, "warn": DiagnosticStatus.WARN,
           "error": DiagnosticStatus.ERROR}
 _SEEN_TARGETS = 64          # deduplication window of the two target subscriptions
+_VOLATILE, _LATCHED = 0, 1
 
 
 def _text(value) -> str:
@@ -97,7 +98,6 @@ class CellControllerNode(Node):
                                     "release_retry_s": self._set_release_retry})
         self.counts = collections.Counter()       # messages handled, per input (tests, fuzz)
         self._seen_targets = collections.OrderedDict()
-        self._release_wall_ns = None
 
         self.command_pub = self.create_publisher(Float64MultiArray, rc.EFFORT_COMMANDS,
                                                  rc.STREAM_QOS)
@@ -110,12 +110,17 @@ class CellControllerNode(Node):
         # takes them) and the latched ones of a planner, also for a late-joining controller.
         # A transient-local publisher reaches both subscriptions: deduplicated in _on_target.
         # The latched one cannot match a volatile publisher; that is expected, not a warning.
-        self.create_subscription(JointTrajectory, rc.TARGET, self._on_target,
+        self.create_subscription(JointTrajectory, rc.TARGET,
+                                 lambda msg: self._on_target(msg, _VOLATILE),
                                  rc.TARGET_VOLATILE_QOS)
-        self.create_subscription(JointTrajectory, rc.TARGET, self._on_target, rc.LATCHED_QOS,
+        self.create_subscription(JointTrajectory, rc.TARGET,
+                                 lambda msg: self._on_target(msg, _LATCHED), rc.LATCHED_QOS,
                                  event_callbacks=SubscriptionEventCallbacks(
                                      incompatible_qos=self._on_incompatible_target_qos))
-        self.create_subscription(JointState, rc.HANDOFF, self._on_handoff, rc.EVENT_QOS)
+        # Volatile: a restarted controller must not act on fine motion's old handoffs. A
+        # reply lost before the subscription matched is answered again (release retries).
+        self.create_subscription(JointState, rc.HANDOFF, self._on_handoff,
+                                 rc.TARGET_VOLATILE_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.05, self._on_tick, clock=steady)
         self.create_timer(1.0, self._publish_diagnostics, clock=steady)
@@ -127,14 +132,7 @@ class CellControllerNode(Node):
 
     # ----------------------------------------------------------------- parameters
     def _set_policy(self, value):
-        if value not in CellController.POLICIES:
-            raise ConfigError(f"policy: expected one of {CellController.POLICIES} instead of "
-                              f"{value!r}")
-        if value != self.supervisor.policy and (self.supervisor.pending is not None
-                                                or self.supervisor.core.phase.value
-                                                == "moving"):
-            raise ConfigError("policy: can change only between targets")
-        return lambda: self.supervisor.set_policy(value)
+        return self.supervisor.policy_change(value)
 
     def _set_state_timeout(self, value):
         return lambda: setattr(self.supervisor, "state_timeout_s", float(value))
@@ -161,8 +159,6 @@ class CellControllerNode(Node):
                 msg.header.frame_id = rc.FINE_MOTION
                 self.handoff_pub.publish(msg)
             elif type(action) is ReleaseRequest:
-                if self._release_wall_ns is None:
-                    self._release_wall_ns = time.time_ns()
                 self.release_pub.publish(Header(frame_id=rc.CELL_CONTROLLER, stamp=rc.ns_to_stamp(
                     action.activation_ns, Time)))
 
@@ -209,17 +205,19 @@ class CellControllerNode(Node):
             state, error = None, str(exc)
         self._guarded(self.supervisor.on_state, stamp_ns, state, time.monotonic(), error)
 
-    def _on_target(self, msg: JointTrajectory, info: dict):
-        # Two arguments: rclpy then passes the message info (source timestamp, sequence).
+    def _on_target(self, msg: JointTrajectory, source: int):
         stamp_ns = rc.stamp_to_ns(msg.header.stamp)
-        if info is not None:
-            key = (info.get("source_timestamp"), info.get("publication_sequence_number"),
-                   msg.header.frame_id, stamp_ns)
-            if key in self._seen_targets:
-                return                        # the same message through the other subscription
-            self._seen_targets[key] = None
-            if len(self._seen_targets) > _SEEN_TARGETS:
-                self._seen_targets.popitem(last=False)
+        # A transient-local publisher reaches both subscriptions: the second copy of a
+        # message is the twin of one the other subscription has already passed on.
+        key = (msg.header.frame_id, stamp_ns, tuple(msg.joint_names),
+               tuple((tuple(p.positions), tuple(p.velocities)) for p in msg.points))
+        counts = self._seen_targets.setdefault(key, [0, 0])
+        self._seen_targets.move_to_end(key)
+        if len(self._seen_targets) > _SEEN_TARGETS:
+            self._seen_targets.popitem(last=False)
+        counts[source] += 1
+        if counts[source] <= counts[1 - source]:
+            return
         self.counts["targets"] += 1
         target_id = msg.header.frame_id or str(stamp_ns)
         try:
@@ -237,17 +235,12 @@ class CellControllerNode(Node):
         self.get_logger().debug("a volatile target publisher: heard on the volatile "
                                 "subscription")
 
-    def _on_handoff(self, msg: JointState, info: dict):
+    def _on_handoff(self, msg: JointState):
         self.counts["handoffs"] += 1
-        if msg.header.frame_id != rc.CELL_CONTROLLER or not self.supervisor.awaiting_release:
+        if msg.header.frame_id != rc.CELL_CONTROLLER:
             return
-        sent = info.get("source_timestamp") if info is not None else None
-        if sent and self._release_wall_ns is not None and sent < self._release_wall_ns:
-            return        # an old handoff (latched history) from before this request: stale
         self._guarded(self.supervisor.on_handoff, rc.stamp_to_ns(msg.header.stamp),
                       time.monotonic())
-        if not self.supervisor.awaiting_release:
-            self._release_wall_ns = None
 
     def _on_tick(self):
         self._guarded(self.supervisor.tick, time.monotonic())

@@ -136,8 +136,11 @@ class TaskPlanner(Node):
                   "reason": reason, "target": current["task"]["position"], **extra}
         self.results.append(result)
         self.result_pub.publish(rc.json_message(result))
-        log = self.get_logger().info if status == "succeeded" else self.get_logger().error
-        log(f"task {current['id']}: {status} ({reason})")
+        # One call site per severity: rclpy refuses a severity change at one call site.
+        if status == "succeeded":
+            self.get_logger().info(f"task {current['id']}: {status} ({reason})")
+        else:
+            self.get_logger().error(f"task {current['id']}: {status} ({reason})")
         self._current = None
         self._send_next(after_ns)
 

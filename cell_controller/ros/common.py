@@ -136,6 +136,7 @@ def honour_parameters(node, appliers: dict) -> None:
             fn()
         return SetParametersResult(successful=True)
 
+    node.honoured_parameters = frozenset(appliers)
     node.add_on_set_parameters_callback(on_set)
 
 

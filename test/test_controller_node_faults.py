@@ -1,0 +1,378 @@
+"""cell_controller and task_planner through real rclpy: each reproduction of issues 9 and 10.
+
+In-process executors (discovery OFF, the network rule); the probe plays planner or plant where
+a test needs exact control of the messages. No sleeps: every wait is a predicate.
+"""
+
+import math
+
+import pytest
+from rclpy.parameter import Parameter
+
+from cell_controller.core.limits import StateLimits
+from cell_controller.core.supervisor import StatusEvent
+from cell_controller.nodes.cell_controller import CellControllerNode
+from cell_controller.nodes.fine_motion import FineMotionNode
+from cell_controller.nodes.task_planner import TaskPlanner
+from conftest import Harness
+from sim_plant.plant import SimPlant
+
+pytestmark = pytest.mark.ros
+J = ["pendulum_joint"]
+
+
+def _node(cls, context, namespace=None, **params):
+    kwargs = {"namespace": namespace} if namespace else {}
+    return cls(context=context, parameter_overrides=[Parameter(k, value=v)
+                                                     for k, v in params.items()], **kwargs)
+
+
+def _status(harness, target_id, event=None):
+    found = [s for s in harness.statuses if s.get("target_id") == target_id
+             and (event is None or s["event"] == event)]
+    return found[-1] if found else None
+
+
+def _take_over(harness, context, path, **controller_params):
+    """Controller + fine motion with the probe as the plant, controller in charge."""
+    controller = harness.add(_node(CellControllerNode, context, tables_file=str(path),
+                                   **controller_params))
+    harness.add(_node(FineMotionNode, context, tables_file=str(path)))
+    harness.spin_for(0.2)
+    harness.send_state(10_000_000, J, [-0.6], [0.0])
+    assert harness.spin_until(lambda: len(harness.commands) == 1)      # fine motion holds
+    harness.send_target(J, [0.6], "t")
+    assert harness.spin_until(lambda: controller.gate.owner)
+    harness.send_state(20_000_000, J, [-0.6], [0.0])
+    assert harness.spin_until(lambda: len(harness.commands) == 2)
+    return controller
+
+
+def _holds_inside(harness, limits):
+    for h in harness.handoffs:
+        if h.header.frame_id == "fine_motion":
+            assert all(math.isfinite(q) for q in h.position)
+            assert limits.position_lo[0] <= h.position[0] <= limits.position_hi[0]
+
+
+# ----------------------------------------------------------------------------- issue 10
+def test_a_warning_then_an_error_does_not_kill_the_node(harness, ros_context, default_tables):
+    """Issue 10, 1: `Logger severity cannot be changed between calls` after an out-of-order
+    state (warn) then a target outside the swath (error), from one logging call."""
+    _, path, _ = default_tables
+    controller = harness.add(_node(CellControllerNode, ros_context, tables_file=str(path)))
+    harness.spin_for(0.2)
+    for _ in range(2):
+        harness.send_state(20_000_000, J, [-0.6], [0.0])
+        harness.send_state(10_000_000, J, [-0.6], [0.0])               # older: warn
+        assert harness.spin_until(lambda: "out_of_order" in harness.events())
+        harness.send_target(J, [3.0], "far")                            # outside: error
+        assert harness.spin_until(lambda: _status(harness, "far", "rejected"))
+        harness.statuses.clear()
+    harness.send_target(J, [0.6], "fine")                               # still alive
+    assert harness.spin_until(lambda: _status(harness, "fine", "target_received"))
+    assert controller.counts["faults"] == 0
+
+
+def test_an_absurd_state_is_never_held_or_driven_towards(harness, ros_context, default_tables):
+    """Issue 10, 2: q = 1e20 made fine motion hold 1e20 rad at +τmax for good."""
+    tables, path, _ = default_tables
+    _take_over(harness, ros_context, path)
+    harness.send_state(30_000_000, J, [1e20], [0.0])
+    assert harness.spin_until(lambda: len(harness.commands) == 3)
+    assert harness.commands[-1] == [0.0]
+    assert harness.statuses[-1]["event"] == "bad_state"
+    assert "implausible" in harness.statuses[-1]["message"]
+    harness.send_state(40_000_000, J, [-0.59], [0.1])                  # and it carries on
+    assert harness.spin_until(lambda: len(harness.commands) == 4)
+    assert abs(harness.commands[-1][0]) == tables.model.effort_limit_nm
+    _holds_inside(harness, StateLimits.from_tables(tables))
+
+
+def test_one_invalid_task_then_two_valid_ones_succeed(ros_context, default_tables, tmp_path):
+    """Issue 10, 4: an accepted target's status copied the previous one's phase (rejected),
+    and the planner then failed every later task: 0 of 3."""
+    from sim_plant.bringup import build_nodes, run_until_done
+
+    _, path, _ = default_tables
+    tasks = tmp_path / "tasks.yaml"
+    tasks.write_text("joints: [pendulum_joint]\nsettle: true\ntasks:\n"
+                     "  - {name: far, position: [3.0]}\n  - {name: a, position: [0.9]}\n"
+                     "  - {name: b, position: [-0.3]}\n")
+    statuses = []
+    nodes = build_nodes(path, tasks, context=ros_context)
+    import json
+
+    from std_msgs.msg import String
+
+    from cell_controller.ros import common as rc
+    nodes["task_planner"].create_subscription(
+        String, rc.CONTROLLER_STATUS, lambda m: statuses.append(json.loads(m.data)),
+        rc.EVENT_QOS)
+    try:
+        assert run_until_done(nodes, 120, context=ros_context)
+        results = [r["status"] for r in nodes["task_planner"].results]
+    finally:
+        for node in nodes.values():
+            node.destroy_node()
+    assert results == ["rejected", "succeeded", "succeeded"]
+    received = [s for s in statuses if s["event"] == "target_received"]
+    assert {s["phase"] for s in received} == {"pending"} and len(received) == 2
+
+
+def test_a_future_target_does_not_block_a_later_immediate_one(harness, ros_context,
+                                                             default_tables):
+    """Issue 10, 5: after a target stamped 2³¹−1 s the next stamp-0 target never ran while
+    fine motion held, and the release request was never sent again."""
+    _, path, _ = default_tables
+    controller = harness.add(_node(CellControllerNode, ros_context, tables_file=str(path),
+                                   release_retry_s=0.05))
+    harness.spin_for(0.2)
+    harness.send_state(10_000_000, J, [-0.6], [0.0])
+    harness.send_target(J, [0.6], "far", stamp_ns=(2 ** 31 - 1) * 1_000_000_000)
+    # Nobody answers (no fine motion yet): the request is sent again and again.
+    assert harness.spin_until(lambda: len(harness.releases) >= 3)
+    fine = harness.add(_node(FineMotionNode, ros_context, tables_file=str(path)))
+    harness.send_state(20_000_000, J, [-0.6], [0.0])
+    assert harness.spin_until(lambda: fine.active)
+    harness.send_target(J, [0.3], "now")
+    assert harness.spin_until(lambda: controller.gate.owner)
+    assert _status(harness, "far")["phase"] == "superseded"
+    harness.send_state(30_000_000, J, [-0.6], [0.0])
+    assert harness.spin_until(lambda: _status(harness, "now", "planned"))
+    assert harness.releases[-1].stamp.sec == 0
+
+
+def test_tables_for_another_robot_refuse_its_states_loudly(harness, ros_context,
+                                                          lattice_tables):
+    """Issue 10, 6: double-integrator tables on the pendulum started silently."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+    from cell_controller.ros import common as rc
+    diagnostics = []
+    harness.probe.create_subscription(DiagnosticArray, rc.DIAGNOSTICS, diagnostics.append,
+                                      rc.STREAM_QOS)
+    harness.add(_node(SimPlant, ros_context, lockstep=False, initial_position=[0.2]))
+    harness.add(_node(CellControllerNode, ros_context, tables_file=str(lattice_tables)))
+    assert harness.spin_until(lambda: "bad_state" in harness.events())
+    bad = next(s for s in harness.statuses if s["event"] == "bad_state")
+    assert bad["level"] == "error"
+    assert "unknown joint" in bad["message"] and "['slider']" in bad["message"]
+    assert harness.spin_until(lambda: any(d.status[0].level == DiagnosticStatus.ERROR
+                                          and "bad_state" in d.status[0].message
+                                          for d in diagnostics))
+    assert sum(s["event"] == "bad_state" for s in harness.statuses) == 1    # not a flood
+    harness.send_target(J, [0.3], "pendulum")
+    assert harness.spin_until(lambda: _status(harness, "pendulum", "rejected"))
+
+
+def test_pushed_out_of_the_swath_the_arm_comes_back_and_targets_work(harness, ros_context,
+                                                                    default_tables):
+    """Issue 10, 7: held outside the swath, every target was refused; no way back."""
+    tables, path, _ = default_tables
+    limits = StateLimits.from_tables(tables)
+    outside = limits.position_hi[0] + 0.3
+    plant = harness.add(_node(SimPlant, ros_context, lockstep=True, wait_for_subscribers=2,
+                              initial_position=[outside]))
+    harness.add(_node(CellControllerNode, ros_context, tables_file=str(path)))
+    harness.add(_node(FineMotionNode, ros_context, tables_file=str(path)))
+    harness.send_target(J, [0.9], "from_outside")            # decided while still outside
+    assert harness.spin_until(lambda: _status(harness, "from_outside", "lost")
+                              or _status(harness, "from_outside", "arrived"), 30)
+    _holds_inside(harness, limits)
+    # Held back inside: at rest in a swath cell, so that targets are accepted from there.
+    assert harness.spin_until(lambda: tables.grid.cell_of((plant.state[0], 0.0)) != 0
+                              and abs(plant.state[1]) < 0.05, 30)
+    harness.send_target(J, [0.6], "normal", stamp_ns=plant.time_ns + 100_000_000)
+    assert harness.spin_until(lambda: _status(harness, "normal", "arrived"), 30)
+    assert harness.spin_until(lambda: abs(plant.state[0] - 0.6) < 0.03, 30)
+    _holds_inside(harness, limits)
+
+
+def test_a_restarted_controller_leaves_nothing_hanging(harness, ros_context, default_tables):
+    """Stopped mid-task: fine motion holds inside the swath and the task is reported; the
+    new controller takes the latched target up again and finishes it."""
+    tables, path, _ = default_tables
+    limits = StateLimits.from_tables(tables)
+    plant = harness.add(_node(SimPlant, ros_context, lockstep=True, wait_for_subscribers=2,
+                              initial_position=[-1.2]))
+    controller = harness.add(_node(CellControllerNode, ros_context, tables_file=str(path)))
+    fine = harness.add(_node(FineMotionNode, ros_context, tables_file=str(path)))
+    harness.spin_until(lambda: plant.steps > 2)
+    harness.send_target(J, [1.2], "task")
+    assert harness.spin_until(lambda: sum(s["event"] in ("planned", "on_plan", "replanned")
+                                          for s in harness.statuses) >= 5, 20)
+    controller.on_shutdown()                                 # what SIGINT / SIGTERM runs
+    harness.remove(controller)
+    assert harness.spin_until(lambda: _status(harness, "task", "shutdown"))
+    assert _status(harness, "task")["phase"] == "stopped"
+    assert harness.spin_until(lambda: fine.active)
+    _holds_inside(harness, limits)
+    harness.statuses.clear()
+    harness.add(_node(CellControllerNode, ros_context, tables_file=str(path)))
+    assert harness.spin_until(lambda: _status(harness, "task", "arrived"), 30)
+    assert harness.spin_until(lambda: abs(plant.state[0] - 1.2) < 0.05, 30)
+
+
+# ----------------------------------------------------------------------------- issue 9
+def test_targets_from_a_volatile_publisher_and_a_late_latched_one(harness, ros_context,
+                                                                 default_tables):
+    """Issue 9: `ros2 topic pub` (volatile) targets were dropped; a late-joining controller
+    must still get a planner's latched target; each message is taken once."""
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from cell_controller.ros import common as rc
+    _, path, _ = default_tables
+    harness.send_target(J, [0.6], "latched")                 # before the controller exists
+    harness.spin_for(0.1)
+    controller = harness.add(_node(CellControllerNode, ros_context, tables_file=str(path)))
+    assert harness.spin_until(lambda: _status(harness, "latched", "target_received"))
+    volatile = harness.probe.create_publisher(JointTrajectory, rc.TARGET, 10)   # the default
+    assert harness.spin_until(lambda: volatile.get_subscription_count() >= 1)
+    msg = JointTrajectory(joint_names=J, points=[JointTrajectoryPoint(positions=[0.3])])
+    msg.header.frame_id = "cli"
+    volatile.publish(msg)
+    assert harness.spin_until(lambda: _status(harness, "cli", "target_received"))
+    harness.send_target(J, [0.9], "planner")
+    assert harness.spin_until(lambda: _status(harness, "planner", "target_received"))
+    harness.spin_for(0.2)
+    assert controller.counts["targets"] == 3                 # the twins were dropped
+    assert [s["target_id"] for s in harness.statuses if s["event"] == "target_received"] \
+        == ["latched", "cli", "planner"]
+
+
+def test_parameters_are_honoured_or_refused_with_a_reason(ros_context, lattice_tables,
+                                                         tmp_path):
+    controller = _node(CellControllerNode, ros_context, tables_file=str(lattice_tables),
+                       controller_period_s=0.05)
+    ok = controller.set_parameters([Parameter("state_timeout_s", value=0.2),
+                                    Parameter("release_retry_s", value=0.1),
+                                    Parameter("policy", value="nominal")])
+    assert all(r.successful for r in ok)
+    assert controller.supervisor.state_timeout_s == 0.2
+    assert controller.supervisor.release_retry_s == 0.1
+    assert controller.supervisor.policy == "nominal"
+    for name, value, reason in (("policy", "fastest", "expected one of"),
+                                ("tables_file", "other.npz", "read-only"),
+                                ("joints", ["elbow"], "read-only"),
+                                ("controller_period_s", 0.02, "read-only"),
+                                ("executor", "events", "read-only")):
+        result = controller.set_parameters([Parameter(name, value=value)])[0]
+        assert not result.successful and reason in result.reason, (name, result.reason)
+    controller.supervisor.on_target(0, (0.0, 0.0), "pending", 0.0)
+    result = controller.set_parameters([Parameter("policy", value="generalized")])[0]
+    assert not result.successful and "between targets" in result.reason
+    tasks = tmp_path / "tasks.yaml"
+    tasks.write_text("joints: [pendulum_joint]\ntasks:\n  - {name: a, position: [0.9]}\n")
+    planner = _node(TaskPlanner, ros_context, tasks_file=str(tasks))
+    assert planner.set_parameters([Parameter("activation_lead_s", value=0.3)])[0].successful
+    assert planner.activation_lead_s == 0.3
+    assert not planner.set_parameters([Parameter("tasks_file", value="x")])[0].successful
+    # Every parameter is either read-only or has an applier.
+    for node in (controller, planner):
+        for name, param in node._parameters.items():
+            if name == "use_sim_time":
+                continue
+            read_only = node.describe_parameter(name).read_only
+            assert read_only or name in node.honoured_parameters, (node.get_name(), name)
+        node.destroy_node()
+
+
+def test_status_and_diagnostics_carry_the_same_closed_set_of_events(harness, ros_context,
+                                                                   default_tables):
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from cell_controller.core.supervisor import STATUS_KEYS
+    from cell_controller.ros import common as rc
+    _, path, _ = default_tables
+    diagnostics = []
+    harness.probe.create_subscription(DiagnosticArray, rc.DIAGNOSTICS, diagnostics.append,
+                                      rc.STREAM_QOS)
+    _take_over(harness, ros_context, path)
+    harness.send_state(30_000_000, J, [-0.59], [0.1])
+    assert harness.spin_until(lambda: len(harness.statuses) >= 4 and len(diagnostics) >= 4)
+    events = {e.value for e in StatusEvent}
+    assert {s["event"] for s in harness.statuses} <= events
+    last = diagnostics[-1].status[0]
+    values = {kv.key: kv.value for kv in last.values}
+    assert tuple(values) == STATUS_KEYS                       # every key, every time
+    assert values["event"] in events and last.message.startswith(values["phase"] + "/")
+    assert values["event"] == harness.statuses[-1]["event"]   # in step with the JSON form
+
+
+def test_two_namespaced_robots_do_not_see_each_other(harness, ros_context, default_tables):
+    """Issue 9: two plants + controllers + fine motion in one graph, under /arm1 and /arm2."""
+    import json
+
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from cell_controller.ros import common as rc
+    _, path, _ = default_tables
+    arms, seen = {}, {"arm1": [], "arm2": []}
+    for ns, q0 in (("arm1", -0.6), ("arm2", 0.3)):
+        arms[ns] = {
+            "plant": harness.add(_node(SimPlant, ros_context, ns, lockstep=False,
+                                       initial_position=[q0])),
+            "controller": harness.add(_node(CellControllerNode, ros_context, ns,
+                                            tables_file=str(path))),
+            "fine": harness.add(_node(FineMotionNode, ros_context, ns, tables_file=str(path))),
+        }
+        harness.probe.create_subscription(
+            String, f"/{ns}/{rc.CONTROLLER_STATUS}",
+            lambda m, ns=ns: seen[ns].append(json.loads(m.data)), rc.EVENT_QOS)
+    pub = harness.probe.create_publisher(JointTrajectory, f"/arm1/{rc.TARGET}",
+                                         rc.LATCHED_QOS)
+    assert harness.spin_until(lambda: arms["arm1"]["plant"].steps > 5
+                              and arms["arm2"]["plant"].steps > 5)
+    msg = JointTrajectory(joint_names=J, points=[JointTrajectoryPoint(positions=[0.6])])
+    msg.header.frame_id = "only_arm1"
+    pub.publish(msg)
+    assert harness.spin_until(lambda: any(s["event"] == "arrived" for s in seen["arm1"]), 30)
+    assert all(s["target_id"] != "only_arm1" for s in seen["arm2"])
+    assert {s["event"] for s in seen["arm2"]} == {"none"}
+    # Each plant's state stream has exactly its own two controllers listening.
+    for ns in arms:
+        assert arms[ns]["plant"].state_pub.get_subscription_count() == 2
+    assert harness.spin_until(lambda: abs(arms["arm1"]["plant"].state[0] - 0.6) < 0.05, 30)
+    assert abs(arms["arm2"]["plant"].state[0] - 0.3) < 0.05    # held where it started
+    assert JointState  # noqa: B018 — imported for the type names above
+
+
+def test_the_loop_runs_under_the_events_executor(ros_context, default_tables):
+    """Issue 9: plant, cell_controller and the probe spin in rclpy.experimental's
+    EventsExecutor. Fine motion spins beside it in a single-threaded executor: its
+    (message, info) callbacks are not supported by the EventsExecutor of this rclpy."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    _, path, _ = default_tables
+    harness = Harness(ros_context, executor_kind="events")
+    other = SingleThreadedExecutor(context=ros_context)
+    fine = _node(FineMotionNode, ros_context, tables_file=str(path))
+    other.add_node(fine)
+
+    def spin_until(predicate, timeout_s):
+        import time
+        deadline = time.monotonic() + timeout_s
+        while not predicate() and time.monotonic() < deadline:
+            harness.executor.spin_once(timeout_sec=0.005)
+            other.spin_once(timeout_sec=0.005)
+        return predicate()
+
+    try:
+        plant = harness.add(_node(SimPlant, ros_context, lockstep=True, wait_for_subscribers=2,
+                                  initial_position=[-0.6]))
+        controller = harness.add(_node(CellControllerNode, ros_context, tables_file=str(path),
+                                       executor="events"))
+        assert controller.executor_kind == "events"
+        assert spin_until(lambda: plant.steps > 2, 20)
+        harness.send_target(J, [0.6], "events")
+        assert spin_until(lambda: _status(harness, "events", "arrived"), 30)
+        assert spin_until(lambda: abs(plant.state[0] - 0.6) < 0.03, 30)
+        assert plant.commands_received == plant.steps      # one command per lockstep step
+    finally:
+        other.remove_node(fine)
+        fine.destroy_node()
+        other.shutdown()
+        harness.close()

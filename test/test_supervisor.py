@@ -1,0 +1,360 @@
+"""The ROS-free cores of the gross controller: supervisor, handoff gate, joint I/O.
+
+No rclpy here: the supervisor is driven with plain values, in a closed loop with the model
+and a stand-in for fine motion that answers release requests as the protocol says.
+"""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, seed, settings
+from hypothesis import strategies as st
+
+from cell_controller.core.handoff import Arrival, OwnershipGate
+from cell_controller.core.joint_io import StateError, state_from_named
+from cell_controller.core.limits import StateLimits
+from cell_controller.core.supervisor import (TERMINAL_PHASES, Command, Handoff,
+                                             ReleaseRequest, Status, StatusEvent, StatusPhase,
+                                             Supervisor)
+from cell_tables.errors import ConfigError
+from cell_tables.models import simulate
+from cell_tables.tablefile import load_tables
+from conftest import LATTICE_DT_S, LATTICE_H_X, make_lattice_tables
+
+PERIOD_NS = int(LATTICE_DT_S * 1e9)
+
+
+@pytest.fixture(scope="module")
+def lattice(lattice_tables):
+    return load_tables(lattice_tables)
+
+
+class Loop:
+    """The supervisor, the model as plant, and fine motion reduced to the protocol: it yields
+    at the first state from a release request's activation stamp, and holds what it is
+    handed (an ideal hold: the state stays where it is)."""
+
+    def __init__(self, tables, policy="nominal", x0=-12 * LATTICE_H_X, **kwargs):
+        self.tables = tables
+        self.sup = Supervisor.from_tables(tables, policy, **kwargs)
+        self.state = (float(x0), 0.0)
+        self.stamp_ns = 0
+        self.now_s = 0.0
+        self.out = list(self.sup.started())
+        self.yield_at = None
+
+    def statuses(self, target_id=None):
+        return [a.payload for a in self.out if type(a) is Status
+                and (target_id is None or a.payload["target_id"] == target_id)]
+
+    def events(self, target_id=None):
+        return [s["event"] for s in self.statuses(target_id)]
+
+    def of(self, kind):
+        return [a for a in self.out if type(a) is kind]
+
+    def feed(self, actions):
+        self.out.extend(actions)
+        return actions
+
+    def target(self, x, target_id, activation_ns=0, error=None):
+        return self.feed(self.sup.on_target(activation_ns, (x, 0.0), target_id, self.now_s,
+                                            error))
+
+    def step(self, state=None, error=None):
+        """One plant period: integrate under the last command, then a new state."""
+        commands = [a for a in self.out if type(a) is Command]
+        effort = commands[-1].effort if commands and self.sup.gate.owner else (0.0,)
+        if state is None:
+            if self.sup.gate.owner:
+                self.state = tuple(simulate(self.tables.model, np.array(self.state),
+                                            np.array(effort), LATTICE_DT_S, 0.01).tolist())
+            state = self.state
+        self.stamp_ns += PERIOD_NS
+        self.now_s += LATTICE_DT_S
+        releases = [a for a in self.out if type(a) is ReleaseRequest]
+        if releases and not self.sup.gate.owner and self.sup.awaiting_release:
+            if releases[-1].activation_ns <= self.stamp_ns:
+                self.feed(self.sup.on_handoff(self.stamp_ns - PERIOD_NS, self.now_s))
+        return self.feed(self.sup.on_state(self.stamp_ns, state, self.now_s, error))
+
+    def run_until(self, predicate, max_steps=200):
+        for _ in range(max_steps):
+            if predicate():
+                return True
+            self.step()
+        return predicate()
+
+
+def _assert_invariants(loop):
+    limits = loop.sup.limits
+    allowed = {tuple(e) for e in loop.tables.model.bang_bang_inputs().tolist()} | {loop.sup.zero}
+    for action in loop.out:
+        if type(action) is Command:
+            assert all(math.isfinite(x) for x in action.effort)
+            assert tuple(action.effort) in allowed
+        elif type(action) is Handoff:
+            assert all(math.isfinite(x) for x in action.target)
+            for j in range(limits.n_joints):
+                assert limits.position_lo[j] <= action.target[j] <= limits.position_hi[j]
+        elif type(action) is Status:
+            assert StatusEvent(action.payload["event"])          # a member of the closed set
+            assert StatusPhase(action.payload["phase"])
+
+
+# ----------------------------------------------------------------------------- closed loop
+def test_closed_loop_plans_follows_arrives_and_hands_over(lattice):
+    loop = Loop(lattice)
+    loop.target(12 * LATTICE_H_X, "a")
+    assert loop.of(ReleaseRequest) == [ReleaseRequest(0)]
+    assert loop.run_until(lambda: "arrived" in loop.events("a"))
+    events = loop.events("a")
+    assert events[0] == "target_received" and events[1] == "planned"
+    assert set(events[2:-1]) == {"on_plan"} and events[-1] == "arrived"
+    handoff = loop.of(Handoff)[-1]
+    assert handoff.target == (12 * LATTICE_H_X, 0.0)
+    assert not loop.sup.gate.owner
+    assert loop.statuses("a")[-1]["phase"] == "arrived"
+    _assert_invariants(loop)
+
+
+def test_every_status_names_its_own_targets_phase(lattice):
+    """Issue 10, 4: a received target carried the previous status's phase (rejected)."""
+    loop = Loop(lattice)
+    loop.target(3.0, "bad")
+    loop.target(12 * LATTICE_H_X, "good")
+    received = [s for s in loop.statuses("good") if s["event"] == "target_received"]
+    assert [s["phase"] for s in received] == ["pending"]
+    assert loop.statuses("bad")[-1]["phase"] == "rejected"
+    assert loop.run_until(lambda: "arrived" in loop.events("good"))
+    assert "rejected" not in {s["phase"] for s in loop.statuses("good")}
+
+
+def test_a_newer_target_supersedes_a_future_one_and_the_release_is_resent(lattice):
+    """Issue 10, 5: after a target stamped 2³¹−1 s, a stamp-0 target never ran."""
+    loop = Loop(lattice, release_retry_s=0.3)
+    far = (2 ** 31 - 1) * 1_000_000_000
+    loop.target(0.1, "far", activation_ns=far)
+    loop.step()
+    loop.target(12 * LATTICE_H_X, "now")
+    assert [r.activation_ns for r in loop.of(ReleaseRequest)] == [far, 0]
+    assert loop.statuses("far")[-1]["event"] == "superseded"
+    assert loop.statuses("far")[-1]["phase"] == "superseded"
+    # Unanswered (fine motion did not hear it): asked again after release_retry_s.
+    loop.sup.awaiting_release = True
+    n = len(loop.of(ReleaseRequest))
+    loop.feed(loop.sup.tick(loop.now_s + 0.31))
+    assert len(loop.of(ReleaseRequest)) == n + 1 and loop.of(ReleaseRequest)[-1] == \
+        ReleaseRequest(0)
+    assert loop.run_until(lambda: "arrived" in loop.events("now"))
+
+
+def test_pending_target_while_moving_preempts_at_its_stamp(lattice):
+    loop = Loop(lattice, x0=-20 * LATTICE_H_X)
+    loop.target(20 * LATTICE_H_X, "first")
+    assert loop.run_until(lambda: len(loop.events("first")) >= 4)
+    activation = loop.stamp_ns + 3 * PERIOD_NS
+    loop.target(0.0, "second", activation_ns=activation)
+    assert loop.run_until(lambda: "preempted" in loop.events("first"))
+    preempted = loop.statuses("first")[-1]
+    assert preempted["phase"] == "preempted" and preempted["stamp_ns"] == activation
+    assert loop.run_until(lambda: "arrived" in loop.events("second"))
+    assert [s["phase"] for s in loop.statuses("first")][-1] in {p.value for p in
+                                                                 TERMINAL_PHASES}
+
+
+def test_implausible_state_gets_zero_effort_and_is_never_held(lattice):
+    """Issue 10, 2: q = 1e20 was handed to fine motion as the position to hold."""
+    loop = Loop(lattice)
+    loop.target(12 * LATTICE_H_X, "t")
+    assert loop.run_until(lambda: len(loop.events("t")) >= 3)
+    handoffs = len(loop.of(Handoff))
+    actions = loop.step(state=(1e20, 0.0))
+    assert [a.effort for a in actions if type(a) is Command] == [(0.0,)]
+    bad = [a.payload for a in actions if type(a) is Status][-1]
+    assert bad["event"] == "bad_state" and "implausible" in bad["message"]
+    assert len(loop.of(Handoff)) == handoffs
+    assert loop.run_until(lambda: "arrived" in loop.events("t"))    # and it carries on
+    _assert_invariants(loop)
+
+
+def test_outside_the_swath_fine_motion_holds_back_inside(lattice):
+    """Issue 10, 7: the arm was held outside the swath, and every target then refused."""
+    loop = Loop(lattice)
+    limits = loop.sup.limits
+    loop.target(12 * LATTICE_H_X, "t")
+    assert loop.run_until(lambda: len(loop.events("t")) >= 3)
+    outside = limits.position_hi[0] + 0.1                 # plausible, but in no cell
+    assert limits.implausible((outside, 0.0)) is None
+    actions = loop.step(state=(outside, 0.0))
+    lost = [a.payload for a in actions if type(a) is Status][-1]
+    assert lost["event"] == "lost" and lost["phase"] == "outside_swath"
+    handoff = [a for a in actions if type(a) is Handoff][-1]
+    assert handoff.target == (limits.hold_hi[0], 0.0) == tuple(lost["hold"])
+    assert limits.hold_hi[0] < limits.position_hi[0]          # strictly inside: in a cell
+    # Fine motion holds there, which is in the swath: a normal target is accepted and reached.
+    loop.state = handoff.target
+    loop.target(0.0, "back")
+    assert loop.run_until(lambda: "arrived" in loop.events("back"))
+    _assert_invariants(loop)
+
+
+def test_unreachable_target_holds_where_it_is(tmp_path):
+    target = (12 * LATTICE_H_X, 0.0)
+    tables = load_tables(make_lattice_tables(tmp_path / "walled.npz",
+                                             unreachable_target=target))
+    loop = Loop(tables)
+    loop.target(target[0], "walled")
+    assert loop.run_until(lambda: "lost" in loop.events("walled"))
+    assert loop.statuses("walled")[-1]["phase"] == "unreachable"
+    assert loop.of(Handoff)[-1].target[0] == pytest.approx(-12 * LATTICE_H_X, abs=0.02)
+
+
+def test_bad_states_when_not_in_charge_are_reported_once_per_kind(lattice):
+    """Issue 10, 6: tables for other joints started silently (fine motion was in charge)."""
+    loop = Loop(lattice)
+    for _ in range(3):
+        loop.step(error="unknown joint name(s) ['pendulum_joint']; expected ['slider']")
+    bad = [s for s in loop.statuses() if s["event"] == "bad_state"]
+    assert len(bad) == 1 and bad[0]["level"] == "error" and "expected ['slider']" in \
+        bad[0]["message"]
+    assert not loop.of(Command)
+
+
+def test_state_watchdog_zeroes_effort_then_replans(lattice):
+    loop = Loop(lattice, state_timeout_s=0.25)
+    loop.target(12 * LATTICE_H_X, "t")
+    assert loop.run_until(lambda: len(loop.events("t")) >= 3)
+    loop.feed(loop.sup.tick(loop.now_s + 0.2))
+    assert "state_lost" not in loop.events()
+    loop.feed(loop.sup.tick(loop.now_s + 0.3))
+    assert loop.events()[-1] == "state_lost" and loop.of(Command)[-1].effort == (0.0,)
+    loop.step()
+    assert loop.events()[-2:] == ["state_restored", "replanned"]
+
+
+def test_fault_and_shutdown_leave_fine_motion_holding_inside_the_swath(lattice):
+    for stop in ("fault", "shutdown"):
+        loop = Loop(lattice)
+        loop.target(12 * LATTICE_H_X, "t")
+        assert loop.run_until(lambda: len(loop.events("t")) >= 3)
+        loop.target(0.0, "next", activation_ns=10 ** 12)
+        actions = loop.feed(loop.sup.fault("DimensionError: boom", loop.now_s)
+                            if stop == "fault" else loop.sup.shutdown())
+        handoff = [a for a in actions if type(a) is Handoff]
+        assert len(handoff) == 1 and handoff[0].target[0] == pytest.approx(loop.state[0])
+        assert loop.statuses("t")[-1]["phase"] == "stopped"
+        assert loop.statuses("next")[-1]["phase"] == "stopped"      # nothing left pending
+        assert loop.statuses("t")[-1]["event"] == stop
+        assert not loop.sup.gate.owner and loop.sup.pending is None
+
+
+def test_every_event_of_the_closed_set_is_emitted(lattice, tmp_path):
+    seen = set()
+    loop = Loop(lattice, state_timeout_s=0.25)
+    loop.target(3.0, "rejected")
+    loop.target(0.1, "superseded", activation_ns=10 ** 15)
+    loop.target(12 * LATTICE_H_X, "a")
+    assert loop.run_until(lambda: len(loop.events("a")) >= 4)
+    loop.step(state=(loop.state[0], loop.state[1] + 0.35))           # off the plan: replans
+    loop.target(-12 * LATTICE_H_X, "b")                              # pre-empts a
+    loop.step()
+    loop.step(error="non-finite value in state [nan, 0.0]")
+    loop.feed(loop.sup.on_state(loop.stamp_ns - 2 * PERIOD_NS, loop.state, loop.now_s))
+    loop.feed(loop.sup.tick(loop.now_s + 1.0))
+    loop.step()
+    assert loop.run_until(lambda: "arrived" in loop.events("b"))
+    loop.target(0.0, "c")
+    loop.step(state=(0.3, 0.0))                                      # outside the swath: lost
+    loop.feed(loop.sup.fault("boom", loop.now_s))
+    loop.feed(loop.sup.shutdown())
+    seen = set(loop.events())
+    assert seen == {e.value for e in StatusEvent}, {e.value for e in StatusEvent} - seen
+    _assert_invariants(loop)
+
+
+def test_policy_changes_only_between_targets(lattice):
+    loop = Loop(lattice)
+    loop.sup.set_policy("generalized")
+    assert loop.sup.policy == "generalized"
+    loop.target(12 * LATTICE_H_X, "t")
+    with pytest.raises(ConfigError, match="between targets"):
+        loop.sup.set_policy("nominal")
+    with pytest.raises(ConfigError):
+        Supervisor.from_tables(lattice, "fastest")
+
+
+# ----------------------------------------------------------------------------- fuzz (no ROS)
+_finite = st.floats(-0.5, 0.5)
+_any = st.one_of(_finite, st.floats(allow_nan=True, allow_infinity=True),
+                 st.sampled_from([1e20, -1e20, 1e308, math.nan, math.inf, -math.inf]))
+_input = st.one_of(
+    st.tuples(st.just("state"), st.integers(-3, 5), _any, _any),
+    st.tuples(st.just("target"), st.sampled_from([0, 10 ** 9, (2 ** 31 - 1) * 10 ** 9]),
+              _any, _any),
+    st.tuples(st.just("handoff"), st.integers(-2, 5), st.just(0.0), st.just(0.0)),
+    st.tuples(st.just("tick"), st.floats(0.0, 2.0), st.just(0.0), st.just(0.0)),
+)
+
+
+@seed(20261214)
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(_input, min_size=1, max_size=60))
+def test_fuzzed_inputs_keep_the_safety_invariants(lattice, inputs):
+    loop = Loop(lattice)
+    for kind, a, x, v in inputs:
+        if kind == "state":
+            loop.stamp_ns += a * PERIOD_NS
+            loop.feed(loop.sup.on_state(loop.stamp_ns, (x, v), loop.now_s))
+        elif kind == "target":
+            loop.feed(loop.sup.on_target(a, (x, v), f"t{len(loop.out)}", loop.now_s))
+        elif kind == "handoff":
+            loop.feed(loop.sup.on_handoff(loop.stamp_ns + a * PERIOD_NS, loop.now_s))
+        else:
+            loop.now_s += a
+            loop.feed(loop.sup.tick(loop.now_s))
+    _assert_invariants(loop)
+    # Every target ends, or is the one in effect or pending: nothing is left without a word.
+    for target_id in {s["target_id"] for s in loop.statuses() if s["target_id"]}:
+        last = loop.statuses(target_id)[-1]
+        assert (StatusPhase(last["phase"]) in TERMINAL_PHASES
+                or target_id in (loop.sup.target_id, getattr(loop.sup.pending, "target_id",
+                                                             None)))
+
+
+# ----------------------------------------------------------------------------- gate, joint I/O
+def test_ownership_gate_classifies_and_hands_over():
+    gate = OwnershipGate(owner=False)
+    assert gate.arrive(10, "a") is Arrival.NEW and not gate.owns(10)
+    assert gate.arrive(10, "a") is Arrival.RESEND
+    assert gate.arrive(5, "b") is Arrival.OUT_OF_ORDER and gate.latest == (10, "a")
+    assert gate.take(5) == (10, "a")            # a newer state already here: command it now
+    assert gate.owns(10) and not gate.owns(5)
+    gate.commanded(10)
+    assert gate.give_up() == 10 and not gate.owner
+    assert gate.take(10) is None
+
+
+def test_joint_io_orders_names_and_refuses_bad_fields():
+    assert state_from_named(["b", "a"], [2.0, 1.0], [], ["a", "b"]) == (1.0, 2.0, 0.0, 0.0)
+    assert state_from_named(["a"], [1.0], [3.0], ["a"]) == (1.0, 3.0)
+    for names, q, qd, match in ((["c"], [1.0], [], "unknown"), (["a", "a"], [1, 1], [],
+                                                                   "unknown|repeat"),
+                                (["a"], [1.0, 2.0], [], "positions"),
+                                (["a"], [1.0], [1.0, 2.0], "velocities"),
+                                (["a"], [math.nan], [], "non-finite"),
+                                ([], [], [], "missing")):
+        with pytest.raises(StateError, match=match):
+            state_from_named(names, q, qd, ["a"] if names != ["a", "a"] else ["a", "b"])
+
+
+def test_state_limits_clamp_holds_and_refuse_implausible_states(lattice):
+    limits = StateLimits.from_tables(lattice)
+    assert limits.hold_position((1e20,)) == (limits.hold_hi[0],)
+    assert limits.position_lo[0] < limits.hold_lo[0] < limits.hold_hi[0] < limits.position_hi[0]
+    assert lattice.grid.cell_of((limits.hold_hi[0], 0.0)) != 0
+    assert limits.hold_position((math.nan,)) == (0.5 * (limits.hold_lo[0]
+                                                        + limits.hold_hi[0]),)
+    assert "plausible" in limits.implausible((1e20, 0.0))
+    assert limits.implausible((0.0, 0.0)) is None
