@@ -5,6 +5,7 @@ Usage::
     benchmark [--config config/pendulum.yaml]
               [--only core|controller|optimality|sweep|latency]
               [--seed N] [--n-random N] [--plots DIR] [--json F]
+              [--fine-motion-gains nodes|core]
 
 Prints Markdown tables (copy them into the README with the machine and the date). Core:
 compile time and file size of the default tables, load time, state → cell id single and
@@ -98,6 +99,9 @@ def main(argv=None) -> int:
     parser.add_argument("--n-random", type=int, default=100,
                         help="number of seeded random rest-to-rest tasks (default 100)")
     parser.add_argument("--plots", type=Path, default=None, help="folder for the PNG plots")
+    parser.add_argument("--fine-motion-gains", choices=["nodes", "core"], default="nodes",
+                        help="this package's fine-motion gains in the side-by-side run: "
+                             "config/nodes.yaml (as the demo, default) or the core's defaults")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
     details = {}
@@ -112,7 +116,8 @@ def main(argv=None) -> int:
         sections["controller"] = lambda: node_benchmarks.bench_controller(args.config)
         sections["optimality"] = lambda: node_benchmarks.bench_optimality(
             args.config, seed=args.seed, n_random=args.n_random, plots_dir=args.plots,
-            json_out=details.setdefault("optimality", {}))
+            json_out=details.setdefault("optimality", {}),
+            fine_motion_gains=args.fine_motion_gains)
         sections["sweep"] = lambda: _sweep_rows(node_benchmarks, args, details)
         sections["latency"] = node_benchmarks.bench_latency
     rows = []

@@ -233,9 +233,12 @@ def _time_effort_us(make_controller, outcomes, tasks, max_calls=20000):
 
 
 def side_by_side(config_path, *, seed=None, n_random=100, mismatch=True, plots_dir=None,
-                 log=None) -> dict:
+                 fine_motion_gains="nodes", log=None) -> dict:
     """Every controller on the 32 default trips and ``n_random`` seeded random tasks, plant =
     model and mismatched: settled/T* and arrival/T*, table bytes, compile s, decision µs.
+
+    ``fine_motion_gains``: ``"nodes"`` (config/nodes.yaml, as the demo runs the nodes) or
+    ``"core"`` (FineMotionGains' defaults) for this package's fine motion.
 
     Returns a JSON-able dict: ``results`` (one entry per controller × task set × plant, with
     per-task ratios), ``notes`` and the facts of the run.
@@ -261,10 +264,16 @@ def side_by_side(config_path, *, seed=None, n_random=100, mismatch=True, plots_d
     noisy = dataclasses.replace(settings, noise_position_std_rad=MISMATCH_NOISE_STD_RAD,
                                 noise_seed=seed + 2)
     notes, results, trajectories = [], [], {}
-    gains = fine_motion_gains_from_nodes_config()
-    notes.append(f"cell mapping: fine motion kp {list(gains.kp)}, kd {list(gains.kd)} "
-                 f"(config/nodes.yaml, as the demo runs it)")
     core_defaults = FineMotionGains()
+    if fine_motion_gains == "nodes":
+        gains, source = fine_motion_gains_from_nodes_config(), "config/nodes.yaml, as the demo"
+    elif fine_motion_gains == "core":
+        gains, source = core_defaults, "the core's FineMotionGains defaults"
+    else:
+        raise ValueError(f"fine_motion_gains: expected 'nodes' or 'core' instead of "
+                         f"{fine_motion_gains!r}")
+    notes.append(f"cell mapping: fine motion kp {list(gains.kp)}, kd {list(gains.kd)} "
+                 f"({source})")
     if (tuple(gains.kp), tuple(gains.kd)) != (tuple(core_defaults.kp), tuple(core_defaults.kd)):
         notes.append(f"NOTE: config/nodes.yaml's fine-motion gains differ from the core's "
                      f"defaults (kp {list(core_defaults.kp)}, kd {list(core_defaults.kd)})")
@@ -402,9 +411,10 @@ def side_by_side_markdown(out: dict) -> str:
 
 
 def bench_optimality(config_path, *, seed=None, n_random=100, plots_dir=None,
-                     json_out=None) -> list:
+                     json_out=None, fine_motion_gains="nodes") -> list:
     """The side-by-side run as benchmark rows (its Markdown table printed first)."""
-    out = side_by_side(config_path, seed=seed, n_random=n_random, plots_dir=plots_dir)
+    out = side_by_side(config_path, seed=seed, n_random=n_random, plots_dir=plots_dir,
+                       fine_motion_gains=fine_motion_gains)
     print(side_by_side_markdown(out))
     print()
     if json_out is not None:
