@@ -174,13 +174,6 @@ def centre_images(model: Model, grid: CellGrid, *, dt_cell_s: float,
                     integration_step_s)
 
 
-def nominal_image(model: Model, grid: CellGrid, *, dt_cell_s: float,
-                  integration_step_s: float) -> np.ndarray:
-    """(n_cells + 1, n_inputs) int32: the simple cell mapping (centre images), sink row 0."""
-    end = centre_images(model, grid, dt_cell_s=dt_cell_s, integration_step_s=integration_step_s)
-    return np.vstack([np.zeros((1, end.shape[1]), np.int32), grid.cells_of(end)])
-
-
 def _interpolation(grid: CellGrid, end):
     """Multilinear weights of image points ``end`` (N, U, d) over the surrounding centres.
 
