@@ -324,8 +324,8 @@ class SimPlant(Node):
             self.clock_pub.publish(ClockMsg(clock=stamp))
         self._awaiting = True
         self._wait_since = time.monotonic()
-        self.state_pub.publish(msg)
-        self.states_published += 1
+        self.states_published += 1           # first: a SIGINT right after publish() returns
+        self.state_pub.publish(msg)          # must not leave this count one short
 
     def destroy_node(self):
         self.get_logger().info(

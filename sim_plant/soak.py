@@ -35,6 +35,7 @@ import json
 import math
 import os
 import random
+import re
 import signal
 import subprocess
 import sys
@@ -385,7 +386,7 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
     # The plant starts once every state listener is there: both controllers, the counter,
     # this monitor and the recorder.
     plant_params = {"lockstep": True, "wait_for_subscribers": 4 + bool(record),
-                    "start_delay_s": 0.5,
+                    "start_delay_s": 2.0,       # the other nodes' discovery settles too
                     "initial_position": [-1.2], "lockstep_timeout_s": 0.5,
                     "ack_timeout_s": 0.2}
     nodes = {
@@ -512,9 +513,8 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
                 recorded[topic] = recorded.get(topic, 0) + count
     plant_states = 0
     for log in out_dir.glob("sim_plant_*.log"):
-        for line in log.read_text(errors="replace").splitlines():
-            if "] published " in line and " states in " in line:
-                plant_states += int(line.split("] published ")[1].split()[0])
+        for found in re.finditer(r"published (\d+) states in", log.read_text(errors="replace")):
+            plant_states += int(found.group(1))
     succeeded = sum(r["status"] == "succeeded" for r in clean)
     report = {
         "plant_time_s": plant_time_s, "wall_s": wall_s,

@@ -5,6 +5,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -308,3 +309,102 @@ def test_split_by_time(tmp_path):
     writer.close()
     counts = [len(_read_mcap(p)[2]) for p in writer.files]
     assert counts == [10] * 10
+
+
+# ----------------------------------------------------------------------------- multi-process
+def _soak(out_dir, default_tables, **options):
+    """A short lockstep run of the nodes as separate processes (sim_plant.soak), with an
+    independent counting subscriber; returns the soak's report."""
+    from conftest import unique_domain_id
+    from sim_plant.soak import run_soak
+
+    _, tables, _ = default_tables
+    return run_soak(tables, out_dir=out_dir, domain_id=int(unique_domain_id()),
+                    fuzz_fraction=0.0, restart_every_s=0.0, **options)
+
+
+def _run_counts(recording, times_file):
+    """Per topic, the messages of the run (from the first state on) in the recording and at
+    the independent counter. Diagnostics a node sends while it waits for the run to start
+    reach whoever happens to be discovered by then: not part of the run."""
+    import json
+
+    from mcap.reader import make_reader
+
+    with open(recording, "rb") as handle:
+        logged = [(c.topic, m.log_time) for _, c, m in make_reader(handle).iter_messages()]
+    arrivals = json.loads(Path(times_file).read_text())
+    run_topics = ("/joint_states", "/clock")          # the plant's first step sends both
+    start_rec = min(t for topic, t in logged if topic in run_topics)
+    start_cnt = min(min(arrivals[topic]) for topic in run_topics)
+    recorded, counted = {}, {}
+    for topic, t in logged:
+        if t >= start_rec:
+            recorded[topic] = recorded.get(topic, 0) + 1
+    for topic, times in arrivals.items():
+        n = sum(t >= start_cnt for t in times)
+        if n:
+            counted[topic] = n
+    return recorded, counted
+
+
+@pytest.mark.slow
+def test_multi_process_runs_lose_no_message(default_tables, tmp_path):
+    """Issue 10.9: with the recorder in its own process a normal run lost ~5 % of messages
+    (the lockstep plant did not wait for listeners in other processes). Three runs; every
+    topic's count in the file equals an independent subscriber's, and the states equal what
+    the plant says it published."""
+    for run in range(3):
+        out = tmp_path / f"run{run}"
+        report = _soak(out, default_tables, plant_hours=6 / 3600, seed=run + 1,
+                       counter_times=True)
+        assert report["node_exits"] == [], report["node_exits"]
+        assert report["recordings"][0]["complete"]
+        recorded, counted = _run_counts(out / "soak_0.mcap", out / "counter.json.times.json")
+        assert counted["/joint_states"] == report["plant_states_published"] >= 600
+        differ = {t: (recorded.get(t), counted.get(t)) for t in set(counted) | set(recorded)
+                  if recorded.get(t) != counted.get(t)}
+        assert differ == {}, (run, differ)
+
+
+@pytest.mark.slow
+def test_sigkill_recovers_99_percent_from_the_first_state_on(default_tables, tmp_path):
+    """Issue 10.9: after a SIGKILL of the recorder 12 s in, 194 messages were lost in the
+    first 2–3 s. Now the recorder is subscribed before the run starts and a killed file gives
+    back ≥ 99 % of what was published before its last flush, the first state included; an
+    independent reader (rosbags) opens the recovered file."""
+    import json
+    import signal
+
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    report = _soak(tmp_path, default_tables, plant_hours=8 / 3600, counter_times=True,
+                   restart_plan=[(5.0, "recorder", signal.SIGKILL)])
+    assert report["node_exits"] == [], report["node_exits"]
+    killed = next(r for r in report["recordings"] if r["file"] == "soak_0.mcap")
+    assert not killed["complete"]
+    recovered = tmp_path / "soak_0.recovered.mcap"
+    with open(recovered, "rb") as handle:
+        reader = make_reader(handle, decoder_factories=[DecoderFactory()])
+        messages = [(c.topic, m.log_time, d) for _, c, m, d in reader.iter_decoded_messages()]
+    stamps = [rc_ns(d.header.stamp) for topic, _, d in messages if topic == "/joint_states"]
+    assert stamps[0] == 0                                     # the very first state
+    assert np.all(np.diff(stamps) == 10_000_000)              # and none missing after it
+    # Published before the last flush, as the independent counter saw them: everything it
+    # received from the run's first message until the last state the file holds (the two
+    # processes' clocks are aligned on that state, not on their own arrival times).
+    arrivals = json.loads((tmp_path / "counter.json.times.json").read_text())
+    start = min(min(arrivals[t]) for t in ("/joint_states", "/clock"))
+    last_state = arrivals["/joint_states"][len(stamps) - 1]
+    published_before = sum(start <= t <= last_state for times in arrivals.values()
+                           for t in times)
+    start_rec = min(t for topic, t, _ in messages if topic in ("/joint_states", "/clock"))
+    in_file = sum(t >= start_rec for _, t, _ in messages)
+    assert published_before > 1500
+    assert in_file >= 0.99 * published_before, (in_file, published_before)
+    assert len(_read_rosbags(recovered)) == len(messages)
+
+
+def rc_ns(stamp):
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
