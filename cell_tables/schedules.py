@@ -587,42 +587,46 @@ def compile_expected_time_schedules(transitions: TransitionTable, target_sets, *
     lost_rows = lost[:, None] & ~goal
     dtype = np.float32
     cap = dtype(penalty_steps)
-    off_diagonal, inv_leave, arrive = [], [], []
+    # Per input: E[T | u] = c + M V with M = P_off / (1 − p_stay) and c = 1 / (1 − p_stay);
+    # a cell that never leaves (p_stay = 1) has M = 0 and c = cap.
+    scaled, constant, arrive = [], [], []
     for u, matrix in enumerate(probability_matrices(transitions)):
         stay = matrix.diagonal()
-        matrix = (matrix - sparse.diags(stay)).tocsr()
+        leaves = stay < 1.0 - 1e-9
+        inv = np.where(leaves, 1.0 / np.where(leaves, 1.0 - stay, 1.0), 0.0)
+        matrix = (sparse.diags(inv) @ (matrix - sparse.diags(stay))).tocsr()
         matrix.eliminate_zeros()
-        off_diagonal.append(matrix.astype(dtype))
-        with np.errstate(divide="ignore"):
-            inv = np.where(stay < 1.0 - 1e-9, 1.0 / np.maximum(1.0 - stay, 1e-300), np.inf)
-        inv_leave.append(inv.astype(dtype)[:, None])
+        scaled.append(matrix.astype(dtype))
+        constant.append(np.where(leaves, inv, penalty_steps).astype(dtype)[:, None])
         arrive.append(np.nonzero(goal[transitions.image[:, u]]))     # (rows, targets) pairs
     goal_at = np.nonzero(goal)
     lost_at = np.nonzero(lost_rows)
     value = np.zeros(goal.shape, dtype)
     value[lost_at] = cap
-    change = np.empty_like(value)
     # In-place updates: the sparse products are a small part of a sweep, the elementwise
-    # passes over the (cells × targets) matrix the rest.
+    # passes over the (cells × targets) matrix the rest; convergence is checked every
+    # few sweeps only.
+    check_every = 4
     for sweep in range(max_sweeps):
         candidates = []
-        for matrix, inv, hit in zip(off_diagonal, inv_leave, arrive):
+        for matrix, c, hit in zip(scaled, constant, arrive):
             q = matrix @ value
-            q += 1
-            with np.errstate(invalid="ignore", over="ignore"):
-                q *= inv                      # a cell that never leaves: inf, capped below
-            np.minimum(q, cap, out=q)
+            q += c
             q[hit] = 1
             candidates.append(q)
-        new = np.minimum(candidates[0], candidates[1]) if len(candidates) == 2 \
-            else np.minimum.reduce(candidates)
+        new = candidates[0].copy() if len(candidates) == 1 else np.minimum(candidates[0],
+                                                                           candidates[1])
+        for q in candidates[2:]:
+            np.minimum(new, q, out=new)
+        np.minimum(new, cap, out=new)
         new[goal_at] = 0
         new[lost_at] = cap
-        np.subtract(new, value, out=change)
-        np.abs(change, out=change)
+        if sweep % check_every == check_every - 1:
+            change = float(np.max(np.abs(new - value)))
+            value = new
+            if change < tolerance_steps:
+                break
         value = new
-        if float(change.max()) < tolerance_steps:
-            break
     else:
         _log.warning("expected-time schedules: no convergence after %d sweeps", max_sweeps)
     best = np.argmin(np.stack(candidates), axis=0).astype(np.int8)         # (rows, T)
