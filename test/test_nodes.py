@@ -113,21 +113,22 @@ def test_new_target_preempts_the_current_one(harness, ros_context, default_table
     _assert_one_command_per_step(nodes["plant"])
 
 
-@pytest.mark.parametrize("joints, positions, expected", [
-    (["pendulum_joint"], [3.0], "outside_swath"),
-    (["pendulum_joint"], [math.nan], "non-finite"),
-    (["elbow"], [0.3], "unknown joint"),
-    (["pendulum_joint", "elbow"], [0.3, 0.1], "unknown joint"),
+@pytest.mark.parametrize("joints, positions, expected, reason", [
+    (["pendulum_joint"], [3.0], "outside_swath", "outside_swath"),
+    (["pendulum_joint"], [math.nan], "non-finite", "invalid"),
+    (["elbow"], [0.3], "unknown joint", "invalid"),
+    (["pendulum_joint", "elbow"], [0.3, 0.1], "unknown joint", "invalid"),
 ])
 def test_bad_targets_are_rejected_and_control_stays_put(harness, ros_context, default_tables,
-                                                        joints, positions, expected):
+                                                        joints, positions, expected, reason):
     _, path, _ = default_tables
     harness.add(_node(CellControllerNode, ros_context, tables_file=str(path)))
     harness.send_target(joints, positions, "bad")
     assert harness.spin_until(lambda: any(s.get("target_id") == "bad" for s in harness.statuses))
     status = [s for s in harness.statuses if s.get("target_id") == "bad"][-1]
     assert status["phase"] == "rejected" and status["level"] == "error"
-    assert expected in status["message"] or status["event"] == expected
+    assert status["event"] == "rejected" and status["reason"] == reason
+    assert expected in status["message"]
     assert not harness.releases            # fine motion was never asked to yield
 
 
