@@ -138,7 +138,8 @@ def main(argv=None) -> int:
 
 
 def _sweep_rows(node_benchmarks, args, details):
-    out = node_benchmarks.sweep(args.config, plots_dir=args.plots)
+    out = node_benchmarks.sweep(args.config, plots_dir=args.plots,
+                                fine_motion_gains=args.fine_motion_gains)
     details["sweep"] = out
     rows = []
     for p in out["points"]:

@@ -195,6 +195,18 @@ def _compile_ours(config, task_set):
     return tables, size, compile_s, how
 
 
+def _fine_motion_gains(which):
+    """(FineMotionGains, where from) for ``which`` = "nodes" or "core"."""
+    from cell_controller.core.fine_motion import FineMotionGains
+
+    from .closed_loop import fine_motion_gains_from_nodes_config
+    if which == "nodes":
+        return fine_motion_gains_from_nodes_config(), "config/nodes.yaml, as the demo"
+    if which == "core":
+        return FineMotionGains(), "the core's FineMotionGains defaults"
+    raise ValueError(f"fine_motion_gains: expected 'nodes' or 'core' instead of {which!r}")
+
+
 def _config_with_policy(config, policy):
     """``config`` with the boolean field named ``policy`` switched on (e.g. ``nominal``: also
     compile the simple-cell-mapping schedules), or None if it has no such field."""
@@ -251,8 +263,8 @@ def side_by_side(config_path, *, seed=None, n_random=100, mismatch=True, plots_d
     from cell_controller.core.fine_motion import FineMotionGains
 
     from . import peers
-    from .closed_loop import (CellMappingLoop, LoopSettings, RatioSummary,
-                              fine_motion_gains_from_nodes_config, ratios_to_optimum, run_tasks)
+    from .closed_loop import (CellMappingLoop, LoopSettings, RatioSummary, ratios_to_optimum,
+                              run_tasks)
 
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     seed = DEFAULT_SEED if seed is None else int(seed)
@@ -265,13 +277,7 @@ def side_by_side(config_path, *, seed=None, n_random=100, mismatch=True, plots_d
                                 noise_seed=seed + 2)
     notes, results, trajectories = [], [], {}
     core_defaults = FineMotionGains()
-    if fine_motion_gains == "nodes":
-        gains, source = fine_motion_gains_from_nodes_config(), "config/nodes.yaml, as the demo"
-    elif fine_motion_gains == "core":
-        gains, source = core_defaults, "the core's FineMotionGains defaults"
-    else:
-        raise ValueError(f"fine_motion_gains: expected 'nodes' or 'core' instead of "
-                         f"{fine_motion_gains!r}")
+    gains, source = _fine_motion_gains(fine_motion_gains)
     notes.append(f"cell mapping: fine motion kp {list(gains.kp)}, kd {list(gains.kd)} "
                  f"({source})")
     if (tuple(gains.kp), tuple(gains.kd)) != (tuple(core_defaults.kp), tuple(core_defaults.kd)):
@@ -442,7 +448,7 @@ def _design_variant(base, dt_cell_s, spacing_scale):
 
 def sweep(config_path, *, dt_cell_values_s=(0.01, 0.02, 0.03, 0.05),
           spacing_scales=(2.0, 1.0, 0.5), policy="generalized", plots_dir=None,
-          log=None) -> dict:
+          fine_motion_gains="nodes", log=None) -> dict:
     """How settled/T* (default trips, plant = model) moves with Δt and the cell count.
 
     The cell count is varied by scaling every cell spacing of the configuration's design;
@@ -456,6 +462,7 @@ def sweep(config_path, *, dt_cell_values_s=(0.01, 0.02, 0.03, 0.05),
 
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     base = _load_config(config_path)
+    gains, _ = _fine_motion_gains(fine_motion_gains)
     trips = default_trips(base)
     optimum = [rest_to_rest_optimum(base.model, t.start_rad, t.target_rad).total_time_s
                for t in trips]
@@ -467,7 +474,8 @@ def sweep(config_path, *, dt_cell_values_s=(0.01, 0.02, 0.03, 0.05),
                 config = _design_variant(base, dt, scale)
                 tables, size, compile_s, _ = _compile_ours(config, None)
                 pol = policy if policy in _policies(tables) else "nominal"
-                outcomes = run_tasks(lambda: CellMappingLoop(tables, pol), tables.model, trips)
+                outcomes = run_tasks(lambda: CellMappingLoop(tables, pol, gains), tables.model,
+                                     trips)
                 settled, arrival = ratios_to_optimum(outcomes, optimum)
                 point.update(n_cells=int(tables.grid.n_cells), table_bytes=size,
                              compile_s=compile_s, policy=pol,
@@ -479,7 +487,7 @@ def sweep(config_path, *, dt_cell_values_s=(0.01, 0.02, 0.03, 0.05),
                 + (point.get("error") or f"{point['n_cells']} cells, settled/T* median "
                    f"{point['settled']['median']:.3f}"))
             points.append(point)
-    out = {"policy": policy, "points": points}
+    out = {"policy": policy, "fine_motion_gains": fine_motion_gains, "points": points}
     if plots_dir is not None:
         from . import benchmark_plots
         out["plots"] = [str(benchmark_plots.write_sweep_plot(out, plots_dir))]
