@@ -4,8 +4,10 @@ Usage::
 
     bringup --tables T.npz --tasks config/tasks.yaml [--record run.mcap] [--plots DIR]
             [--plant-mass-kg 1.15 --plant-friction-nms 0.2] [--policy nominal] [--real-time]
+            [--executor single|events]
 
-The nodes are composed in one single-threaded executor (as ros2/examples ``composed.py``); the
+The nodes are composed in one executor (as ros2/examples ``composed.py``): rclpy's
+SingleThreadedExecutor, or with ``--executor events`` rclpy.experimental's EventsExecutor; the
 plant runs in lockstep simulated time unless ``--real-time``. Prints a per-task summary and
 exits 0 when every task succeeded. Start it with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (the
 repository's scripts do).
@@ -20,7 +22,7 @@ from pathlib import Path
 
 import rclpy
 from rclpy.executors import (ExternalShutdownException, ShutdownException,
-                             SingleThreadedExecutor, TimeoutException)
+                             SingleThreadedExecutor)
 from rclpy.parameter import Parameter
 
 from cell_controller.nodes.fine_motion import FineMotionNode
@@ -41,19 +43,20 @@ _NODE_NAMES = {"SimPlant": "sim_plant", "CellControllerNode": "cell_controller",
 
 def build_nodes(tables, tasks, *, params_file=None, plant_overrides=(), policy=None,
                 lockstep=True, record=None, recorder_options=None, context=None,
-                extra_overrides=None):
+                extra_overrides=None, executor="single"):
     """The demo's nodes, configured; returns a dict name → node (not yet spinning).
 
-    ``extra_overrides`` maps a node name to more parameter overrides for it.
+    ``extra_overrides`` maps a node name to more parameter overrides for it; ``executor``
+    names the executor they will be spun by (the events executor delivers no message info).
     """
     params_file = params_file or default_config_dir() / "nodes.yaml"
     cli = ["--ros-args", "--params-file", str(params_file)]
     extra_overrides = extra_overrides or {}
 
-    def make(cls, overrides):
+    def make(cls, overrides, **options):
         name = cls.__name__
         overrides = {**overrides, **extra_overrides.get(_NODE_NAMES.get(name, name), {})}
-        return cls(cli_args=cli, context=context,
+        return cls(cli_args=cli, context=context, **options,
                    parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
 
     nodes = {}
@@ -69,41 +72,63 @@ def build_nodes(tables, tasks, *, params_file=None, plant_overrides=(), policy=N
     if policy:
         controller["policy"] = policy
     nodes["cell_controller"] = make(CellControllerNode, controller)
-    nodes["fine_motion"] = make(FineMotionNode, {"tables_file": str(tables)})
+    nodes["fine_motion"] = make(FineMotionNode, {"tables_file": str(tables)},
+                                message_info=executor != "events")
     nodes["task_planner"] = make(TaskPlanner, {"tasks_file": str(tasks)})
     return nodes
 
 
-def run_until_done(nodes, wall_timeout_s: float, context=None) -> bool:
+EXECUTORS = ("single", "events")
+
+
+def make_executor(kind: str = "single", context=None):
+    """``single``: rclpy's SingleThreadedExecutor; ``events``: rclpy.experimental's
+    EventsExecutor (callbacks straight from the middleware's events, no wait set)."""
+    if kind == "single":
+        return SingleThreadedExecutor(context=context)
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    raise ValueError(f"executor: expected one of {EXECUTORS} instead of {kind!r}")
+
+
+def run_until_done(nodes, wall_timeout_s: float, context=None, executor: str = "single") -> bool:
     """Spin the nodes in one executor until the planner is done; False on wall time-out."""
-    executor = SingleThreadedExecutor(context=context)
+    spinner = make_executor(executor, context)
     for node in nodes.values():
-        executor.add_node(node)
+        spinner.add_node(node)
     planner = nodes["task_planner"]
     deadline = time.monotonic() + wall_timeout_s
     try:
         while not planner.done and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.1)
+            spinner.spin_once(timeout_sec=0.1)
         nodes["sim_plant"].stop()       # the run is over: no more states, so it goes quiet
-        drain(executor)
+        drain(spinner, nodes)
     finally:
-        executor.shutdown()
+        spinner.shutdown()
     return planner.done
 
 
-def drain(executor, quiet_s: float = 0.3, max_s: float = 3.0) -> None:
-    """Spin until no callback has run for ``quiet_s``: messages in flight reach the recorder."""
+def _activity(nodes) -> tuple:
+    """Counters that move whenever a message of the run is taken (for draining)."""
+    plant, recorder = nodes.get("sim_plant"), nodes.get("recorder")
+    return (plant.commands_received + plant.commands_rejected if plant else 0,
+            sum(recorder.counts.values()) if recorder else 0,
+            len(nodes["task_planner"].results) if "task_planner" in nodes else 0)
+
+
+def drain(executor, nodes, quiet_s: float = 0.3, max_s: float = 3.0) -> None:
+    """Spin until nothing has moved for ``quiet_s``: messages in flight reach the recorder."""
     end = time.monotonic() + max_s
-    last_work = time.monotonic()
+    last_work, seen = time.monotonic(), _activity(nodes)
     while time.monotonic() < end and time.monotonic() - last_work < quiet_s:
         try:
-            handler, _, _ = executor.wait_for_ready_callbacks(timeout_sec=0.05)
-        except TimeoutException:
-            continue
-        except ShutdownException:
+            executor.spin_once(timeout_sec=0.05)
+        except (ShutdownException, ExternalShutdownException):
             return
-        handler()
-        last_work = time.monotonic()
+        now = _activity(nodes)
+        if now != seen:
+            seen, last_work = now, time.monotonic()
 
 
 def format_summary(results) -> str:
@@ -133,6 +158,9 @@ def main(argv=None) -> int:
     parser.add_argument("--plant-friction-nms", type=float, default=None, help="model mismatch")
     parser.add_argument("--real-time", action="store_true", help="wall-clock plant, no lockstep")
     parser.add_argument("--wall-timeout-s", type=float, default=600.0)
+    parser.add_argument("--executor", choices=EXECUTORS, default="single",
+                        help="single (SingleThreadedExecutor, default) or events "
+                             "(rclpy.experimental.EventsExecutor)")
     args = parser.parse_args(argv)
     tasks = args.tasks or default_config_dir() / "tasks.yaml"
     overrides = {}
@@ -144,7 +172,8 @@ def main(argv=None) -> int:
     try:
         nodes = build_nodes(args.tables, tasks, params_file=args.params_file,
                             plant_overrides=overrides, policy=args.policy,
-                            lockstep=not args.real_time, record=args.record)
+                            lockstep=not args.real_time, record=args.record,
+                            executor=args.executor)
     except CellMappingError as exc:
         print(f"bringup: error: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
@@ -152,7 +181,7 @@ def main(argv=None) -> int:
     t0 = time.monotonic()
     finished = False
     try:
-        finished = run_until_done(nodes, args.wall_timeout_s)
+        finished = run_until_done(nodes, args.wall_timeout_s, executor=args.executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -164,7 +193,8 @@ def main(argv=None) -> int:
     print(format_summary(planner.results))
     plant = nodes["sim_plant"]
     print(f"plant time {plant.time_ns * 1e-9:.2f} s in {wall_s:.1f} s wall "
-          f"({plant.time_ns * 1e-9 / max(wall_s, 1e-9):.1f}× real time)"
+          f"({plant.time_ns * 1e-9 / max(wall_s, 1e-9):.1f}× real time, {args.executor} "
+          f"executor)"
           + ("" if finished else "; STOPPED before the task list ended"))
     if args.record is not None:
         print(f"recording: {args.record}")

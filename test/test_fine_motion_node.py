@@ -56,8 +56,8 @@ def _all_safe(commands):
 
 
 def test_inf_minus_inf_state_gives_zero_effort_not_nan(harness, ros_context, default_tables):
-    """Issue 10.3: holding at −0.6, a state q = 1e308, q̇ = −1e308 made kp·(q*−q) = −inf and
-    kd·(0−q̇) = +inf, so the published effort was NaN."""
+    """Issue 10.3: holding at −0.6, a state q = 1e308, q̇ = −1e308 made kp·(q*−q) = −inf
+    and kd·(0−q̇) = +inf, so the published effort was NaN."""
     _, path, _ = default_tables
     node = _fine(harness, ros_context, path)
     _state(harness, node, 10_000_000, [-0.6], [0.0])

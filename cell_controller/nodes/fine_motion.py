@@ -26,8 +26,8 @@ claims the plant too makes it give way (``yielded``): never two controllers for 
 
 Status (JSON on ``fine_motion/status``): ``stamp_ns``, ``active``, ``target``, ``released``,
 ``event`` (``control``, ``released``, ``bad_state``, ``target_clamped``, ``target_refused``,
-``state_lost``, ``state_restored``, ``yielded``, ``fault``), ``level``, ``message``; a ``control`` status also has
-``position_error``, ``velocity_error``, ``settled`` and ``effort``.
+``state_lost``, ``state_restored``, ``yielded``, ``fault``), ``level``, ``message``; a
+``control`` status also has ``position_error``, ``velocity_error``, ``settled`` and ``effort``.
 """
 
 from __future__ import annotations
@@ -57,8 +57,13 @@ _GAIN_PARAMETERS = ("kp", "kd", "settle_position_tol_rad", "settle_velocity_tol_
 
 
 class FineMotionNode(Node):
-    def __init__(self, **kwargs):
+    """See the module docstring. ``message_info=False`` subscribes without rclpy's message
+    info (rclpy.experimental's EventsExecutor cannot deliver it); then every handoff and
+    release counts as live, which is right when all nodes start together (bringup)."""
+
+    def __init__(self, *, message_info: bool = True, **kwargs):
         super().__init__(rc.FINE_MOTION, **kwargs)
+        self._with_info = message_info
         tables_file = rc.declare(self, "tables_file", "", "table file (for the model)",
                                  read_only=True)
         if not tables_file:
@@ -115,14 +120,15 @@ class FineMotionNode(Node):
         self.command_pub = self.create_publisher(Float64MultiArray, rc.EFFORT_COMMANDS, deep)
         self.status_pub = self.create_publisher(String, rc.FINE_STATUS, rc.EVENT_QOS)
         self.handoff_pub = self.create_publisher(JointState, rc.HANDOFF, rc.EVENT_QOS)
-        self.create_subscription(JointState, rc.JOINT_STATES, self._guarded(self._on_state),
+        subscribed = self._subscription_callback
+        self.create_subscription(JointState, rc.JOINT_STATES, subscribed(self._on_state),
                                  rc.STREAM_QOS)
-        self.create_subscription(JointState, rc.HANDOFF, self._guarded(self._on_handoff),
+        self.create_subscription(JointState, rc.HANDOFF, subscribed(self._on_handoff),
                                  rc.EVENT_QOS)
-        self.create_subscription(Header, rc.RELEASE_REQUEST, self._guarded(self._on_release),
+        self.create_subscription(Header, rc.RELEASE_REQUEST, subscribed(self._on_release),
                                  rc.EVENT_QOS)
         self.create_subscription(String, rc.CONTROLLER_STATUS,
-                                 self._guarded(self._on_controller_status), rc.EVENT_QOS)
+                                 subscribed(self._on_controller_status), rc.EVENT_QOS)
         watchdog = self._guarded(self._watchdog)
         self._watchdog_timer = self.create_timer(
             self._watchdog_period(), lambda: watchdog(None, None),
@@ -168,8 +174,8 @@ class FineMotionNode(Node):
     def _guarded(self, callback):
         """Errors at the callback boundary end in zero effort and a status, never an exit.
 
-        The callbacks take (message, message info): rclpy passes the info to a two-argument
-        callback."""
+        The callbacks take (message, message info); rclpy passes the info to a callback with
+        two required arguments, so without ``message_info`` the wrapper takes one."""
         def guarded(msg, info):
             try:
                 callback(msg, info)
@@ -186,6 +192,11 @@ class FineMotionNode(Node):
                     pass
         guarded.__name__ = callback.__name__
         return guarded
+
+    def _subscription_callback(self, callback):
+        """``callback`` guarded, taking the message info if this node asks rclpy for it."""
+        guarded = self._guarded(callback)
+        return guarded if self._with_info else (lambda msg: guarded(msg, None))
 
     def _safe_target(self, target):
         """(target clamped into the swath, reason it was changed or None); raises StateError
