@@ -3,12 +3,15 @@
 Usage::
 
     replay run.mcap [--rate 2.0] [--topics /joint_states ...] [--loop] [--clock]
-           [--ros-args ...]
+           [--wait-for-subscribers N] [--ros-args ...]
 
 As ``ros2 bag play`` would: messages go out in log-time order, spaced by their recorded
 log-time differences divided by ``--rate``, byte for byte (the stored CDR), each topic with
 the QoS its recorded publishers offered (reliability and durability). ``--clock`` publishes
 ``/clock`` from the recording's time (and leaves a recorded ``/clock`` out).
+``--wait-for-subscribers N`` starts only once every replayed topic has N subscribers (volatile
+topics reach only the listeners already there), and at the end waits until every reliable
+subscriber has acknowledged what was sent.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import yaml
 from builtin_interfaces.msg import Time
 from mcap.reader import make_reader
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -61,7 +65,8 @@ def read_recording(path, topics=None):
 
 
 class Player(Node):
-    def __init__(self, path, *, rate=1.0, topics=None, loop=False, clock=False, **kwargs):
+    def __init__(self, path, *, rate=1.0, topics=None, loop=False, clock=False,
+                 wait_for_subscribers=0, **kwargs):
         super().__init__("replay", **kwargs)
         if rate <= 0:
             raise ValueError(f"rate: expected > 0 instead of {rate}")
@@ -75,7 +80,7 @@ class Player(Node):
             for topic, (type_name, qos) in channels.items()}
         self.clock_pub = (self.create_publisher(ClockMsg, rc.CLOCK, rc.STREAM_QOS)
                           if clock else None)
-        self.rate, self.loop = rate, loop
+        self.rate, self.loop, self.wait_for_subscribers = rate, loop, wait_for_subscribers
         self.published = {topic: 0 for topic in channels}
         self.done = not self.messages
         self._index = 0
@@ -88,6 +93,9 @@ class Player(Node):
             return
         now = time.monotonic()
         if self._start_wall is None:
+            if any(p.get_subscription_count() < self.wait_for_subscribers
+                   for p in self.publishers_by_topic.values()):
+                return                                # not everyone is listening yet
             self._start_wall = now
         elapsed_log_ns = (now - self._start_wall) * self.rate * 1e9
         while self._index < len(self.messages):
@@ -116,14 +124,18 @@ def main(argv=None) -> int:
     parser.add_argument("--topics", nargs="+", default=None)
     parser.add_argument("--loop", action="store_true")
     parser.add_argument("--clock", action="store_true")
+    parser.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",
+                        help="start once every topic has N subscribers")
     args = parser.parse_args(own)
     rclpy.init(args=["replay"] + ros_args)
     node = Player(args.recording, rate=args.rate, topics=args.topics, loop=args.loop,
-                  clock=args.clock)
+                  clock=args.clock, wait_for_subscribers=args.wait_for_subscribers)
     try:
         while rclpy.ok() and not node.done:
             rclpy.spin_once(node, timeout_sec=0.1)
-        time.sleep(0.2)  # let the last reliable messages leave before the publishers go
+        # The last reliable messages reach their subscribers before the publishers go.
+        for publisher in node.publishers_by_topic.values():
+            publisher.wait_for_all_acked(Duration(seconds=5))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
