@@ -168,91 +168,9 @@ def double_integrator_min_time(position, velocity, accel_limit):
     return (sigma * v + 2.0 * np.sqrt(np.maximum(sigma * q * a + 0.5 * v ** 2, 0.0))) / a
 
 
-@dataclasses.dataclass(frozen=True)
-class Puma560Arm(Model):
-    """First three joints of the PUMA 560 (Corke & Armstrong-Hélouvry 1994 consensus model).
-
-    Rigid-body dynamics by Pinocchio's ABA on a model built from the standard DH table; the
-    wrist (links 4–6, 1.25 kg) is lumped into link 3 as a point mass at the wrist centre; motor
-    inertia enters as joint armature G²·Jm with Jm = 200e-6 kg·m² (consensus value). No friction
-    unless ``viscous_friction_nms`` is given (a natural model mismatch). Batched calls loop over
-    states in Python, so this model is for simulation and small cell sets.
-    """
-
-    payload_kg: float = 0.0
-    effort_limits_nm: tuple = (97.6, 186.4, 89.4)
-    viscous_friction_nms: tuple = (0.0, 0.0, 0.0)
-    joint_prefix: str = "puma_joint_"
-
-    kind = "puma560_arm"
-
-    @property
-    def joint_names(self):
-        return tuple(f"{self.joint_prefix}{i}" for i in (1, 2, 3))
-
-    @property
-    def effort_limits(self):
-        return np.asarray(self.effort_limits_nm, dtype=float)
-
-    @property
-    def _pin(self):
-        # Built lazily and cached on the frozen instance: pinocchio import costs ~0.2 s.
-        cached = self.__dict__.get("_pin_cache")
-        if cached is None:
-            cached = _build_puma_pinocchio(self.payload_kg)
-            object.__setattr__(self, "_pin_cache", cached)
-        return cached
-
-    def _batched(self, fn, *arrays):
-        import pinocchio as pin  # noqa: F401  (loaded with the model)
-        model, data = self._pin
-        shape = np.broadcast_shapes(*(a.shape for a in arrays))
-        flat = [np.broadcast_to(a, shape).reshape(-1, 3) for a in arrays]
-        out = np.empty((flat[0].shape[0], 3))
-        for i in range(out.shape[0]):
-            out[i] = fn(model, data, *(f[i] for f in flat))
-        return out.reshape(shape)
-
-    def acceleration(self, q, qd, effort):
-        import pinocchio as pin
-        friction = np.asarray(self.viscous_friction_nms, dtype=float)
-        tau = np.asarray(effort, dtype=float) - friction * np.asarray(qd, dtype=float)
-        return self._batched(pin.aba, np.asarray(q, float), np.asarray(qd, float), tau)
-
-    def gravity_effort(self, q):
-        import pinocchio as pin
-        q = np.asarray(q, dtype=float)
-        return self._batched(lambda m, d, qi: pin.computeGeneralizedGravity(m, d, qi), q)
-
-
-def _build_puma_pinocchio(payload_kg):
-    import pinocchio as pin
-
-    # Standard DH (d, a, alpha), link mass, COM and principal inertia in the link's DH frame.
-    dh = [(0.0, 0.0, math.pi / 2), (0.0, 0.4318, 0.0), (0.15005, 0.0203, -math.pi / 2)]
-    mass = [0.0, 17.4, 4.8]
-    com = [(0, 0, 0), (-0.3638, 0.006, 0.2275), (-0.0203, -0.0141, 0.070)]
-    inertia = [(0, 0.35, 0), (0.13, 0.524, 0.539), (0.066, 0.086, 0.0125)]
-    gear = np.array([-62.6111, 107.815, -53.7063])
-    motor_inertia = 200e-6
-    model = pin.Model()
-    model.gravity.linear = np.array([0.0, 0.0, -9.81])
-    parent, placement = 0, pin.SE3.Identity()
-    for i, (d, a, alpha) in enumerate(dh):
-        joint = model.addJoint(parent, pin.JointModelRZ(), placement, f"joint_{i + 1}")
-        link_frame = (pin.SE3(np.eye(3), np.array([0, 0, d]))
-                      * pin.SE3(np.eye(3), np.array([a, 0, 0]))
-                      * pin.SE3(pin.utils.rotate("x", alpha), np.zeros(3)))
-        body = pin.Inertia(mass[i], np.array(com[i], float), np.diag(inertia[i]))
-        model.appendBodyToJoint(joint, body, link_frame)
-        if i == 2:
-            wrist = pin.Inertia(1.25 + payload_kg, np.array([0.0, 0.0, 0.4318]),
-                                np.zeros((3, 3)))
-            model.appendBodyToJoint(joint, wrist, link_frame)
-        parent, placement = joint, link_frame
-    model.armature = gear ** 2 * motor_inertia
-    return model, model.createData()
-
+# The PUMA 560 lives in cell_tables.puma (its Pinocchio model and the closed form generated
+# from it). Imported after Model is defined: cell_tables.puma.dynamics subclasses it.
+from .puma.dynamics import Puma560 as Puma560Arm  # noqa: E402
 
 #: Registry of model kinds, for config files and table metadata.
 MODEL_KINDS = {cls.kind: cls for cls in (Pendulum, DoubleIntegrator, Puma560Arm)}

@@ -104,22 +104,6 @@ def test_evaluation_paths_agree_with_friction_and_any_batch_shape():
                     reference.inverse_dynamics(q[0], qd[0], tau[0] / 10)) < TOLERANCE
 
 
-def test_builder_moved_unchanged_from_models():
-    from cell_tables import models
-    _build_puma_pinocchio = getattr(models, "_build_puma_pinocchio", None)
-    if _build_puma_pinocchio is None:
-        pytest.skip("models.py no longer has its own PUMA builder (delegates to this one)")
-    q, qd, tau = random_states(seed=14, n=50)
-    for payload in (0.0, 2.0):
-        old, old_data = _build_puma_pinocchio(payload)
-        new, new_data = build_puma_pinocchio(payload)
-        for i in range(q.shape[0]):
-            # Bit for bit without payload; with it, one lumped body there vs two here.
-            np.testing.assert_allclose(pin.aba(new, new_data, q[i], qd[i], tau[i]),
-                                       pin.aba(old, old_data, q[i], qd[i], tau[i]),
-                                       rtol=1e-13 if payload else 0.0, atol=0.0)
-
-
 def test_inverse_dynamics_inverts_acceleration():
     model = Puma560(payload_kg=2.0, **published_friction())
     q, qd, tau = random_states(seed=15)
