@@ -462,9 +462,11 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
                     _, name, sig = plan.pop(0)
                     next_restart_s = plan[0][0] if plan else math.inf
                 else:
-                    name = order[len(restarts) % len(order)]
-                    sig = signal.SIGINT if (len(restarts) // len(order)) % 2 == 0 \
-                        else signal.SIGKILL
+                    # Each node in turn, SIGINT and SIGKILL alternately: within two rounds
+                    # every node has had both.
+                    k = len(restarts)
+                    name = order[k % len(order)]
+                    sig = signal.SIGINT if (k + k // len(order)) % 2 == 0 else signal.SIGKILL
                     next_restart_s = monitor.plant_time_s + restart_every_s
                 restarts.append(_restart(nodes[name], name, sig, monitor, executor, out_dir,
                                          len(restarts) + 1))

@@ -1,0 +1,47 @@
+"""The soak benchmark, for a few plant-seconds: the nodes as separate processes in lockstep,
+about 10 % of the incoming messages fuzzed, fine_motion, cell_controller, sim_plant and the
+recorder restarted mid-task (SIGINT and SIGKILL). What must hold, holds: no node exits, every
+effort finite and within the limits, every task reported (none left pending), ≥ 99 % of the
+tasks not hit by a restart succeed, the arm never far outside the swath."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import REPO, ros_process_env, unique_domain_id
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+VENV_BIN = Path(sys.executable).parent
+
+
+def test_short_soak_with_fuzz_and_restarts(default_tables, tmp_path):
+    _, tables, _ = default_tables
+    report_path = tmp_path / "soak.json"
+    run = subprocess.run(
+        [str(VENV_BIN / "soak"), "--plant-hours", str(13 / 3600), "--tables", str(tables),
+         "--out-dir", str(tmp_path / "soak"), "--restart-every-s", "3", "--fuzz-fraction",
+         "0.1", "--seed", "3", "--domain-id", unique_domain_id(), "--json",
+         str(report_path)],
+        cwd=tmp_path, env=ros_process_env(), capture_output=True, text=True, timeout=600)
+    report = json.loads(report_path.read_text())
+    summary = run.stdout[-3000:] + run.stderr[-2000:]
+    assert report["node_exits"] == [], summary
+    assert report["bad_efforts"] == 0 and report["efforts_checked"] > 1000, summary
+    assert report["non_finite_states"] == 0
+    assert 0.05 <= report["fuzzed_fraction"] <= 0.15
+    restarts = {(r["node"], r["signal"]) for r in report["restarts"]}
+    assert {node for node, _ in restarts} == {"fine_motion", "cell_controller", "sim_plant",
+                                              "recorder"}
+    assert {sig for _, sig in restarts} == {"SIGINT", "SIGKILL"}
+    assert report["tasks"] >= 5 and report["tasks_not_hit"] >= 2
+    assert report["success_rate_not_hit"] >= 0.99, report["failed_not_hit"]
+    # Every task hit by a restart is reported, succeeded or failed, with a reason.
+    assert all(t["status"] in ("succeeded", "failed", "timeout", "rejected")
+               for t in report["tasks_hit_by_restart"])
+    assert report["max_excursion_outside_swath_rad"] < 0.5
+    assert run.returncode == 0, summary
+    assert "OK" in run.stdout
+    assert (tmp_path / "soak").is_dir() and not list(REPO.glob("soak_*.mcap"))
