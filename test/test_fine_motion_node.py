@@ -154,3 +154,15 @@ def test_parameters_are_honoured_or_refused_with_a_reason(harness, ros_context,
     for name, value in [("tables_file", "x.npz"), ("joints", ["a"]), ("hold_on_start", False)]:
         result = node.set_parameters([Parameter(name, value=value)])[0]
         assert not result.successful and "read-only" in result.reason
+
+
+def test_every_parameter_is_honoured_or_read_only(harness, ros_context, default_tables):
+    from cell_controller.nodes.fine_motion import _GAIN_PARAMETERS
+
+    _, path, _ = default_tables
+    node = _fine(harness, ros_context, path)
+    honoured = set(_GAIN_PARAMETERS) | {"state_timeout_s"}
+    for name in node._parameters:
+        if name == "use_sim_time":
+            continue
+        assert node.describe_parameter(name).read_only or name in honoured, name

@@ -83,7 +83,8 @@ def test_parameters_are_honoured_or_refused_with_a_reason(harness, ros_context):
     for name, value in [("model_kind", "double_integrator"), ("model.mass_kg", 2.0),
                         ("lockstep", False), ("publish_period_s", 0.02),
                         ("integration_step_s", 0.002), ("initial_position", [1.0]),
-                        ("initial_velocity", [1.0])]:
+                        ("initial_velocity", [1.0]), ("initial_time_s", 5.0),
+                        ("history_depth", 50)]:
         result = plant.set_parameters([Parameter(name, value=value)])[0]
         assert not result.successful and "read-only" in result.reason, name
 
@@ -121,3 +122,12 @@ def test_fuzzed_commands_never_break_the_plant(harness, ros_context, commands):
         assert all(math.isfinite(x) for x in list(msg.position) + list(msg.velocity))
         assert len(msg.effort) == 1 and abs(msg.effort[0]) <= LIMIT
     assert plant.steps == plant.commands_received
+
+
+def test_every_parameter_is_honoured_or_read_only(harness, ros_context):
+    plant = _plant(harness, ros_context, lockstep=True, wait_for_subscribers=5)
+    honoured = set(SimPlant._HONOURED) | {"noise_seed"}
+    for name in plant._parameters:
+        if name == "use_sim_time":                     # rclpy's own, honoured by rclpy
+            continue
+        assert plant.describe_parameter(name).read_only or name in honoured, name

@@ -408,3 +408,24 @@ def test_sigkill_recovers_99_percent_from_the_first_state_on(default_tables, tmp
 
 def rc_ns(stamp):
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def test_recorder_parameters_are_read_only_with_a_reason(ros_context, tmp_path):
+    """Issue 9: every parameter is honoured when set or refused; the recorder's all shape the
+    file it is writing, so each is read-only and `ros2 param set` says so."""
+    from cell_controller.recording.recorder import Recorder
+
+    recorder = Recorder(context=ros_context, parameter_overrides=[
+        Parameter("output", value=str(tmp_path / "p.mcap"))])
+    try:
+        for name, value in [("output", str(tmp_path / "other.mcap")), ("topics", ["/x"]),
+                            ("compression", "lz4"), ("chunk_size_bytes", 4096),
+                            ("flush_period_s", 0.1), ("max_bytes", 10**6),
+                            ("max_duration_s", 5.0)]:
+            result = recorder.set_parameters([Parameter(name, value=value)])[0]
+            assert not result.successful and "read-only" in result.reason, name
+            descriptor = recorder.describe_parameter(name)
+            assert descriptor.read_only and descriptor.description, name
+    finally:
+        recorder.destroy_node()
+    assert not (tmp_path / "other.mcap").exists()
