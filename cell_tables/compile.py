@@ -24,6 +24,7 @@ from .cells import SINK
 from .config import CompileConfig, load_compile_config
 from .design import design_rest_cells, design_swath_cells, rest_to_rest_trajectories
 from .errors import CellMappingError, ConfigError
+from .optimum import OneJointDynamics, rest_to_rest_optimum
 from .schedules import (UNREACHABLE, PlanStatus, compile_expected_time_schedules,
                         compile_generalized_schedules, compile_schedules)
 from .tablefile import CellMapTables, save_tables
@@ -142,8 +143,9 @@ def compile_tables(config: CompileConfig, progress=None, *, tasks=None
             "target_cells": [rest_cell(grid, q) for q in config.targets_rad],
             "samples_per_axis": config.samples_per_axis, "mapping": config.mapping,
             "cell_kind": config.cell_kind, "config": config.source,
-            "continuous_optimum_s": {f"{t.start}->{t.target}": t.total_time_s
-                                     for t in trajectories}}
+            "continuous_optimum_s": {f"{a}->{b}": t_s
+                                     for (a, b), t_s in continuous_optima(
+                                         config.model, trajectories).items()}}
     tables = CellMapTables(model=config.model, dt_cell_s=config.dt_cell_s,
                            integration_step_s=config.integration_step_s, grid=grid,
                            transitions=transitions, schedules=schedules,
@@ -190,6 +192,18 @@ def write_transitions_report(tables: CellMapTables, path) -> None:
                                          for x in (image, f"{pct:.0f}")])
 
 
+def continuous_optima(model, trajectories) -> dict:
+    """(start, target) → T* (s) of each trajectory's move, from :mod:`cell_tables.optimum`
+    (quadrature, independent of the design step and of its 2 ms sampling grid); the design
+    step's own time where that module does not cover the model (friction, more joints)."""
+    try:
+        dynamics = OneJointDynamics.from_model(model)
+    except CellMappingError:
+        return {(t.start, t.target): t.total_time_s for t in trajectories}
+    return {(t.start, t.target): rest_to_rest_optimum(dynamics, t.start, t.target).total_time_s
+            for t in trajectories}
+
+
 def task_schedule_rows(tables: CellMapTables, trajectories) -> list[dict]:
     """Per task: the compiled schedule against the continuous optimum of the design step.
 
@@ -197,7 +211,7 @@ def task_schedule_rows(tables: CellMapTables, trajectories) -> list[dict]:
     generalized schedules' expected time from the start cell (when the compile kept it).
     The tasks are ``trajectories``' start → target pairs, or the tables' ``info["tasks"]``.
     """
-    optimum = {(t.start, t.target): t.total_time_s for t in trajectories}
+    optimum = continuous_optima(tables.model, trajectories)
     pairs = list(optimum) or [tuple(p) for p in tables.info.get("tasks", [])]
     rows = []
     for start_rad, target_rad in pairs:

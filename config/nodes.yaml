@@ -16,8 +16,8 @@ cell_controller:
     state_timeout_s: 0.5
 fine_motion:
   ros__parameters:
-    kp: [60.0]
-    kd: [12.0]
+    kp: [100.0]                    # overdamped: brakes the arrival velocity in 1–2 periods
+    kd: [100.0]
     settle_position_tol_rad: 0.03
     settle_velocity_tol_rads: 0.05
     hold_on_start: true

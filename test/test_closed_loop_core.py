@@ -1,6 +1,5 @@
 """The controller core in closed loop on the default tables (no ROS): deterministic oracles."""
 
-import math
 
 import numpy as np
 import pytest
@@ -8,22 +7,13 @@ import pytest
 from cell_controller.core.controller import CellController, Event, TargetStatus
 from cell_controller.core.fine_motion import FineMotionController, FineMotionGains
 from cell_tables.models import simulate
+from cell_tables.optimum import OneJointDynamics, rest_to_rest_optimum
 
 
-def _rest_to_rest_optimum(q0, q1, accel=15.0, g=9.81):
-    """T* of the frictionless pendulum (m = l = 1): switch angle from the energy balance,
-    each arc by a midpoint quadrature in s with q = q_end ± s² (no endpoint singularity)."""
-    if q1 < q0:
-        q0, q1 = -q0, -q1
-    qs = 0.5 * (q0 + q1) + g * (math.cos(q0) - math.cos(q1)) / (2 * accel)
-
-    def arc(q_rest, length, sign):
-        s = (np.arange(20000) + 0.5) * math.sqrt(length) / 20000
-        q = q_rest + sign * s * s
-        speed = np.sqrt(2 * (accel * s * s + g * (np.cos(q) - math.cos(q_rest))))
-        return float(np.sum(2 * s / speed) * math.sqrt(length) / 20000)
-
-    return arc(q0, qs - q0, 1.0) + arc(q1, q1 - qs, -1.0)
+def _rest_to_rest_optimum(q0, q1):
+    """T* of the default pendulum, from the independent quadrature of cell_tables.optimum."""
+    return rest_to_rest_optimum(OneJointDynamics(accel_limit=15.0, gravity_ratio=9.81),
+                                q0, q1).total_time_s
 
 
 def _run(tables, q0, q1, plant, window_s=2.0):
@@ -48,10 +38,6 @@ def _run(tables, q0, q1, plant, window_s=2.0):
     assert inside[-1], "settled for good by the end of the window"
     settled = (np.flatnonzero(~inside)[-1] + 1) * 0.01
     return arrived, settled
-
-
-def test_optimum_helper_matches_the_reference_value():
-    assert _rest_to_rest_optimum(-1.2, 0.3) == pytest.approx(0.556881, abs=2e-5)
 
 
 @pytest.mark.parametrize("q0, q1", [(-1.2, 1.2), (-0.3, 0.3), (0.9, -0.6), (1.2, -0.3)])
