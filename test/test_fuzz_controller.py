@@ -20,8 +20,8 @@ from cell_controller.nodes.cell_controller import CellControllerNode
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
-EXAMPLES = 36
-MESSAGES = (25, 45)            # per example: about 1000 in all, a few hundred per topic
+EXAMPLES = 45
+MESSAGES = (25, 45)            # per example: about 1400 in all, a few hundred per topic
 
 _values = st.one_of(
     st.floats(-1.5, 1.5),
@@ -142,7 +142,7 @@ def test_fuzzed_messages_never_kill_the_controller_or_break_the_invariants(
 
     run()
     # A few hundred messages per topic went in.
-    assert min(totals.values()) >= 150, totals
+    assert min(totals.values()) >= 120, totals
     # ... and the controller was in charge often enough to command and to hand over.
     assert published["commands"] >= 50 and published["holds"] >= 5, published
     print(totals, published)

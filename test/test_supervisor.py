@@ -334,6 +334,9 @@ def test_ownership_gate_classifies_and_hands_over():
     gate.commanded(10)
     assert gate.give_up() == 10 and not gate.owner
     assert gate.take(10) is None
+    gate.arrive(20, "c")
+    gate.commanded(20)
+    assert gate.take(5) is None                 # 20 was commanded here: never twice
 
 
 def test_joint_io_orders_names_and_refuses_bad_fields():

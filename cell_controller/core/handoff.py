@@ -40,9 +40,12 @@ class OwnershipGate:
 
     def take(self, after_ns: int):
         """Become owner for states newer than ``after_ns``; return a stored state to command
-        at once (``(stamp_ns, payload)``) or None."""
+        at once (``(stamp_ns, payload)``: newer than ``after_ns`` and not commanded here yet)
+        or None."""
         self.owner, self.after_ns = True, after_ns
-        if self.latest is not None and self.latest[0] > after_ns:
+        # Never a state this side has commanded already (a handoff that only confirms
+        # ownership must not command a state twice: in lockstep that is an extra step).
+        if self.latest is not None and self.latest[0] > max(after_ns, self.last_commanded_ns):
             return self.latest
         return None
 

@@ -387,8 +387,9 @@ class Supervisor:
             return
         self._command(out, self.core.effort_of(decision.input_index), stamp_ns)
         self._status(out, StatusEvent(decision.event.value), StatusPhase.MOVING, "ok",
-                     f"cell {decision.current_cell} → {decision.anticipated_cell}, "
-                     f"{decision.steps_to_go} Δt to go", decision=decision, stamp_ns=stamp_ns)
+                     f"cell {decision.current_cell} → {decision.anticipated_cell}"
+                     + (f", {decision.steps_to_go} Δt to go" if decision.steps_to_go >= 0
+                        else ""), decision=decision, stamp_ns=stamp_ns)
 
     def _activate_pending(self, out, stamp_ns):
         pending, self.pending = self.pending, None

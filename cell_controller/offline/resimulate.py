@@ -24,6 +24,7 @@ from cell_controller.core.controller import CellController
 from cell_controller.core.joint_io import StateError, state_from_named
 from cell_controller.core.supervisor import Status, Supervisor
 from cell_controller.offline.analysis import read_messages
+from cell_tables.errors import CellMappingError
 
 DECISION_EVENTS = ("planned", "on_plan", "replanned", "arrived", "lost")
 COMPARED = ("stamp_ns", "target_id", "event", "input_index", "current_cell",
@@ -120,8 +121,12 @@ def main(argv=None) -> int:
     parser.add_argument("--controller-period-s", type=float, default=0.01)
     parser.add_argument("--namespace", default="/", help="the recorded robot's namespace")
     args = parser.parse_args(argv)
-    result = resimulate(args.recording, load_tables(args.tables), args.policy,
-                        args.controller_period_s, args.namespace)
+    try:
+        result = resimulate(args.recording, load_tables(args.tables), args.policy,
+                            args.controller_period_s, args.namespace)
+    except CellMappingError as exc:       # e.g. a policy the tables have no schedules for
+        print(f"resimulate: error: {exc}", file=sys.stderr)
+        return 2
     if result.agrees:
         print(f"{result.decisions} decisions re-simulated: all agree with the recording")
         return 0

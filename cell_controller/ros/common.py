@@ -202,13 +202,14 @@ def run_node(node_factory, args=None, until=None, usage: str | None = None) -> i
     if usage is not None and wants_help(args, usage):
         return 0
     graceful = callable(getattr(node_factory, "on_shutdown", None))
+    stop = []                 # the signal that ended the spin (checked between callbacks)
     if graceful:
         import signal
 
         from rclpy.signals import SignalHandlerOptions
 
         def interrupt(signum, frame):
-            raise KeyboardInterrupt(signum)
+            stop.append(signum)   # no exception: it could land inside a callback
 
         # Both, explicitly: a background process may have inherited SIGINT ignored.
         signal.signal(signal.SIGINT, interrupt)
@@ -225,7 +226,7 @@ def run_node(node_factory, args=None, until=None, usage: str | None = None) -> i
         return 2
     executor.add_node(node)
     try:
-        while rclpy.ok() and not (until is not None and until(node)):
+        while rclpy.ok() and not stop and not (until is not None and until(node)):
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
