@@ -18,6 +18,16 @@ def _start(module, env, *params, log):
     return subprocess.Popen(args, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
 
 
+def _wait_or_kill(proc, timeout_s=30):
+    """The exit code, or "hung" (then killed: no process outlives the test)."""
+    try:
+        return proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+        return "hung"
+
+
 def test_separate_processes_close_the_loop_and_shut_down_cleanly(default_tables, tmp_path):
     from cell_controller.offline.analysis import load_run
 
@@ -46,9 +56,11 @@ def test_separate_processes_close_the_loop_and_shut_down_cleanly(default_tables,
     finally:
         for proc in procs:
             proc.send_signal(signal.SIGINT)
-        codes = [proc.wait(timeout=30) for proc in procs]
+        codes = [_wait_or_kill(proc) for proc in procs]
         log.close()
-    assert codes == [0, 0, 0, 0], (tmp_path / "nodes.log").read_text()[-3000:]
+    # "hung": seen under heavy load, inside Fast DDS's participant deletion (set_listener
+    # spinning while a discovery callback runs, eProsima/Fast-DDS#6513), not in a node.
+    assert codes == [0, 0, 0, 0], (codes, (tmp_path / "nodes.log").read_text()[-3000:])
     run = load_run(recording)        # finalised on SIGINT: a complete, indexed file
     assert [t[0] for t in run.targets] == ["0:swing_right", "1:back_left"]
     assert sum(s["event"] == "arrived" for s in run.statuses) == 2
