@@ -1,0 +1,101 @@
+"""cell_controller as its own process (run_node, loopback discovery, a unique domain).
+
+A volatile target from another process (what ``ros2 topic pub`` sends) is taken, and SIGTERM
+mid-task leaves fine motion a hold and every target a final status, under the EventsExecutor.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from conftest import REPO, ros_process_env
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture
+def loopback_context():
+    """An rclpy context on loopback discovery, in the domain of the child it will talk to."""
+    env = ros_process_env()
+    saved = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID")}
+    os.environ.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+                      ROS_DOMAIN_ID=env["ROS_DOMAIN_ID"])
+    import rclpy
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    yield context, env
+    rclpy.try_shutdown(context=context)
+    for key, value in saved.items():
+        if value is None:
+            os.environ.pop(key, None)
+        else:
+            os.environ[key] = value
+
+
+@pytest.mark.parametrize("executor", ["events", "single_threaded"])
+def test_sigterm_mid_task_hands_fine_motion_a_hold_and_ends_every_status(
+        loopback_context, default_tables, executor):
+    from builtin_interfaces.msg import Time
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Header, String
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from cell_controller.ros import common as rc
+    context, env = loopback_context
+    _, path, _ = default_tables
+    child = subprocess.Popen(
+        [sys.executable, "-m", "cell_controller.nodes.cell_controller", "--ros-args", "-p",
+         f"tables_file:={path}", "-p", f"executor:={executor}"],
+        cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    probe = Node("probe", context=context)
+    spinner = SingleThreadedExecutor(context=context)
+    spinner.add_node(probe)
+    statuses, handoffs, releases = [], [], []
+    probe.create_subscription(String, rc.CONTROLLER_STATUS,
+                              lambda m: statuses.append(json.loads(m.data)), rc.EVENT_QOS)
+    probe.create_subscription(JointState, rc.HANDOFF, handoffs.append, rc.EVENT_QOS)
+    probe.create_subscription(Header, rc.RELEASE_REQUEST, releases.append, rc.EVENT_QOS)
+    state_pub = probe.create_publisher(JointState, rc.JOINT_STATES, rc.STREAM_QOS)
+    target_pub = probe.create_publisher(JointTrajectory, rc.TARGET, 10)     # volatile
+
+    def spin_until(predicate, timeout_s=30.0):
+        deadline = time.monotonic() + timeout_s
+        while not predicate() and time.monotonic() < deadline and child.poll() is None:
+            spinner.spin_once(timeout_sec=0.05)
+        return predicate()
+
+    try:
+        assert spin_until(lambda: any(s["event"] == "none" for s in statuses)
+                          and target_pub.get_subscription_count() >= 1
+                          and state_pub.get_subscription_count() >= 1)
+        state = JointState(name=["pendulum_joint"], position=[-0.6], velocity=[0.0])
+        state.header.stamp = rc.ns_to_stamp(10_000_000, Time)
+        state_pub.publish(state)
+        target = JointTrajectory(joint_names=["pendulum_joint"],
+                                 points=[JointTrajectoryPoint(positions=[0.6])])
+        target.header.frame_id = "cli"
+        target_pub.publish(target)
+        assert spin_until(lambda: releases)            # it asks fine motion (absent) to yield
+        child.send_signal(signal.SIGTERM)
+        assert spin_until(lambda: any(s["event"] == "shutdown" for s in statuses)
+                          and handoffs, 20)
+        assert child.wait(timeout=20) == 0
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+        output = child.stdout.read()
+        spinner.shutdown()
+        probe.destroy_node()
+    final = [s for s in statuses if s["target_id"] == "cli"][-1]
+    assert final["event"] == "shutdown" and final["phase"] == "stopped", output
+    hold = [h for h in handoffs if h.header.frame_id == "fine_motion"][-1]
+    assert list(hold.position) == [-0.6] and list(hold.velocity) == [0.0]
+    assert "Traceback" not in output, output
