@@ -264,6 +264,10 @@ def test_every_event_of_the_closed_set_is_emitted(lattice, tmp_path):
     loop.feed(loop.sup.on_state(loop.stamp_ns - 2 * PERIOD_NS, loop.state, loop.now_s))
     loop.feed(loop.sup.tick(loop.now_s + 1.0))
     loop.step()
+    loop.feed(loop.sup.on_state(10 ** 18, loop.state, loop.now_s))   # one stamped far ahead
+    for _ in range(10):
+        loop.step(state=loop.state)                # dropped as older (the plant waits)
+    assert "clock_restarted" in loop.events()
     assert loop.run_until(lambda: "arrived" in loop.events("b"))
     loop.target(0.0, "c")
     loop.step(state=(0.3, 0.0))                                      # outside the swath: lost
@@ -272,6 +276,25 @@ def test_every_event_of_the_closed_set_is_emitted(lattice, tmp_path):
     seen = set(loop.events())
     assert seen == {e.value for e in StatusEvent}, {e.value for e in StatusEvent} - seen
     _assert_invariants(loop)
+
+
+def test_a_restarted_state_clock_is_followed_after_ten_older_states(lattice):
+    """A restarted plant starts its clock again at 0: without this every later state was
+    dropped as out of order, for good."""
+    from cell_controller.core.supervisor import CLOCK_RESTART_STATES
+    loop = Loop(lattice)
+    loop.stamp_ns = 100 * 1_000_000_000                         # the plant has run 100 s
+    loop.target(12 * LATTICE_H_X, "t")
+    assert loop.run_until(lambda: len(loop.events("t")) >= 4)
+    loop.stamp_ns = 0                                           # the plant restarted
+    for _ in range(CLOCK_RESTART_STATES - 1):
+        loop.step(state=loop.state)                             # dropped: the plant waits
+    assert loop.events()[-1] == "out_of_order"
+    commands = len(loop.of(Command))
+    loop.step(state=loop.state)
+    assert "clock_restarted" in loop.events()[-3:]
+    assert len(loop.of(Command)) == commands + 1 and loop.sup.gate.owner
+    assert loop.run_until(lambda: "arrived" in loop.events("t"))
 
 
 def test_policy_changes_only_between_targets(lattice):

@@ -35,6 +35,12 @@ class OwnershipGate:
             return Arrival.NEW
         return Arrival.RESEND if stamp_ns == self.last_stamp_ns else Arrival.OUT_OF_ORDER
 
+    def restart_clock(self) -> None:
+        """The state stream's clock went back (a restarted plant): forget every stamp; an
+        owner stays owner, for every state from now on."""
+        self.after_ns = self.last_stamp_ns = self.last_commanded_ns = -1
+        self.latest = None
+
     def owns(self, stamp_ns: int) -> bool:
         return self.owner and stamp_ns > self.after_ns
 

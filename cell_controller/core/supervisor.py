@@ -51,6 +51,7 @@ class StatusEvent(enum.Enum):
     LOST = "lost"                        # unreachable or outside the swath: fine motion holds
     BAD_STATE = "bad_state"              # a state refused (names, lengths, values, implausible)
     OUT_OF_ORDER = "out_of_order"        # a state older than the newest: dropped
+    CLOCK_RESTARTED = "clock_restarted"  # older states kept coming: the stream restarted
     STATE_LOST = "state_lost"            # no state for state_timeout_s: zero effort
     STATE_RESTORED = "state_restored"    # states are back: decided afresh
     FAULT = "fault"                      # an error caught at the callback boundary: safe state
@@ -72,6 +73,9 @@ class StatusPhase(enum.Enum):
     PREEMPTED = "preempted"              # terminal: replaced while in effect
     STOPPED = "stopped"                  # terminal: the controller shut down or faulted
 
+
+#: This many states in a row older than the newest one: the state clock restarted.
+CLOCK_RESTART_STATES = 10
 
 #: Phases after which a target gets no further status.
 TERMINAL_PHASES = frozenset({StatusPhase.ARRIVED, StatusPhase.UNREACHABLE,
@@ -179,6 +183,7 @@ class Supervisor:
         self._last_state_s = None
         self._last_good = None                     # newest plausible state (for holds)
         self._reported_bad = None                  # last bad-state reason reported unowned
+        self._older_in_a_row = 0
         self.last_status: dict = {}
 
     @classmethod
@@ -233,10 +238,22 @@ class Supervisor:
         payload = _BadState(error) if error is not None else tuple(state)
         arrival = self.gate.arrive(stamp_ns, payload)
         if arrival is Arrival.OUT_OF_ORDER:
-            self._status(out, StatusEvent.OUT_OF_ORDER, self._active_phase(), "warn",
-                         f"state stamp {stamp_ns} ns older than {self.gate.last_stamp_ns} ns: "
-                         f"dropped", stamp_ns=stamp_ns)
-            return out
+            self._older_in_a_row += 1
+            if self._older_in_a_row < CLOCK_RESTART_STATES:
+                self._status(out, StatusEvent.OUT_OF_ORDER, self._active_phase(), "warn",
+                             f"state stamp {stamp_ns} ns older than {self.gate.last_stamp_ns}"
+                             f" ns: dropped", stamp_ns=stamp_ns)
+                return out
+            # Not a stray message: the stream's clock went back (a restarted plant), or one
+            # state was stamped far ahead. Start again from this state.
+            self._status(out, StatusEvent.CLOCK_RESTARTED, self._active_phase(), "warn",
+                         f"{CLOCK_RESTART_STATES} states in a row older than "
+                         f"{self.gate.last_stamp_ns} ns: the state clock restarted at "
+                         f"{stamp_ns} ns", stamp_ns=stamp_ns)
+            self.gate.restart_clock()
+            self.last_decision_ns = None
+            arrival = self.gate.arrive(stamp_ns, payload)
+        self._older_in_a_row = 0
         if arrival is Arrival.RESEND:
             if self.gate.owns(stamp_ns):
                 self._command(out, self.effort, stamp_ns)   # the plant did not get it: again
