@@ -1,0 +1,213 @@
+"""Compile the PUMA 560's 6-D tables: OCP trajectories → sparse swath → transitions → schedules.
+
+``python -m cell_tables.puma.compile --config config/puma560.yaml --out-dir build/puma``
+(``--scheduler tcp://host:8786`` runs the chunks on a Dask cluster). The configuration is
+documented in ``config/puma560.yaml``; unknown or missing keys are errors naming the key.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from ..errors import ConfigError
+from ..sparse.design import SwathSpec, sample_trajectory
+from ..sparse.pipeline import SparseCompileOptions, compile_sparse_tables
+from ..sparse.tablefile import save_sparse_tables
+from .dynamics import Puma560
+from .tasks import load_puma_tasks
+
+_log = logging.getLogger(__name__)
+
+#: section → {key: type}; every key is required, no other is allowed.
+_SCHEMA = {
+    "model": {"params": dict, "evaluation": str},
+    "tasks_file": str,
+    "optimum": {"n_intervals": int, "sample_step_s": float},
+    "timing": {"dt_cell_s": float, "integration_step_s": float},
+    "cells": {name: list for name in ("position_spacing_rad", "velocity_spacing_rads",
+                                      "velocity_zero_width_rads", "position_margin_rad",
+                                      "velocity_margin_rads", "rest_position_radius_rad",
+                                      "rest_velocity_radius_rads")},
+    "transitions": {"n_samples": int, "seed": int},
+    "schedules": {"target_position_radius_rad": list, "target_velocity_radius_rads": list,
+                  "exit_accel_rad_s2": list, "exit_penalty_steps": float},
+    "refinement": {"passes": int, "split_fraction": float},
+    "compute": {"chunk_cells": int, "workers": (int, type(None))},
+    "output": {"table_file": str},
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class PumaCompileConfig:
+    """The parsed ``config/puma560.yaml``: the model, the task file, the swath spec, the
+    compile options (without where chunks run) and the OCP settings."""
+
+    model: Puma560
+    tasks_file: Path
+    n_intervals: int
+    sample_step_s: float
+    spec: SwathSpec
+    options: SparseCompileOptions
+    table_file: str
+    source: str = ""
+
+
+def _check(section, value, schema, where):
+    if isinstance(schema, dict):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: expected a mapping instead of {value!r}")
+        unknown = sorted(set(value) - set(schema))
+        if unknown:
+            raise ConfigError(f"{where}: unknown key(s) {unknown}; expected {sorted(schema)}")
+        missing = sorted(set(schema) - set(value))
+        if missing:
+            raise ConfigError(f"{where}: missing key(s) {missing}")
+        for key, sub in schema.items():
+            _check(key, value[key], sub, f"{where}.{key}")
+        return
+    ok = isinstance(value, schema) or (schema is float and isinstance(value, int)
+                                       and not isinstance(value, bool))
+    if not ok:
+        raise ConfigError(f"{where}: expected {getattr(schema, '__name__', schema)} instead of "
+                          f"{value!r}")
+    if schema is list and (len(value) != 3 or not all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x) and x >= 0
+            for x in value)):
+        raise ConfigError(f"{where}: expected 3 finite numbers ≥ 0 (joints 1–3) instead of "
+                          f"{value!r}")
+
+
+def load_puma_compile_config(path) -> PumaCompileConfig:
+    """Read and check ``path`` (see ``config/puma560.yaml``)."""
+    path = Path(path)
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f"{path}: cannot read config: {exc}") from exc
+    _check("", doc, _SCHEMA, str(path))
+    model = Puma560(**{k: tuple(v) if isinstance(v, list) else v
+                       for k, v in doc["model"]["params"].items()}) \
+        if doc["model"]["params"] else Puma560()
+    model = model.with_params(evaluation=doc["model"]["evaluation"])
+    cells = {k: tuple(float(x) for x in v) for k, v in doc["cells"].items()}
+    spec = SwathSpec(**cells)
+    for key in ("position_spacing_rad", "velocity_spacing_rads", "velocity_zero_width_rads"):
+        if min(getattr(spec, key)) <= 0:
+            raise ConfigError(f"{path}: cells.{key} must be > 0, got {getattr(spec, key)}")
+    sched = doc["schedules"]
+    options = SparseCompileOptions(
+        dt_cell_s=float(doc["timing"]["dt_cell_s"]),
+        integration_step_s=float(doc["timing"]["integration_step_s"]),
+        n_samples=doc["transitions"]["n_samples"], seed=doc["transitions"]["seed"],
+        target_position_radius_rad=tuple(sched["target_position_radius_rad"]),
+        target_velocity_radius_rads=tuple(sched["target_velocity_radius_rads"]),
+        exit_accel_rad_s2=tuple(sched["exit_accel_rad_s2"]),
+        exit_penalty_steps=float(sched["exit_penalty_steps"]),
+        refine_passes=doc["refinement"]["passes"],
+        split_fraction=float(doc["refinement"]["split_fraction"]),
+        chunk_cells=doc["compute"]["chunk_cells"], workers=doc["compute"]["workers"])
+    if options.refine_passes < 0:
+        raise ConfigError(f"{path}: refinement.passes must be ≥ 0")
+    return PumaCompileConfig(model=model, tasks_file=path.parent / doc["tasks_file"],
+                             n_intervals=doc["optimum"]["n_intervals"],
+                             sample_step_s=float(doc["optimum"]["sample_step_s"]),
+                             spec=spec, options=options,
+                             table_file=doc["output"]["table_file"], source=str(path))
+
+
+def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
+    """(samples (K, 6), T* per task name): the plain minimum-time OCPs, re-integrated densely.
+
+    With ``cache_dir`` the result is kept in ``puma560_ocp_<hash>.npz`` there (the hash covers
+    the model, the tasks and the OCP settings), since the 12 solves take about a minute.
+    """
+    model = config.model
+    key = hashlib.sha256(json.dumps({"model": model.params(), "n": config.n_intervals,
+                                     "step": config.sample_step_s,
+                                     "tasks": [(t.name, t.start_rad, t.target_rad)
+                                               for t in tasks]}, sort_keys=True).encode()
+                         ).hexdigest()[:16]
+    cache = None if cache_dir is None else Path(cache_dir) / f"puma560_ocp_{key}.npz"
+    if cache is not None and cache.is_file():
+        with np.load(cache) as archive:
+            return archive["samples"], dict(zip(archive["names"].tolist(),
+                                                archive["t_star"].tolist()))
+    from .ocp import solve_task
+
+    samples, t_star = [], {}
+    for task in tasks:
+        solution = solve_task(model, task, n_intervals=config.n_intervals)
+        if not solution.success:
+            raise ConfigError(f"{config.source}: the minimum-time OCP of {task.name} failed "
+                              f"({solution.solver_status})")
+        t_star[task.name] = solution.final_time_s
+        samples.append(sample_trajectory(model, solution.states[0], solution.efforts,
+                                         solution.final_time_s / solution.n_intervals,
+                                         config.sample_step_s))
+    samples = np.vstack(samples)
+    if cache is not None:
+        np.savez(cache, samples=samples, names=np.array(list(t_star)),
+                 t_star=np.array(list(t_star.values())))
+    return samples, t_star
+
+
+def compile_puma_tables(config: PumaCompileConfig, *, scheduler=None, workers=None,
+                        progress=True, cache_dir=None):
+    """(CellMapTables, report) for the configuration's task set."""
+    task_set = load_puma_tasks(config.tasks_file, config.model.position_limits_rad)
+    samples, t_star = optimal_trajectories(config, task_set.tasks, cache_dir)
+    rest = np.array([list(q) + [0.0, 0.0, 0.0] for _, q in task_set.configurations])
+    options = dataclasses.replace(config.options, scheduler=scheduler, progress=progress,
+                                  workers=config.options.workers if workers is None
+                                  else workers)
+    info = {"tasks": [t.name for t in task_set.tasks],
+            "configurations": [name for name, _ in task_set.configurations],
+            "t_star_s": t_star, "source": config.source}
+    return compile_sparse_tables(config.model, samples, rest, config.spec, options, info=info)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="compile_puma_tables",
+        description="Compile the PUMA 560's sparse 6-D cell-mapping tables.")
+    parser.add_argument("--config", required=True, help="compile configuration (YAML)")
+    parser.add_argument("--out-dir", default=".", help="folder for the table file")
+    parser.add_argument("--scheduler", default=None,
+                        help="Dask distributed scheduler address (default: local processes)")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="local worker processes (default: the config's, else every core)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        config = load_puma_compile_config(args.config)
+        out_dir = Path(args.out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        started = time.perf_counter()
+        tables, report = compile_puma_tables(config, scheduler=args.scheduler,
+                                             workers=args.workers,
+                                             progress=not args.no_progress, cache_dir=out_dir)
+        path = save_sparse_tables(tables, out_dir / config.table_file)
+    except ConfigError as exc:
+        print(f"compile_puma_tables: {exc}", file=sys.stderr)
+        return 2
+    last = report["passes"][-1]
+    print(f"{path}: {tables.grid.n_cells} cells, {path.stat().st_size} bytes, "
+          f"unique images {last['unique_per_input']:.3f} per input, "
+          f"{time.perf_counter() - started:.1f} s, peak {last['peak_rss_mib']} MiB "
+          f"(workers {last['peak_worker_rss_mib']} MiB)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,188 @@
+"""Sparse rectangular cells in any dimension: per-axis edges and the swath's box keys only.
+
+A box cell is addressed by its per-axis indices ``(k_1, …, k_d)`` or by its linear box key
+``Σ k_i · stride_i`` (C order). Only the swath's keys are stored, sorted, so that the cell id
+of a key is its rank + 1 (``SINK = 0`` outside, the convention of :mod:`cell_tables.cells`).
+Look-up is a per-axis bisection then a bisection in the sorted keys: O(d log n_i + log N)
+memory O(N + Σ n_i), nothing over the box (the dense :class:`cell_tables.cells.CellGrid`
+holds an array of Π n_i box cells, 10¹⁰ in 6-D).
+"""
+
+from __future__ import annotations
+
+import bisect
+import dataclasses
+
+import numpy as np
+
+from ..cells import SINK
+from ..errors import DimensionError, expect_shape, readonly
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class SparseCellGrid:
+    """Rectangular cells over a box, only the swath's numbered, stored sparsely.
+
+    Attributes
+    ----------
+    edges : tuple of ndarray
+        One strictly increasing (n_i + 1,) float64 array of cell boundaries per state axis
+        (rad, rad/s). Cell ``[edges[k], edges[k+1])`` is half-open.
+    keys : ndarray
+        (n_cells,) int64, strictly increasing linear box keys (C order over the axes) of the
+        swath cells; cell id ``i + 1`` is ``keys[i]``.
+    """
+
+    edges: tuple
+    keys: np.ndarray
+
+    def __post_init__(self):
+        edges = tuple(readonly(e, np.float64) for e in self.edges)
+        for axis, e in enumerate(edges):
+            if e.ndim != 1 or e.size < 2 or not np.all(np.isfinite(e)) or np.any(np.diff(e) <= 0):
+                raise DimensionError(f"edges[{axis}] must be a finite, strictly increasing 1-D "
+                                     f"array of ≥ 2 values, got {e!r}")
+        counts = tuple(int(e.size - 1) for e in edges)
+        if float(np.prod([float(c) for c in counts])) >= 2.0 ** 62:
+            raise DimensionError(f"box of {counts} cells: the linear key would overflow int64")
+        strides = tuple(int(np.prod(counts[i + 1:], dtype=np.int64)) for i in range(len(counts)))
+        keys = readonly(self.keys, np.int64)
+        expect_shape("keys", keys, (None,))
+        n_box = int(np.prod(counts, dtype=np.int64))
+        if keys.size and (np.any(np.diff(keys) <= 0) or keys[0] < 0 or keys[-1] >= n_box):
+            raise DimensionError(f"keys must be strictly increasing box keys in 0 … {n_box - 1}")
+        object.__setattr__(self, "edges", edges)
+        object.__setattr__(self, "keys", keys)
+        object.__setattr__(self, "counts", counts)
+        object.__setattr__(self, "strides", strides)
+        # Plain-Python copies for the single-state path: bisect on lists beats numpy on scalars.
+        object.__setattr__(self, "_axes", tuple(zip(range(len(edges)),
+                                                    (e.tolist() for e in edges),
+                                                    counts, strides)))
+        object.__setattr__(self, "_key_list", None)
+
+    # ----------------------------------------------------------------- constructors
+    @classmethod
+    def from_box_indices(cls, edges, box_indices) -> "SparseCellGrid":
+        """Cells from per-axis edges and the (n, d) int box indices of the swath (any order,
+        duplicates allowed; indices outside the box raise)."""
+        edges = tuple(np.asarray(e, float) for e in edges)
+        counts = np.array([e.size - 1 for e in edges], np.int64)
+        idx = np.asarray(box_indices, np.int64).reshape(-1, len(edges))
+        if np.any(idx < 0) or np.any(idx >= counts):
+            raise DimensionError(f"box_indices must lie in 0 … counts − 1 = {counts - 1}")
+        strides = np.array([int(np.prod(counts[i + 1:])) for i in range(counts.size)], np.int64)
+        return cls(edges=edges, keys=np.unique(idx @ strides))
+
+    @classmethod
+    def from_dense(cls, grid) -> "SparseCellGrid":
+        """The same cells (same ids) as a dense :class:`cell_tables.cells.CellGrid`."""
+        return cls(edges=grid.edges, keys=grid.cell_box[1:])
+
+    # ----------------------------------------------------------------- properties
+    @property
+    def n_dims(self) -> int:
+        return len(self.edges)
+
+    @property
+    def n_cells(self) -> int:
+        """Number of regular cells (the sink not counted)."""
+        return int(self.keys.size)
+
+    def box_indices(self, cell_ids) -> np.ndarray:
+        """(..., d) int64 per-axis box indices of regular cells (ids 1 … n_cells)."""
+        ids = np.asarray(cell_ids, np.int64)
+        if np.any(ids < 1) or np.any(ids > self.n_cells):
+            raise DimensionError(f"cell ids: expected 1 … {self.n_cells}")
+        return np.stack(np.unravel_index(self.keys[ids - 1], self.counts), axis=-1)
+
+    def lower_upper(self, cell_ids):
+        """Lower and upper corners, each (..., d) float64, of regular cells."""
+        idx = self.box_indices(cell_ids)
+        lower = np.stack([self.edges[a][idx[..., a]] for a in range(self.n_dims)], axis=-1)
+        upper = np.stack([self.edges[a][idx[..., a] + 1] for a in range(self.n_dims)], axis=-1)
+        return lower, upper
+
+    def centres(self) -> np.ndarray:
+        """(n_cells + 1, d) float64 cell centres; row ``SINK`` is NaN."""
+        if self.n_cells == 0:
+            return np.full((1, self.n_dims), np.nan)
+        lower, upper = self.lower_upper(np.arange(1, self.n_cells + 1))
+        return np.vstack([np.full((1, self.n_dims), np.nan), 0.5 * (lower + upper)])
+
+    def widths(self) -> np.ndarray:
+        """(n_cells + 1, d) float64 cell side lengths; row ``SINK`` is NaN."""
+        if self.n_cells == 0:
+            return np.full((1, self.n_dims), np.nan)
+        lower, upper = self.lower_upper(np.arange(1, self.n_cells + 1))
+        return np.vstack([np.full((1, self.n_dims), np.nan), upper - lower])
+
+    # ----------------------------------------------------------------- state → cell id
+    def cell_of(self, state) -> int:
+        """Cell id of one state (a length-d sequence); ``SINK`` outside or non-finite.
+
+        Pure Python on purpose (a few µs in 6-D): d bisections in the edges, one in the keys.
+        """
+        if len(state) != len(self._axes):
+            raise DimensionError(f"state: expected {len(self._axes)} values instead of "
+                                 f"{len(state)}")
+        key = 0
+        for axis, edges, count, stride in self._axes:
+            # NaN compares False with every edge, so bisect returns len(edges): the sink.
+            k = bisect.bisect_right(edges, state[axis]) - 1
+            if k < 0 or k >= count:
+                return SINK
+            key += k * stride
+        keys = self._key_list
+        if keys is None:     # made on first use, so that loading stays in milliseconds
+            keys = self.keys.tolist()
+            object.__setattr__(self, "_key_list", keys)
+        i = bisect.bisect_left(keys, key)
+        return i + 1 if i < len(keys) and keys[i] == key else SINK
+
+    def keys_of(self, states) -> tuple:
+        """(box keys (...,) int64, inside (...,) bool) of states (..., d)."""
+        states = np.asarray(states, dtype=np.float64)
+        if states.shape[-1:] != (self.n_dims,):
+            raise DimensionError(f"states: expected last axis {self.n_dims} instead of "
+                                 f"{states.shape[-1:]}")
+        key = np.zeros(states.shape[:-1], dtype=np.int64)
+        inside = np.ones(states.shape[:-1], dtype=bool)
+        with np.errstate(invalid="ignore"):  # NaN: masked out by `inside`
+            for axis, edges in enumerate(self.edges):
+                x = states[..., axis]
+                inside &= (x >= edges[0]) & (x < edges[-1])
+                k = np.searchsorted(edges, x, side="right") - 1
+                key += np.clip(k, 0, edges.size - 2) * self.strides[axis]
+        return key, inside
+
+    def cells_of(self, states) -> np.ndarray:
+        """Cell ids (...,) int32 of states (..., d); ``SINK`` outside or non-finite."""
+        key, inside = self.keys_of(states)
+        return self.cells_of_keys(key, inside)
+
+    def cells_of_keys(self, key, inside=None) -> np.ndarray:
+        """Cell ids (...,) int32 of box keys; ``SINK`` where not in the swath (or not inside)."""
+        key = np.asarray(key, np.int64)
+        if self.n_cells == 0:
+            return np.zeros(key.shape, np.int32)
+        rank = np.searchsorted(self.keys, key)
+        found = self.keys[np.minimum(rank, self.n_cells - 1)] == key
+        if inside is not None:
+            found &= inside
+        return np.where(found, rank + 1, SINK).astype(np.int32)
+
+    def same_as(self, other: "SparseCellGrid") -> bool:
+        return (len(self.edges) == len(other.edges)
+                and all(np.array_equal(a, b) for a, b in zip(self.edges, other.edges))
+                and np.array_equal(self.keys, other.keys))
+
+    def __getstate__(self):
+        return {"edges": self.edges, "keys": self.keys}
+
+    def __setstate__(self, state):
+        self.__init__(**state)
+
+    def nbytes(self) -> int:
+        """Bytes held by the arrays (edges and keys)."""
+        return int(self.keys.nbytes + sum(e.nbytes for e in self.edges))

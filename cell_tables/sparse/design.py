@@ -1,0 +1,207 @@
+"""Swath cells in any dimension from sampled time-optimal trajectories, and their refinement.
+
+Per-axis edges are nonuniform: on each position axis a cell is centred on every rest target
+(:func:`cell_tables.design.position_centres`), on each velocity axis a rest cell is centred on
+zero (:func:`cell_tables.design.velocity_edges`), per joint spacings. Only the box cells that a
+trajectory sample falls in, dilated by a per-axis margin in cells, and a small box around
+every rest target are numbered (:class:`SparseCellGrid`); the dilation runs over the unique
+occupied keys, so the cost is (occupied cells) × Π(2 m_a + 1), never the box.
+
+Refinement (:func:`refine_edges`) splits, axis by axis, the intervals in which flagged cells
+(image not unique, or the optimal input differs across the image) are most frequent; the swath
+is then redesigned from the same samples, with the margins held in physical units.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import logging
+
+import numpy as np
+
+from ..design import _edges_from_centres, position_centres, velocity_edges
+from ..errors import ConfigError, DimensionError
+from ..models import rk4_step
+from .cells import SparseCellGrid
+
+_log = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass(frozen=True)
+class SwathSpec:
+    """How the swath is cut (per joint tuples, SI units in the names).
+
+    position_spacing_rad, velocity_spacing_rads: the largest cell side per joint.
+    velocity_zero_width_rads: the rest velocity cell per joint.
+    position_margin_rad, velocity_margin_rads: the axis ranges beyond the samples, and the
+    tube's half-width around every sample (rounded up to whole cells).
+    rest_position_radius_rad, rest_velocity_radius_rads: the box around each rest target that
+    is in the swath whatever the trajectories (landing and fine-motion corrections).
+    """
+
+    position_spacing_rad: tuple
+    velocity_spacing_rads: tuple
+    velocity_zero_width_rads: tuple
+    position_margin_rad: tuple
+    velocity_margin_rads: tuple
+    rest_position_radius_rad: tuple
+    rest_velocity_radius_rads: tuple
+
+    def scaled(self, factor: float) -> "SwathSpec":
+        """The same design with every cell side (not the margins) times ``factor``."""
+        scale = lambda v: tuple(float(x) * factor for x in v)  # noqa: E731
+        return dataclasses.replace(self, position_spacing_rad=scale(self.position_spacing_rad),
+                                   velocity_spacing_rads=scale(self.velocity_spacing_rads),
+                                   velocity_zero_width_rads=scale(
+                                       self.velocity_zero_width_rads))
+
+
+def sample_trajectory(model, initial_state, efforts, interval_s, step_s) -> np.ndarray:
+    """(K, 2n) states every ≤ ``step_s`` under piecewise-constant ``efforts`` (N, n), RK4.
+
+    Each effort holds for ``interval_s``, integrated in ceil(interval_s / step_s) equal steps
+    (an OCP solution's efforts re-integrated densely: the swath's samples).
+    """
+    substeps = max(1, int(np.ceil(interval_s / step_s - 1e-9)))
+    h = interval_s / substeps
+    state = np.asarray(initial_state, float)
+    out = [state]
+    for effort in model.saturate(np.asarray(efforts, float)):
+        for _ in range(substeps):
+            state = rk4_step(model, state, effort, h)
+            out.append(state)
+    return np.stack(out)
+
+
+def axis_edges(samples, rest_positions, spec: SwathSpec) -> tuple:
+    """Per-axis edges: position centres on every rest target, a rest cell at zero velocity.
+
+    ``samples`` (K, 2n) set each axis's range (plus the margins); ``rest_positions`` (R, n).
+    """
+    samples = np.asarray(samples, float)
+    rest = np.asarray(rest_positions, float)
+    n = rest.shape[1]
+    if samples.shape[1] != 2 * n:
+        raise DimensionError(f"samples: expected {2 * n} columns instead of {samples.shape[1]}")
+    edges = []
+    for j in range(n):
+        low = min(samples[:, j].min(), rest[:, j].min())
+        high = max(samples[:, j].max(), rest[:, j].max())
+        spacing = spec.position_spacing_rad[j]
+        centres = position_centres(rest[:, j], low, high, spacing_rad=spacing,
+                                   min_spacing_rad=spacing, margin_rad=spec.position_margin_rad[j])
+        edges.append(_centre_on(_edges_from_centres(centres), rest[:, j]))
+    for j in range(n):
+        speed = float(np.abs(samples[:, n + j]).max())
+        edges.append(velocity_edges(max(speed, 1e-6) + spec.velocity_margin_rads[j],
+                                    zero_width_rads=spec.velocity_zero_width_rads[j],
+                                    spacing_rads=spec.velocity_spacing_rads[j]))
+    return tuple(edges)
+
+
+def _centre_on(edges, anchors):
+    """``edges`` with the cell holding each anchor made symmetric about it (its nearer edge
+    kept): the rest targets are cell centres, so a target cell is landed in symmetrically."""
+    edges = np.array(edges, float)
+    for anchor in np.unique(anchors):
+        k = int(np.searchsorted(edges, anchor, side="right")) - 1
+        if 0 <= k < edges.size - 1:
+            half = min(anchor - edges[k], edges[k + 1] - anchor)
+            if half > 0:
+                edges[k], edges[k + 1] = anchor - half, anchor + half
+    return np.unique(edges)
+
+
+def _margins_in_cells(edges, spec: SwathSpec):
+    radii = tuple(spec.position_margin_rad) + tuple(spec.velocity_margin_rads)
+    # Whole cells, at least one: a margin of 1.2 cells is one cell (the tube's cost grows as
+    # Π(2 m_a + 1), so a rounding up on six axes would triple it).
+    return [max(1, int(round(r / float(np.median(np.diff(e)))))) if r > 0 else 0
+            for r, e in zip(radii, edges)]
+
+
+def swath_grid(edges, samples, rest_states, spec: SwathSpec) -> SparseCellGrid:
+    """Cells of ``edges`` hit by ``samples`` (K, d), dilated by the margins, plus rest boxes."""
+    edges = tuple(np.asarray(e, float) for e in edges)
+    d = len(edges)
+    counts = np.array([e.size - 1 for e in edges], np.int64)
+    probe = SparseCellGrid(edges=edges, keys=np.zeros(0, np.int64))
+    keys, inside = probe.keys_of(samples)
+    occupied = np.unique(keys[inside])
+    idx = np.stack(np.unravel_index(occupied, tuple(counts)), axis=-1)
+    margins = _margins_in_cells(edges, spec)
+    offsets = np.array(list(itertools.product(*[range(-m, m + 1) for m in margins])), np.int64)
+    boxes = [np.clip(idx[:, None, :] + offsets[None], 0, counts - 1).reshape(-1, d)]
+    # Rest boxes: every cell whose range meets [target − radius, target + radius].
+    radii = np.array(tuple(spec.rest_position_radius_rad) + tuple(spec.rest_velocity_radius_rads))
+    for state in np.asarray(rest_states, float):
+        ranges = []
+        for a, e in enumerate(edges):
+            lo = max(int(np.searchsorted(e, state[a] - radii[a], side="right")) - 1, 0)
+            hi = min(int(np.searchsorted(e, state[a] + radii[a], side="left")), e.size - 1)
+            ranges.append(range(lo, max(hi, lo + 1)))
+        boxes.append(np.array(list(itertools.product(*ranges)), np.int64).reshape(-1, d))
+    grid = SparseCellGrid.from_box_indices(edges, np.concatenate(boxes))
+    _log.info("swath: %d cells of a %s box (margins %s cells, %d occupied)", grid.n_cells,
+              tuple(counts.tolist()), margins, occupied.size)
+    return grid
+
+
+def design_swath(samples, rest_states, spec: SwathSpec) -> SparseCellGrid:
+    """:func:`axis_edges` then :func:`swath_grid`: the unrefined swath."""
+    rest_states = np.asarray(rest_states, float)
+    n = rest_states.shape[1] // 2
+    return swath_grid(axis_edges(samples, rest_states[:, :n], spec), samples, rest_states, spec)
+
+
+def refine_edges(grid: SparseCellGrid, flagged, *, split_fraction: float = 0.25,
+                 min_width=None) -> tuple:
+    """New edges: per axis, the ``split_fraction`` of its intervals where flagged cells are the
+    largest share of the swath cells are halved (intervals narrower than ``min_width[a]``
+    are kept).
+
+    ``flagged``: (n_cells + 1,) bool, row 0 (the sink) ignored.
+    """
+    flagged = np.asarray(flagged, bool)
+    if flagged.shape != (grid.n_cells + 1,):
+        raise DimensionError(f"flagged: expected shape ({grid.n_cells + 1},) instead of "
+                             f"{flagged.shape}")
+    if not 0.0 < split_fraction <= 1.0:
+        raise ConfigError(f"split_fraction: expected 0 < f ≤ 1 instead of {split_fraction}")
+    idx = grid.box_indices(np.arange(1, grid.n_cells + 1))
+    out = []
+    for a, e in enumerate(grid.edges):
+        cells = np.bincount(idx[:, a], minlength=e.size - 1)
+        hits = np.bincount(idx[flagged[1:], a], minlength=e.size - 1)
+        share = np.where(cells > 0, hits / np.maximum(cells, 1), 0.0)
+        width = np.diff(e)
+        if min_width is not None:
+            share = np.where(width >= 2 * min_width[a], share, 0.0)
+        n_split = int(np.floor(split_fraction * np.count_nonzero(share > 0)))
+        chosen = np.argsort(-share, kind="stable")[:n_split]
+        chosen = chosen[share[chosen] > 0]
+        mids = 0.5 * (e[chosen] + e[chosen + 1])
+        out.append(np.unique(np.concatenate([e, mids])))
+    return tuple(out)
+
+
+def flag_cells(transitions, policy_best=None) -> np.ndarray:
+    """(n_cells + 1,) bool: cells whose image is not unique under some input, or (with
+    ``policy_best`` (T, n_cells + 1) int8) whose optimal input differs across the images of
+    the applied input, for some target."""
+    flagged = np.zeros(transitions.image.shape[0], bool)
+    flagged |= np.any(transitions.nominal_share < 1.0 - 1e-6, axis=1)
+    if policy_best is not None:
+        policy_best = np.asarray(policy_best)
+        for best in policy_best:
+            applied = np.maximum(best, 0)
+            rows = np.arange(best.size)
+            images = transitions.gen_images[rows, applied]                # (rows, K)
+            probs = transitions.gen_probs[rows, applied]
+            next_best = best[images]
+            differs = np.any((probs > 0) & (next_best >= 0) & (next_best != best[:, None]),
+                             axis=1)
+            flagged |= (best >= 0) & differs
+    flagged[0] = False
+    return flagged

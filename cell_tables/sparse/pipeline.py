@@ -1,0 +1,125 @@
+"""The sparse compile: swath → transitions (chunked) → expected-time schedules, refined.
+
+Dimension-generic: any model whose state is [q, q̇], any number of rest targets. Each pass
+computes the transitions on a process pool or a Dask cluster (:mod:`.executor`), compiles
+minimum expected-time schedules per rest target on the sparse graph
+(:func:`cell_tables.schedules.compile_expected_time_schedules`: one scipy.sparse product per
+input and sweep, vectorised over the targets), and, but for the last pass, splits the axis
+intervals where images are not unique or the optimal input changes (:mod:`.design`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import resource
+import time
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..tablefile import CellMapTables
+from .cells import SparseCellGrid
+from .design import SwathSpec, design_swath, flag_cells, refine_edges, swath_grid
+from .schedules import compile_exit_cost_schedules
+from .transitions import compute_transitions, unique_image_share
+
+_log = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass(frozen=True)
+class SparseCompileOptions:
+    """dt_cell_s, integration_step_s (s); n_samples, seed: the Sobol set per cell;
+    target_position_radius_rad, target_velocity_radius_rads: per joint, the target set is the
+    cells with centres this close to the rest target (and the cell holding it);
+    exit_accel_rad_s2, exit_penalty_steps: the swath's boundary cost
+    (:func:`.transitions.exit_cost_steps`); refine_passes, split_fraction,
+    min_width: refinement; chunk_cells, workers, scheduler, progress: where and how."""
+
+    dt_cell_s: float = 0.01
+    integration_step_s: float = 0.002
+    n_samples: int = 16
+    seed: int = 0
+    target_position_radius_rad: tuple = (0.0, 0.0, 0.0)
+    target_velocity_radius_rads: tuple = (0.0, 0.0, 0.0)
+    exit_accel_rad_s2: tuple = (19.0, 27.0, 85.0)
+    exit_penalty_steps: float = 10.0
+    refine_passes: int = 1
+    split_fraction: float = 0.25
+    min_width: tuple | None = None
+    chunk_cells: int = 2048
+    workers: int | None = None
+    scheduler: object = None
+    progress: bool = True
+
+
+def target_sets(grid: SparseCellGrid, rest_states, position_radius, velocity_radius) -> list:
+    """Per rest state, the cell holding it plus every cell whose centre is within the radii."""
+    rest_states = np.asarray(rest_states, float)
+    radii = np.concatenate([np.asarray(position_radius, float),
+                            np.asarray(velocity_radius, float)])
+    centres = grid.centres()[1:]
+    sets = []
+    for state in rest_states:
+        near = np.flatnonzero(np.all(np.abs(centres - state) <= radii + 1e-12, axis=1)) + 1
+        own = grid.cell_of(state.tolist())
+        if own == 0:
+            raise ConfigError(f"rest target {state.tolist()} lies outside the swath")
+        sets.append(sorted(set(near.tolist()) | {own}))
+    return sets
+
+
+def _peak_rss_mib() -> dict:
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
+    return {"peak_rss_mib": round(own, 1), "peak_worker_rss_mib": round(children, 1)}
+
+
+def compile_sparse_tables(model, samples, rest_states, spec: SwathSpec,
+                          options: SparseCompileOptions, *, info=None):
+    """(CellMapTables, report): tables on a swath around ``samples`` (K, 2n) for the rest
+    targets ``rest_states`` (R, 2n), and per pass the cell count, unique-image shares,
+    reachability, time and memory."""
+    rest_states = np.asarray(rest_states, float)
+    grid = design_swath(samples, rest_states, spec)
+    passes = []
+    for refinement in range(options.refine_passes + 1):
+        started = time.perf_counter()
+        transitions, exit_cost = compute_transitions(
+            model, grid, dt_cell_s=options.dt_cell_s,
+            integration_step_s=options.integration_step_s, n_samples=options.n_samples,
+            seed=options.seed, chunk_cells=options.chunk_cells, scheduler=options.scheduler,
+            workers=options.workers, progress=options.progress, exit_targets=rest_states,
+            exit_accel_rad_s2=options.exit_accel_rad_s2,
+            exit_penalty_steps=options.exit_penalty_steps)
+        mapped = time.perf_counter()
+        sets = target_sets(grid, rest_states, options.target_position_radius_rad,
+                           options.target_velocity_radius_rads)
+        schedules = compile_exit_cost_schedules(transitions, exit_cost, sets)
+        done = time.perf_counter()
+        reachable = [float(np.mean(schedules.reachable(s)[1:])) for s in range(len(sets))]
+        passes.append({"pass": refinement, "n_cells": grid.n_cells, "counts": list(grid.counts),
+                       **{f"unique_{k}": v for k, v in unique_image_share(transitions).items()},
+                       "reachable_share": reachable, "target_set_sizes": [len(s) for s in sets],
+                       "transitions_s": round(mapped - started, 2),
+                       "schedules_s": round(done - mapped, 2), **_peak_rss_mib()})
+        _log.info("pass %d: %s", refinement, passes[-1])
+        if refinement == options.refine_passes:
+            break
+        flagged = flag_cells(transitions, schedules.best_input)
+        passes[-1]["flagged_share"] = float(flagged[1:].mean())
+        edges = refine_edges(grid, flagged, split_fraction=options.split_fraction,
+                             min_width=options.min_width)
+        grid = swath_grid(edges, samples, rest_states, spec)
+        del transitions, schedules, exit_cost
+    tables = CellMapTables(model=model, dt_cell_s=options.dt_cell_s,
+                           integration_step_s=options.integration_step_s, grid=grid,
+                           transitions=None, schedules=None, generalized=schedules,
+                           # No times or memory in the file: the same inputs, the same bytes.
+                           info={**(info or {}), "n_samples": options.n_samples,
+                                 "seed": options.seed,
+                                 "passes": [{k: v for k, v in p.items()
+                                             if not k.endswith(("_s", "_mib"))}
+                                            for p in passes]},
+                           target_states=rest_states, store_transitions=False)
+    return tables, {"passes": passes}

@@ -1,0 +1,89 @@
+"""Minimum expected-time schedules on a sparse swath whose boundary has a known exit cost.
+
+:func:`cell_tables.schedules.compile_expected_time_schedules` treats every sample that leaves
+the swath as lost (a large penalty). That suits a 2-D swath that covers the region of motion;
+a 6-D swath is a thin tube around trajectories, most of its cells lie at its surface, and the
+penalty would make almost every cell "unreachable". Here a sample leaving the swath costs
+what it is: the exit state's time to go by a simple bound (:func:`.transitions.exit_cost_steps`,
+per-joint double integrators, plus a penalty), and the chain is otherwise the same stochastic
+shortest path: E_i = min_u (1 + Σ_{j≠i} p_ij E_j + c_iu) / (1 − p_ii), one scipy.sparse product
+per input and sweep, vectorised over the targets, the arrival convention of the dense one (a
+step whose nominal image is in the target set arrives). The result is the dense compile's
+:class:`cell_tables.schedules.ExpectedTimeScheduleTable`, so controllers and files take it.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from ..errors import DimensionError
+from ..schedules import (UNREACHABLE, ExpectedTimeScheduleTable, _target_sets,
+                         probability_matrices)
+from ..transitions import TransitionTable
+
+_log = logging.getLogger(__name__)
+
+#: Expected steps at or above this are unreachable (a cell that can never leave).
+_NEVER = np.float32(1e6)
+
+
+def compile_exit_cost_schedules(transitions: TransitionTable, exit_cost, target_sets, *,
+                                tolerance_steps: float = 1e-3,
+                                max_sweeps: int = 5000) -> ExpectedTimeScheduleTable:
+    """Value iteration for the minimum expected number of Δt steps to each target set.
+
+    ``exit_cost``: (n_cells + 1, U, T) float32, per cell, input and target the expected exit
+    cost of the samples that leave the swath (their probability is in the sink column, whose
+    value is 0). Ties go to the lower input index.
+    """
+    n_rows, n_inputs = transitions.image.shape
+    members, is_target = _target_sets(target_sets, n_rows)
+    exit_cost = np.asarray(exit_cost, np.float32)
+    if exit_cost.shape != (n_rows, n_inputs, members.shape[0]):
+        raise DimensionError(f"exit_cost: expected shape {(n_rows, n_inputs, members.shape[0])} "
+                             f"instead of {exit_cost.shape}")
+    goal = np.ascontiguousarray(is_target.T)                          # (rows, T)
+    off_diagonal, inv_leave, arrive, constant = [], [], [], []
+    for u, matrix in enumerate(probability_matrices(transitions)):
+        stay = matrix.diagonal()
+        matrix = matrix.tolil()
+        matrix.setdiag(0.0)
+        matrix = matrix.tocsr()
+        matrix.eliminate_zeros()
+        off_diagonal.append(matrix.astype(np.float32))
+        with np.errstate(divide="ignore"):
+            inv = np.where(stay < 1.0 - 1e-6, 1.0 / np.maximum(1.0 - stay, 1e-30), np.inf)
+        inv_leave.append(inv.astype(np.float32)[:, None])
+        constant.append(1.0 + exit_cost[:, u, :])
+        arrive.append(np.nonzero(goal[transitions.image[:, u]]))
+    goal_at = np.nonzero(goal)
+    value = np.zeros(goal.shape, np.float32)
+    for sweep in range(max_sweeps):
+        candidates = []
+        for matrix, inv, const, hit in zip(off_diagonal, inv_leave, constant, arrive):
+            q = matrix @ value
+            q += const
+            with np.errstate(invalid="ignore", over="ignore"):
+                q *= inv                      # never leaves: inf, capped below
+            np.minimum(q, _NEVER, out=q)
+            q[hit] = 1
+            candidates.append(q)
+        new = np.minimum.reduce(candidates)
+        new[goal_at] = 0
+        new[0] = 0                            # the sink: its exit cost is in `const`
+        change = float(np.max(np.abs(new - value)))
+        value = new
+        if change < tolerance_steps:
+            break
+    else:
+        _log.warning("exit-cost schedules: no convergence after %d sweeps (change %.3g)",
+                     max_sweeps, change)
+    best = np.argmin(np.stack(candidates), axis=0).astype(np.int8)   # (rows, T)
+    best = np.where(goal | (value >= 0.5 * _NEVER), UNREACHABLE, best)
+    best[0] = UNREACHABLE
+    value[0] = _NEVER
+    _log.info("exit-cost schedules: %d target sets, %d sweeps", members.shape[0], sweep + 1)
+    return ExpectedTimeScheduleTable(best_input=best.T, image=transitions.image,
+                                     target_members=members, expected_steps=value.T)

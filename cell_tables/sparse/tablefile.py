@@ -1,0 +1,147 @@
+"""The sparse table file: cells by box key, the expected-time policy and the anticipated cells.
+
+Format ``cell_mapping_sparse_tables`` version 1: a deflate-compressed NumPy ``.npz`` (readable
+without this package) with the member ``meta`` (UTF-8 JSON: format, version, model kind and
+parameters, joint names, Δt, integration step, inputs, counts, compile facts, and a SHA-256
+checksum over the metadata and every array, computed as in :mod:`cell_tables.tablefile`).
+
+Members: ``edges_<axis>``; ``key_steps`` (int64: the first swath box key, then the steps
+between sorted keys, which compress to ~1 byte a cell); ``target_members``, ``target_states``;
+``policy_bits`` (bit planes per target: reachable, then the input index bits, as the dense
+format packs them); ``image_steps`` (int32: anticipated cell id − own id, 0 − own id for the
+sink). Loading returns a :class:`cell_tables.tablefile.CellMapTables` whose grid is a
+:class:`SparseCellGrid` and whose ``generalized`` schedules are an
+:class:`cell_tables.schedules.ExpectedTimeScheduleTable`, so the online controller takes it.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import logging
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import CellMappingError, TableFileError
+from ..models import model_from_config
+from ..schedules import ExpectedTimeScheduleTable
+from ..tablefile import CellMapTables, _checksum, _pack_policy, _unpack_policy
+from .cells import SparseCellGrid
+
+_log = logging.getLogger(__name__)
+
+FORMAT_NAME = "cell_mapping_sparse_tables"
+FORMAT_VERSION = 1
+
+
+def model_from_meta(kind: str, params: dict):
+    """The model of a table file: the PUMA 560 of :mod:`cell_tables.puma` for
+    ``puma560_arm``, otherwise :func:`cell_tables.models.model_from_config`."""
+    if kind == "puma560_arm":
+        from ..puma import Puma560
+        import dataclasses
+        names = {f.name for f in dataclasses.fields(Puma560)}
+        if set(params) <= names:
+            return Puma560(**{k: tuple(v) if isinstance(v, list) else v
+                              for k, v in params.items()})
+    return model_from_config(kind, params)
+
+
+def _arrays(tables: CellMapTables) -> dict:
+    grid = tables.grid
+    if not isinstance(grid, SparseCellGrid):
+        raise TableFileError(f"sparse table file: expected a SparseCellGrid instead of "
+                             f"{type(grid).__name__}")
+    if not isinstance(tables.generalized, ExpectedTimeScheduleTable):
+        raise TableFileError("sparse table file: expected expected-time schedules")
+    keys = grid.keys
+    key_steps = np.concatenate([keys[:1], np.diff(keys)]) if keys.size else keys
+    image = tables.generalized.image.astype(np.int64)
+    rows = np.arange(image.shape[0])[:, None]
+    arrays = {f"edges_{axis}": e for axis, e in enumerate(grid.edges)}
+    arrays.update(key_steps=key_steps.astype(np.int64),
+                  target_members=tables.target_members,
+                  target_states=tables.target_states,
+                  policy_bits=_pack_policy(tables.generalized),
+                  image_steps=(image - rows).astype(np.int32))
+    return arrays
+
+
+def save_sparse_tables(tables: CellMapTables, path) -> Path:
+    """Write ``tables`` to ``path`` (atomically: a temporary file renamed into place)."""
+    path = Path(path)
+    arrays = _arrays(tables)
+    inputs = tables.model.bang_bang_inputs()
+    meta = {
+        "format": FORMAT_NAME, "version": FORMAT_VERSION,
+        "model": {"kind": tables.model.kind, "params": tables.model.params()},
+        "joint_names": list(tables.joint_names),
+        "dt_cell_s": tables.dt_cell_s, "integration_step_s": tables.integration_step_s,
+        "inputs_nm": inputs.tolist(), "n_dims": tables.grid.n_dims,
+        "n_cells": tables.grid.n_cells, "n_inputs": int(inputs.shape[0]),
+        "info": tables.info,
+    }
+    meta["checksum_sha256"] = _checksum(meta, arrays)
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8),
+                        **arrays)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(buffer.getvalue())
+    tmp.replace(path)
+    _log.info("wrote %s (%d bytes)", path, path.stat().st_size)
+    return path
+
+
+def load_sparse_tables(path) -> CellMapTables:
+    """Read and validate a sparse table file; a bad one raises :class:`TableFileError`."""
+    path = Path(path)
+    if not path.is_file():
+        raise TableFileError(f"{path}: no such table file")
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            contents = {name: archive[name] for name in archive.files}
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as exc:
+        raise TableFileError(f"{path}: not a readable table file "
+                             f"(truncated or corrupted?): {exc}") from exc
+    try:
+        meta = json.loads(contents.pop("meta").tobytes().decode())
+    except (KeyError, ValueError) as exc:
+        raise TableFileError(f"{path}: missing or unreadable metadata: {exc}") from exc
+    if meta.get("format") != FORMAT_NAME:
+        raise TableFileError(f"{path}: expected format {FORMAT_NAME!r} instead of "
+                             f"{meta.get('format')!r}")
+    if meta.get("version") != FORMAT_VERSION:
+        raise TableFileError(f"{path}: expected format version {FORMAT_VERSION} instead of "
+                             f"{meta.get('version')!r}")
+    stored = meta.pop("checksum_sha256", None)
+    actual = _checksum(meta, contents)
+    if stored != actual:
+        raise TableFileError(f"{path}: checksum mismatch (expected {stored}, computed "
+                             f"{actual}): the file is corrupted or was edited")
+    try:
+        model = model_from_meta(meta["model"]["kind"], meta["model"]["params"])
+        edges = tuple(contents[f"edges_{a}"] for a in range(meta["n_dims"]))
+        grid = SparseCellGrid(edges=edges, keys=np.cumsum(contents["key_steps"]))
+        if grid.n_cells != meta["n_cells"]:
+            raise TableFileError(f"{path}: swath has {grid.n_cells} cells, metadata "
+                                 f"{meta['n_cells']}")
+        n_rows = grid.n_cells + 1
+        steps = contents["image_steps"].astype(np.int64)
+        image = (steps + np.arange(n_rows)[:, None]).astype(np.int32)
+        generalized = ExpectedTimeScheduleTable(
+            best_input=_unpack_policy(contents["policy_bits"], n_rows), image=image,
+            target_members=contents["target_members"])
+        tables = CellMapTables(model=model, dt_cell_s=meta["dt_cell_s"],
+                               integration_step_s=meta["integration_step_s"], grid=grid,
+                               transitions=None, schedules=None, generalized=generalized,
+                               info=meta["info"], target_states=contents["target_states"],
+                               store_transitions=False)
+    except (KeyError, TypeError) as exc:
+        raise TableFileError(f"{path}: incomplete table file: missing {exc}") from exc
+    except TableFileError:
+        raise
+    except CellMappingError as exc:
+        raise TableFileError(f"{path}: inconsistent tables: {exc}") from exc
+    return tables

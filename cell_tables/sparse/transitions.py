@@ -1,0 +1,191 @@
+"""One-Δt transitions of sparse cells under every bang-bang input, computed in chunks.
+
+The simple (nominal) mapping integrates each cell's centre; the generalized mapping integrates a
+fixed scrambled Sobol set of ``n_samples`` points per cell (the same unit points, scaled into
+each cell), so the sample count per cell is a choice, not ``samples_per_axis ** d``: 16 points
+in 6-D where a 5-per-axis sub-grid would be 15 625. The probabilities are the shares of the
+points landing in each image cell, as :class:`cell_tables.transitions.TransitionTable` holds
+them (reused here, with its sink-row conventions).
+
+Chunks of cells are independent (:func:`map_chunk`), so they run on a process pool or a Dask
+cluster (:mod:`.executor`) and give the same result anywhere.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+
+import numpy as np
+
+from ..cells import SINK
+from ..errors import ConfigError, DimensionError
+from ..models import Model, simulate
+from ..timing import compute_n_steps
+from ..transitions import TransitionTable, _distribution
+from .cells import SparseCellGrid
+from .executor import chunk_ranges, run_chunks
+
+_log = logging.getLogger(__name__)
+
+
+def sobol_unit_points(n_samples: int, n_dims: int, seed: int) -> np.ndarray:
+    """(n_samples, n_dims) float64 in (0, 1): a seeded scrambled Sobol set (a power of 2)."""
+    from scipy.stats import qmc
+
+    if n_samples < 1 or n_samples & (n_samples - 1):
+        raise ConfigError(f"n_samples: expected a power of 2 (Sobol balance) instead of "
+                          f"{n_samples}")
+    return qmc.Sobol(n_dims, scramble=True, rng=np.random.default_rng(seed)).random(n_samples)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class MappingJob:
+    """What every chunk needs (sent once per worker).
+
+    model: the compiler's plant model; grid: the cells; dt_cell_s, integration_step_s (s);
+    unit_points: (M, d) float64 in (0, 1), the sample set scaled into each cell.
+    """
+
+    model: Model
+    grid: SparseCellGrid
+    dt_cell_s: float
+    integration_step_s: float
+    unit_points: np.ndarray
+    exit_targets: np.ndarray | None = None
+    exit_accel_rad_s2: np.ndarray | None = None
+    exit_penalty_steps: float = 0.0
+
+
+def exit_cost_steps(states, targets, accel_rad_s2, dt_cell_s, penalty_steps) -> np.ndarray:
+    """(..., T) float64: the cost (Δt steps) of leaving the swath at ``states`` (..., 2n).
+
+    Per target, the slowest joint's minimum time to rest at the target as a double integrator
+    with ``accel_rad_s2`` (n,), in Δt steps, plus ``penalty_steps``: the boundary value of the
+    swath's Markov chain, so that a sample leaving it is a known, finite cost (the sink of a
+    thin 6-D tube would otherwise swallow most of the chain) and leaving it is never cheap.
+    """
+    from ..models import double_integrator_min_time
+
+    states = np.asarray(states, float)
+    targets = np.asarray(targets, float)
+    n = targets.shape[1] // 2
+    accel = np.broadcast_to(np.asarray(accel_rad_s2, float), (n,))
+    q, v = states[..., None, :n], states[..., None, n:]                # (..., 1, n)
+    time_s = np.max([double_integrator_min_time(q[..., j] - targets[:, j],
+                                                v[..., j] - targets[:, n + j], float(accel[j]))
+                     for j in range(n)], axis=0)
+    cost = time_s / dt_cell_s + penalty_steps
+    return np.where(np.isfinite(cost), cost, 1e6)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ChunkMapping:
+    """Transitions of cells ``start + 1 … stop`` (ids), each array's first axis the cells.
+
+    image: (n, U) int32 centre-image cells; gen_images, gen_probs: (n, U, M) int32 / float32,
+    distinct sample-image cells by falling share (padded with SINK / 0); exit_cost: (n, U, T)
+    float32, the mean over the samples of :func:`exit_cost_steps` for samples leaving the swath
+    (0 for those inside), when the job has exit targets.
+    """
+
+    start: int
+    image: np.ndarray
+    gen_images: np.ndarray
+    gen_probs: np.ndarray
+    exit_cost: np.ndarray | None = None
+
+
+def map_chunk(job: MappingJob, start: int, stop: int) -> ChunkMapping:
+    """Centre and sample images of cells ids ``start + 1 … stop`` under every input."""
+    grid, model = job.grid, job.model
+    ids = np.arange(start + 1, stop + 1)
+    lower, upper = grid.lower_upper(ids)                                # (n, d)
+    points = np.concatenate([0.5 * (lower + upper)[:, None, :],
+                             lower[:, None, :] + job.unit_points[None] * (upper - lower)[:, None]],
+                            axis=1)                                     # (n, 1 + M, d)
+    inputs = model.bang_bang_inputs()                                   # (U, n_joints)
+    end = simulate(model, points[:, None, :, :], inputs[None, :, None, :], job.dt_cell_s,
+                   job.integration_step_s)                              # (n, U, 1 + M, d)
+    cells = grid.cells_of(end)
+    n_samples = job.unit_points.shape[0]
+    images, probs = _distribution(cells[:, :, 1:], grid.n_cells + 1)
+    pad = n_samples - images.shape[-1]
+    images = np.pad(images, ((0, 0), (0, 0), (0, pad)))
+    probs = np.pad(probs, ((0, 0), (0, 0), (0, pad)))
+    exit_cost = None
+    if job.exit_targets is not None:
+        out = cells[:, :, 1:] == SINK                                   # (n, U, M)
+        exit_cost = np.zeros(out.shape[:2] + (job.exit_targets.shape[0],), np.float64)
+        where = np.nonzero(out)
+        if where[0].size:
+            cost = exit_cost_steps(end[:, :, 1:][where], job.exit_targets,
+                                   job.exit_accel_rad_s2, job.dt_cell_s,
+                                   job.exit_penalty_steps)              # (k, T)
+            np.add.at(exit_cost, (where[0], where[1]), cost)
+        exit_cost = (exit_cost / n_samples).astype(np.float32)
+    return ChunkMapping(start=start, image=cells[:, :, 0].astype(np.int32),
+                        gen_images=images.astype(np.int32), gen_probs=probs.astype(np.float32),
+                        exit_cost=exit_cost)
+
+
+def compute_transitions(model: Model, grid: SparseCellGrid, *, dt_cell_s: float,
+                        integration_step_s: float, n_samples: int = 16, seed: int = 0,
+                        chunk_cells: int = 2048, scheduler=None, workers=None,
+                        progress: bool = True, exit_targets=None, exit_accel_rad_s2=None,
+                        exit_penalty_steps: float = 0.0):
+    """(TransitionTable, exit_cost) of ``grid`` (centre images + Sobol generalized mapping).
+
+    ``exit_cost``: (n_cells + 1, U, T) float32 (see :class:`ChunkMapping`) when
+    ``exit_targets`` (T, d) are given, else None.
+
+    Peak memory per chunk ~ chunk_cells · U · (1 + M) · d · 8 bytes times the ~10 temporaries
+    of an RK4 step; the assembled table holds (N + 1) · U · K_max ids and probabilities.
+    """
+    compute_n_steps(dt_cell_s, integration_step_s, what="dt_cell_s / integration_step_s")
+    if grid.n_dims != 2 * model.n_joints:
+        raise DimensionError(f"grid: expected {2 * model.n_joints} axes for "
+                             f"{model.n_joints} joints instead of {grid.n_dims}")
+    job = MappingJob(model=model, grid=grid, dt_cell_s=dt_cell_s,
+                     integration_step_s=integration_step_s,
+                     unit_points=sobol_unit_points(n_samples, grid.n_dims, seed),
+                     exit_targets=None if exit_targets is None else np.asarray(exit_targets,
+                                                                               float),
+                     exit_accel_rad_s2=(None if exit_accel_rad_s2 is None
+                                        else np.asarray(exit_accel_rad_s2, float)),
+                     exit_penalty_steps=float(exit_penalty_steps))
+    chunks = run_chunks(map_chunk, job, chunk_ranges(grid.n_cells, chunk_cells),
+                        scheduler=scheduler, workers=workers, progress=progress,
+                        label="transitions")
+    n_inputs = model.bang_bang_inputs().shape[0]
+    k_max = max([1] + [int(np.max(np.count_nonzero(c.gen_probs, axis=-1))) for c in chunks])
+    image = np.zeros((grid.n_cells + 1, n_inputs), np.int32)
+    gen_images = np.zeros((grid.n_cells + 1, n_inputs, k_max), np.int32)
+    gen_probs = np.zeros((grid.n_cells + 1, n_inputs, k_max), np.float32)
+    exit_cost = (None if exit_targets is None else
+                 np.zeros((grid.n_cells + 1, n_inputs, job.exit_targets.shape[0]), np.float32))
+    for c in chunks:
+        rows = slice(c.start + 1, c.start + 1 + c.image.shape[0])
+        image[rows] = c.image
+        gen_images[rows] = c.gen_images[..., :k_max]
+        gen_probs[rows] = c.gen_probs[..., :k_max]
+        if exit_cost is not None:
+            exit_cost[rows] = c.exit_cost
+    del chunks
+    gen_probs[SINK, :, 0] = 1.0          # the sink maps to itself with certainty
+    share = np.where(gen_images == image[:, :, None], gen_probs, 0.0).sum(axis=-1)
+    share[SINK] = 1.0
+    _log.info("transitions: %d cells × %d inputs, %d Sobol samples, k_max %d", grid.n_cells,
+              n_inputs, n_samples, k_max)
+    return TransitionTable(image=image, nominal_share=share, gen_images=gen_images,
+                           gen_probs=gen_probs), exit_cost
+
+
+def unique_image_share(transitions: TransitionTable) -> dict:
+    """Shares of cells whose image is unique: every sample (and the centre) in one cell.
+
+    ``per_input``: over (cell, input) pairs; ``all_inputs``: cells unique under every input.
+    """
+    unique = transitions.nominal_share[1:] >= 1.0 - 1e-6               # (N, U)
+    return {"per_input": float(unique.mean()) if unique.size else 0.0,
+            "all_inputs": float(unique.all(axis=1).mean()) if unique.size else 0.0}

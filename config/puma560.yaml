@@ -1,0 +1,42 @@
+# Compile configuration of the PUMA 560 tables (joints 1–3, 6-D state), for
+# `python -m cell_tables.puma.compile --config config/puma560.yaml --out-dir build/puma`.
+# Units are in the key names; per-joint lists are joints 1, 2, 3. Unknown or missing keys are
+# errors.
+model:
+  params: {}                     # Puma560 overrides of the compiler's model (e.g. payload_kg)
+  evaluation: closed_form        # closed_form (numpy) or closed_form_numba (same source, numba)
+tasks_file: puma560_tasks.yaml   # relative to this file's folder: configurations and moves
+optimum:
+  # The swath's trajectories: the plain minimum-time OCP (torque and joint limits only). The
+  # tables apply full ±τmax bang-bang inputs and the plant has no speed limit, so these are
+  # the trajectories the controller can follow; a speed-limited optimum needs interior
+  # torques on its constrained arcs, which no bang-bang input holds.
+  n_intervals: 40
+  sample_step_s: 0.001           # the OCP's efforts re-integrated (RK4) at this step: the samples
+timing:
+  dt_cell_s: 0.01                # Δt = the controller period
+  integration_step_s: 0.005      # RK4 step of the compile (2 per Δt: ~1e-5 rad, ≪ a cell)
+cells:
+  position_spacing_rad: [0.1, 0.1, 0.1]       # largest position cell (a centre on every target)
+  velocity_spacing_rads: [1.0, 1.0, 1.6]      # velocity cells
+  velocity_zero_width_rads: [0.8, 0.8, 1.2]   # the rest velocity cell
+  position_margin_rad: [0.1, 0.1, 0.1]        # tube half-width around the trajectories
+  velocity_margin_rads: [1.0, 1.0, 1.6]
+  rest_position_radius_rad: [0.2, 0.2, 0.2]   # box around every rest target in the swath
+  rest_velocity_radius_rads: [1.0, 1.0, 1.6]
+transitions:
+  n_samples: 16                  # scrambled Sobol points per cell (a power of 2), any dimension
+  seed: 0
+schedules:
+  target_position_radius_rad: [0.1, 0.1, 0.1]   # target set: cells with centres this close
+  target_velocity_radius_rads: [0.0, 0.0, 0.0]  # … at the rest velocity cell
+  exit_accel_rad_s2: [19.0, 27.0, 85.0]  # leaving the swath: per-joint double-integrator bound
+  exit_penalty_steps: 20.0               # … plus this many Δt steps
+refinement:
+  passes: 1                      # split the intervals where images spread or the input changes
+  split_fraction: 0.2            # per axis, this share of the flagged intervals is halved
+compute:
+  chunk_cells: 2048              # cells per chunk (memory ~ chunk · 8 inputs · 17 states)
+  workers: null                  # local processes (null: every core); --scheduler for Dask
+output:
+  table_file: puma560_tables.npz

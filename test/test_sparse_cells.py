@@ -1,0 +1,124 @@
+"""Sparse cells against the dense CellGrid, swath design and refinement (oracles, no timings)."""
+
+import numpy as np
+import pytest
+
+from cell_tables import SINK, CellGrid, DimensionError
+from cell_tables.sparse import SparseCellGrid
+from cell_tables.sparse.design import (SwathSpec, design_swath, flag_cells, refine_edges,
+                                       swath_grid)
+
+
+def _random_dense(rng, n_dims, swath_fraction):
+    edges = [np.unique(np.sort(rng.uniform(-3, 3, size=rng.integers(3, 10))))
+             for _ in range(n_dims)]
+    counts = tuple(len(e) - 1 for e in edges)
+    return CellGrid.from_edges(edges, swath_mask=rng.random(counts) < swath_fraction)
+
+
+def _states(rng, grid, n=4000):
+    lo = np.array([e[0] for e in grid.edges])
+    hi = np.array([e[-1] for e in grid.edges])
+    states = rng.uniform(lo - 1, hi + 1, size=(n, grid.n_dims))
+    for a in range(grid.n_dims):                   # exactly on boundaries, every axis
+        states[a * 40:(a + 1) * 40, a] = rng.choice(grid.edges[a], 40)
+    states[-20:-10] = np.nan
+    states[-10:-5, 0] = np.inf
+    return states
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("n_dims", [2, 4])
+def test_sparse_look_ups_equal_dense(seed, n_dims):
+    rng = np.random.default_rng(seed)
+    dense = _random_dense(rng, n_dims, 0.5)
+    sparse = SparseCellGrid.from_dense(dense)
+    assert sparse.n_cells == dense.n_cells
+    states = _states(rng, dense)
+    expected = dense.cells_of(states)
+    assert np.array_equal(sparse.cells_of(states), expected)
+    assert [sparse.cell_of(s) for s in states] == expected.tolist()
+    np.testing.assert_array_equal(sparse.centres()[1:], dense.centres()[1:])
+    ids = np.arange(1, dense.n_cells + 1)
+    np.testing.assert_array_equal(sparse.box_indices(ids), dense.box_indices(ids))
+    for a, b in zip(sparse.lower_upper(ids), dense.lower_upper(ids)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_from_box_indices_numbers_in_key_order_and_drops_duplicates():
+    edges = [np.arange(5.0), np.arange(4.0), np.arange(3.0)]
+    idx = np.array([[3, 2, 1], [0, 0, 0], [3, 2, 1], [1, 0, 1]])
+    grid = SparseCellGrid.from_box_indices(edges, idx)
+    assert grid.n_cells == 3
+    np.testing.assert_array_equal(grid.box_indices([1, 2, 3]), [[0, 0, 0], [1, 0, 1], [3, 2, 1]])
+    assert grid.cell_of([3.5, 2.5, 1.5]) == 3
+    assert grid.cell_of([2.5, 2.5, 1.5]) == SINK                   # in the box, not the swath
+    with pytest.raises(DimensionError):
+        SparseCellGrid.from_box_indices(edges, [[4, 0, 0]])
+    with pytest.raises(DimensionError):
+        grid.cell_of([0.5, 0.5])
+
+
+def test_six_d_box_is_never_materialised():
+    # 60⁶ ≈ 4.7e10 box cells: a dense box_to_cell would need 187 GB; the sparse grid holds 3.
+    edges = [np.linspace(-1, 1, 61)] * 6
+    grid = SparseCellGrid.from_box_indices(edges, [[0] * 6, [30] * 6, [59] * 6])
+    assert grid.nbytes() < 10_000
+    assert grid.cells_of(np.array([[0.01] * 6, [0.99] * 6, [0.5] * 6])).tolist() == [2, 3, 0]
+
+
+def _spec(**overrides):
+    values = dict(position_spacing_rad=(0.2,) * 2, velocity_spacing_rads=(1.0,) * 2,
+                  velocity_zero_width_rads=(0.6,) * 2, position_margin_rad=(0.2,) * 2,
+                  velocity_margin_rads=(1.0,) * 2, rest_position_radius_rad=(0.2,) * 2,
+                  rest_velocity_radius_rads=(0.5,) * 2)
+    values.update(overrides)
+    return SwathSpec(**values)
+
+
+def test_swath_covers_samples_margins_and_rest_boxes():
+    t = np.linspace(0, 1, 200)[:, None]
+    samples = np.hstack([t * [1.0, -0.5], np.sin(np.pi * t) * [3.0, -1.5]])   # (K, 4)
+    rest = np.array([[0.0, 0.0, 0.0, 0.0], [1.0, -0.5, 0.0, 0.0]])
+    grid = design_swath(samples, rest, _spec())
+    assert np.all(grid.cells_of(samples) != SINK)
+    for state in rest:
+        assert grid.cell_of(state.tolist()) != SINK
+        # Rest targets sit at cell centres (position axes) and in the zero-velocity cell.
+        centre = grid.centres()[grid.cell_of(state.tolist())]
+        np.testing.assert_allclose(centre, state, atol=1e-12)
+    # The margin: one position cell beside every sample is in the swath too.
+    shifted = samples + [0.2, 0.0, 0.0, 0.0]
+    inside = np.array([e[0] <= x < e[-1] for x, e in zip(shifted.T[0], [grid.edges[0]] * 200)])
+    assert np.all(grid.cells_of(shifted[inside]) != SINK)
+
+
+def test_refinement_splits_only_flagged_intervals():
+    t = np.linspace(0, 1, 100)[:, None]
+    samples = np.hstack([t * [1.0, 1.0], np.ones_like(t) * [0.5, 0.5]])
+    rest = np.array([[0.0, 0.0, 0.0, 0.0]])
+    grid = design_swath(samples, rest, _spec())
+    flagged = np.zeros(grid.n_cells + 1, bool)
+    first = grid.box_indices(np.arange(1, grid.n_cells + 1))[:, 0] == 0
+    flagged[1:] = first                                 # every cell of interval 0 on axis 0
+    edges = refine_edges(grid, flagged, split_fraction=1.0)
+    assert edges[0].size == grid.edges[0].size + 1
+    assert np.isclose(edges[0][1], 0.5 * (grid.edges[0][0] + grid.edges[0][1]))
+    for a in range(4):                                  # only splits: every old edge stays
+        assert set(grid.edges[a].tolist()) <= set(edges[a].tolist())
+    finer = swath_grid(edges, samples, rest, _spec())
+    assert finer.n_cells > grid.n_cells
+
+
+def test_flag_cells_marks_spread_images():
+    from cell_tables.transitions import TransitionTable
+    image = np.array([[0, 0], [1, 2], [2, 2]], np.int32)
+    gen_images = np.array([[[0, 0], [0, 0]], [[1, 0], [2, 1]], [[2, 0], [2, 0]]], np.int32)
+    gen_probs = np.array([[[1, 0], [1, 0]], [[1, 0], [0.5, 0.5]], [[1, 0], [1, 0]]], np.float32)
+    share = np.array([[1, 1], [1, 0.5], [1, 1]], np.float32)
+    table = TransitionTable(image=image, nominal_share=share, gen_images=gen_images,
+                            gen_probs=gen_probs)
+    assert flag_cells(table).tolist() == [False, True, False]
+    # Optimal input 0 in cell 2, 1 in cell 1: applied input 0 from cell 1 lands in 1 only.
+    best = np.array([[-1, 1, 0]], np.int8)
+    assert flag_cells(table, best).tolist() == [False, True, False]

@@ -1,0 +1,177 @@
+"""The sparse 6-D compile on a small PUMA swath: inputs, schedules, local vs Dask bytes, files.
+
+Oracles and invariants only (no timings). The swath is cut around a smooth synthetic move
+between two rest configurations, so no OCP solve is needed.
+"""
+
+import dataclasses
+import zipfile
+
+import numpy as np
+import pytest
+
+from cell_tables import SINK
+from cell_tables.errors import ConfigError, TableFileError
+from cell_tables.puma import Puma560
+from cell_tables.schedules import UNREACHABLE, probability_matrices
+from cell_tables.sparse.design import SwathSpec
+from cell_tables.sparse.pipeline import SparseCompileOptions, compile_sparse_tables
+from cell_tables.sparse.schedules import compile_exit_cost_schedules
+from cell_tables.sparse.tablefile import load_sparse_tables, save_sparse_tables
+from cell_tables.sparse.transitions import compute_transitions, sobol_unit_points
+
+START = np.array([-0.2, 1.0, -1.2])
+TARGET = np.array([0.0, 1.2, -1.0])
+REST = np.array([list(START) + [0.0] * 3, list(TARGET) + [0.0] * 3])
+SPEC = SwathSpec(position_spacing_rad=(0.1,) * 3, velocity_spacing_rads=(2.0,) * 3,
+                 velocity_zero_width_rads=(1.0,) * 3, position_margin_rad=(0.05,) * 3,
+                 velocity_margin_rads=(0.5,) * 3, rest_position_radius_rad=(0.05,) * 3,
+                 rest_velocity_radius_rads=(0.5,) * 3)
+OPTIONS = SparseCompileOptions(integration_step_s=0.005, n_samples=8, chunk_cells=300,
+                               refine_passes=0, progress=False,
+                               target_position_radius_rad=(0.1,) * 3, workers=0)
+
+
+def _samples():
+    s = np.linspace(0.0, 1.0, 61)[:, None]
+    duration_s = 0.3
+    q = START + (TARGET - START) * (3 * s**2 - 2 * s**3)
+    qd = (TARGET - START) * (6 * s - 6 * s**2) / duration_s
+    return np.hstack([q, qd])
+
+
+@pytest.fixture(scope="module")
+def model():
+    return Puma560()
+
+
+@pytest.fixture(scope="module")
+def compiled(model):
+    tables, report = compile_sparse_tables(model, _samples(), REST, SPEC, OPTIONS)
+    return tables, report
+
+
+def test_eight_bang_bang_inputs(model):
+    inputs = model.bang_bang_inputs()
+    assert inputs.shape == (8, 3)
+    np.testing.assert_array_equal(np.abs(inputs), np.broadcast_to(model.effort_limits, (8, 3)))
+    assert len({tuple(np.sign(row)) for row in inputs}) == 8          # every sign pattern once
+
+
+def test_sobol_set_is_seeded_and_in_the_unit_cube():
+    a, b = sobol_unit_points(16, 6, seed=3), sobol_unit_points(16, 6, seed=3)
+    np.testing.assert_array_equal(a, b)
+    assert a.shape == (16, 6) and np.all((a > 0) & (a < 1))
+    assert not np.array_equal(a, sobol_unit_points(16, 6, seed=4))
+    with pytest.raises(ConfigError):
+        sobol_unit_points(12, 6, seed=0)
+
+
+def test_swath_holds_targets_and_every_cell_reaches_them(compiled):
+    tables, report = compiled
+    grid, schedules = tables.grid, tables.generalized
+    assert 200 < grid.n_cells < 20_000
+    for slot, state in enumerate(REST):
+        cell = grid.cell_of(state.tolist())
+        assert cell != SINK and schedules.at_target[slot, cell]
+        assert tables.slot_for_target(state.tolist()) == slot
+        assert np.all(schedules.reachable(slot)[1:])
+    assert report["passes"][0]["n_cells"] == grid.n_cells
+
+
+def test_expected_steps_satisfy_the_bellman_equation(model, compiled):
+    """Value 0 on the target set, ≥ 1 elsewhere, and one more sweep changes nothing: the
+    chosen input attains the minimum over the 8 inputs of the one-step equation."""
+    tables, _ = compiled
+    grid = tables.grid
+    transitions, exit_cost = compute_transitions(
+        model, grid, dt_cell_s=OPTIONS.dt_cell_s, integration_step_s=OPTIONS.integration_step_s,
+        n_samples=OPTIONS.n_samples, seed=OPTIONS.seed, chunk_cells=OPTIONS.chunk_cells,
+        workers=0, progress=False, exit_targets=REST,
+        exit_accel_rad_s2=OPTIONS.exit_accel_rad_s2,
+        exit_penalty_steps=OPTIONS.exit_penalty_steps)
+    sets = [[c for c in row if c] for row in tables.target_members.tolist()]
+    schedules = compile_exit_cost_schedules(transitions, exit_cost, sets, tolerance_steps=1e-5)
+    np.testing.assert_array_equal(schedules.best_input, tables.generalized.best_input)
+    value = schedules.expected_steps.astype(np.float64)              # (T, rows)
+    matrices = probability_matrices(transitions)
+    for slot in range(len(sets)):
+        goal = schedules.at_target[slot]
+        assert np.all(value[slot][goal] == 0)
+        assert np.all(value[slot][1:][~goal[1:]] >= 1 - 1e-6)
+        v = value[slot].copy()
+        v[0] = 0.0
+        q = np.stack([matrices[u] @ v + 1.0 + exit_cost[:, u, slot]
+                      for u in range(8)], axis=1)                       # (rows, U)
+        arrive = goal[transitions.image]                                # (rows, U)
+        q = np.where(arrive, 1.0, q)
+        rows = np.flatnonzero(~goal)[1:]
+        best = schedules.best_input[slot][rows]
+        assert np.all(best >= 0)
+        np.testing.assert_allclose(value[slot][rows], q[rows].min(axis=1), rtol=1e-4,
+                                   atol=1e-3)
+        np.testing.assert_allclose(q[rows, best], q[rows].min(axis=1), rtol=1e-4, atol=1e-3)
+
+
+def test_local_pool_and_dask_cluster_give_the_same_bytes(model, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    samples = _samples()
+    local = dataclasses.replace(OPTIONS, workers=2)
+    tables_local, _ = compile_sparse_tables(model, samples, REST, SPEC, local)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address=None) as cluster:
+        dask = dataclasses.replace(OPTIONS, scheduler=cluster.scheduler_address)
+        tables_dask, _ = compile_sparse_tables(model, samples, REST, SPEC, dask)
+    a = save_sparse_tables(tables_local, tmp_path / "local.npz").read_bytes()
+    b = save_sparse_tables(tables_dask, tmp_path / "dask.npz").read_bytes()
+    assert a == b
+
+
+def test_table_file_round_trip(compiled, tmp_path):
+    tables, _ = compiled
+    path = save_sparse_tables(tables, tmp_path / "puma.npz")
+    loaded = load_sparse_tables(path)
+    assert loaded.grid.same_as(tables.grid)
+    np.testing.assert_array_equal(loaded.generalized.best_input, tables.generalized.best_input)
+    np.testing.assert_array_equal(loaded.generalized.image, tables.generalized.image)
+    np.testing.assert_array_equal(loaded.target_states, tables.target_states)
+    assert loaded.model.params() == tables.model.params()
+    assert loaded.dt_cell_s == tables.dt_cell_s and loaded.info == tables.info
+    state = (REST[0] + [0.02, -0.01, 0.0, 0.1, 0.0, 0.0]).tolist()
+    assert (loaded.generalized.lookup(1, loaded.grid.cell_of(state))
+            == tables.generalized.lookup(1, tables.grid.cell_of(state)))
+
+
+def test_corrupted_truncated_or_edited_files_are_refused(compiled, tmp_path):
+    tables, _ = compiled
+    path = save_sparse_tables(tables, tmp_path / "puma.npz")
+    raw = path.read_bytes()
+    truncated = tmp_path / "truncated.npz"
+    truncated.write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(TableFileError, match="truncated or corrupted"):
+        load_sparse_tables(truncated)
+    # Edit one array member and re-zip it: readable, but the checksum no longer matches.
+    edited = tmp_path / "edited.npz"
+    with zipfile.ZipFile(path) as src, zipfile.ZipFile(edited, "w") as dst:
+        for item in src.infolist():
+            data = src.read(item.filename)
+            if item.filename == "image_steps.npy":
+                data = data[:-1] + bytes([data[-1] ^ 1])
+            dst.writestr(item, data)
+    with pytest.raises(TableFileError, match="checksum mismatch"):
+        load_sparse_tables(edited)
+    with pytest.raises(TableFileError, match="no such table file"):
+        load_sparse_tables(tmp_path / "missing.npz")
+
+
+def test_unreachable_marks_cells_that_never_leave(model):
+    # A cell whose every sample stays put under every input is unreachable, never a loop.
+    from cell_tables.transitions import TransitionTable
+    image = np.array([[0] * 8, [1] * 8, [2] * 8], np.int32)
+    gen = np.zeros((3, 8, 1), np.int32)
+    gen[1], gen[2] = 1, 2
+    table = TransitionTable(image=image, nominal_share=np.ones((3, 8), np.float32),
+                            gen_images=gen, gen_probs=np.ones((3, 8, 1), np.float32))
+    schedules = compile_exit_cost_schedules(table, np.zeros((3, 8, 1), np.float32), [[2]])
+    assert schedules.best_input[0].tolist() == [UNREACHABLE] * 3
+    assert not schedules.reachable(0)[1] and schedules.reachable(0)[2]
