@@ -304,7 +304,6 @@ def test_two_namespaced_robots_do_not_see_each_other(harness, ros_context, defau
     """Issue 9: two plants + controllers + fine motion in one graph, under /arm1 and /arm2."""
     import json
 
-    from sensor_msgs.msg import JointState
     from std_msgs.msg import String
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
@@ -337,7 +336,6 @@ def test_two_namespaced_robots_do_not_see_each_other(harness, ros_context, defau
         assert arms[ns]["plant"].state_pub.get_subscription_count() == 2
     assert harness.spin_until(lambda: abs(arms["arm1"]["plant"].state[0] - 0.6) < 0.05, 30)
     assert abs(arms["arm2"]["plant"].state[0] - 0.3) < 0.05    # held where it started
-    assert JointState  # noqa: B018 — imported for the type names above
 
 
 def test_the_loop_runs_under_the_events_executor(ros_context, default_tables):
@@ -376,3 +374,19 @@ def test_the_loop_runs_under_the_events_executor(ros_context, default_tables):
         fine.destroy_node()
         other.shutdown()
         harness.close()
+
+
+def test_ros2_param_set_through_the_parameter_service(harness, ros_context, default_tables):
+    """What `ros2 param set` does: the SetParameters service, answered with a reason."""
+    from rclpy.parameter_client import AsyncParameterClient
+
+    _, path, _ = default_tables
+    controller = harness.add(_node(CellControllerNode, ros_context, tables_file=str(path)))
+    client = AsyncParameterClient(harness.probe, "cell_controller")
+    assert harness.spin_until(lambda: client.services_are_ready())
+    future = client.set_parameters([Parameter("state_timeout_s", value=0.3),
+                                    Parameter("tables_file", value="other.npz")])
+    assert harness.spin_until(future.done)
+    honoured, refused = future.result().results
+    assert honoured.successful and controller.supervisor.state_timeout_s == 0.3
+    assert not refused.successful and "read-only" in refused.reason

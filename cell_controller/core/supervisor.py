@@ -386,7 +386,7 @@ class Supervisor:
         if decision.event is Event.ARRIVED:
             target = self.core.target_state
             hold = self._hand_to_fine_motion(out, target[:self.n_joints],
-                                             target[self.n_joints:])
+                                             target[self.n_joints:], goal=True)
             self._status(out, StatusEvent.ARRIVED, StatusPhase.ARRIVED, "ok",
                          f"in target cell {decision.current_cell}: handed to fine motion",
                          decision=decision, stamp_ns=stamp_ns, hold=hold)
@@ -451,9 +451,16 @@ class Supervisor:
         out.append(Command(effort, stamp_ns))
         self.gate.commanded(stamp_ns)
 
-    def _hand_to_fine_motion(self, out, positions, velocities=None) -> tuple:
-        """Hand control over with a hold target inside the swath; returns the target."""
-        q = self._hold_in_a_cell(self.limits.hold_position(positions))
+    def _hand_to_fine_motion(self, out, positions, velocities=None, *, goal=False) -> tuple:
+        """Hand control over with a hold target inside the swath; returns the target.
+
+        ``goal``: an accepted target (in a cell already), kept as it is within the swath's
+        position range; otherwise a measured position, clamped to where holding is safe."""
+        if goal:
+            q = tuple(min(max(float(x), lo), hi) for x, lo, hi in zip(
+                positions, self.limits.position_lo, self.limits.position_hi))
+        else:
+            q = self._hold_in_a_cell(self.limits.hold_position(positions))
         qd = tuple(float(v) if math.isfinite(v) else 0.0 for v in velocities) \
             if velocities is not None else (0.0,) * self.n_joints
         target = q + qd
