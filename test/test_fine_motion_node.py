@@ -46,9 +46,12 @@ def _handoff(harness, node, stamp_ns, q, qd=(0.0,), owner="fine_motion"):
     harness.spin_for(0.01)
 
 
-def _swath_hi(tables):
+def _safe_hold(tables, q):
+    """Where StateLimits puts a hold at ``q`` (inside the swath's position range)."""
     from cell_controller.core.limits import StateLimits
-    return StateLimits.from_tables(tables).position_hi[0]
+    held = StateLimits.from_tables(tables).hold_position((q,))[0]
+    assert held <= StateLimits.from_tables(tables).position_hi[0] < q
+    return held
 
 
 def _all_safe(commands):
@@ -84,19 +87,19 @@ def test_implausible_first_state_is_never_held(harness, ros_context, default_tab
     assert harness.commands[-1] == [0.0] and node.target is None
     _state(harness, node, 20_000_000, [2.0], [0.0])      # plausible, outside the swath
     assert harness.spin_until(lambda: len(harness.commands) == 2)
-    assert node.target == (_swath_hi(tables), 0.0)        # clamped into the swath
+    assert node.target == (_safe_hold(tables, 2.0), 0.0)  # clamped into the swath
     assert _all_safe(harness.commands)
 
 
 @pytest.mark.parametrize("target, expected_hold, event", [
     ([1e20], (-0.6, 0.0), "target_refused"),              # implausible: last safe hold stays
-    ([2.5], ("swath_hi", 0.0), "target_clamped"),         # beyond the swath: clamped
+    ([2.5], ("clamped", 0.0), "target_clamped"),          # beyond the swath: clamped
 ])
 def test_handed_targets_are_refused_or_clamped(harness, ros_context, default_tables, target,
                                                expected_hold, event):
     tables, path, _ = default_tables
-    if expected_hold[0] == "swath_hi":
-        expected_hold = (_swath_hi(tables), 0.0)
+    if expected_hold[0] == "clamped":
+        expected_hold = (_safe_hold(tables, target[0]), 0.0)
     node = _fine(harness, ros_context, path)
     _state(harness, node, 10_000_000, [-0.6], [0.0])
     _handoff(harness, node, 10_000_000, target)

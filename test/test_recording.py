@@ -289,8 +289,14 @@ def test_recorded_default_run_counts_resimulation_and_analysis(ros_context, defa
     assert recorder.counts["/task_planner/result"] == len(results) + 1
     assert len(run.time_s) == plant.states_published       # no resends in this run
     assert resimulate(recording, tables).agrees
-    other = resimulate(recording, tables, policy="nominal")
-    assert not other.agrees and other.divergence["recorded"] != other.divergence["resimulated"]
+    from cell_tables.errors import ConfigError
+    try:
+        other = resimulate(recording, tables, policy="nominal")
+    except ConfigError as exc:          # tables compiled without nominal schedules: refused
+        assert "nominal" in str(exc)
+    else:                               # otherwise another policy takes other decisions
+        assert not other.agrees
+        assert other.divergence["recorded"] != other.divergence["resimulated"]
     report = analyse_file(recording, tables_path=path, plots_dir=tmp_path / "plots")
     assert report.limit_violations == 0
     assert [t.outcome for t in report.tasks] == ["arrived"] * 31
