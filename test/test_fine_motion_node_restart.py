@@ -131,3 +131,26 @@ def test_a_controller_claiming_the_plant_makes_fine_motion_give_way(controller_s
     assert h.spin_until(lambda: not node.active)
     assert h.spin_until(lambda: any(s.get("event") == "yielded" for s in h.fine))
     assert len(h.commands) == 1                    # it did not command the claimed state
+
+
+def test_a_restarted_state_clock_is_followed(controller_side, ros_context, default_tables):
+    """A plant restarted from t = 0 while fine motion holds: its states were all dropped as
+    out of order, so nobody commanded the arm. Ten older states in a row (as cell_controller's
+    supervisor counts them) mean the clock restarted: fine motion follows it."""
+    from cell_controller.core.supervisor import CLOCK_RESTART_STATES
+
+    h = controller_side
+    _, path, _ = default_tables
+    node = _start_fine(h, ros_context, path)
+    for k in range(1, 6):
+        h.send_state(5_000_000_000 + k * 10_000_000, [JOINT], [0.6], [0.0])
+        assert h.spin_until(lambda: len(h.commands) == k)
+    for k in range(CLOCK_RESTART_STATES):
+        h.send_state(k * 10_000_000, [JOINT], [0.6], [0.0])
+        assert h.spin_until(lambda: node.received["state"] == 6 + k)
+        h.spin_for(0.02)
+        assert len(h.commands) == (5 if k < CLOCK_RESTART_STATES - 1 else 6)
+    assert any(s.get("event") == "clock_restarted" for s in h.fine) or h.spin_until(
+        lambda: any(s.get("event") == "clock_restarted" for s in h.fine))
+    h.send_state(CLOCK_RESTART_STATES * 10_000_000, [JOINT], [0.6], [0.0])
+    assert h.spin_until(lambda: len(h.commands) == 7) and node.active

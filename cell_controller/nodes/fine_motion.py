@@ -26,8 +26,9 @@ claims the plant too makes it give way (``yielded``): never two controllers for 
 
 Status (JSON on ``fine_motion/status``): ``stamp_ns``, ``active``, ``target``, ``released``,
 ``event`` (``control``, ``released``, ``bad_state``, ``target_clamped``, ``target_refused``,
-``state_lost``, ``state_restored``, ``yielded``, ``fault``), ``level``, ``message``; a
-``control`` status also has ``position_error``, ``velocity_error``, ``settled`` and ``effort``.
+``state_lost``, ``state_restored``, ``yielded``, ``clock_restarted``, ``fault``), ``level``,
+``message``; a ``control`` status also has ``position_error``, ``velocity_error``, ``settled``
+and ``effort``.
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ from cell_controller.core.fine_motion import FineMotionController, FineMotionGai
 from cell_controller.core.handoff import Arrival, OwnershipGate
 from cell_controller.core.joint_io import StateError, state_from_named
 from cell_controller.core.limits import StateLimits
+from cell_controller.core.supervisor import CLOCK_RESTART_STATES
 from cell_controller.ros import common as rc
 from cell_tables.errors import DimensionError, TableFileError
 from cell_tables.tablefile import load_tables
@@ -107,6 +109,7 @@ class FineMotionNode(Node):
         self._zero = [0.0] * n
         self.effort = list(self._zero)
         self.state_lost = False
+        self._older_in_a_row = 0
         self._last_state_wall = time.monotonic()
         self.counts = {"bad_state": 0, "target_refused": 0, "target_clamped": 0,
                        "state_lost": 0, "unsafe_effort": 0}
@@ -331,7 +334,20 @@ class FineMotionNode(Node):
         except StateError as exc:
             payload = exc
         arrival = self.gate.arrive(stamp_ns, payload)
-        if self.state_lost and arrival is not Arrival.OUT_OF_ORDER:
+        if arrival is Arrival.OUT_OF_ORDER:
+            self._older_in_a_row += 1
+            if self._older_in_a_row < CLOCK_RESTART_STATES:
+                return                                  # a stray old state: dropped
+            # As cell_controller's supervisor: the stream's clock went back (a restarted
+            # plant). Follow it from this state on.
+            self._publish_event("clock_restarted", "warn",
+                                f"{CLOCK_RESTART_STATES} states in a row older than "
+                                f"{self.gate.last_stamp_ns} ns: the state clock restarted at "
+                                f"{stamp_ns} ns")
+            self.gate.restart_clock()
+            arrival = self.gate.arrive(stamp_ns, payload)
+        self._older_in_a_row = 0
+        if self.state_lost:
             self.state_lost = False
             self._publish_event("state_restored", "ok", "joint states are back")
         if arrival is Arrival.NEW and self.yield_at_ns is not None \
