@@ -21,14 +21,14 @@ import time
 from pathlib import Path
 
 import rclpy
-from rclpy.executors import (ExternalShutdownException, ShutdownException,
-                             SingleThreadedExecutor)
+from rclpy.executors import ExternalShutdownException, ShutdownException
 from rclpy.parameter import Parameter
 
 from cell_controller.nodes.fine_motion import FineMotionNode
 from cell_controller.nodes.cell_controller import CellControllerNode
 from cell_controller.nodes.task_planner import TaskPlanner
-from cell_tables.errors import CellMappingError
+from cell_controller.ros import common as rc
+from cell_tables.errors import CellMappingError, ConfigError
 from cell_tables.resources import config_dir
 from sim_plant.plant import SimPlant
 
@@ -53,10 +53,16 @@ def build_nodes(tables, tasks, *, params_file=None, plant_overrides=(), policy=N
     cli = ["--ros-args", "--params-file", str(params_file)]
     extra_overrides = extra_overrides or {}
 
-    def make(cls, overrides, **options):
+    if executor not in EXECUTORS:
+        raise ConfigError(f"executor: expected one of {sorted(EXECUTORS)} instead of "
+                          f"{executor!r}")
+
+    def make(cls, overrides):
         name = cls.__name__
-        overrides = {**overrides, **extra_overrides.get(_NODE_NAMES.get(name, name), {})}
-        return cls(cli_args=cli, context=context, **options,
+        # Every node knows the executor it is spun by (fine_motion subscribes accordingly).
+        overrides = {"executor": EXECUTORS[executor], **overrides,
+                     **extra_overrides.get(_NODE_NAMES.get(name, name), {})}
+        return cls(cli_args=cli, context=context,
                    parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
 
     nodes = {}
@@ -72,24 +78,22 @@ def build_nodes(tables, tasks, *, params_file=None, plant_overrides=(), policy=N
     if policy:
         controller["policy"] = policy
     nodes["cell_controller"] = make(CellControllerNode, controller)
-    nodes["fine_motion"] = make(FineMotionNode, {"tables_file": str(tables)},
-                                message_info=executor != "events")
+    nodes["fine_motion"] = make(FineMotionNode, {"tables_file": str(tables)})
     nodes["task_planner"] = make(TaskPlanner, {"tasks_file": str(tasks)})
     return nodes
 
 
-EXECUTORS = ("single", "events")
+#: ``--executor`` → the node parameter ``executor`` (cell_controller.ros.common).
+EXECUTORS = {"single": "single_threaded", "events": "events"}
 
 
 def make_executor(kind: str = "single", context=None):
     """``single``: rclpy's SingleThreadedExecutor; ``events``: rclpy.experimental's
     EventsExecutor (callbacks straight from the middleware's events, no wait set)."""
-    if kind == "single":
-        return SingleThreadedExecutor(context=context)
-    if kind == "events":
-        from rclpy.experimental import EventsExecutor
-        return EventsExecutor(context=context)
-    raise ValueError(f"executor: expected one of {EXECUTORS} instead of {kind!r}")
+    if kind not in EXECUTORS:
+        raise ConfigError(f"executor: expected one of {sorted(EXECUTORS)} instead of "
+                          f"{kind!r}")
+    return rc.make_executor(EXECUTORS[kind], context)
 
 
 def run_until_done(nodes, wall_timeout_s: float, context=None, executor: str = "single") -> bool:
@@ -158,7 +162,7 @@ def main(argv=None) -> int:
     parser.add_argument("--plant-friction-nms", type=float, default=None, help="model mismatch")
     parser.add_argument("--real-time", action="store_true", help="wall-clock plant, no lockstep")
     parser.add_argument("--wall-timeout-s", type=float, default=600.0)
-    parser.add_argument("--executor", choices=EXECUTORS, default="single",
+    parser.add_argument("--executor", choices=sorted(EXECUTORS), default="single",
                         help="single (SingleThreadedExecutor, default) or events "
                              "(rclpy.experimental.EventsExecutor)")
     args = parser.parse_args(argv)

@@ -51,6 +51,7 @@ class SimPlant(Node):
 
     def __init__(self, **kwargs):
         super().__init__("sim_plant", **kwargs)
+        self.executor_kind = rc.declare_executor(self)
         kind = rc.declare(self, "model_kind", "pendulum",
                           f"plant model: one of {sorted(MODEL_KINDS)}", read_only=True)
         if kind not in MODEL_KINDS:

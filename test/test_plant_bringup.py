@@ -40,7 +40,8 @@ def test_events_executor_gives_the_same_run(ros_context, default_tables, tmp_pat
 
 
 def test_unknown_executor_is_refused():
+    from cell_tables.errors import ConfigError
     from sim_plant.bringup import make_executor
 
-    with pytest.raises(ValueError, match="single"):
+    with pytest.raises(ConfigError, match="single"):
         make_executor("threads")

@@ -59,13 +59,15 @@ _GAIN_PARAMETERS = ("kp", "kd", "settle_position_tol_rad", "settle_velocity_tol_
 
 
 class FineMotionNode(Node):
-    """See the module docstring. ``message_info=False`` subscribes without rclpy's message
-    info (rclpy.experimental's EventsExecutor cannot deliver it); then every handoff and
-    release counts as live, which is right when all nodes start together (bringup)."""
+    """See the module docstring. Under the events executor (parameter ``executor``) it
+    subscribes without rclpy's message info, which rclpy.experimental's EventsExecutor cannot
+    deliver; then every handoff and release counts as live, which is right when all nodes
+    start together (bringup)."""
 
-    def __init__(self, *, message_info: bool = True, **kwargs):
+    def __init__(self, **kwargs):
         super().__init__(rc.FINE_MOTION, **kwargs)
-        self._with_info = message_info
+        self.executor_kind = rc.declare_executor(self)
+        self._with_info = self.executor_kind != "events"
         tables_file = rc.declare(self, "tables_file", "", "table file (for the model)",
                                  read_only=True)
         if not tables_file:

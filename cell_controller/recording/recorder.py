@@ -24,6 +24,7 @@ from cell_tables.errors import ConfigError
 class Recorder(Node):
     def __init__(self, **kwargs):
         super().__init__("recorder", **kwargs)
+        self.executor_kind = rc.declare_executor(self)
         known = rc.TOPIC_TYPES
         output = rc.declare(self, "output", "run.mcap", "output .mcap path", read_only=True)
         topics = rc.declare(self, "topics", list(known), "topics to record (the package's "
