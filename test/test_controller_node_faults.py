@@ -18,6 +18,10 @@ from conftest import Harness
 from sim_plant.plant import SimPlant
 
 pytestmark = pytest.mark.ros
+#: Lockstep runs in a loaded test process: the wall-clock state watchdogs (0.5 s) would fire
+#: when the process is starved and make the run depend on the machine's load.
+_NO_WALL_WATCHDOGS = {"cell_controller": {"state_timeout_s": 30.0},
+                      "fine_motion": {"state_timeout_s": 30.0}}
 J = ["pendulum_joint"]
 
 
@@ -35,9 +39,10 @@ def _status(harness, target_id, event=None):
 
 def _take_over(harness, context, path, **controller_params):
     """Controller + fine motion with the probe as the plant, controller in charge."""
+    # The probe sends states at its own pace: no wall-clock state watchdogs here.
     controller = harness.add(_node(CellControllerNode, context, tables_file=str(path),
-                                   **controller_params))
-    harness.add(_node(FineMotionNode, context, tables_file=str(path)))
+                                   **{"state_timeout_s": 60.0, **controller_params}))
+    harness.add(_node(FineMotionNode, context, tables_file=str(path), state_timeout_s=60.0))
     harness.spin_for(0.2)
     harness.send_state(10_000_000, J, [-0.6], [0.0])
     assert harness.spin_until(lambda: len(harness.commands) == 1)      # fine motion holds
@@ -100,7 +105,8 @@ def test_one_invalid_task_then_two_valid_ones_succeed(ros_context, default_table
                      "  - {name: far, position: [3.0]}\n  - {name: a, position: [0.9]}\n"
                      "  - {name: b, position: [-0.3]}\n")
     statuses = []
-    nodes = build_nodes(path, tasks, context=ros_context)
+    nodes = build_nodes(path, tasks, context=ros_context,
+                        extra_overrides=_NO_WALL_WATCHDOGS)
     import json
 
     from std_msgs.msg import String
@@ -126,13 +132,14 @@ def test_a_future_target_does_not_block_a_later_immediate_one(harness, ros_conte
     fine motion held, and the release request was never sent again."""
     _, path, _ = default_tables
     controller = harness.add(_node(CellControllerNode, ros_context, tables_file=str(path),
-                                   release_retry_s=0.05))
+                                   release_retry_s=0.05, state_timeout_s=60.0))
     harness.spin_for(0.2)
     harness.send_state(10_000_000, J, [-0.6], [0.0])
     harness.send_target(J, [0.6], "far", stamp_ns=(2 ** 31 - 1) * 1_000_000_000)
     # Nobody answers (no fine motion yet): the request is sent again and again.
     assert harness.spin_until(lambda: len(harness.releases) >= 3)
-    fine = harness.add(_node(FineMotionNode, ros_context, tables_file=str(path)))
+    fine = harness.add(_node(FineMotionNode, ros_context, tables_file=str(path),
+                             state_timeout_s=60.0))
     harness.send_state(20_000_000, J, [-0.6], [0.0])
     assert harness.spin_until(lambda: fine.active)
     harness.send_target(J, [0.3], "now")

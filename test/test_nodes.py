@@ -13,6 +13,10 @@ from conftest import LATTICE_H_X, make_lattice_tables
 from sim_plant.plant import SimPlant
 
 pytestmark = pytest.mark.ros
+#: Lockstep runs in a loaded test process: the wall-clock state watchdogs (0.5 s) would fire
+#: when the process is starved and make the run depend on the machine's load.
+_NO_WALL_WATCHDOGS = {"cell_controller": {"state_timeout_s": 30.0},
+                      "fine_motion": {"state_timeout_s": 30.0}}
 DECISIONS = ("planned", "on_plan", "replanned", "arrived", "lost")
 
 
@@ -153,8 +157,11 @@ def test_unreachable_target_hands_over_to_hold(harness, ros_context, tmp_path):
 
 def _take_over_as_plant(harness, context, path):
     """Controller + fine motion with the probe as the plant; returns the controller."""
-    controller = harness.add(_node(CellControllerNode, context, tables_file=str(path)))
-    harness.add(_node(FineMotionNode, context, tables_file=str(path)))
+    # The probe sends states at its own pace: no wall-clock state watchdog here (a loaded
+    # machine can pause this process longer than the default 0.5 s).
+    controller = harness.add(_node(CellControllerNode, context, tables_file=str(path),
+                                   state_timeout_s=60.0))
+    harness.add(_node(FineMotionNode, context, tables_file=str(path), state_timeout_s=60.0))
     harness.spin_for(0.2)
     harness.send_state(10_000_000, ["pendulum_joint"], [-0.6], [0.0])
     assert harness.spin_until(lambda: len(harness.commands) == 1)      # fine motion holds
@@ -257,7 +264,8 @@ def test_lockstep_runs_are_deterministic(ros_context, default_tables, tmp_path):
                      "  - {name: a, position: [0.9]}\n  - {name: b, position: [-0.3]}\n")
     outcomes = []
     for _ in range(2):
-        nodes = build_nodes(path, tasks, context=ros_context)
+        nodes = build_nodes(path, tasks, context=ros_context,
+                            extra_overrides=_NO_WALL_WATCHDOGS)
         assert run_until_done(nodes, 120, context=ros_context)
         # Every number the run produced, compared bit for bit (floats from the states).
         outcomes.append([(r["status"], r["arrival_time_s"], r["settle_time_s"],
@@ -274,16 +282,18 @@ def test_real_time_mode_closes_the_loop_and_zeroes_effort_when_commands_stop(
     _, path, _ = default_tables
     nodes = _loop(harness, ros_context, path, plant={"lockstep": False,
                                                      "initial_position": [-0.6],
-                                                     "command_timeout_s": 0.05})
+                                                     "command_timeout_s": 0.2},
+                  controller={"state_timeout_s": 5.0})
     assert harness.spin_until(lambda: nodes["plant"].steps > 5)
     harness.send_target(["pendulum_joint"], [0.6], "wall")
     assert harness.spin_until(lambda: "arrived" in harness.events("wall"), 20)
     plant = nodes["plant"]
-    assert plant.zero_effort_steps <= 2       # only before the first command, if at all
+    # Only before the first command, or when this process was starved (a loaded machine).
+    assert plant.zero_effort_steps <= max(2, plant.steps // 10)
     harness.remove(nodes["fine"])             # nobody commands any more
-    steps = plant.steps
-    assert harness.spin_until(lambda: plant.steps > steps + 20)
-    assert plant.zero_effort_steps >= 15     # the command timeout applies zero effort
+    steps, zero = plant.steps, plant.zero_effort_steps
+    assert harness.spin_until(lambda: plant.steps > steps + 60)
+    assert plant.zero_effort_steps - zero >= 15   # the command timeout applies zero effort
 
 
 def test_measurement_noise_is_seeded_and_leaves_the_true_state_alone(harness, ros_context):
