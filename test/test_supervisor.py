@@ -377,10 +377,12 @@ def test_joint_io_orders_names_and_refuses_bad_fields():
 
 def test_state_limits_clamp_holds_and_refuse_implausible_states(lattice):
     limits = StateLimits.from_tables(lattice)
-    assert limits.hold_position((1e20,)) == (limits.hold_hi[0],)
+    assert limits.hold_position((1e20,)) == (limits.position_hi[0],)
+    assert lattice.grid.cell_of((limits.position_hi[0], 0.0)) == 0     # the edge: no cell
+    assert limits.safe_hold_position((1e20,)) == (limits.hold_hi[0],)
     assert limits.position_lo[0] < limits.hold_lo[0] < limits.hold_hi[0] < limits.position_hi[0]
     assert lattice.grid.cell_of((limits.hold_hi[0], 0.0)) != 0
-    assert limits.hold_position((math.nan,)) == (0.5 * (limits.hold_lo[0]
-                                                        + limits.hold_hi[0]),)
+    assert limits.safe_hold_position((math.nan,)) == (0.5 * (limits.hold_lo[0]
+                                                             + limits.hold_hi[0]),)
     assert "plausible" in limits.implausible((1e20, 0.0))
     assert limits.implausible((0.0, 0.0)) is None

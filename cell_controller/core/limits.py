@@ -26,9 +26,9 @@ class StateLimits:
 
     ``position_lo/hi`` and ``velocity_abs``: the swath box. ``plausible_lo/hi`` and
     ``plausible_velocity_abs``: beyond these a state is refused as implausible.
-    ``hold_lo/hi``: the centres of the outermost position cells, where holds are clamped
-    (strictly inside the swath: a hold on its very edge would be in no cell); None: the
-    swath box itself.
+    ``hold_lo/hi``: the centres of the outermost position cells, where
+    :meth:`safe_hold_position` clamps (strictly inside the swath: a hold on its upper edge is
+    in no cell); None: the swath box itself.
     """
 
     position_lo: tuple
@@ -88,18 +88,27 @@ class StateLimits:
         return None
 
     def hold_position(self, positions) -> tuple:
-        """``positions`` clamped into the swath's position range (a safe place to hold):
-        between the centres of its outermost cells.
+        """``positions`` clamped into the swath's position range (a safe place to hold).
 
         Raises DimensionError on a wrong length; a non-finite position is replaced by the
-        middle of the range (there is nothing better to hold).
+        middle of the range (there is nothing better to hold). The upper edges themselves
+        belong to no cell: :meth:`safe_hold_position` stays strictly inside.
         """
+        return self._clamp(positions, self.position_lo, self.position_hi)
+
+    def safe_hold_position(self, positions) -> tuple:
+        """As :meth:`hold_position`, but clamped between the centres of the outermost cells
+        (``hold_lo/hi``): strictly inside the swath, with half a cell to spare, so that a
+        target is accepted from the held state. The supervisor hands these holds over."""
+        lo = self.hold_lo if self.hold_lo is not None else self.position_lo
+        hi = self.hold_hi if self.hold_hi is not None else self.position_hi
+        return self._clamp(positions, lo, hi)
+
+    def _clamp(self, positions, lo_all, hi_all) -> tuple:
         if len(positions) != self.n_joints:
             raise DimensionError(f"positions: expected {self.n_joints} values instead of "
                                  f"{len(positions)}")
         out = []
-        lo_all = self.hold_lo if self.hold_lo is not None else self.position_lo
-        hi_all = self.hold_hi if self.hold_hi is not None else self.position_hi
         for j, q in enumerate(positions):
             lo, hi = lo_all[j], hi_all[j]
             out.append(0.5 * (lo + hi) if not math.isfinite(q) else min(max(float(q), lo), hi))

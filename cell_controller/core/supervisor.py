@@ -18,8 +18,8 @@ call this one implementation:
 
 Safety invariants (tested by fuzzing): every effort is finite and one of the tables' bang-bang
 inputs or zero; every hold handed to fine motion is finite and inside the swath's position
-range (:meth:`StateLimits.hold_position`); a non-finite or implausible state is never decided
-on, held or commanded towards.
+range (:meth:`StateLimits.safe_hold_position`); a non-finite or implausible state is never
+decided on, held or commanded towards.
 """
 
 from __future__ import annotations
@@ -460,7 +460,7 @@ class Supervisor:
             q = tuple(min(max(float(x), lo), hi) for x, lo, hi in zip(
                 positions, self.limits.position_lo, self.limits.position_hi))
         else:
-            q = self._hold_in_a_cell(self.limits.hold_position(positions))
+            q = self._hold_in_a_cell(self.limits.safe_hold_position(positions))
         qd = tuple(float(v) if math.isfinite(v) else 0.0 for v in velocities) \
             if velocities is not None else (0.0,) * self.n_joints
         target = q + qd
