@@ -4,7 +4,7 @@
 # errors.
 model:
   params: {}                     # Puma560 overrides of the compiler's model (e.g. payload_kg)
-  evaluation: closed_form        # closed_form (numpy) or closed_form_numba (same source, numba)
+  evaluation: closed_form_numba  # closed_form (numpy) or closed_form_numba (the same source, numba)
 tasks_file: puma560_tasks.yaml   # relative to this file's folder: configurations and moves
 optimum:
   # The swath's trajectories: the plain minimum-time OCP (torque and joint limits only). The
@@ -17,18 +17,18 @@ timing:
   dt_cell_s: 0.01                # Δt = the controller period
   integration_step_s: 0.005      # RK4 step of the compile (2 per Δt: ~1e-5 rad, ≪ a cell)
 cells:
-  position_spacing_rad: [0.1, 0.1, 0.1]       # largest position cell (a centre on every target)
-  velocity_spacing_rads: [1.0, 1.0, 1.6]      # velocity cells
-  velocity_zero_width_rads: [0.8, 0.8, 1.2]   # the rest velocity cell
-  position_margin_rad: [0.1, 0.1, 0.1]        # tube half-width around the trajectories
-  velocity_margin_rads: [1.0, 1.0, 1.6]
+  position_spacing_rad: [0.15, 0.15, 0.15]    # largest position cell (a centre on every target)
+  velocity_spacing_rads: [1.5, 1.5, 2.4]      # velocity cells
+  velocity_zero_width_rads: [1.2, 1.2, 1.8]   # the rest velocity cell
+  position_margin_rad: [0.15, 0.15, 0.15]     # tube half-width around the trajectories
+  velocity_margin_rads: [1.5, 1.5, 2.4]
   rest_position_radius_rad: [0.2, 0.2, 0.2]   # box around every rest target in the swath
   rest_velocity_radius_rads: [1.0, 1.0, 1.6]
 transitions:
   n_samples: 16                  # scrambled Sobol points per cell (a power of 2), any dimension
   seed: 0
 schedules:
-  target_position_radius_rad: [0.1, 0.1, 0.1]   # target set: cells with centres this close
+  target_position_radius_rad: [0.0, 0.0, 0.0]   # target set: cells with centres this close
   target_velocity_radius_rads: [0.0, 0.0, 0.0]  # … at the rest velocity cell
   exit_accel_rad_s2: [19.0, 27.0, 85.0]  # leaving the swath: per-joint double-integrator bound
   exit_penalty_steps: 20.0               # … plus this many Δt steps
