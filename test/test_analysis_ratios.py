@@ -43,7 +43,45 @@ def test_ratios_are_one_along_the_optimum():
     # Settled counts from the handoff on: at the first sample after it.
     assert task.arrival_ratio <= task.settled_ratio <= task.arrival_ratio + 0.02 / opt.total_time_s
     assert report.ratio_medians() == (task.arrival_ratio, task.settled_ratio)
-    assert "over the continuous optimum T*" in report.summary_text()
+    text = report.summary_text()
+    header = text.splitlines()[0].split()
+    assert header[:8] == ["task", "outcome", "T*", "arrival", "settled", "arr/T*", "set/T*",
+                          "replans"]
+    median = next(line for line in text.splitlines() if line.startswith("median"))
+    worst = next(line for line in text.splitlines() if line.startswith("worst"))
+    assert median.split()[-2:] == [f"{task.arrival_ratio:.3f}", f"{task.settled_ratio:.3f}"]
+    assert worst.split()[-2:] == median.split()[-2:]       # one task: the median is the worst
+    assert report.ratio_worsts() == report.ratio_medians()
+
+
+def _two_targets(run, leave_at_s, second_activation_s):
+    """``run`` with a second target stated to take effect at ``second_activation_s``, and the
+    state pushed out of the first target's tolerance at the sample nearest ``leave_at_s``."""
+    k = int(np.argmin(np.abs(run.time_s - leave_at_s)))
+    run.position[k] += 0.1
+    run.targets.append(("t1", [run.targets[0][1][0]], [0.0]))
+    run.target_activation_s = [0.0, second_activation_s]
+    started_ns = int(round(second_activation_s * 1e9))
+    run.statuses.append({"target_id": "t1", "event": "planned", "phase": "moving",
+                         "stamp_ns": started_ns, "target_started_ns": started_ns})
+    return run, run.time_s[k]
+
+
+def test_settled_means_inside_for_good_until_the_next_target_takes_effect():
+    model = Pendulum()
+    run, _ = _run_along_the_optimum(model, -0.9, 0.6)
+    alone = analyse(run, [15.0]).tasks[0].settle_time_s
+    end_s = run.time_s[-1]
+    # Out of the tolerance once after the second target took effect: not the first's business.
+    run, _ = _two_targets(_run_along_the_optimum(model, -0.9, 0.6)[0], end_s - 0.1,
+                          round(end_s - 0.2, 2))
+    first = analyse(run, [15.0]).tasks[0]
+    assert first.settle_time_s == alone
+    # Out once before it: settled from the sample after that.
+    run, left_s = _two_targets(_run_along_the_optimum(model, -0.9, 0.6)[0], end_s - 0.3,
+                               round(end_s - 0.2, 2))
+    first = analyse(run, [15.0]).tasks[0]
+    assert first.settle_time_s == pytest.approx(left_s + 0.01 - first.start_s)
 
 
 def test_no_model_no_ratios():

@@ -119,6 +119,62 @@ def test_cell_mapping_loop_on_the_default_tables(default_tables):
         assert o.settled_time_s is None or o.settled_time_s >= o.arrival_time_s
 
 
+def test_cell_mapping_loop_is_the_nodes_handoff(default_tables):
+    """The benchmark's loop is the node's Supervisor: decisions until ``arrived``, then fine
+    motion commands that very state (one command per state, the protocol's handoff)."""
+    from cell_controller.offline.closed_loop import CellMappingLoop
+
+    tables = default_tables[0]
+    loop = CellMappingLoop(tables, "generalized")
+    [outcome] = run_tasks(lambda: loop, tables.model, TASKS[:1], LoopSettings(window_s=1.5))
+    k = int(round(outcome.arrival_time_s / 0.01))
+    assert loop.events[-1] == "arrived" and "arrived" not in loop.events[:-1]
+    assert len(loop.events) == k + 1                   # Δt = the period: one decision each
+    bang_bang = {tuple(e) for e in tables.model.bang_bang_inputs().tolist()}
+    assert all(tuple(e) in bang_bang for e in outcome.efforts[:k])
+    assert loop.nodes.handoffs == [("cell_controller", -1),
+                                   ("fine_motion", (k - 1) * 10_000_000)]
+    # Every state commanded exactly once, by whichever side owned it.
+    stamps = [stamp for stamp, _ in loop.nodes.commands]
+    assert stamps == sorted(set(stamps)) and len(stamps) == len(outcome.efforts)
+
+
+def test_rejected_target_is_held_where_it_is(default_tables):
+    from cell_controller.offline.closed_loop import CellMappingLoop
+
+    tables = default_tables[0]
+    loop = CellMappingLoop(tables, "generalized")
+    outside = RestToRestTask(-1.2, 9.0)                 # far outside the swath: rejected
+    [outcome] = run_tasks(lambda: loop, tables.model, [outside], LoopSettings(window_s=0.5))
+    assert loop.nodes.statuses[-1]["event"] == "rejected"
+    assert outcome.arrival_time_s is None and not outcome.settled
+    assert np.allclose(outcome.states[:, 0], -1.2, atol=1e-6)   # fine motion held on
+
+
+def test_one_task_sequence_is_the_harness_run(default_tables):
+    """run_sequence (bringup's lockstep, planner rule) and run_tasks agree on one task that
+    takes effect at once."""
+    from cell_controller.offline.closed_loop import (PlannerSettings, cell_mapping_factory,
+                                                     run_sequence)
+
+    tables = default_tables[0]
+    task = TASKS[0]
+    sequence = run_sequence(tables, tables.model, task.start_state, [task.target_state],
+                            planner=PlannerSettings(first_activation_s=0.0,
+                                                    activation_lead_s=0.0))
+    [run] = sequence.tasks
+    # Sent after the first state (fine motion held it), "at once" takes the next one.
+    assert run.status == "succeeded" and run.activation_ns == 0
+    assert run.started_ns == 10_000_000
+    trip = type("Trip", (), {"start_state": tuple(sequence.states[1]),
+                             "target_state": task.target_state})()
+    window_s = round((sequence.stamps_ns[-1] - run.started_ns) * 1e-9, 9)
+    [outcome] = run_tasks(cell_mapping_factory(tables, "generalized"), tables.model, [trip],
+                          LoopSettings(window_s=window_s))
+    assert np.array_equal(outcome.states, sequence.states[1:])
+    assert int(round(outcome.arrival_time_s * 1e9)) == run.arrival_ns - run.started_ns
+
+
 @pytest.mark.slow
 def test_side_by_side_smoke():
     """The benchmark's side-by-side run on a tiny random set: every controller reported on

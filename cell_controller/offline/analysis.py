@@ -56,10 +56,13 @@ class RunData:
     targets: list                 # (target_id, positions, velocities)
     handoffs: list                # (new owner, stamp_s)
     results: list                 # task_planner results
+    target_activation_s: list = dataclasses.field(default_factory=list)
+    # per target: the plant time at which it takes effect (its header stamp; 0: at once)
 
 
 def load_run(path) -> RunData:
     states, commands, statuses, fine, targets, handoffs, results = [], [], [], [], [], [], []
+    activations = []
     names = None
     for topic, _, msg in read_messages(path):
         if topic == "/joint_states":
@@ -75,6 +78,7 @@ def load_run(path) -> RunData:
         elif topic == "/cell_controller/joint_trajectory":
             point = msg.points[-1]
             targets.append((msg.header.frame_id, list(point.positions), list(point.velocities)))
+            activations.append(_ns(msg.header.stamp) * 1e-9)
         elif topic == "/cell_mapping/handoff":
             handoffs.append((msg.header.frame_id, _ns(msg.header.stamp) * 1e-9))
         elif topic == "/task_planner/result":
@@ -94,7 +98,8 @@ def load_run(path) -> RunData:
                    velocity=np.array([s[2] for s in unique]).reshape(-1, n),
                    applied_effort=np.array([s[3] for s in unique]).reshape(-1, n),
                    commands=np.array(commands).reshape(-1, n), statuses=statuses,
-                   fine_statuses=fine, targets=targets, handoffs=handoffs, results=results)
+                   fine_statuses=fine, targets=targets, handoffs=handoffs, results=results,
+                   target_activation_s=activations)
 
 
 @dataclasses.dataclass
@@ -126,44 +131,59 @@ class RunReport:
     settle_position_tol_rad: float
     settle_velocity_tol_rads: float
 
+    def _ratios(self):
+        """(arrival/T*, settled/T*) per task with a T*; ∞ where it did not arrive / settle."""
+        with_optimum = [t for t in self.tasks if t.optimum_s]
+        return ([np.inf if t.arrival_ratio is None else t.arrival_ratio for t in with_optimum],
+                [np.inf if t.settled_ratio is None else t.settled_ratio for t in with_optimum])
+
     def ratio_medians(self):
         """(median arrival/T*, median settled/T*) over the tasks with T*; a task that did not
         arrive / settle counts as ∞. None where no task has a T*."""
-        def median(values):
-            return float(np.median(values)) if values else None
+        return tuple(float(np.median(r)) if r else None for r in self._ratios())
 
-        with_optimum = [t for t in self.tasks if t.optimum_s]
-        return (median([np.inf if t.arrival_ratio is None else t.arrival_ratio
-                        for t in with_optimum]),
-                median([np.inf if t.settled_ratio is None else t.settled_ratio
-                        for t in with_optimum]))
+    def ratio_worsts(self):
+        """(worst arrival/T*, worst settled/T*), as :meth:`ratio_medians`."""
+        return tuple(float(np.max(r)) if r else None for r in self._ratios())
 
     def summary_text(self) -> str:
-        lines = [f"{'task':<28} {'outcome':<9} {'arrival':>8} {'settled':>8} {'T*':>7} "
-                 f"{'arr/T*':>6} {'set/T*':>6} {'replans':>7} {'on plan':>8} {'peak τ':>8}"]
+        """The per-task table (times from the task's first decision, s) with the medians
+        and the worst of the ratios to T*."""
+        header = (f"{'task':<26} {'outcome':<10} {'T*':>7} {'arrival':>8} {'settled':>8} "
+                  f"{'arr/T*':>7} {'set/T*':>7} {'replans':>7} {'peak τ':>7}")
+        lines = [header, "-" * len(header)]
 
-        def fmt(x):
-            return f"{x:7.2f}s" if x is not None else "       -"
+        def time_(x):
+            return f"{x:7.3f}s" if x is not None else "       -"
 
         def ratio(x):
-            return f"{x:6.2f}" if x is not None else "     -"
+            return f"{x:7.3f}" if x is not None and np.isfinite(x) else \
+                ("      ∞" if x is not None else "      -")
 
         for t in self.tasks:
-            share = (f"{t.on_plan_decisions}/{t.decisions}" if t.decisions else "-")
             optimum = f"{t.optimum_s:6.3f}s" if t.optimum_s else "      -"
-            lines.append(f"{t.target_id:<28} {t.outcome:<9} {fmt(t.arrival_time_s)} "
-                         f"{fmt(t.settle_time_s)} {optimum} {ratio(t.arrival_ratio)} "
-                         f"{ratio(t.settled_ratio)} {t.replans:>7} {share:>8} "
-                         f"{max(t.peak_effort, default=0.0):8.2f}")
-        arrival, settled = self.ratio_medians()
-        if settled is not None:
-            n_optimum = sum(bool(t.optimum_s) for t in self.tasks)
-            lines.append(f"over the continuous optimum T*: arrival median {arrival:.3f}, "
-                         f"settled median {settled:.3f} ({n_optimum} tasks)")
+            lines.append(f"{t.target_id:<26} {t.outcome:<10} {optimum} "
+                         f"{time_(t.arrival_time_s)} {time_(t.settle_time_s)} "
+                         f"{ratio(t.arrival_ratio)} {ratio(t.settled_ratio)} {t.replans:>7} "
+                         f"{max(t.peak_effort, default=0.0):7.2f}")
+        (arrival_median, settled_median), (arrival_worst, settled_worst) = \
+            self.ratio_medians(), self.ratio_worsts()
+        n_optimum = sum(bool(t.optimum_s) for t in self.tasks)
+        if settled_median is not None:
+            lines.append("-" * len(header))
+            width = header.index("arr/T*") - 1          # the ratios under their columns
+            lines.append(f"{'median over ' + str(n_optimum) + ' tasks':<{width}}"
+                         f"{ratio(arrival_median)} {ratio(settled_median)}")
+            lines.append(f"{'worst':<{width}}{ratio(arrival_worst)} {ratio(settled_worst)}")
+            lines.append("T*: the continuous rest-to-rest minimum time from the position where "
+                         "the target took effect; a task that did not arrive / settle counts "
+                         "as ∞")
+        lines.append(f"arrival: the handoff to fine motion; settled: within "
+                     f"{self.settle_position_tol_rad} rad and {self.settle_velocity_tol_rads} "
+                     f"rad/s of the target for good, until the next target takes effect; "
+                     f"both from the task's first decision")
         lines.append(f"peak commanded effort {self.peak_command} N·m (limits "
                      f"{self.effort_limits}); limit violations: {self.limit_violations}")
-        lines.append(f"settled = within {self.settle_position_tol_rad} rad and "
-                     f"{self.settle_velocity_tol_rads} rad/s of the target until the next one")
         return "\n".join(lines)
 
     def to_dict(self):
@@ -188,13 +208,43 @@ def _optimum_at_start(model, run, start_s, q_ref):
     return start_state, (optimum if optimum > 0 else None)
 
 
+def _takes_effect_s(target_id, starts, activation_of):
+    """When a target takes effect: its stated activation time, or (at once, or not stated)
+    its first decision."""
+    activation = activation_of.get(target_id)
+    started = starts.get(target_id)
+    if activation:
+        return activation if started is None else min(activation, started)
+    return started
+
+
+def settled_from(time_s, position, velocity, q_ref, qd_ref, arrival_s, position_tol_rad,
+                 velocity_tol_rads):
+    """The first sample time from which the state stays within the tolerance of the target
+    to the end of the samples (the task's window), counting only samples from ``arrival_s``
+    (the handoff) on; None if it is outside at the end. ``time_s`` (K,), ``position`` and
+    ``velocity`` (K, n), ``q_ref``/``qd_ref`` (n,)."""
+    time_s = np.asarray(time_s, float)
+    after = time_s >= arrival_s - 1e-12
+    inside = ((np.abs(np.asarray(position) - q_ref) <= position_tol_rad).all(1)
+              & (np.abs(np.asarray(velocity) - qd_ref) <= velocity_tol_rads).all(1) & after)
+    if not after.any() or not inside[-1]:
+        return None
+    outside = np.flatnonzero(~inside)
+    return float(time_s[outside[-1] + 1]) if outside.size else float(time_s[0])
+
+
 def analyse(run: RunData, effort_limits, *, settle_position_tol_rad=0.03,
             settle_velocity_tol_rads=0.05, model=None) -> RunReport:
     """Per-task report of ``run``; with ``model`` (the tables' model) also the ratios to T*."""
     limits = np.asarray(effort_limits, dtype=float)
-    target_ids = [t[0] for t in run.targets]
-    target_of = {t[0]: t for t in run.targets}
-    # Each task ends where the next target's controller activity starts.
+    target_of, activation_of = {}, {}
+    for k, target in enumerate(run.targets):          # a target heard twice counts once
+        target_of.setdefault(target[0], target)
+        if k < len(run.target_activation_s):
+            activation_of.setdefault(target[0], run.target_activation_s[k])
+    target_ids = list(target_of)
+    # A task starts at its first Δt decision (the first state from its activation time).
     starts = {}
     for status in run.statuses:
         tid = status.get("target_id")
@@ -214,7 +264,8 @@ def analyse(run: RunData, effort_limits, *, settle_position_tol_rad=0.03,
             elif s["phase"] == "rejected":
                 outcome = "rejected"
         start = starts.get(tid)
-        end = starts.get(target_ids[k + 1]) if k + 1 < len(target_ids) else None
+        end = _takes_effect_s(target_ids[k + 1], starts, activation_of) \
+            if k + 1 < len(target_ids) else None
         arrival = next((s["stamp_ns"] * 1e-9 for s in mine if s["event"] == "arrived"), None)
         window = np.ones(run.time_s.shape, bool)
         if start is not None:
@@ -224,16 +275,11 @@ def analyse(run: RunData, effort_limits, *, settle_position_tol_rad=0.03,
         _, q_ref, qd_ref = target_of[tid]
         qd_ref = qd_ref or [0.0] * len(q_ref)
         settle = None
-        if arrival is not None and window.any():
-            t = run.time_s[window]
-            inside = ((np.abs(run.position[window] - q_ref) <= settle_position_tol_rad).all(1)
-                      & (np.abs(run.velocity[window] - qd_ref) <= settle_velocity_tol_rads)
-                      .all(1) & (t >= arrival))
-            # Settled from the first sample after which it never leaves the tolerance.
-            outside_after = np.flatnonzero(~inside & (t >= arrival))
-            first = (outside_after[-1] + 1) if outside_after.size else np.argmax(t >= arrival)
-            if first < t.size and inside[first:].all():
-                settle = t[first] - start
+        if arrival is not None and start is not None and window.any():
+            settled_at = settled_from(run.time_s[window], run.position[window],
+                                      run.velocity[window], q_ref, qd_ref, arrival,
+                                      settle_position_tol_rad, settle_velocity_tol_rads)
+            settle = None if settled_at is None else settled_at - start
         planned = next((s for s in mine if s.get("event") == "planned"), None)
         peak = (np.abs(run.applied_effort[window]).max(axis=0).tolist() if window.any()
                 else [0.0] * len(limits))

@@ -11,6 +11,16 @@ Per task (:class:`TaskOutcome`): the arrival time (when a gross-motion controlle
 fine motion; for controllers without a handoff, the first entry into the settle box), the
 settled time (inside the settle box for good, until the end of the task window), the peak
 |effort| commanded, and the trajectory at the controller instants.
+
+This package's controller runs here as the nodes run it, not as a re-implementation:
+:class:`InProcessNodes` is the node's :class:`~cell_controller.core.supervisor.Supervisor`
+(activation times, the Δt cadence, handoff and release requests, holds) and fine motion's side
+of the handoff protocol (:class:`FineMotionSide`, the law of
+:class:`~cell_controller.core.fine_motion.FineMotionController`), its messages delivered in
+process. :class:`CellMappingLoop` is one task of it for :func:`run_tasks`;
+:func:`run_sequence` runs a task list as ``bringup`` does in lockstep (task_planner's
+activation rule, one plant), and ``test/test_nodes_match_core.py`` checks that the nodes give
+the same trajectory and per-task times, bit for bit.
 """
 
 from __future__ import annotations
@@ -243,79 +253,397 @@ def fine_motion_gains_from_nodes_config(path=None):
     return dataclasses.replace(defaults, **values)
 
 
-class CellMappingLoop:
-    """This package's controller in the loop, as the nodes run it (one task).
+class FineMotionSide:
+    """fine_motion's side of the handoff protocol, without rclpy (one robot, in process).
 
-    CellController decides every Δt (``tables.dt_cell_s``) and its bang-bang effort is held in
-    between; on ARRIVED the target goes to FineMotionController, which commands from the same
-    state on (the node hands over the state it did not command); on a lost target (unreachable
-    or outside the swath) fine motion holds the current position, as the node does.
-    ``decision_ns``, ``decision_states`` and ``events`` collect the time, the measured state and
-    the event of each ``decide`` call (for the benchmark).
+    The same rules as :mod:`cell_controller.nodes.fine_motion` for a live start (no latched
+    history): at the first state it takes control and holds that position (``hold_on_start``),
+    unless a release request or a handoff came first; a release request is answered at the
+    first state stamped from its activation time on (at once if it is not in charge or that
+    time has passed) with a handoff (``after_ns``: the last state it commanded); a handoff
+    makes it command every newer state towards the handed target, clamped into the swath.
+    The law itself is :class:`cell_controller.core.fine_motion.FineMotionController`.
+
+    Outputs are plain values: ``("command", effort, stamp_ns)``, ``("handoff", after_ns)``
+    (to the gross controller) and ``("status", dict)`` (the node's ``control`` status keys
+    that the planner reads: ``stamp_ns``, ``active``, ``target``, ``settled``).
+    """
+
+    def __init__(self, tables, gains, hold_on_start: bool = True):
+        from cell_controller.core.fine_motion import FineMotionController
+        from cell_controller.core.handoff import OwnershipGate
+        from cell_controller.core.limits import StateLimits
+
+        self.controller = FineMotionController(tables.model, gains)
+        self.limits = StateLimits.from_tables(tables)
+        self.effort_limits = np.asarray(tables.model.effort_limits, float)
+        self.n_joints = tables.model.n_joints
+        self.gate = OwnershipGate(owner=False)
+        self.hold_on_start = hold_on_start
+        self.started = False          # the node's start-up decision (first state or message)
+        self.hold_pending = False
+        self.target = None
+        self.yield_at_ns = None
+        self.effort = np.zeros(self.n_joints)
+
+    def on_handoff(self, after_ns: int, target) -> list:
+        self.started = True
+        safe = self._safe_target(target)
+        if safe is not None:
+            self.target, self.hold_pending = safe, False
+        elif self.target is None:
+            self.hold_pending = True   # a refused target and no hold yet: hold where it is
+        self.yield_at_ns = None
+        pending = self.gate.take(int(after_ns))
+        return self._control(*pending) if pending is not None else []
+
+    def on_release(self, activation_ns: int) -> list:
+        self.started = True
+        if self.gate.owner and self.gate.last_commanded_ns < activation_ns:
+            self.yield_at_ns = int(activation_ns)   # hold until the target takes effect
+            return []
+        return self._yield()
+
+    def on_state(self, stamp_ns: int, state) -> list:
+        from cell_controller.core.handoff import Arrival
+
+        if not self.started:
+            self.started = True
+            if self.hold_on_start:
+                self.gate.take(-1)
+                self.hold_pending = True
+        arrival = self.gate.arrive(stamp_ns, tuple(state))
+        if arrival is not Arrival.NEW:
+            return []
+        if self.yield_at_ns is not None and stamp_ns >= self.yield_at_ns and self.gate.owner:
+            return self._yield()
+        if self.gate.owns(stamp_ns):
+            return self._control(stamp_ns, tuple(state))
+        return []
+
+    def _yield(self) -> list:
+        self.yield_at_ns = None
+        self.hold_pending = False
+        return [("handoff", self.gate.give_up())]
+
+    def _safe_target(self, target):
+        if self.limits.implausible(target) is not None:
+            return None
+        n = self.n_joints
+        q = self.limits.hold_position(target[:n])
+        qd = tuple(min(max(v, -vmax), vmax)
+                   for v, vmax in zip(target[n:], self.limits.velocity_abs))
+        return tuple(q) + qd
+
+    def _control(self, stamp_ns, state) -> list:
+        bad = self.limits.implausible(state) is not None
+        if bad:
+            effort = np.zeros(self.n_joints)         # never commanded towards a bad state
+        else:
+            if self.hold_pending or self.target is None:
+                self.target = tuple(self.limits.hold_position(state[:self.n_joints])) \
+                    + (0.0,) * self.n_joints
+                self.hold_pending = False
+            effort = np.asarray(self.controller.effort(state, self.target), float)
+            if not (np.all(np.isfinite(effort))
+                    and np.all(np.abs(effort) <= self.effort_limits)):
+                effort = np.zeros(self.n_joints)     # the node's defence in depth
+        self.effort = effort
+        self.gate.commanded(stamp_ns)
+        out = [("command", tuple(float(x) for x in effort), stamp_ns)]
+        if not bad:
+            out.append(("status", {"stamp_ns": stamp_ns, "active": True,
+                                   "target": list(self.target), "event": "control",
+                                   "settled": self.controller.settled(state, self.target)}))
+        return out
+
+
+class InProcessNodes:
+    """cell_controller and fine_motion as the nodes run them, without rclpy: the real
+    :class:`~cell_controller.core.supervisor.Supervisor` and :class:`FineMotionSide`, with
+    every handoff and release request delivered at once (in lockstep the nodes' messages
+    reach each other before the plant's next state).
+
+    :meth:`state` feeds one plant state to both and returns the effort commanded for it
+    (exactly one controller commands each state; zero if neither does, as a lockstep plant
+    would step without a command only after its time-out). Everything the nodes would
+    publish is kept: ``statuses`` (controller), ``fine_statuses``, ``handoffs``
+    (``(new owner, after_ns)``) and ``commands`` (``(stamp_ns, effort)``).
+    """
+
+    def __init__(self, tables, policy: str = "generalized", gains=None,
+                 controller_period_s: float = 0.01, hold_on_start: bool = True):
+        from cell_controller.core.supervisor import Supervisor
+
+        self.supervisor = Supervisor.from_tables(tables, policy, controller_period_s,
+                                                 state_timeout_s=math.inf,
+                                                 release_retry_s=math.inf)
+        self.fine = FineMotionSide(tables, gains or fine_motion_gains_from_nodes_config(),
+                                   hold_on_start)
+        self.n_joints = tables.model.n_joints
+        self.statuses, self.fine_statuses, self.handoffs, self.commands = [], [], [], []
+        self._now_s = 0.0
+        self._route(self.supervisor.started())
+
+    def target(self, activation_ns: int, target, target_id: str) -> None:
+        """A target taking effect at plant time ``activation_ns`` (0: at once)."""
+        self._route(self.supervisor.on_target(int(activation_ns), tuple(target), target_id,
+                                              self._now_s))
+
+    def state(self, stamp_ns: int, state) -> tuple:
+        """One plant state (q then q̇, stamped ``stamp_ns``): the effort commanded for it."""
+        self._now_s = stamp_ns * 1e-9     # the supervisor's watchdogs run on plant time here
+        first = len(self.commands)
+        self._route(self.supervisor.on_state(stamp_ns, tuple(state), self._now_s))
+        self._route_fine(self.fine.on_state(stamp_ns, state))
+        mine = [effort for stamp, effort in self.commands[first:] if stamp == stamp_ns]
+        return mine[0] if mine else (0.0,) * self.n_joints
+
+    def _route(self, actions) -> None:
+        from cell_controller.core.supervisor import Command, Handoff, ReleaseRequest, Status
+
+        for action in actions:
+            kind = type(action)
+            if kind is Command:
+                self.commands.append((action.stamp_ns, tuple(action.effort)))
+            elif kind is Status:
+                self.statuses.append(action.payload)
+            elif kind is Handoff:
+                self.handoffs.append(("fine_motion", action.after_ns))
+                self._route_fine(self.fine.on_handoff(action.after_ns, action.target))
+            elif kind is ReleaseRequest:
+                self._route_fine(self.fine.on_release(action.activation_ns))
+
+    def _route_fine(self, actions) -> None:
+        for action in actions:
+            if action[0] == "command":
+                self.commands.append((action[2], action[1]))
+            elif action[0] == "status":
+                self.fine_statuses.append(action[1])
+            else:
+                self.handoffs.append(("cell_controller", action[1]))
+                self._route(self.supervisor.on_handoff(action[1], self._now_s))
+
+
+#: Status events of a Δt decision (the supervisor's decision statuses).
+DECISION_EVENTS = ("planned", "on_plan", "replanned", "arrived", "lost")
+
+
+class CellMappingLoop:
+    """This package's controller in the loop, through the nodes' own implementation (one
+    task): :class:`InProcessNodes`, i.e. the node's Supervisor and fine motion's handoff
+    rules, with the task's target in effect from the first state (stamp 0).
+
+    ``handoff_time_s``: the stamp of the ``arrived`` status. ``decision_ns``,
+    ``decision_states`` and ``events`` collect the time of each state's supervisor call that
+    took a Δt decision, its measured state and the decision's event (for the benchmark).
     """
 
     has_handoff = True
 
     def __init__(self, tables, policy: str, gains=None, controller_period_s: float = 0.01):
-        from cell_controller.core.controller import CellController
-        from cell_controller.core.fine_motion import FineMotionController
-
-        self.core = CellController(tables, policy)
-        self.fine = FineMotionController(tables.model, gains or
-                                         fine_motion_gains_from_nodes_config())
-        self.periods_per_decision = compute_n_steps(tables.dt_cell_s, controller_period_s,
-                                                    what="dt_cell_s / controller_period_s")
+        self.tables, self.policy, self.gains = tables, policy, gains
+        self.controller_period_s = controller_period_s
         self.decision_ns = []
         self.decision_states = []
         self.events = []
 
     def reset(self, target_state) -> None:
         self.target_state = tuple(float(x) for x in target_state)
-        self.target_status = self.core.set_target(self.target_state)
-        # A rejected target: fine motion holds the first measured position (as the node).
-        self._hold_first = self.target_status.value != "accepted"
-        self.fine_target = None
+        self.nodes = InProcessNodes(self.tables, self.policy, self.gains,
+                                    self.controller_period_s)
+        self.nodes.target(0, self.target_state, "task")
         self.handoff_time_s = None
-        self._period = 0
-        self._effort = None
 
     def effort(self, t_s, state):
-        from cell_controller.core.controller import Event
-
-        k, self._period = self._period, self._period + 1
-        if self._hold_first:
-            self._hold_first = False
-            self.fine_target = self._hold_at(state)
-        if self.fine_target is not None:
-            return self.fine.effort(state, self.fine_target)
-        if k % self.periods_per_decision:
-            return self._effort
+        stamp_ns = int(round(t_s * 1e9))
         state_tuple = tuple(float(x) for x in state)
+        statuses = self.nodes.statuses
+        seen = len(statuses)
         t0 = time.perf_counter_ns()
-        decision = self.core.decide(state_tuple)
-        if decision.input_index is not None:
-            self._effort = np.asarray(self.core.effort_of(decision.input_index), float)
-        self.decision_ns.append(time.perf_counter_ns() - t0)
-        self.decision_states.append(state_tuple)
-        self.events.append(decision.event.value)
-        if decision.event is Event.ARRIVED:
-            self.handoff_time_s = float(t_s)
-            self.fine_target = self.target_state
-            return self.fine.effort(state, self.fine_target)
-        if decision.input_index is None:
-            self.fine_target = self._hold_at(state_tuple)
-            return self.fine.effort(state, self.fine_target)
-        return self._effort
-
-    @staticmethod
-    def _hold_at(state):
-        n = len(state) // 2
-        return tuple(float(x) for x in state[:n]) + (0.0,) * n
+        effort = self.nodes.state(stamp_ns, state_tuple)
+        elapsed_ns = time.perf_counter_ns() - t0
+        for status in statuses[seen:]:
+            if status["event"] in DECISION_EVENTS and "current_cell" in status:
+                self.decision_ns.append(elapsed_ns)
+                self.decision_states.append(state_tuple)
+                self.events.append(status["event"])
+                if status["event"] == "arrived" and self.handoff_time_s is None:
+                    self.handoff_time_s = float(t_s)
+        return np.asarray(effort, float)
 
 
 def cell_mapping_factory(tables, policy, gains=None, controller_period_s=0.01):
     """A factory of :class:`CellMappingLoop` for :func:`run_tasks`."""
     return lambda: CellMappingLoop(tables, policy, gains, controller_period_s)
+
+
+# -------------------------------------------------------------------- a task list, as bringup
+@dataclasses.dataclass(frozen=True)
+class PlannerSettings:
+    """task_planner's rules (its parameters and the tasks file's ``timeout_s``/``settle``):
+    the first target takes effect at ``first_activation_s`` (plant time), each next one
+    ``activation_lead_s`` after the previous task ended (fine motion reported it settled at
+    the target, or it failed or timed out)."""
+
+    first_activation_s: float = 0.5
+    activation_lead_s: float = 0.1
+    timeout_s: float = 4.0
+    settle: bool = True
+
+
+@dataclasses.dataclass(frozen=True)
+class SequenceTask:
+    """One task of a sequence as the planner saw it (stamps in ns of plant time; None when
+    it did not happen). ``settled_ns``: fine motion's first ``settled`` at the target."""
+
+    target_id: str
+    target_state: tuple
+    activation_ns: int
+    started_ns: int | None
+    arrival_ns: int | None
+    settled_ns: int | None
+    status: str                   # succeeded / failed / rejected / timeout
+
+
+@dataclasses.dataclass(frozen=True)
+class SequenceRun:
+    """A task list through :class:`InProcessNodes` on one plant, as ``bringup`` runs it.
+
+    ``stamps_ns`` (K,) the plant's state stamps, ``states`` (K, 2n) the states published,
+    ``applied`` (K, n) N·m the effort applied over the step that led to each state (zero for
+    the first); the nodes' outputs as :class:`InProcessNodes` keeps them.
+    """
+
+    joint_names: tuple
+    stamps_ns: np.ndarray
+    states: np.ndarray
+    applied: np.ndarray
+    tasks: list
+    statuses: list
+    fine_statuses: list
+    handoffs: list
+    commands: list
+
+    def run_data(self):
+        """The run as :func:`cell_controller.offline.analysis.load_run` reads a recording."""
+        from cell_controller.offline.analysis import RunData
+
+        n = len(self.joint_names)
+        return RunData(
+            joint_names=list(self.joint_names), time_s=self.stamps_ns * 1e-9,
+            position=self.states[:, :n].copy(), velocity=self.states[:, n:].copy(),
+            applied_effort=self.applied.copy(),
+            commands=np.array([effort for _, effort in self.commands], float).reshape(-1, n),
+            statuses=list(self.statuses), fine_statuses=list(self.fine_statuses),
+            targets=[(t.target_id, list(t.target_state[:n]), list(t.target_state[n:]))
+                     for t in self.tasks],
+            handoffs=[(owner, after_ns * 1e-9) for owner, after_ns in self.handoffs],
+            results=[], target_activation_s=[t.activation_ns * 1e-9 for t in self.tasks])
+
+
+_FAILED_PHASES = {"unreachable": "failed", "outside_swath": "failed", "preempted": "failed",
+                  "stopped": "failed", "rejected": "rejected", "superseded": "rejected"}
+
+
+def run_sequence(tables, plant: Model, start_state, targets, *, policy="generalized",
+                 gains=None, planner: PlannerSettings = PlannerSettings(),
+                 controller_period_s: float = 0.01, integration_step_s: float = 0.001,
+                 end_ns: int | None = None, max_s: float = 600.0) -> SequenceRun:
+    """The task list ``targets`` (each q then q̇) in order from ``start_state`` at rest, as
+    ``bringup`` runs it in lockstep: the plant (:func:`simulate`, ``integration_step_s``)
+    stepped once per controller period under the effort commanded for its last state, the
+    nodes' implementation in process, and task_planner's activation rule (``planner``).
+
+    Target ``i`` gets the id ``"<i>:<name>"`` when ``targets`` holds ``(name, state)`` pairs,
+    else ``"<i>:task<i>"``. Runs until the planner is done, or to ``end_ns`` (plant time)
+    when given; at most ``max_s`` of plant time.
+    """
+    named = [(f"task{i}", t) if not (len(t) == 2 and isinstance(t[0], str)) else t
+             for i, t in enumerate(targets)]
+    period_ns = int(round(controller_period_s * 1e9))
+    lead_ns = int(round(planner.activation_lead_s * 1e9))
+    nodes = InProcessNodes(tables, policy, gains, controller_period_s)
+    n = tables.model.n_joints
+    state = np.asarray(start_state, float).copy()
+    stamps, states, applied = [], [], []
+    effort_applied = np.zeros(n)
+    tasks = []
+    current = None
+    latest_ns = 0
+    index = -1
+
+    def send_next(after_ns):
+        nonlocal index, current
+        index += 1
+        if index >= len(named):
+            current = None
+            return
+        name, target = named[index]
+        target = tuple(float(x) for x in target)
+        activation = (max(int(round(planner.first_activation_s * 1e9)), latest_ns + lead_ns)
+                      if index == 0 else (after_ns if after_ns is not None else latest_ns)
+                      + lead_ns)
+        current = {"id": f"{index}:{name}", "target": target, "activation_ns": activation,
+                   "started_ns": None, "arrival_ns": None}
+        nodes.target(activation, target, current["id"])
+
+    def finish(status, after_ns=None, settled_ns=None):
+        tasks.append(SequenceTask(current["id"], current["target"], current["activation_ns"],
+                                  current["started_ns"], current["arrival_ns"], settled_ns,
+                                  status))
+        send_next(after_ns)
+
+    def timed_out(stamp_ns):
+        return (current["started_ns"] is not None and
+                (stamp_ns - current["started_ns"]) * 1e-9 > planner.timeout_s)
+
+    stamp_ns = 0
+    done = False
+    while stamp_ns <= int(max_s * 1e9):
+        seen, seen_fine = len(nodes.statuses), len(nodes.fine_statuses)
+        effort = nodes.state(stamp_ns, tuple(state))
+        stamps.append(stamp_ns)
+        states.append(state.copy())
+        applied.append(effort_applied)
+        # The planner, after the state (controller statuses first, as its executor takes them).
+        for status in nodes.statuses[seen:]:
+            latest_ns = max(latest_ns, status["stamp_ns"])
+            if current is None or status.get("target_id") != current["id"]:
+                continue
+            if status.get("target_started_ns") is not None and current["started_ns"] is None:
+                current["started_ns"] = status["target_started_ns"]
+            if timed_out(status["stamp_ns"]):
+                finish("timeout")
+            elif status["phase"] in _FAILED_PHASES:
+                finish(_FAILED_PHASES[status["phase"]])
+            elif status["event"] == "arrived":
+                current["arrival_ns"] = status["stamp_ns"]
+                if not planner.settle:
+                    finish("succeeded")
+        for status in nodes.fine_statuses[seen_fine:]:
+            latest_ns = max(latest_ns, status["stamp_ns"])
+            if current is None or current["arrival_ns"] is None:
+                continue
+            if timed_out(status["stamp_ns"]):
+                finish("timeout")
+            elif status["active"] and status["settled"] and all(
+                    abs(a - b) < 1e-9 for a, b in zip(status["target"], current["target"])):
+                finish("succeeded", after_ns=status["stamp_ns"],
+                       settled_ns=status["stamp_ns"])
+        if index < 0:
+            send_next(None)            # the first target: once the nodes are up (state 0)
+        done = current is None and index >= len(named)
+        if (end_ns is None and done) or (end_ns is not None and stamp_ns >= end_ns):
+            break
+        effort_applied = np.asarray(plant.saturate(np.asarray(effort, float)), float)
+        state = simulate(plant, state, effort_applied, controller_period_s, integration_step_s)
+        stamp_ns += period_ns
+    return SequenceRun(joint_names=tuple(tables.joint_names), stamps_ns=np.array(stamps),
+                       states=np.array(states).reshape(-1, 2 * n),
+                       applied=np.array(applied).reshape(-1, n), tasks=tasks,
+                       statuses=nodes.statuses, fine_statuses=nodes.fine_statuses,
+                       handoffs=nodes.handoffs, commands=nodes.commands)
 
 
 # ------------------------------------------------------------------------------- summaries

@@ -280,6 +280,11 @@ def side_by_side(config_path, *, seed=None, n_random=100, mismatch=True, plots_d
     gains, source = _fine_motion_gains(fine_motion_gains)
     notes.append(f"cell mapping: fine motion kp {list(gains.kp)}, kd {list(gains.kd)} "
                  f"({source})")
+    notes.append("cell mapping runs through the nodes' own implementation (the Supervisor and "
+                 "fine motion's handoff rules, closed_loop.InProcessNodes); its decision µs is "
+                 "one state through all of it, status payloads included, as the node spends "
+                 "it per state (the core's bare decision: the controller rows of the "
+                 "benchmark); a peer's is one effort call")
     if (tuple(gains.kp), tuple(gains.kd)) != (tuple(core_defaults.kp), tuple(core_defaults.kd)):
         notes.append(f"NOTE: config/nodes.yaml's fine-motion gains differ from the core's "
                      f"defaults (kp {list(core_defaults.kp)}, kd {list(core_defaults.kd)})")
