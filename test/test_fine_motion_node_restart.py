@@ -154,3 +154,25 @@ def test_a_restarted_state_clock_is_followed(controller_side, ros_context, defau
         lambda: any(s.get("event") == "clock_restarted" for s in h.fine))
     h.send_state(CLOCK_RESTART_STATES * 10_000_000, [JOINT], [0.6], [0.0])
     assert h.spin_until(lambda: len(h.commands) == 7) and node.active
+
+
+def test_a_status_sent_before_the_handoff_does_not_take_control_back(controller_side,
+                                                                     ros_context,
+                                                                     default_tables):
+    """Seen in the soak: cell_controller's status for the state at which it handed over
+    (owner still true) arrived after the handoff, and fine motion gave way: nobody commanded."""
+    h = controller_side
+    _, path, _ = default_tables
+    node = _start_fine(h, ros_context, path)
+    _release(h, 0)                                   # cell_controller in charge …
+    assert h.spin_until(lambda: node.received["release"] == 1)
+    _first_state(h, node, stamp_ns=10_000_000)
+    assert not node.active
+    _status(h, 30_000_000, owner=True)               # … its status for 30 ms, sent first,
+    h.spin_for(0.05)
+    _handoff(h, 20_000_000, 0.6)                     # then the handoff (last commanded 20 ms)
+    assert h.spin_until(lambda: node.active)
+    h.send_state(30_000_000, [JOINT], [0.6], [0.0])
+    assert h.spin_until(lambda: len(h.commands) >= 1)
+    h.spin_for(0.1)
+    assert node.active and not any(s.get("event") == "yielded" for s in h.fine)

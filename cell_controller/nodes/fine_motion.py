@@ -106,6 +106,7 @@ class FineMotionNode(Node):
         self._startup_decided = False
         self._replayed = {}                  # "handoff"/"release" → (source ns, message)
         self._controller = None              # newest cell_controller status: (source ns, dict)
+        self._owner_since_ns = 0             # wall ns (source) of what made this side owner
         self.target = None
         self.yield_at_ns = None              # hand over at the first state from then on
         self._zero = [0.0] * n
@@ -260,6 +261,7 @@ class FineMotionNode(Node):
             return
         if self.hold_on_start:
             self.gate.take(-1)
+            self._owner_since_ns = time.time_ns()
             self.hold_pending = True
 
     def _give_way_if_claimed(self):
@@ -267,7 +269,10 @@ class FineMotionNode(Node):
         if not self.gate.owner or self._controller is None:
             return
         status = self._controller[1]
-        if status.get("owner") and status.get("stamp_ns", -1) > self.gate.after_ns:
+        # Only a status sent after this side became owner: one sent just before the handoff
+        # that gave control here (it may arrive after it, on its own topic) is history.
+        if self._controller[0] > self._owner_since_ns and status.get("owner") \
+                and status.get("stamp_ns", -1) > self.gate.after_ns:
             self.gate.give_up()
             self.yield_at_ns = None
             self._publish_event("yielded", "warn",
@@ -296,6 +301,7 @@ class FineMotionNode(Node):
                                 + ("holding the next measured position" if self.target is None
                                    else f"holding {list(self.target)}"))
         self.yield_at_ns = None
+        self._owner_since_ns = (info or {}).get("source_timestamp", time.time_ns())
         pending = self.gate.take(rc.stamp_to_ns(msg.header.stamp))
         if pending is not None:
             self._control(*pending)
