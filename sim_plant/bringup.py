@@ -41,6 +41,12 @@ _NODE_NAMES = {"SimPlant": "sim_plant", "CellControllerNode": "cell_controller",
                "Recorder": "recorder"}
 
 
+#: Wall-clock time-outs relaxed in single-process lockstep runs (see build_nodes).
+_LOCKSTEP_WATCHDOGS = {"cell_controller": {"state_timeout_s": 60.0, "release_retry_s": 60.0},
+                       "fine_motion": {"state_timeout_s": 60.0},
+                       "sim_plant": {"lockstep_timeout_s": 60.0}}
+
+
 def build_nodes(tables, tasks, *, params_file=None, plant_overrides=(), policy=None,
                 lockstep=True, record=None, recorder_options=None, context=None,
                 extra_overrides=None, executor="single"):
@@ -51,7 +57,14 @@ def build_nodes(tables, tasks, *, params_file=None, plant_overrides=(), policy=N
     """
     params_file = params_file or default_config_dir() / "nodes.yaml"
     cli = ["--ros-args", "--params-file", str(params_file)]
-    extra_overrides = extra_overrides or {}
+    extra_overrides = dict(extra_overrides or {})
+    if lockstep:
+        # One process, one executor, simulated time: a state stream cannot go stale without
+        # the whole process stalling, so the wall-clock watchdogs could only misfire (on a
+        # loaded machine). Each misfire is an extra, unstamped command that the plant takes as
+        # the next state's, and every command after it lands one step late.
+        for name, timeouts in _LOCKSTEP_WATCHDOGS.items():
+            extra_overrides[name] = {**timeouts, **extra_overrides.get(name, {})}
 
     if executor not in EXECUTORS:
         raise ConfigError(f"executor: expected one of {sorted(EXECUTORS)} instead of "
