@@ -139,11 +139,12 @@ def test_parameters_are_honoured_or_refused_with_a_reason(harness, ros_context,
     _state(harness, node, 10_000_000, [0.5], [0.0])
     _state(harness, node, 20_000_000, [0.4], [0.0])
     before = harness.commands[-1][0]
+    kp_default = node.get_parameter("kp").value[0]
     assert node.set_parameters([Parameter("kp", value=[10.0])])[0].successful
     _state(harness, node, 30_000_000, [0.4], [0.0])
     assert harness.spin_until(lambda: len(harness.commands) == 3)
     gravity = 9.81 * math.sin(0.4)
-    assert before == pytest.approx(gravity + 60.0 * 0.1)
+    assert before == pytest.approx(gravity + kp_default * 0.1)
     assert harness.commands[-1][0] == pytest.approx(gravity + 10.0 * 0.1)
     for name, value, reason in [("kp", [1.0, 2.0], "expected 1"), ("kd", [-1.0], "≥ 0"),
                                 ("kp", [math.nan], "finite")]:

@@ -55,6 +55,7 @@ from cell_tables.errors import DimensionError, TableFileError
 from cell_tables.tablefile import load_tables
 
 #: Parameters that are honoured when set at run time (the others are read-only).
+_DEFAULT_GAINS = FineMotionGains()
 _GAIN_PARAMETERS = ("kp", "kd", "settle_position_tol_rad", "settle_velocity_tol_rads")
 
 
@@ -82,8 +83,11 @@ class FineMotionNode(Node):
         self.limits = StateLimits.from_tables(tables)
         self._effort_limits = [float(x) for x in self.model.effort_limits]
         values = {
-            "kp": rc.declare(self, "kp", [60.0] * n, "proportional gains (N·m/rad), ≥ 0"),
-            "kd": rc.declare(self, "kd", [12.0] * n, "derivative gains (N·m·s/rad), ≥ 0"),
+            # Defaults: the core's (one value, every joint).
+            "kp": rc.declare(self, "kp", [float(_DEFAULT_GAINS.kp[0])] * n,
+                             "proportional gains (N·m/rad), ≥ 0"),
+            "kd": rc.declare(self, "kd", [float(_DEFAULT_GAINS.kd[0])] * n,
+                             "derivative gains (N·m·s/rad), ≥ 0"),
             "settle_position_tol_rad": rc.declare(self, "settle_position_tol_rad", 0.03,
                                                   "settled within this position error (rad)",
                                                   range_=(0.0, 10.0)),
