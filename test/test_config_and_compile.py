@@ -48,7 +48,7 @@ def test_default_task_is_reachable_and_near_continuous_optimum():
     assert len(rows) == 32 and all(r["status"] == PlanStatus.OK.value for r in rows)
     for r in rows:
         # Expected time into the target set (±0.03 rad of the target: it may be a little
-        # early) against the design step's continuous optimum.
+        # early) against T* from cell_tables.optimum (quadrature).
         assert 0.9 * r["continuous_optimum_s"] <= r["time_s"] <= 1.15 * r["continuous_optimum_s"]
 
 

@@ -88,7 +88,13 @@ def _load_config(config_path):
 
 
 def bench_latency(samples: int = 3000, rate_hz: float = 200.0) -> list:
-    """State → command round trip through rclpy between two processes."""
+    """State → command round trip through rclpy between two processes, one row per executor
+    the controller node can be spun in (its ``executor`` parameter)."""
+    from cell_controller.ros.common import EXECUTORS
+    return [row for kind in EXECUTORS for row in _bench_latency(kind, samples, rate_hz)]
+
+
+def _bench_latency(executor: str, samples: int, rate_hz: float) -> list:
     os.environ.pop("ROS_LOCALHOST_ONLY", None)
     if os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "LOCALHOST":
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"   # the network rule
@@ -108,7 +114,8 @@ def bench_latency(samples: int = 3000, rate_hz: float = 200.0) -> list:
         _, tables_path = _default_tables(config_dir() / "pendulum.yaml", tmp)
         child = subprocess.Popen(
             [sys.executable, "-m", "cell_controller.nodes.cell_controller", "--ros-args", "-p",
-             f"tables_file:={tables_path}", "--log-level", "warn"],
+             f"tables_file:={tables_path}", "-p", f"executor:={executor}", "--log-level",
+             "warn"],
             cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)))
         rclpy.init()
         node = rclpy.create_node("latency_probe")
@@ -154,7 +161,8 @@ def bench_latency(samples: int = 3000, rate_hz: float = 200.0) -> list:
             child.terminate()
             child.wait(timeout=10)
     lat = np.asarray(latencies) / 1e6
-    return [("state → command latency through rclpy, two processes (round trip)",
+    return [(f"state → command latency through rclpy, two processes (round trip), "
+             f"cell_controller in the {executor} executor",
              f"median {np.median(lat):.3f} ms, p99 {np.percentile(lat, 99):.3f} ms, max "
              f"{lat.max():.2f} ms ({lat.size} samples at {rate_hz:.0f} Hz)", "p99 ≤ 1 ms")]
 
