@@ -5,7 +5,7 @@ sim_plant:
     model_kind: pendulum
     initial_position: [-1.2]       # at rest at the first start of the task set
     initial_velocity: [0.0]
-    publish_period_s: 0.01         # = controller period; divides the tables' Δt (0.05 s)
+    publish_period_s: 0.01         # = controller period = the tables' Δt (0.01 s)
     integration_step_s: 0.001
     command_timeout_s: 0.1
     lockstep_timeout_s: 1.0
