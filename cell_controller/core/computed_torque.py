@@ -18,7 +18,8 @@ import dataclasses
 
 import numpy as np
 
-from cell_tables.errors import ConfigError, DimensionError
+from cell_controller.core.fine_motion import FineMotionController
+from cell_tables.errors import ConfigError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -31,28 +32,19 @@ class ComputedTorqueGains:
     settle_velocity_tol_rads: float = 0.05
 
 
-class ComputedTorqueController:
+class ComputedTorqueController(FineMotionController):
     """Saturated computed torque on ``model`` (needs ``inverse_dynamics(q, qd, qdd)``).
 
-    The same public interface as :class:`cell_controller.core.fine_motion.FineMotionController`
-    (``effort``, ``errors``, ``settled``, attributes ``model``, ``gains``, ``n_joints``).
+    :class:`cell_controller.core.fine_motion.FineMotionController` with another law: the same
+    interface (``effort``, ``errors``, ``settled``, attributes ``model``, ``gains``,
+    ``n_joints``); gains are accelerations per error here.
     """
 
     def __init__(self, model, gains: ComputedTorqueGains = ComputedTorqueGains()):
         if not callable(getattr(model, "inverse_dynamics", None)):
             raise ConfigError(f"computed torque needs a model with inverse_dynamics; "
                               f"{type(model).__name__} has none")
-        n = model.n_joints
-        self._kp = np.broadcast_to(np.asarray(gains.kp, float), (n,)).copy()
-        self._kd = np.broadcast_to(np.asarray(gains.kd, float), (n,)).copy()
-        self.model, self.gains, self.n_joints = model, gains, n
-
-    def _split(self, state):
-        state = np.asarray(state, dtype=float)
-        if state.shape != (2 * self.n_joints,):
-            raise DimensionError(f"state: expected {2 * self.n_joints} values instead of "
-                                 f"{state.shape}")
-        return state[: self.n_joints], state[self.n_joints:]
+        super().__init__(model, gains)
 
     def effort(self, state, target) -> np.ndarray:
         """(n_joints,) effort in N·m, within the limits, for ``state`` and ``target``."""
@@ -60,14 +52,3 @@ class ComputedTorqueController:
         q_ref, qd_ref = self._split(target)
         qdd_ref = self._kp * (q_ref - q) + self._kd * (qd_ref - qd)
         return self.model.saturate(self.model.inverse_dynamics(q, qd, qdd_ref))
-
-    def errors(self, state, target):
-        """(max |q* − q|, max |q̇* − q̇|)."""
-        q, qd = self._split(state)
-        q_ref, qd_ref = self._split(target)
-        return float(np.max(np.abs(q_ref - q))), float(np.max(np.abs(qd_ref - qd)))
-
-    def settled(self, state, target) -> bool:
-        position_error, velocity_error = self.errors(state, target)
-        return (position_error <= self.gains.settle_position_tol_rad
-                and velocity_error <= self.gains.settle_velocity_tol_rads)
