@@ -236,6 +236,50 @@ def _checksum(meta: dict, arrays: dict) -> str:
     return digest.hexdigest()
 
 
+def write_checked_archive(path: Path, meta: dict, arrays: dict) -> Path:
+    """Write ``arrays`` and ``meta`` (JSON, with a SHA-256 over both) as a deflated ``.npz``,
+    atomically (a temporary file, then a rename). Shared by every table format."""
+    meta["checksum_sha256"] = _checksum(meta, arrays)
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8),
+                        **arrays)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(buffer.getvalue())
+    tmp.replace(path)
+    _log.info("wrote %s (%d bytes)", path, path.stat().st_size)
+    return path
+
+
+def read_checked_archive(path: Path, format_name: str, format_version: int):
+    """(meta, arrays) of a file :func:`write_checked_archive` wrote, after checking that it
+    exists, unpacks, is of ``format_name`` at ``format_version`` and matches its checksum;
+    anything else raises :class:`TableFileError` saying which."""
+    if not path.is_file():
+        raise TableFileError(f"{path}: no such table file")
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            contents = {name: archive[name] for name in archive.files}
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as exc:
+        raise TableFileError(f"{path}: not a readable table file "
+                             f"(truncated or corrupted?): {exc}") from exc
+    try:
+        meta = json.loads(contents.pop("meta").tobytes().decode())
+    except (KeyError, ValueError) as exc:
+        raise TableFileError(f"{path}: missing or unreadable metadata: {exc}") from exc
+    if meta.get("format") != format_name:
+        raise TableFileError(f"{path}: expected format {format_name!r} instead of "
+                             f"{meta.get('format')!r}")
+    if meta.get("version") != format_version:
+        raise TableFileError(f"{path}: expected format version {format_version} instead of "
+                             f"{meta.get('version')!r}")
+    stored = meta.pop("checksum_sha256", None)
+    actual = _checksum(meta, contents)
+    if stored != actual:
+        raise TableFileError(f"{path}: checksum mismatch (expected {stored}, computed "
+                             f"{actual}): the file is corrupted or was edited")
+    return meta, contents
+
+
 def save_tables(tables: CellMapTables, path) -> Path:
     """Write ``tables`` to ``path`` (atomically: a temporary file renamed into place)."""
     path = Path(path)
@@ -259,43 +303,13 @@ def save_tables(tables: CellMapTables, path) -> Path:
         "transitions_stored": "image" in arrays,
         "info": tables.info,
     }
-    meta["checksum_sha256"] = _checksum(meta, arrays)
-    buffer = io.BytesIO()
-    np.savez_compressed(buffer, meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8),
-                        **arrays)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(buffer.getvalue())
-    tmp.replace(path)
-    _log.info("wrote %s (%d bytes)", path, path.stat().st_size)
-    return path
+    return write_checked_archive(path, meta, arrays)
 
 
 def load_tables(path) -> CellMapTables:
     """Read and validate a table file; a bad one raises :class:`TableFileError` saying why."""
     path = Path(path)
-    if not path.is_file():
-        raise TableFileError(f"{path}: no such table file")
-    try:
-        with np.load(path, allow_pickle=False) as archive:
-            contents = {name: archive[name] for name in archive.files}
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as exc:
-        raise TableFileError(f"{path}: not a readable table file "
-                             f"(truncated or corrupted?): {exc}") from exc
-    try:
-        meta = json.loads(contents.pop("meta").tobytes().decode())
-    except (KeyError, ValueError) as exc:
-        raise TableFileError(f"{path}: missing or unreadable metadata: {exc}") from exc
-    if meta.get("format") != FORMAT_NAME:
-        raise TableFileError(f"{path}: expected format {FORMAT_NAME!r} instead of "
-                             f"{meta.get('format')!r}")
-    if meta.get("version") != FORMAT_VERSION:
-        raise TableFileError(f"{path}: expected format version {FORMAT_VERSION} instead of "
-                             f"{meta.get('version')!r}")
-    stored = meta.pop("checksum_sha256", None)
-    actual = _checksum(meta, contents)
-    if stored != actual:
-        raise TableFileError(f"{path}: checksum mismatch (expected {stored}, computed "
-                             f"{actual}): the file is corrupted or was edited")
+    meta, contents = read_checked_archive(path, FORMAT_NAME, FORMAT_VERSION)
     try:
         model = model_from_config(meta["model"]["kind"], meta["model"]["params"])
         edges = tuple(contents[f"edges_{a}"] for a in range(meta["n_dims"]))

@@ -16,10 +16,7 @@ sink). Loading returns a :class:`cell_tables.tablefile.CellMapTables` whose grid
 
 from __future__ import annotations
 
-import io
-import json
 import logging
-import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +24,8 @@ import numpy as np
 from ..errors import CellMappingError, TableFileError
 from ..models import model_from_config
 from ..schedules import ExpectedTimeScheduleTable
-from ..tablefile import CellMapTables, _checksum, _pack_policy, _unpack_policy
+from ..tablefile import (CellMapTables, _pack_policy, _unpack_policy, read_checked_archive,
+                         write_checked_archive)
 from .cells import SparseCellGrid
 
 _log = logging.getLogger(__name__)
@@ -83,43 +81,13 @@ def save_sparse_tables(tables: CellMapTables, path) -> Path:
         "n_cells": tables.grid.n_cells, "n_inputs": int(inputs.shape[0]),
         "info": tables.info,
     }
-    meta["checksum_sha256"] = _checksum(meta, arrays)
-    buffer = io.BytesIO()
-    np.savez_compressed(buffer, meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8),
-                        **arrays)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(buffer.getvalue())
-    tmp.replace(path)
-    _log.info("wrote %s (%d bytes)", path, path.stat().st_size)
-    return path
+    return write_checked_archive(path, meta, arrays)
 
 
 def load_sparse_tables(path) -> CellMapTables:
     """Read and validate a sparse table file; a bad one raises :class:`TableFileError`."""
     path = Path(path)
-    if not path.is_file():
-        raise TableFileError(f"{path}: no such table file")
-    try:
-        with np.load(path, allow_pickle=False) as archive:
-            contents = {name: archive[name] for name in archive.files}
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as exc:
-        raise TableFileError(f"{path}: not a readable table file "
-                             f"(truncated or corrupted?): {exc}") from exc
-    try:
-        meta = json.loads(contents.pop("meta").tobytes().decode())
-    except (KeyError, ValueError) as exc:
-        raise TableFileError(f"{path}: missing or unreadable metadata: {exc}") from exc
-    if meta.get("format") != FORMAT_NAME:
-        raise TableFileError(f"{path}: expected format {FORMAT_NAME!r} instead of "
-                             f"{meta.get('format')!r}")
-    if meta.get("version") != FORMAT_VERSION:
-        raise TableFileError(f"{path}: expected format version {FORMAT_VERSION} instead of "
-                             f"{meta.get('version')!r}")
-    stored = meta.pop("checksum_sha256", None)
-    actual = _checksum(meta, contents)
-    if stored != actual:
-        raise TableFileError(f"{path}: checksum mismatch (expected {stored}, computed "
-                             f"{actual}): the file is corrupted or was edited")
+    meta, contents = read_checked_archive(path, FORMAT_NAME, FORMAT_VERSION)
     try:
         model = model_from_meta(meta["model"]["kind"], meta["model"]["params"])
         edges = tuple(contents[f"edges_{a}"] for a in range(meta["n_dims"]))
