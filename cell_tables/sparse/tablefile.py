@@ -34,19 +34,6 @@ FORMAT_NAME = "cell_mapping_sparse_tables"
 FORMAT_VERSION = 1
 
 
-def model_from_meta(kind: str, params: dict):
-    """The model of a table file: the PUMA 560 of :mod:`cell_tables.puma` for
-    ``puma560_arm``, otherwise :func:`cell_tables.models.model_from_config`."""
-    if kind == "puma560_arm":
-        from ..puma import Puma560
-        import dataclasses
-        names = {f.name for f in dataclasses.fields(Puma560)}
-        if set(params) <= names:
-            return Puma560(**{k: tuple(v) if isinstance(v, list) else v
-                              for k, v in params.items()})
-    return model_from_config(kind, params)
-
-
 def _arrays(tables: CellMapTables) -> dict:
     grid = tables.grid
     if not isinstance(grid, SparseCellGrid):
@@ -89,7 +76,7 @@ def load_sparse_tables(path) -> CellMapTables:
     path = Path(path)
     meta, contents = read_checked_archive(path, FORMAT_NAME, FORMAT_VERSION)
     try:
-        model = model_from_meta(meta["model"]["kind"], meta["model"]["params"])
+        model = model_from_config(meta["model"]["kind"], meta["model"]["params"])
         edges = tuple(contents[f"edges_{a}"] for a in range(meta["n_dims"]))
         grid = SparseCellGrid(edges=edges, keys=np.cumsum(contents["key_steps"]))
         if grid.n_cells != meta["n_cells"]:
