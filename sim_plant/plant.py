@@ -231,6 +231,12 @@ class SimPlant(Node):
         """Stop stepping and publishing (the end of a run); commands are still counted."""
         self.stopped = True
 
+    def on_shutdown(self) -> None:
+        """SIGINT or SIGTERM: stop between callbacks. Having it makes ``run_node`` take the
+        signal as a flag, so it never lands inside a step, between counting a state and
+        publishing it (the published count a listener is checked against stays exact)."""
+        self.stop()
+
     # ----------------------------------------------------------------- stepping
     def _integrate(self, effort):
         state = simulate(self.model, self.state, effort, self.publish_period_s,
@@ -325,8 +331,8 @@ class SimPlant(Node):
             self.clock_pub.publish(ClockMsg(clock=stamp))
         self._awaiting = True
         self._wait_since = time.monotonic()
-        self.states_published += 1           # first: a SIGINT right after publish() returns
-        self.state_pub.publish(msg)          # must not leave this count one short
+        self.state_pub.publish(msg)
+        self.states_published += 1
 
     def destroy_node(self):
         self.get_logger().info(

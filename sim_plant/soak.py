@@ -127,11 +127,22 @@ def run_counter(output: str, ros_args=(), times=False) -> int:
     the counts (JSON, resolved topic → count) to ``output`` when stopped; with ``times``,
     also each message's arrival (wall ns) to ``<output>.times.json``."""
     import rclpy
-    from rclpy.executors import ExternalShutdownException
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
     from cell_controller.ros import common as rc
 
-    rclpy.init(args=["counter", "--ros-args", *ros_args])
+    stop = []
+
+    def interrupt(signum, frame):
+        stop.append(signum)
+
+    # The signal only ends the spin: what is already delivered is still taken (drained
+    # below) before the counts are written, as the recorder does.
+    signal.signal(signal.SIGINT, interrupt)
+    signal.signal(signal.SIGTERM, interrupt)
+    rclpy.init(args=["counter", "--ros-args", *ros_args],
+               signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node("message_counter")
     counts, arrivals = {}, {}
     for topic, (type_name, qos) in rc.TOPIC_TYPES.items():
@@ -146,11 +157,20 @@ def run_counter(output: str, ros_args=(), times=False) -> int:
 
         node.create_subscription(rc.message_class(type_name), topic, count, _deep_qos(qos),
                                  raw=True)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
     try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
+        while rclpy.ok() and not stop:
+            executor.spin_once(timeout_sec=0.1)
+        quiet_since, total = time.monotonic(), sum(counts.values())
+        while rclpy.ok() and time.monotonic() - quiet_since < 0.3:   # drain
+            executor.spin_once(timeout_sec=0.05)
+            if sum(counts.values()) != total:
+                quiet_since, total = time.monotonic(), sum(counts.values())
+    except ExternalShutdownException:
         pass
     finally:
+        executor.shutdown()
         Path(output).write_text(json.dumps(counts))
         if times:
             Path(f"{output}.times.json").write_text(json.dumps(arrivals))
