@@ -32,9 +32,21 @@ schedules:
   target_velocity_radius_rads: [0.0, 0.0, 0.0]  # … at the rest velocity cell
   exit_accel_rad_s2: [19.0, 27.0, 85.0]  # leaving the swath: per-joint double-integrator bound
   exit_penalty_steps: 20.0               # … plus this many Δt steps
+  exit_halo_cells: 0.0           # > 0: a sample leaving the swath within this many cell sides
+  halo_penalty_steps: 0.0        # of a cell centre lands in that cell, at this many Δt steps
 refinement:
   passes: 1                      # split the intervals where images spread or the input changes
   split_fraction: 0.2            # per axis, this share of the flagged intervals is halved
+growth:
+  # Closed-loop growth: roll the compiled policy out on the model from every task's start (and
+  # perturbed_starts seeded draws within ± perturb_fraction of each start cell's half-sides),
+  # add the visited states to the swath's samples, recompile; `rounds` times.
+  rounds: 0
+  perturbed_starts: 0
+  perturb_fraction: 1.0
+  max_steps: 100                 # rollout horizon, Δt steps
+  max_outside_steps: 8           # … of which at most this many outside the swath (its frontier)
+  seed: 0
 compute:
   chunk_cells: 2048              # cells per chunk (memory ~ chunk · 8 inputs · 17 states)
   workers: null                  # local processes (null: every core); --scheduler for Dask

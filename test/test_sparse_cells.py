@@ -122,3 +122,24 @@ def test_flag_cells_marks_spread_images():
     # Optimal input 0 in cell 2, 1 in cell 1: applied input 0 from cell 1 lands in 1 only.
     best = np.array([[-1, 1, 0]], np.int8)
     assert flag_cells(table, best).tolist() == [False, True, False]
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_nearest_cells_equal_a_brute_force_search(seed):
+    """Nearest centre in the max norm over median-side-scaled axes; SINK beyond the bound."""
+    rng = np.random.default_rng(seed)
+    grid = SparseCellGrid.from_dense(_random_dense(rng, 4, 0.3))
+    scale = np.array([np.median(np.diff(e)) for e in grid.edges])
+    centres = grid.centres()[1:] / scale
+    states = rng.uniform(-4, 4, size=(300, 4))
+    distance = np.max(np.abs(states[:, None, :] / scale - centres[None]), axis=-1)
+    found = grid.nearest_cells(states)
+    np.testing.assert_allclose(distance[np.arange(300), found - 1], distance.min(axis=1))
+    nearest = np.sort(distance.min(axis=1))
+    bound = 0.5 * float(nearest[150] + nearest[151])          # between two distances
+    limited = grid.nearest_cells(states, bound)
+    far = distance.min(axis=1) > bound
+    assert np.all(limited[far] == SINK) and np.all(limited[~far] != SINK)
+    rows = np.flatnonzero(~far)                               # ties: any of the nearest
+    np.testing.assert_allclose(distance[rows, limited[rows] - 1], distance.min(axis=1)[rows])
+    assert grid.nearest_cells(np.zeros((0, 4))).shape == (0,)

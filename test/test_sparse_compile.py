@@ -175,3 +175,84 @@ def test_unreachable_marks_cells_that_never_leave(model):
     schedules = compile_exit_cost_schedules(table, np.zeros((3, 8, 1), np.float32), [[2]])
     assert schedules.best_input[0].tolist() == [UNREACHABLE] * 3
     assert not schedules.reachable(0)[1] and schedules.reachable(0)[2]
+
+
+def _mapping(model, grid, **halo):
+    return compute_transitions(
+        model, grid, dt_cell_s=OPTIONS.dt_cell_s, integration_step_s=OPTIONS.integration_step_s,
+        n_samples=OPTIONS.n_samples, seed=OPTIONS.seed, chunk_cells=OPTIONS.chunk_cells,
+        workers=0, progress=False, exit_targets=REST,
+        exit_accel_rad_s2=OPTIONS.exit_accel_rad_s2,
+        exit_penalty_steps=OPTIONS.exit_penalty_steps, **halo)
+
+
+def test_halo_maps_leaving_samples_to_the_nearest_cell(model, compiled):
+    """With a halo, samples leaving the swath near it land in a cell at the halo penalty:
+    the shares still sum to 1, the sink's share only falls, and with an unbounded halo no
+    sample is lost and the exit cost is the penalty times the share that left."""
+    grid = compiled[0].grid
+    plain, plain_cost = _mapping(model, grid)
+    near, near_cost = _mapping(model, grid, exit_halo_cells=1.5, halo_penalty_steps=2.0)
+    every, every_cost = _mapping(model, grid, exit_halo_cells=1e9, halo_penalty_steps=2.0)
+
+    def sink_share(table):
+        return np.where(table.gen_images == SINK, table.gen_probs, 0.0).sum(axis=-1)[1:]
+
+    for table in (near, every):
+        np.testing.assert_allclose(table.gen_probs[1:].sum(axis=-1), 1.0, atol=1e-6)
+    assert np.all(sink_share(near) <= sink_share(plain) + 1e-6)
+    assert sink_share(near).sum() < sink_share(plain).sum()
+    np.testing.assert_array_equal(sink_share(every), 0.0)
+    left = sink_share(plain)                                             # (N, U)
+    np.testing.assert_allclose(every_cost[1:], 2.0 * np.broadcast_to(
+        left[..., None], every_cost[1:].shape), atol=1e-5)
+    # The centre images (the anticipated cells) are the plain ones.
+    np.testing.assert_array_equal(near.image, plain.image)
+
+
+def test_perturbed_starts_are_seeded_and_stay_near_the_start(compiled):
+    from cell_tables.sparse.growth import perturbed_starts
+    grid = compiled[0].grid
+    starts, slots = perturbed_starts(REST[:1], [1], grid, 4, 0.5, seed=7)
+    again, _ = perturbed_starts(REST[:1], [1], grid, 4, 0.5, seed=7)
+    np.testing.assert_array_equal(starts, again)
+    assert starts.shape == (5, 6) and slots.tolist() == [1] * 5
+    np.testing.assert_array_equal(starts[0], REST[0])
+    half = 0.5 * grid.widths()[grid.cell_of(REST[0].tolist())]
+    assert np.all(np.abs(starts - REST[0]) <= 0.5 * half + 1e-12)
+    assert np.all(grid.cells_of(starts) == grid.cell_of(REST[0].tolist()))
+
+
+def test_rollouts_follow_the_policy_and_growth_only_adds_cells(model, compiled):
+    """A rollout from a target cell arrives at once; from the other rest state it applies the
+    compiled input of the cell it is in at every step. Growth keeps the edges and every cell,
+    and adds the cells around the visited states."""
+    from cell_tables.models import simulate
+    from cell_tables.sparse.growth import rollout_policy
+    tables, _ = compiled
+    grid, schedules = tables.grid, tables.generalized
+    kw = dict(dt_cell_s=OPTIONS.dt_cell_s, integration_step_s=OPTIONS.integration_step_s)
+    at_target = rollout_policy(model, grid, schedules, REST[1:], [1], max_steps=5, **kw)
+    assert at_target.arrived_step.tolist() == [0] and at_target.visited.shape == (0, 6)
+    result = rollout_policy(model, grid, schedules, REST[:1], [1], max_steps=3, **kw)
+    assert 1 <= result.visited.shape[0] <= 3
+    np.testing.assert_array_equal(result.visited[0], REST[0])
+    inputs = model.bang_bang_inputs()
+    for a, b in zip(result.visited, result.visited[1:]):
+        if grid.cell_of(a.tolist()) == SINK:
+            continue                  # outside: the nearest cell's input (not checked here)
+        u = schedules.best_input[1, grid.cell_of(a.tolist())]
+        np.testing.assert_allclose(b, simulate(model, a, inputs[u], OPTIONS.dt_cell_s,
+                                               OPTIONS.integration_step_s), atol=1e-12)
+    grown_options = dataclasses.replace(OPTIONS, growth_rounds=1, growth_perturbed_starts=2,
+                                        growth_max_steps=30)
+    grown, report = compile_sparse_tables(model, _samples(), REST, SPEC, grown_options,
+                                          rollout_starts=REST[:1], rollout_slots=[1])
+    assert len(report["passes"]) == 2 and "rollouts" in report["passes"][-1]
+    assert all(np.array_equal(a, b) for a, b in zip(grown.grid.edges, grid.edges))
+    assert np.all(np.isin(grid.keys, grown.grid.keys))
+    assert grown.grid.n_cells >= grid.n_cells
+    first = report["passes"][0]["rollouts"]
+    assert first["rollouts"] == 3 and first["visited_states"] >= 1
+    with pytest.raises(ConfigError, match="rollout starts"):
+        compile_sparse_tables(model, _samples(), REST, SPEC, grown_options)

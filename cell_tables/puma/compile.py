@@ -40,8 +40,11 @@ _SCHEMA = {
                                       "rest_velocity_radius_rads")},
     "transitions": {"n_samples": int, "seed": int},
     "schedules": {"target_position_radius_rad": list, "target_velocity_radius_rads": list,
-                  "exit_accel_rad_s2": list, "exit_penalty_steps": float},
+                  "exit_accel_rad_s2": list, "exit_penalty_steps": float,
+                  "exit_halo_cells": float, "halo_penalty_steps": float},
     "refinement": {"passes": int, "split_fraction": float},
+    "growth": {"rounds": int, "perturbed_starts": int, "perturb_fraction": float,
+               "max_steps": int, "max_outside_steps": int, "seed": int},
     "compute": {"chunk_cells": int, "workers": (int, type(None))},
     "output": {"table_file": str},
 }
@@ -113,11 +116,24 @@ def load_puma_compile_config(path) -> PumaCompileConfig:
         target_velocity_radius_rads=tuple(sched["target_velocity_radius_rads"]),
         exit_accel_rad_s2=tuple(sched["exit_accel_rad_s2"]),
         exit_penalty_steps=float(sched["exit_penalty_steps"]),
+        exit_halo_cells=float(sched["exit_halo_cells"]),
+        halo_penalty_steps=float(sched["halo_penalty_steps"]),
         refine_passes=doc["refinement"]["passes"],
         split_fraction=float(doc["refinement"]["split_fraction"]),
+        growth_rounds=doc["growth"]["rounds"],
+        growth_perturbed_starts=doc["growth"]["perturbed_starts"],
+        growth_perturb_fraction=float(doc["growth"]["perturb_fraction"]),
+        growth_max_steps=doc["growth"]["max_steps"],
+        growth_max_outside_steps=doc["growth"]["max_outside_steps"],
+        growth_seed=doc["growth"]["seed"],
         chunk_cells=doc["compute"]["chunk_cells"], workers=doc["compute"]["workers"])
     if options.refine_passes < 0:
         raise ConfigError(f"{path}: refinement.passes must be ≥ 0")
+    if options.growth_rounds < 0 or options.growth_perturbed_starts < 0 \
+            or options.growth_max_steps < 1 or options.growth_max_outside_steps < 0:
+        raise ConfigError(f"{path}: growth.rounds and growth.perturbed_starts must be ≥ 0 and "
+                          f"growth.max_steps ≥ 1 and max_outside_steps ≥ 0, got "
+                          f"{doc['growth']}")
     return PumaCompileConfig(model=model, tasks_file=path.parent / doc["tasks_file"],
                              n_intervals=doc["optimum"]["n_intervals"],
                              sample_step_s=float(doc["optimum"]["sample_step_s"]),
@@ -167,13 +183,18 @@ def compile_puma_tables(config: PumaCompileConfig, *, scheduler=None, workers=No
     task_set = load_puma_tasks(config.tasks_file, config.model.position_limits_rad)
     samples, t_star = optimal_trajectories(config, task_set.tasks, cache_dir)
     rest = np.array([list(q) + [0.0, 0.0, 0.0] for _, q in task_set.configurations])
+    # The closed loop's starts for growth: every task's start at rest, towards its target.
+    names = [name for name, _ in task_set.configurations]
+    starts = np.array([list(t.start_rad) + [0.0, 0.0, 0.0] for t in task_set.tasks])
+    slots = np.array([names.index(t.target_name) for t in task_set.tasks], np.int64)
     options = dataclasses.replace(config.options, scheduler=scheduler, progress=progress,
                                   workers=config.options.workers if workers is None
                                   else workers)
     info = {"tasks": [t.name for t in task_set.tasks],
             "configurations": [name for name, _ in task_set.configurations],
             "t_star_s": t_star, "source": config.source}
-    return compile_sparse_tables(config.model, samples, rest, config.spec, options, info=info)
+    return compile_sparse_tables(config.model, samples, rest, config.spec, options, info=info,
+                                 rollout_starts=starts, rollout_slots=slots)
 
 
 def main(argv=None) -> int:

@@ -60,6 +60,7 @@ class SparseCellGrid:
                                                     (e.tolist() for e in edges),
                                                     counts, strides)))
         object.__setattr__(self, "_key_list", None)
+        object.__setattr__(self, "_tree", None)
 
     # ----------------------------------------------------------------- constructors
     @classmethod
@@ -171,6 +172,24 @@ class SparseCellGrid:
         if inside is not None:
             found &= inside
         return np.where(found, rank + 1, SINK).astype(np.int32)
+
+    def nearest_cells(self, states, max_distance=np.inf) -> np.ndarray:
+        """Cell ids (k,) int32 of the cells whose centres are nearest to states (k, d), in
+        the max norm over the axes each scaled by its median cell side; ``SINK`` where the
+        nearest is farther than ``max_distance`` (in those units). For states outside the
+        swath (growth, and the compile's halo); the k-d tree is built on first use."""
+        if self._tree is None:
+            from scipy.spatial import cKDTree
+
+            scale = np.array([float(np.median(np.diff(e))) for e in self.edges])
+            object.__setattr__(self, "_tree", (cKDTree(self.centres()[1:] / scale), scale))
+        tree, scale = self._tree
+        states = np.asarray(states, np.float64).reshape(-1, self.n_dims)
+        if self.n_cells == 0 or states.shape[0] == 0:
+            return np.zeros(states.shape[0], np.int32)
+        distance, index = tree.query(states / scale, p=np.inf,
+                                     distance_upper_bound=max_distance)
+        return np.where(np.isfinite(distance), index + 1, SINK).astype(np.int32)
 
     def same_as(self, other: "SparseCellGrid") -> bool:
         return (len(self.edges) == len(other.edges)

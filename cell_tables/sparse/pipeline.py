@@ -5,7 +5,10 @@ computes the transitions on a process pool or a Dask cluster (:mod:`.executor`),
 minimum expected-time schedules per rest target on the sparse graph
 (:func:`cell_tables.schedules.compile_expected_time_schedules`: one scipy.sparse product per
 input and sweep, vectorised over the targets), and, but for the last pass, splits the axis
-intervals where images are not unique or the optimal input changes (:mod:`.design`).
+intervals where images are not unique or the optimal input changes (:mod:`.design`). Then,
+with rollout starts and ``growth_rounds`` > 0, each round rolls the compiled policy out on the
+model from the starts (and seeded perturbed starts), adds the visited states to the swath's
+samples and recompiles (:mod:`.growth`): the swath comes to cover where the closed loop goes.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from ..errors import ConfigError
 from ..tablefile import CellMapTables
 from .cells import SparseCellGrid
 from .design import SwathSpec, design_swath, flag_cells, refine_edges, swath_grid
+from .growth import perturbed_starts, rollout_policy
 from .schedules import compile_exit_cost_schedules
 from .transitions import compute_transitions, unique_image_share
 
@@ -33,8 +37,14 @@ class SparseCompileOptions:
     target_position_radius_rad, target_velocity_radius_rads: per joint, the target set is the
     cells with centres this close to the rest target (and the cell holding it);
     exit_accel_rad_s2, exit_penalty_steps: the swath's boundary cost
-    (:func:`.transitions.exit_cost_steps`); refine_passes, split_fraction,
-    min_width: refinement; chunk_cells, workers, scheduler, progress: where and how."""
+    (:func:`.transitions.exit_cost_steps`); exit_halo_cells, halo_penalty_steps: samples
+    leaving the swath this close to a cell land in it at this cost
+    (:func:`.transitions.compute_transitions`); refine_passes, split_fraction,
+    min_width: refinement; growth_rounds, growth_perturbed_starts, growth_perturb_fraction,
+    growth_max_steps, growth_max_outside_steps, growth_seed: closed-loop growth
+    (:mod:`.growth`: rounds, perturbed starts per start, their spread as a share of the start
+    cell's half-sides, the rollout horizon and its most steps outside the swath in Δt steps,
+    the draw's seed); chunk_cells, workers, scheduler, progress: where and how."""
 
     dt_cell_s: float = 0.01
     integration_step_s: float = 0.002
@@ -44,9 +54,17 @@ class SparseCompileOptions:
     target_velocity_radius_rads: tuple = (0.0, 0.0, 0.0)
     exit_accel_rad_s2: tuple = (19.0, 27.0, 85.0)
     exit_penalty_steps: float = 10.0
+    exit_halo_cells: float = 0.0
+    halo_penalty_steps: float = 0.0
     refine_passes: int = 1
     split_fraction: float = 0.25
     min_width: tuple | None = None
+    growth_rounds: int = 0
+    growth_perturbed_starts: int = 0
+    growth_perturb_fraction: float = 1.0
+    growth_max_steps: int = 100
+    growth_max_outside_steps: int | None = None
+    growth_seed: int = 0
     chunk_cells: int = 2048
     workers: int | None = None
     scheduler: object = None
@@ -76,14 +94,27 @@ def _peak_rss_mib() -> dict:
 
 
 def compile_sparse_tables(model, samples, rest_states, spec: SwathSpec,
-                          options: SparseCompileOptions, *, info=None):
+                          options: SparseCompileOptions, *, info=None, rollout_starts=None,
+                          rollout_slots=None):
     """(CellMapTables, report): tables on a swath around ``samples`` (K, 2n) for the rest
     targets ``rest_states`` (R, 2n), and per pass the cell count, unique-image shares,
-    reachability, time and memory."""
+    reachability, time and memory.
+
+    ``rollout_starts`` (S, 2n) with ``rollout_slots`` (S,) (the index in ``rest_states`` of
+    each start's target): the closed loop's starts, for growth and for the report's rollout
+    of the final policy (arrival share and steps on the compiler's model).
+    """
     rest_states = np.asarray(rest_states, float)
+    samples = np.asarray(samples, float)
     grid = design_swath(samples, rest_states, spec)
+    if options.growth_rounds < 0 or options.refine_passes < 0:
+        raise ConfigError(f"refine_passes and growth_rounds must be ≥ 0, got "
+                          f"{options.refine_passes} and {options.growth_rounds}")
+    if options.growth_rounds and rollout_starts is None:
+        raise ConfigError("growth_rounds > 0 needs rollout starts")
+    n_passes = options.refine_passes + options.growth_rounds + 1
     passes = []
-    for refinement in range(options.refine_passes + 1):
+    for refinement in range(n_passes):
         started = time.perf_counter()
         transitions, exit_cost = compute_transitions(
             model, grid, dt_cell_s=options.dt_cell_s,
@@ -91,7 +122,9 @@ def compile_sparse_tables(model, samples, rest_states, spec: SwathSpec,
             seed=options.seed, chunk_cells=options.chunk_cells, scheduler=options.scheduler,
             workers=options.workers, progress=options.progress, exit_targets=rest_states,
             exit_accel_rad_s2=options.exit_accel_rad_s2,
-            exit_penalty_steps=options.exit_penalty_steps)
+            exit_penalty_steps=options.exit_penalty_steps,
+            exit_halo_cells=options.exit_halo_cells,
+            halo_penalty_steps=options.halo_penalty_steps)
         mapped = time.perf_counter()
         sets = target_sets(grid, rest_states, options.target_position_radius_rad,
                            options.target_velocity_radius_rads)
@@ -104,8 +137,28 @@ def compile_sparse_tables(model, samples, rest_states, spec: SwathSpec,
                        "transitions_s": round(mapped - started, 2),
                        "schedules_s": round(done - mapped, 2), **_peak_rss_mib()})
         _log.info("pass %d: %s", refinement, passes[-1])
-        if refinement == options.refine_passes:
+        if rollout_starts is not None and (refinement >= options.refine_passes):
+            started = time.perf_counter()
+            starts, slots = perturbed_starts(
+                rollout_starts, rollout_slots, grid,
+                options.growth_perturbed_starts if refinement < n_passes - 1 else 0,
+                options.growth_perturb_fraction, options.growth_seed + refinement)
+            rollouts = rollout_policy(model, grid, schedules, starts, slots,
+                                      dt_cell_s=options.dt_cell_s,
+                                      integration_step_s=options.integration_step_s,
+                                      max_steps=options.growth_max_steps,
+                                      max_outside_steps=options.growth_max_outside_steps)
+            passes[-1]["rollouts"] = rollouts.summary()
+            passes[-1]["rollout_s"] = round(time.perf_counter() - started, 2)
+            _log.info("pass %d rollouts: %s", refinement, passes[-1]["rollouts"])
+        if refinement == n_passes - 1:
             break
+        if refinement >= options.refine_passes:
+            # Growth: the visited states join the samples; same edges, same margins.
+            samples = np.concatenate([samples, rollouts.visited])
+            grid = swath_grid(grid.edges, samples, rest_states, spec)
+            del transitions, schedules, exit_cost
+            continue
         flagged = flag_cells(transitions, schedules.best_input)
         passes[-1]["flagged_share"] = float(flagged[1:].mean())
         edges = refine_edges(grid, flagged, split_fraction=options.split_fraction,

@@ -17,6 +17,7 @@ from __future__ import annotations
 import logging
 
 import numpy as np
+import scipy.sparse as sparse
 
 from ..errors import DimensionError
 from ..schedules import (UNREACHABLE, ExpectedTimeScheduleTable, _target_sets,
@@ -48,11 +49,13 @@ def compile_exit_cost_schedules(transitions: TransitionTable, exit_cost, target_
     off_diagonal, inv_leave, arrive, constant = [], [], [], []
     for u, matrix in enumerate(probability_matrices(transitions)):
         stay = matrix.diagonal()
-        matrix = matrix.tolil()
-        matrix.setdiag(0.0)
-        matrix = matrix.tocsr()
-        matrix.eliminate_zeros()
-        off_diagonal.append(matrix.astype(np.float32))
+        # The diagonal out by a mask on the (canonical, row-major) entries: the same matrix
+        # as setdiag(0) + eliminate_zeros, without a LIL round trip (seconds at 10⁵ cells).
+        coo = matrix.tocoo()
+        off = coo.row != coo.col
+        off_diagonal.append(sparse.csr_matrix(
+            (coo.data[off].astype(np.float32), (coo.row[off], coo.col[off])),
+            shape=matrix.shape))
         with np.errstate(divide="ignore"):
             inv = np.where(stay < 1.0 - 1e-6, 1.0 / np.maximum(1.0 - stay, 1e-30), np.inf)
         inv_leave.append(inv.astype(np.float32)[:, None])

@@ -55,6 +55,8 @@ class MappingJob:
     exit_targets: np.ndarray | None = None
     exit_accel_rad_s2: np.ndarray | None = None
     exit_penalty_steps: float = 0.0
+    exit_halo_cells: float = 0.0
+    halo_penalty_steps: float = 0.0
 
 
 def exit_cost_steps(states, targets, accel_rad_s2, dt_cell_s, penalty_steps) -> np.ndarray:
@@ -86,7 +88,8 @@ class ChunkMapping:
     image: (n, U) int32 centre-image cells; gen_images, gen_probs: (n, U, M) int32 / float32,
     distinct sample-image cells by falling share (padded with SINK / 0); exit_cost: (n, U, T)
     float32, the mean over the samples of :func:`exit_cost_steps` for samples leaving the swath
-    (0 for those inside), when the job has exit targets.
+    (0 for those inside; the halo penalty for those landed in a cell by the halo), when the
+    job has exit targets.
     """
 
     start: int
@@ -109,6 +112,17 @@ def map_chunk(job: MappingJob, start: int, stop: int) -> ChunkMapping:
                    job.integration_step_s)                              # (n, U, 1 + M, d)
     cells = grid.cells_of(end)
     n_samples = job.unit_points.shape[0]
+    n_halo = np.zeros(cells.shape[:2], np.int64)                       # (n, U)
+    if job.exit_halo_cells > 0:
+        # A sample just outside the swath lands in the nearest boundary cell (plus a
+        # penalty): the tube's boundary then behaves as if the tube went on, instead of the
+        # exit bound dominating the policy of a thin tube's surface cells.
+        where = np.nonzero(cells[:, :, 1:] == SINK)
+        if where[0].size:
+            near = grid.nearest_cells(end[:, :, 1:][where], job.exit_halo_cells)
+            samples_end = cells[:, :, 1:]                               # a view: written
+            samples_end[where] = near
+            np.add.at(n_halo, (where[0], where[1]), near != SINK)
     images, probs = _distribution(cells[:, :, 1:], grid.n_cells + 1)
     pad = n_samples - images.shape[-1]
     images = np.pad(images, ((0, 0), (0, 0), (0, pad)))
@@ -123,7 +137,8 @@ def map_chunk(job: MappingJob, start: int, stop: int) -> ChunkMapping:
                                    job.exit_accel_rad_s2, job.dt_cell_s,
                                    job.exit_penalty_steps)              # (k, T)
             np.add.at(exit_cost, (where[0], where[1]), cost)
-        exit_cost = (exit_cost / n_samples).astype(np.float32)
+        exit_cost = ((exit_cost + job.halo_penalty_steps * n_halo[..., None]) / n_samples
+                     ).astype(np.float32)
     return ChunkMapping(start=start, image=cells[:, :, 0].astype(np.int32),
                         gen_images=images.astype(np.int32), gen_probs=probs.astype(np.float32),
                         exit_cost=exit_cost)
@@ -133,11 +148,14 @@ def compute_transitions(model: Model, grid: SparseCellGrid, *, dt_cell_s: float,
                         integration_step_s: float, n_samples: int = 16, seed: int = 0,
                         chunk_cells: int = 2048, scheduler=None, workers=None,
                         progress: bool = True, exit_targets=None, exit_accel_rad_s2=None,
-                        exit_penalty_steps: float = 0.0):
+                        exit_penalty_steps: float = 0.0, exit_halo_cells: float = 0.0,
+                        halo_penalty_steps: float = 0.0):
     """(TransitionTable, exit_cost) of ``grid`` (centre images + Sobol generalized mapping).
 
     ``exit_cost``: (n_cells + 1, U, T) float32 (see :class:`ChunkMapping`) when
-    ``exit_targets`` (T, d) are given, else None.
+    ``exit_targets`` (T, d) are given, else None. ``exit_halo_cells`` > 0: samples leaving
+    the swath within that many (median) cell sides of a cell centre land in that cell, at
+    ``halo_penalty_steps`` each (:meth:`SparseCellGrid.nearest_cells`).
 
     Peak memory per chunk ~ chunk_cells · U · (1 + M) · d · 8 bytes times the ~10 temporaries
     of an RK4 step; the assembled table holds (N + 1) · U · K_max ids and probabilities.
@@ -153,7 +171,9 @@ def compute_transitions(model: Model, grid: SparseCellGrid, *, dt_cell_s: float,
                                                                                float),
                      exit_accel_rad_s2=(None if exit_accel_rad_s2 is None
                                         else np.asarray(exit_accel_rad_s2, float)),
-                     exit_penalty_steps=float(exit_penalty_steps))
+                     exit_penalty_steps=float(exit_penalty_steps),
+                     exit_halo_cells=float(exit_halo_cells),
+                     halo_penalty_steps=float(halo_penalty_steps))
     chunks = run_chunks(map_chunk, job, chunk_ranges(grid.n_cells, chunk_cells),
                         scheduler=scheduler, workers=workers, progress=progress,
                         label="transitions")
