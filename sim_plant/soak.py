@@ -401,7 +401,9 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
     os.environ.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain_id))
     plant_s = plant_hours * 3600.0
     tasks_path = out_dir / "soak_tasks.yaml"
-    _tasks_file(tasks_path, int(plant_s / 0.7) + 10, rng, timeout_s=5.0)
+    # More tasks than the plant time can use (a move and settle takes ~0.4–0.9 s): the run
+    # ends on plant time, not on a task list that ran out first.
+    _tasks_file(tasks_path, int(plant_s / 0.25) + 10, rng, timeout_s=5.0)
 
     # The plant starts once every state listener is there: both controllers, the counter,
     # this monitor and the recorder.
