@@ -24,3 +24,19 @@ def config_dir() -> Path:
     from .errors import ConfigError
     raise ConfigError(f"no config folder of {PACKAGE}: looked in {_CHECKOUT_CONFIG} and in "
                       f"share/{PACKAGE}/config under {prefixes}")
+
+
+#: Shipped per model kind (``config/``): the node parameters file and the default tasks file.
+ROBOT_FILES = {"pendulum": ("nodes.yaml", "tasks.yaml"),
+               "puma560_arm": ("puma560_nodes.yaml", "puma560_tasks.yaml")}
+
+
+def nodes_params_file(model_kind: str = "pendulum") -> Path:
+    """The shipped node parameters file for ``model_kind`` (the pendulum's for a kind without
+    one of its own, e.g. the double integrator of the tests)."""
+    return config_dir() / ROBOT_FILES.get(model_kind, ROBOT_FILES["pendulum"])[0]
+
+
+def tasks_file(model_kind: str = "pendulum") -> Path:
+    """The shipped default tasks file for ``model_kind`` (as :func:`nodes_params_file`)."""
+    return config_dir() / ROBOT_FILES.get(model_kind, ROBOT_FILES["pendulum"])[1]

@@ -29,3 +29,7 @@ moves:                         # [from, to], in tour order
   - [inspect_high, place_right]
   - [place_right, pick_left]
   - [pick_left, ready_centre]
+# Read by task_planner (which runs the moves as one tour, from the first move's start):
+joints: [puma_joint_1, puma_joint_2, puma_joint_3]
+timeout_s: 3.0                 # per move, plant time: arrival and settling
+settle: true

@@ -29,7 +29,8 @@ from cell_controller.nodes.cell_controller import CellControllerNode
 from cell_controller.nodes.task_planner import TaskPlanner
 from cell_controller.ros import common as rc
 from cell_tables.errors import CellMappingError, ConfigError
-from cell_tables.resources import config_dir
+from cell_tables.resources import config_dir, nodes_params_file, tasks_file
+from cell_tables.table_files import table_meta
 from sim_plant.plant import SimPlant
 
 def default_config_dir() -> Path:
@@ -55,7 +56,8 @@ def build_nodes(tables, tasks, *, params_file=None, plant_overrides=(), policy=N
     ``extra_overrides`` maps a node name to more parameter overrides for it; ``executor``
     names the executor they will be spun by (the events executor delivers no message info).
     """
-    params_file = params_file or default_config_dir() / "nodes.yaml"
+    if params_file is None:           # the file shipped for the tables' robot
+        params_file = nodes_params_file(table_meta(tables)["model"]["kind"])
     cli = ["--ros-args", "--params-file", str(params_file)]
     extra_overrides = dict(extra_overrides or {})
     if lockstep:
@@ -163,24 +165,51 @@ def format_summary(results) -> str:
     return "\n".join(lines)
 
 
+def _plant_params(items) -> dict:
+    """``NAME=VALUE`` strings (VALUE in YAML) → the plant's ``model.NAME`` overrides."""
+    import yaml
+
+    overrides = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or not name:
+            raise ConfigError(f"--plant-param: expected NAME=VALUE instead of {item!r}")
+        try:
+            overrides[f"model.{name}"] = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"--plant-param {name}: unreadable value {text!r}: {exc}") from exc
+    return overrides
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="bringup", description=__doc__.split("\n\n")[0])
     parser.add_argument("--tables", type=Path, required=True)
     parser.add_argument("--tasks", type=Path, default=None)
-    parser.add_argument("--params-file", type=Path, default=None)
+    parser.add_argument("--params-file", type=Path, default=None,
+                        help="node parameters (default: the file shipped for the tables' "
+                             "robot, config/nodes.yaml or config/puma560_nodes.yaml)")
     parser.add_argument("--record", type=Path, default=None, help="write the run to this .mcap")
     parser.add_argument("--plots", type=Path, default=None, help="write plots of the run here")
     parser.add_argument("--policy", choices=["generalized", "nominal"], default=None)
     parser.add_argument("--plant-mass-kg", type=float, default=None, help="model mismatch")
     parser.add_argument("--plant-friction-nms", type=float, default=None, help="model mismatch")
+    parser.add_argument("--plant-param", action="append", default=[], metavar="NAME=VALUE",
+                        help="model mismatch, any model: the plant's model.NAME parameter "
+                             "(VALUE in YAML, e.g. payload_kg=2.0 or "
+                             "viscous_friction_nms=[5.8,9.5,4.0]); repeatable")
     parser.add_argument("--real-time", action="store_true", help="wall-clock plant, no lockstep")
     parser.add_argument("--wall-timeout-s", type=float, default=600.0)
     parser.add_argument("--executor", choices=sorted(EXECUTORS), default="single",
                         help="single (SingleThreadedExecutor, default) or events "
                              "(rclpy.experimental.EventsExecutor)")
     args = parser.parse_args(argv)
-    tasks = args.tasks or default_config_dir() / "tasks.yaml"
-    overrides = {}
+    try:
+        kind = table_meta(args.tables)["model"]["kind"]
+        overrides = _plant_params(args.plant_param)
+    except (CellMappingError, KeyError, TypeError) as exc:
+        print(f"bringup: error: {exc}", file=sys.stderr)
+        return 2
+    tasks = args.tasks or tasks_file(kind)
     if args.plant_mass_kg is not None:
         overrides["model.mass_kg"] = args.plant_mass_kg
     if args.plant_friction_nms is not None:

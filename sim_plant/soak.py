@@ -388,13 +388,13 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from cell_tables.tablefile import load_tables
+    from cell_tables.table_files import open_tables
 
     out_dir = Path(out_dir).resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
     tables_path = Path(tables_path).resolve()
     rng = random.Random(seed)
-    tables = load_tables(tables_path)
+    tables = open_tables(tables_path)
     domain_id = domain_id if domain_id is not None else 100 + os.getpid() % 100
     env = network_env(domain_id)
     os.environ.pop("ROS_LOCALHOST_ONLY", None)

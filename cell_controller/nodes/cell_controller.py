@@ -45,7 +45,7 @@ from cell_controller.core.supervisor import (STATUS_KEYS, Command, Handoff, Rele
                                              Status, Supervisor)
 from cell_controller.ros import common as rc
 from cell_tables.errors import CellMappingError, TableFileError
-from cell_tables.tablefile import load_tables
+from cell_tables.table_files import open_tables
 
 _LEVEL = {"ok": DiagnosticStatus.OK, "warn": DiagnosticStatus.WARN,
           "error": DiagnosticStatus.ERROR}
@@ -69,7 +69,7 @@ class CellControllerNode(Node):
                                  read_only=True)
         if not tables_file:
             raise TableFileError("parameter tables_file is required")
-        self.tables = load_tables(tables_file)          # once, at start-up
+        self.tables = open_tables(tables_file)          # once, at start-up
         self.joints = rc.declare(self, "joints", list(self.tables.joint_names),
                                  "joint names, in the order of the effort command; must be "
                                  "the tables' and those of /joint_states", read_only=True)

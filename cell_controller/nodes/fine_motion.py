@@ -2,8 +2,10 @@
 
 Active from the first state (holding where the robot is) unless ``hold_on_start`` is false;
 takes control on a handoff addressed to it, yields it on a release request (answering with a
-handoff to cell_controller), so that exactly one controller commands the plant. Uses the
-tables' model for gravity compensation (one dynamics implementation).
+handoff to cell_controller), so that exactly one controller commands the plant. Its law
+(parameter ``law``, read-only, :mod:`cell_controller.core.fine_motion_laws`) runs on the tables'
+model (one dynamics implementation): ``auto`` gives PD plus gravity for one joint and saturated
+computed torque for an arm (the model's inverse dynamics: the joints' coupling cancelled).
 
 Safety (every command it publishes is finite and within the model's effort limits):
 
@@ -45,17 +47,18 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, Header, String
 
-from cell_controller.core.fine_motion import FineMotionController, FineMotionGains
+from cell_controller.core.fine_motion import FineMotionController
+from cell_controller.core.fine_motion_laws import (LAW_CHOICES, default_gains, make_fine_motion,
+                                                    make_gains, resolve_law)
 from cell_controller.core.handoff import Arrival, OwnershipGate
 from cell_controller.core.joint_io import StateError, state_from_named
 from cell_controller.core.limits import StateLimits
 from cell_controller.core.supervisor import CLOCK_RESTART_STATES
 from cell_controller.ros import common as rc
 from cell_tables.errors import DimensionError, TableFileError
-from cell_tables.tablefile import load_tables
+from cell_tables.table_files import open_tables
 
 #: Parameters that are honoured when set at run time (the others are read-only).
-_DEFAULT_GAINS = FineMotionGains()
 _GAIN_PARAMETERS = ("kp", "kd", "settle_position_tol_rad", "settle_velocity_tol_rads")
 
 
@@ -73,7 +76,7 @@ class FineMotionNode(Node):
                                  read_only=True)
         if not tables_file:
             raise TableFileError("parameter tables_file is required")
-        tables = load_tables(tables_file)
+        tables = open_tables(tables_file)
         self.model = tables.model
         n = self.model.n_joints
         self.joints = rc.declare(self, "joints", list(self.model.joint_names),
@@ -82,12 +85,17 @@ class FineMotionNode(Node):
         tables.check_matches(joint_names=self.joints)
         self.limits = StateLimits.from_tables(tables)
         self._effort_limits = [float(x) for x in self.model.effort_limits]
+        self.law = resolve_law(self.model, rc.declare(
+            self, "law", "auto", f"fine-motion law: one of {list(LAW_CHOICES)} (auto: PD plus "
+            f"gravity for one joint, computed torque for an arm)", read_only=True))
+        defaults = default_gains(self.law)
+        units = ("N·m/rad", "N·m·s/rad") if self.law == "pd_gravity" else ("1/s²", "1/s")
         values = {
-            # Defaults: the core's (one value, every joint).
-            "kp": rc.declare(self, "kp", [float(_DEFAULT_GAINS.kp[0])] * n,
-                             "proportional gains (N·m/rad), ≥ 0"),
-            "kd": rc.declare(self, "kd", [float(_DEFAULT_GAINS.kd[0])] * n,
-                             "derivative gains (N·m·s/rad), ≥ 0"),
+            # Defaults: the law's (one value, every joint).
+            "kp": rc.declare(self, "kp", [float(defaults.kp[0])] * n,
+                             f"proportional gains ({units[0]}), ≥ 0"),
+            "kd": rc.declare(self, "kd", [float(defaults.kd[0])] * n,
+                             f"derivative gains ({units[1]}), ≥ 0"),
             "settle_position_tol_rad": rc.declare(self, "settle_position_tol_rad", 0.03,
                                                   "settled within this position error (rad)",
                                                   range_=(0.0, 10.0)),
@@ -153,8 +161,8 @@ class FineMotionNode(Node):
             raise DimensionError(f"kp/kd: expected {n} values instead of {len(kp)}/{len(kd)}")
         if not all(math.isfinite(x) and x >= 0.0 for x in kp + kd):
             raise DimensionError(f"kp/kd: expected finite gains ≥ 0 instead of {kp}/{kd}")
-        return FineMotionController(self.model, FineMotionGains(
-            kp=tuple(float(x) for x in kp), kd=tuple(float(x) for x in kd),
+        return make_fine_motion(self.model, make_gains(
+            self.law, kp=kp, kd=kd,
             settle_position_tol_rad=float(values["settle_position_tol_rad"]),
             settle_velocity_tol_rads=float(values["settle_velocity_tol_rads"])))
 

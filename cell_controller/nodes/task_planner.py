@@ -8,6 +8,11 @@ same every time. A task
 succeeds when the controller reports arrival and (``settle: true``) fine motion reports the
 state settled at the target; it fails when the target is rejected or lost, or when
 ``timeout_s`` of plant time passes. Results go to ``/task_planner/result`` (JSON) and the log.
+
+A tasks file lists ``tasks`` (each a ``position``, optionally ``name``, ``velocity``,
+``timeout_s``), or is a tour of named rest ``configurations`` with ``moves`` ``[from, to]``
+(as ``config/puma560_tasks.yaml``): each move is a task to its ``to`` configuration, named
+``<from>_to_<to>``, and each must start where the previous one ended.
 """
 
 from __future__ import annotations
@@ -28,6 +33,8 @@ from cell_tables.errors import ConfigError
 
 _TASK_KEYS = {"name", "position", "velocity", "timeout_s"}
 _FILE_KEYS = {"joints", "timeout_s", "settle", "tasks"}
+#: A tour file's keys instead of ``tasks`` (``move_range_rad`` is the compiler's check).
+_TOUR_KEYS = {"configurations", "moves", "move_range_rad"}
 #: Controller status phases that end a task (cell_controller.core.supervisor.StatusPhase).
 _NEVER_IN_EFFECT = {"rejected", "superseded"}
 _FAILED = {"unreachable", "outside_swath", "preempted", "stopped"}
@@ -40,14 +47,19 @@ def load_tasks(path):
         doc = yaml.safe_load(path.read_text())
     except (OSError, yaml.YAMLError) as exc:
         raise ConfigError(f"{path}: cannot read tasks: {exc}") from exc
+    if isinstance(doc, dict) and "moves" in doc and "tasks" not in doc:
+        doc = _tour_as_tasks(doc, path)
     if not isinstance(doc, dict) or not isinstance(doc.get("tasks"), list):
-        raise ConfigError(f"{path}: expected a mapping with a 'tasks' list")
+        raise ConfigError(f"{path}: expected a mapping with a 'tasks' list (or "
+                          f"'configurations' and 'moves')")
     unknown = sorted(set(doc) - _FILE_KEYS)
     if unknown:
         raise ConfigError(f"{path}: unknown key(s) {unknown}; expected {sorted(_FILE_KEYS)}")
     joints = list(doc.get("joints", []))
     tasks = []
     for i, task in enumerate(doc["tasks"]):
+        if not isinstance(task, dict):
+            raise ConfigError(f"{path}: task {i}: expected a mapping instead of {task!r}")
         extra = sorted(set(task) - _TASK_KEYS)
         if extra or "position" not in task:
             raise ConfigError(f"{path}: task {i}: unknown key(s) {extra} or no 'position'")
@@ -59,6 +71,31 @@ def load_tasks(path):
                       "velocity": [float(x) for x in task.get("velocity", [0.0] * len(joints))],
                       "timeout_s": float(task.get("timeout_s", doc.get("timeout_s", 5.0)))})
     return joints, bool(doc.get("settle", True)), tasks
+
+
+def _tour_as_tasks(doc, path) -> dict:
+    """A tour file (configurations, moves) as a plain tasks document."""
+    unknown = sorted(set(doc) - (_FILE_KEYS - {"tasks"}) - _TOUR_KEYS)
+    if unknown:
+        raise ConfigError(f"{path}: unknown key(s) {unknown}; expected "
+                          f"{sorted((_FILE_KEYS - {'tasks'}) | _TOUR_KEYS)}")
+    configurations, moves = doc.get("configurations"), doc["moves"]
+    if not isinstance(configurations, dict) or not isinstance(moves, list):
+        raise ConfigError(f"{path}: expected 'configurations' (a mapping name: position) and "
+                          f"'moves' (a list of [from, to])")
+    tasks, at = [], None
+    for i, move in enumerate(moves):
+        if not (isinstance(move, list) and len(move) == 2
+                and all(name in configurations for name in move)):
+            raise ConfigError(f"{path}: moves[{i}]: expected [from, to] of configurations "
+                              f"{sorted(configurations)} instead of {move!r}")
+        if at is not None and move[0] != at:
+            raise ConfigError(f"{path}: moves[{i}] starts at {move[0]!r}, not where the tour "
+                              f"is ({at!r})")
+        at = move[1]
+        tasks.append({"name": f"{move[0]}_to_{move[1]}", "position": configurations[move[1]]})
+    plain = {k: v for k, v in doc.items() if k in _FILE_KEYS}
+    return {**plain, "tasks": tasks}
 
 
 class TaskPlanner(Node):

@@ -7,8 +7,9 @@ Usage::
 
 Per task (target id): time to arrival (handoff to fine motion) and to settling within the
 stated tolerance (and staying there until the next target), both also over the continuous
-rest-to-rest minimum time T* (:mod:`cell_tables.optimum`, from the position when the target
-took effect to the target; one-joint frictionless models), the measured cell sequence against
+rest-to-rest minimum time T* (from the position when the target took effect to the target:
+:mod:`cell_tables.optimum` for one joint, the CasADi minimum-time OCP of
+:mod:`cell_tables.puma.ocp` for the PUMA), the measured cell sequence against
 the nominal one planned first, replans, peak commanded and applied effort, and limit
 violations; the medians of the ratios. Plots: the trajectory over the cell boundaries in
 each joint's (q, q̇) plane with the anticipated cells marked; q, q̇ and τ against plant time
@@ -191,21 +192,41 @@ class RunReport:
 
 
 def _optimum_at_start(model, run, start_s, q_ref):
-    """(start state, T*) for a task whose target took effect at ``start_s``; T* None unless
-    the model is a one-joint model that :mod:`cell_tables.optimum` covers."""
+    """(start state, T*) for a task whose target took effect at ``start_s``: the continuous
+    rest-to-rest minimum time from the position there to ``q_ref``, by an independent solver
+    (:func:`continuous_optimum`); T* None without a model or one that no solver covers."""
     if start_s is None or run.time_s.size == 0:
         return None, None
     k = min(int(np.searchsorted(run.time_s, start_s - 1e-9)), run.time_s.size - 1)
     start_state = run.position[k].tolist() + run.velocity[k].tolist()
-    if model is None or len(q_ref) != 1:
+    if model is None:
         return start_state, None
+    optimum = continuous_optimum(model, run.position[k], q_ref)
+    return start_state, (optimum if optimum and optimum > 0 else None)
+
+
+def continuous_optimum(model, start_rad, target_rad):
+    """Rest-to-rest minimum time (s) from ``start_rad`` to ``target_rad``: for one joint by
+    quadrature (:mod:`cell_tables.optimum`), for the PUMA by the CasADi minimum-time OCP
+    (:mod:`cell_tables.puma.ocp`, torque and joint limits). None where neither applies or the
+    solver fails (the report then shows no ratio rather than a wrong one)."""
+    import logging
+
     from cell_tables.errors import CellMappingError
-    from cell_tables.optimum import rest_to_rest_optimum
     try:
-        optimum = rest_to_rest_optimum(model, run.position[k][0], q_ref[0]).total_time_s
-    except CellMappingError:
-        return start_state, None
-    return start_state, (optimum if optimum > 0 else None)
+        if len(target_rad) == 1:
+            from cell_tables.optimum import rest_to_rest_optimum
+            return rest_to_rest_optimum(model, float(start_rad[0]),
+                                        float(target_rad[0])).total_time_s
+        if model.kind == "puma560_arm":
+            from cell_tables.puma.ocp import solve_min_time
+            solution = solve_min_time(model, tuple(float(x) for x in start_rad),
+                                      tuple(float(x) for x in target_rad))
+            return solution.final_time_s if solution.success else None
+    except CellMappingError as exc:
+        logging.getLogger(__name__).warning(f"no T* from {list(start_rad)} to "
+                                            f"{list(target_rad)}: {exc}")
+    return None
 
 
 def _takes_effect_s(target_id, starts, activation_of):
@@ -307,8 +328,25 @@ def analyse(run: RunData, effort_limits, *, settle_position_tol_rad=0.03,
                      settle_velocity_tol_rads=settle_velocity_tol_rads)
 
 
+def _projected_boxes(tables, axes, anticipated):
+    """The swath's cells projected onto two state axes: unique (lo, hi) rectangles, with
+    whether any cell projecting there was anticipated; a 6-D swath's 10⁵ cells project onto
+    a few hundred."""
+    grid = tables.grid
+    ids = np.arange(1, grid.n_cells + 1)
+    lower, upper = grid.lower_upper(ids)
+    rects = np.column_stack([lower[:, axes], upper[:, axes]])
+    unique, inverse = np.unique(rects, axis=0, return_inverse=True)
+    marked = np.zeros(len(unique), bool)
+    hit = np.isin(ids, np.fromiter(anticipated, int, len(anticipated)))
+    marked[np.asarray(inverse).ravel()[hit]] = True
+    return unique, marked
+
+
 def plot_run(run: RunData, tables, out_dir) -> list:
-    """Write phase_plane_<joint>.png and time_series.png; returns their paths."""
+    """Write phase_plane_<joint>.png (each joint's (q, q̇) plane), for several joints also
+    positions_<joint>_<joint>.png (joint pairs: 2-D projections of the cells and the
+    trajectory, like the paper's Figure 4), and time_series.png; returns their paths."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -320,30 +358,34 @@ def plot_run(run: RunData, tables, out_dir) -> list:
     n = len(run.joint_names)
     anticipated = {s["anticipated_cell"] for s in run.statuses
                    if s.get("anticipated_cell", 0) > 0}
-    for j, joint in enumerate(run.joint_names):
+    state = np.hstack([run.position, run.velocity])
+    names = [f"{j} q (rad)" for j in run.joint_names] + \
+        [f"{j} q̇ (rad/s)" for j in run.joint_names]
+    planes = [(f"phase_plane_{joint}", (j, n + j)) for j, joint in enumerate(run.joint_names)]
+    planes += [(f"positions_{run.joint_names[a]}_{run.joint_names[b]}", (a, b))
+               for a in range(n) for b in range(a + 1, n)]
+    for stem, axes in planes:
         fig, ax = plt.subplots(figsize=(11, 7), dpi=110)
         if tables is not None and tables.grid.n_dims == 2 * n:
-            grid = tables.grid
-            ids = np.arange(1, grid.n_cells + 1)
-            lower, upper = grid.lower_upper(ids)
-            axes = [j, n + j]
-            boxes = [[(lo[axes[0]], lo[axes[1]]), (hi[axes[0]], lo[axes[1]]),
-                      (hi[axes[0]], hi[axes[1]]), (lo[axes[0]], hi[axes[1]])]
-                     for lo, hi in zip(lower, upper)]
-            colours = ["#f8c471" if c in anticipated else "#f4f6f7" for c in ids]
+            rects, marked = _projected_boxes(tables, list(axes), anticipated)
+            boxes = [[(r[0], r[1]), (r[2], r[1]), (r[2], r[3]), (r[0], r[3])] for r in rects]
+            colours = np.where(marked, "#f8c471", "#f4f6f7")
             ax.add_collection(PolyCollection(boxes, facecolors=colours, edgecolors="#aab7b8",
-                                             linewidths=0.5))
-        ax.plot(run.position[:, j], run.velocity[:, j], color="#1f618d", linewidth=0.8,
+                                             linewidths=0.5, alpha=0.6 if n > 1 else 1.0))
+        ax.plot(state[:, axes[0]], state[:, axes[1]], color="#1f618d", linewidth=0.8,
                 label="measured trajectory")
-        for _, q_ref, _ in run.targets:
-            ax.plot(q_ref[j], 0.0, "x", color="#c0392b", markersize=7)
+        for _, q_ref, qd_ref in run.targets:
+            target = list(q_ref) + list(qd_ref or [0.0] * n)
+            ax.plot(target[axes[0]], target[axes[1]], "x", color="#c0392b", markersize=7)
         ax.autoscale_view()
-        ax.set_xlabel(f"{joint} q (rad)")
-        ax.set_ylabel(f"{joint} q̇ (rad/s)")
-        ax.set_title("trajectory over the cells (anticipated cells shaded, targets ×)")
+        ax.set_xlabel(names[axes[0]])
+        ax.set_ylabel(names[axes[1]])
+        projected = " (the 6-D cells projected)" if n > 1 else ""
+        ax.set_title(f"trajectory over the cells{projected}: anticipated cells shaded, "
+                     f"targets ×")
         ax.legend(loc="upper right")
         fig.tight_layout()
-        path = out_dir / f"phase_plane_{joint}.png"
+        path = out_dir / f"{stem}.png"
         fig.savefig(path)
         plt.close(fig)
         paths.append(path)
@@ -371,9 +413,9 @@ def plot_run(run: RunData, tables, out_dir) -> list:
 
 def analyse_file(path, *, tables_path=None, plots_dir=None, settle_position_tol_rad=0.03,
                  settle_velocity_tol_rads=0.05):
-    from cell_tables.tablefile import load_tables
+    from cell_tables.table_files import open_tables
 
-    tables = load_tables(tables_path) if tables_path else None
+    tables = open_tables(tables_path) if tables_path else None
     run = load_run(path)
     limits = (tables.model.effort_limits.tolist() if tables is not None
               else np.abs(run.applied_effort).max(axis=0).tolist())

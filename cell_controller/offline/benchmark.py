@@ -3,7 +3,8 @@
 Usage::
 
     benchmark [--config config/pendulum.yaml]
-              [--only core|controller|optimality|sweep|latency]
+              [--only core|controller|optimality|sweep|latency|puma]
+              [--puma-tables build/puma/puma560_tables.npz]
               [--seed N] [--n-random N] [--plots DIR] [--json F]
               [--fine-motion-gains nodes|core]
 
@@ -17,6 +18,9 @@ table bytes — on the 32 default trips and seeded random tasks, plant = model a
 from ``cell_tables.optimum``. Sweep (only with ``--only sweep``): the ratio against Δt and
 the cell count. ``--plots DIR`` writes the PNGs of both.
 Latency: JointState → command through rclpy between two processes (loopback-only discovery).
+PUMA (only with ``--puma-tables``): the 12 moves of ``config/puma560_tasks.yaml`` side by side
+with a tuned saturated computed torque, plant = model and mismatched
+(:mod:`cell_controller.offline.puma_benchmark`).
 """
 
 from __future__ import annotations
@@ -93,7 +97,9 @@ def main(argv=None) -> int:
     parser.add_argument("--config", type=Path, default=None,
                         help="compile configuration (default: the shipped pendulum.yaml)")
     parser.add_argument("--only", choices=["core", "controller", "optimality", "sweep",
-                                           "latency"], default=None)
+                                           "latency", "puma"], default=None)
+    parser.add_argument("--puma-tables", type=Path, default=None,
+                        help="PUMA table file (compile_puma_tables) for the PUMA section")
     parser.add_argument("--seed", type=int, default=None,
                         help="seed of the random task set (default: the fixed benchmark seed)")
     parser.add_argument("--n-random", type=int, default=100,
@@ -120,6 +126,12 @@ def main(argv=None) -> int:
             fine_motion_gains=args.fine_motion_gains)
         sections["sweep"] = lambda: _sweep_rows(node_benchmarks, args, details)
         sections["latency"] = node_benchmarks.bench_latency
+    if args.puma_tables is not None:
+        from cell_controller.offline.puma_benchmark import bench_puma
+        sections["puma"] = lambda: bench_puma(args.puma_tables,
+                                              json_out=details.setdefault("puma", {}))
+    elif args.only == "puma":
+        parser.error("--only puma needs --puma-tables (compile_puma_tables writes them)")
     rows = []
     for name, fn in sections.items():
         # The sweep compiles a dozen tables: only when asked for.

@@ -236,21 +236,26 @@ def run_tasks(controller, plants, tasks, settings: LoopSettings = LoopSettings()
 
 
 # ------------------------------------------------------------------- this package's controller
-def fine_motion_gains_from_nodes_config(path=None):
-    """The fine-motion gains and tolerances the demo uses (``config/nodes.yaml``)."""
+def fine_motion_gains_from_nodes_config(path=None, model=None):
+    """The fine-motion gains and tolerances a params file gives the node (by default the
+    file shipped for ``model``'s kind, :func:`cell_tables.resources.nodes_params_file`), of the
+    law it names for ``model`` (``auto`` if none is named; without a
+    model, ``auto`` is PD plus gravity, the one-joint law)."""
     import yaml
 
-    from cell_controller.core.fine_motion import FineMotionGains
-    from cell_tables.resources import config_dir
+    from cell_controller.core.fine_motion_laws import LAWS, make_gains, resolve_law
+    from cell_tables.resources import nodes_params_file
 
-    path = Path(path) if path is not None else config_dir() / "nodes.yaml"
+    if path is None:
+        path = nodes_params_file(model.kind if model is not None else "pendulum")
+    path = Path(path)
     params = (yaml.safe_load(path.read_text()) or {}).get("fine_motion", {}) \
         .get("ros__parameters", {})
-    defaults = FineMotionGains()
-    fields = {f.name for f in dataclasses.fields(FineMotionGains)}
-    values = {k: (tuple(v) if isinstance(v, list) else v) for k, v in params.items()
-              if k in fields}
-    return dataclasses.replace(defaults, **values)
+    law = params.get("law", "auto")
+    law = resolve_law(model, law) if model is not None else \
+        ("pd_gravity" if law == "auto" else law)
+    fields = {f.name for f in dataclasses.fields(LAWS[law][1])}
+    return make_gains(law, **{k: v for k, v in params.items() if k in fields})
 
 
 class FineMotionSide:
@@ -262,7 +267,7 @@ class FineMotionSide:
     first state stamped from its activation time on (at once if it is not in charge or that
     time has passed) with a handoff (``after_ns``: the last state it commanded); a handoff
     makes it command every newer state towards the handed target, clamped into the swath.
-    The law itself is :class:`cell_controller.core.fine_motion.FineMotionController`.
+    The law is the one its gains belong to (:mod:`cell_controller.core.fine_motion_laws`).
 
     Outputs are plain values: ``("command", effort, stamp_ns)``, ``("handoff", after_ns)``
     (to the gross controller) and ``("status", dict)`` (the node's ``control`` status keys
@@ -270,11 +275,11 @@ class FineMotionSide:
     """
 
     def __init__(self, tables, gains, hold_on_start: bool = True):
-        from cell_controller.core.fine_motion import FineMotionController
+        from cell_controller.core.fine_motion_laws import make_fine_motion
         from cell_controller.core.handoff import OwnershipGate
         from cell_controller.core.limits import StateLimits
 
-        self.controller = FineMotionController(tables.model, gains)
+        self.controller = make_fine_motion(tables.model, gains)
         self.limits = StateLimits.from_tables(tables)
         self.effort_limits = np.asarray(tables.model.effort_limits, float)
         self.n_joints = tables.model.n_joints
@@ -378,7 +383,8 @@ class InProcessNodes:
         self.supervisor = Supervisor.from_tables(tables, policy, controller_period_s,
                                                  state_timeout_s=math.inf,
                                                  release_retry_s=math.inf)
-        self.fine = FineMotionSide(tables, gains or fine_motion_gains_from_nodes_config(),
+        self.fine = FineMotionSide(tables, gains or fine_motion_gains_from_nodes_config(
+                                       model=tables.model),
                                    hold_on_start)
         self.n_joints = tables.model.n_joints
         self.statuses, self.fine_statuses, self.handoffs, self.commands = [], [], [], []

@@ -112,7 +112,7 @@ def resimulate(recording, tables, policy="generalized", controller_period_s=0.01
 
 
 def main(argv=None) -> int:
-    from cell_tables.tablefile import load_tables
+    from cell_tables.table_files import open_tables
 
     parser = argparse.ArgumentParser(prog="resimulate", description=__doc__.split("\n\n")[0])
     parser.add_argument("recording")
@@ -122,7 +122,7 @@ def main(argv=None) -> int:
     parser.add_argument("--namespace", default="/", help="the recorded robot's namespace")
     args = parser.parse_args(argv)
     try:
-        result = resimulate(args.recording, load_tables(args.tables), args.policy,
+        result = resimulate(args.recording, open_tables(args.tables), args.policy,
                             args.controller_period_s, args.namespace)
     except CellMappingError as exc:       # e.g. a policy the tables have no schedules for
         print(f"resimulate: error: {exc}", file=sys.stderr)

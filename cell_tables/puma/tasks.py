@@ -18,6 +18,8 @@ from ..errors import ConfigError
 
 #: Top-level keys of a task file.
 _KEYS = ("configurations", "move_range_rad", "moves")
+#: Keys task_planner reads from the same file (it runs the moves as a tour); not checked here.
+_PLANNER_KEYS = ("joints", "settle", "timeout_s")
 N_JOINTS = 3
 
 
@@ -91,9 +93,10 @@ def load_puma_tasks(path=None, position_limits_rad=None) -> PumaTaskSet:
         raise ConfigError(f"{path}: cannot read task file: {exc}") from exc
     if not isinstance(doc, dict):
         raise ConfigError(f"{path}: expected a mapping at the top level")
-    unknown = sorted(set(doc) - set(_KEYS))
+    unknown = sorted(set(doc) - set(_KEYS) - set(_PLANNER_KEYS))
     if unknown:
-        raise ConfigError(f"{path}: unknown key(s) {unknown}; expected {sorted(_KEYS)}")
+        raise ConfigError(f"{path}: unknown key(s) {unknown}; expected {sorted(_KEYS)} and "
+                          f"optionally {sorted(_PLANNER_KEYS)}")
     missing = sorted(set(_KEYS) - set(doc))
     if missing:
         raise ConfigError(f"{path}: missing key(s) {missing}")

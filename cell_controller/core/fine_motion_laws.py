@@ -1,0 +1,73 @@
+"""The fine-motion laws by name (no rclpy): which one a robot gets, its gains, its controller.
+
+- ``pd_gravity``: :class:`~cell_controller.core.fine_motion.FineMotionController`, saturated
+  PD plus gravity; gains in N·m/rad, N·m·s/rad. Right for one joint (the pendulum).
+- ``computed_torque``: :class:`~cell_controller.core.computed_torque.ComputedTorqueController`,
+  saturated computed torque through the model's inverse dynamics; gains in 1/s², 1/s. For
+  arms: PD plus gravity ignores the coupling between the joints.
+- ``auto``: computed torque for a model with more than one joint and inverse dynamics, PD plus
+  gravity otherwise.
+
+The node (:mod:`cell_controller.nodes.fine_motion`) and the in-process loop
+(:mod:`cell_controller.offline.closed_loop`) both build their law here, so they cannot differ.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from cell_controller.core.computed_torque import ComputedTorqueController, ComputedTorqueGains
+from cell_controller.core.fine_motion import FineMotionController, FineMotionGains
+from cell_tables.errors import ConfigError
+
+#: law name → (controller class, gains class).
+LAWS = {"pd_gravity": (FineMotionController, FineMotionGains),
+        "computed_torque": (ComputedTorqueController, ComputedTorqueGains)}
+LAW_CHOICES = ("auto", *LAWS)
+
+
+def resolve_law(model, law: str = "auto") -> str:
+    """The law ``law`` names for ``model`` (``auto`` resolved); an unknown name raises."""
+    if law not in LAW_CHOICES:
+        raise ConfigError(f"law: expected one of {list(LAW_CHOICES)} instead of {law!r}")
+    if law != "auto":
+        return law
+    coupled = model.n_joints > 1 and callable(getattr(model, "inverse_dynamics", None))
+    return "computed_torque" if coupled else "pd_gravity"
+
+
+def default_gains(law: str):
+    """The law's default gains (one value per field; the controllers broadcast per joint)."""
+    return LAWS[law][1]()
+
+
+def make_gains(law: str, **values):
+    """Gains of ``law`` with ``values`` (lists become tuples) over its defaults; an unknown
+    field raises."""
+    cls = LAWS[law][1]
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - names)
+    if unknown:
+        raise ConfigError(f"{law} gains: unknown field(s) {unknown}; expected some of "
+                          f"{sorted(names)}")
+    converted = {k: tuple(float(x) for x in v) if isinstance(v, (list, tuple)) else v
+                 for k, v in values.items()}
+    return dataclasses.replace(cls(), **converted)
+
+
+def law_of(gains) -> str:
+    """The law whose gains ``gains`` are."""
+    for name, (_, gains_cls) in LAWS.items():
+        if type(gains) is gains_cls:
+            return name
+    raise ConfigError(f"gains: expected one of {[g.__name__ for _, g in LAWS.values()]} "
+                      f"instead of {type(gains).__name__}")
+
+
+def make_fine_motion(model, gains) -> FineMotionController:
+    """The controller of the law ``gains`` belong to, on ``model``."""
+    return LAWS[law_of(gains)][0](model, gains)
+
+
+__all__ = ["LAWS", "LAW_CHOICES", "default_gains", "law_of", "make_fine_motion", "make_gains",
+           "resolve_law"]

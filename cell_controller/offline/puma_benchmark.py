@@ -1,0 +1,139 @@
+"""The PUMA 560's closed loop side by side (no ROS): ``benchmark --only puma``.
+
+The harness of :mod:`cell_controller.offline.closed_loop` (RK4 at 1 ms, 10 ms zero-order
+hold) on the task set of ``config/puma560_tasks.yaml``, every move from rest at its start:
+
+- this package: the sparse tables through :class:`~.closed_loop.InProcessNodes` (the node's
+  supervisor and fine motion's handoff rules, the law and gains of
+  ``config/puma560_nodes.yaml``);
+- the peer a user would pick instead: saturated computed torque straight to the target (the
+  same law as the fine motion, tuned: the best ω of a sweep, ζ = 1, by median settled time);
+
+plant = model, and a mismatch (2 kg payload on link 3 and the joints' published viscous and
+Coulomb friction, unmodelled). Settled/T* and arrival/T*, T* per move from the CasADi
+minimum-time OCP (:mod:`cell_tables.puma.ocp`, the same torque and joint limits), solved here,
+independently of the tables.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+
+import numpy as np
+
+from cell_controller.core.fine_motion_laws import make_fine_motion, make_gains
+from cell_controller.offline.closed_loop import (LoopSettings, RatioSummary, cell_mapping_factory,
+                                                 ratios_to_optimum, run_tasks)
+
+_log = logging.getLogger(__name__)
+
+#: ω (rad/s) tried for the computed-torque peer (Kp = ω², Kd = 2ω).
+PEER_OMEGAS = (10.0, 15.0, 20.0, 25.0, 35.0, 50.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class Move:
+    """One rest-to-rest move: ``start_state``/``target_state`` (6,) [q (rad), q̇ (rad/s)]."""
+
+    name: str
+    start_state: tuple
+    target_state: tuple
+
+
+def moves_of(task_set) -> list:
+    """The moves of a :class:`cell_tables.puma.tasks.PumaTaskSet`, each from rest to rest."""
+    rest = (0.0,) * 3
+    return [Move(t.name, tuple(t.start_rad) + rest, tuple(t.target_rad) + rest)
+            for t in task_set.tasks]
+
+
+class ComputedTorqueOnly:
+    """The peer: saturated computed torque from the start, no cells (one task)."""
+
+    has_handoff = False
+
+    def __init__(self, model, gains):
+        self.law = make_fine_motion(model, gains)
+
+    def reset(self, target_state) -> None:
+        self.target = np.asarray(target_state, float)
+
+    def effort(self, t_s, state):
+        return self.law.effort(state, self.target)
+
+
+def optimal_times(model, moves) -> list:
+    """T* (s) per move: the minimum-time OCP (torque and joint limits), None if it fails."""
+    from cell_tables.puma.ocp import solve_min_time
+
+    times = []
+    for move in moves:
+        solution = solve_min_time(model, move.start_state[:3], move.target_state[:3],
+                                  task_name=move.name)
+        times.append(solution.final_time_s if solution.success else None)
+        if not solution.success:
+            _log.warning(f"{move.name}: the OCP failed ({solution.solver_status})")
+    return times
+
+
+def _summaries(outcomes, optimum_s):
+    settled, arrival = ratios_to_optimum(outcomes, optimum_s)
+    return RatioSummary.of(settled), RatioSummary.of(arrival), settled
+
+
+def bench_puma(tables_path, *, tasks_file=None, window_s=2.0, json_out=None) -> list:
+    """Rows (what, result, target) of the side-by-side run; details into ``json_out``."""
+    from cell_tables.puma import load_puma_tasks, published_friction
+    from cell_tables.table_files import open_tables
+
+    tables = open_tables(tables_path)
+    model = tables.model
+    moves = moves_of(load_puma_tasks(tasks_file, model.position_limits_rad))
+    optimum = optimal_times(model, moves)
+    if any(t is None for t in optimum):
+        usable = [i for i, t in enumerate(optimum) if t is not None]
+        moves, optimum = [moves[i] for i in usable], [optimum[i] for i in usable]
+    settings = LoopSettings(window_s=window_s)
+    plants = {"plant = model": model,
+              "2 kg payload + published friction, unmodelled":
+                  model.with_params(payload_kg=2.0, **published_friction())}
+    rows, details = [], {"tasks": [m.name for m in moves], "t_star_s": optimum}
+
+    def peer_factory(omega):
+        gains = make_gains("computed_torque", kp=(omega ** 2,) * 3, kd=(2 * omega,) * 3)
+        return lambda: ComputedTorqueOnly(model, gains)
+
+    # The peer is tuned on plant = model, by median settled time; then run as tuned.
+    tuning = {}
+    for omega in PEER_OMEGAS:
+        outcomes = run_tasks(peer_factory(omega), model, moves, settings)
+        tuning[omega] = _summaries(outcomes, optimum)[0].median
+    best_omega = min(tuning, key=tuning.get)
+    details["peer_tuning_median_settled"] = {str(k): v for k, v in tuning.items()}
+    for label, plant in plants.items():
+        for name, factory in (("cell mapping (this package)",
+                               cell_mapping_factory(tables, "generalized")),
+                              (f"computed torque alone, tuned (ω = {best_omega:g} rad/s)",
+                               peer_factory(best_omega))):
+            outcomes = run_tasks(factory, plant, moves, settings)
+            settled, arrival, per_task = _summaries(outcomes, optimum)
+            peak = max(float(np.max(np.abs(o.efforts) / model.effort_limits)) for o in outcomes)
+            rows.append((f"PUMA {label}: {name}",
+                         f"settled {settled.count}/{settled.n_tasks}; settled/T* median "
+                         f"{settled.median:.3f}, worst {settled.worst:.3f}; arrival/T* median "
+                         f"{arrival.median:.3f}; peak |τ|/τmax {peak:.3f}",
+                         "median ≤ 1.25, worst ≤ 1.5; mismatch ≥ 11/12 settle"
+                         if name.startswith("cell") else "(peer)"))
+            details.setdefault("runs", []).append({
+                "plant": label, "controller": name, "settled_over_t_star": per_task,
+                "median_settled": settled.median, "worst_settled": settled.worst,
+                "median_arrival": arrival.median, "settled_count": settled.count,
+                "peak_effort_fraction": peak})
+    if json_out is not None:
+        json_out.update(details)
+    return rows
+
+
+__all__ = ["ComputedTorqueOnly", "Move", "PEER_OMEGAS", "bench_puma", "moves_of",
+           "optimal_times"]

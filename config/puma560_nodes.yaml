@@ -1,0 +1,28 @@
+# Node parameters of the PUMA 560 (joints 1–3) run (ROS 2 params-file format), used by
+# `bringup --robot puma560` and by the in-process loop of the benchmark.
+# tables_file / tasks_file are given on the command line (bringup --tables/--tasks).
+sim_plant:
+  ros__parameters:
+    model_kind: puma560_arm
+    initial_position: [-0.2, 1.0, -1.2]   # ready_centre: the tour's first start, at rest
+    initial_velocity: [0.0, 0.0, 0.0]
+    publish_period_s: 0.01         # = controller period = the tables' Δt (0.01 s)
+    integration_step_s: 0.001
+    command_timeout_s: 0.1
+    lockstep_timeout_s: 1.0
+cell_controller:
+  ros__parameters:
+    controller_period_s: 0.01
+    policy: generalized            # the sparse tables hold expected-time schedules only
+    state_timeout_s: 0.5
+fine_motion:
+  ros__parameters:
+    law: computed_torque           # the model's inverse dynamics: the joints' coupling cancelled
+    kp: [625.0, 625.0, 625.0]      # 1/s²: ω = 25 rad/s, ωΔt = 0.25 under the 10 ms hold
+    kd: [50.0, 50.0, 50.0]         # 1/s: ζ = 1
+    settle_position_tol_rad: 0.03   # the settle box of the analysis and the benchmark
+    settle_velocity_tol_rads: 0.05
+    hold_on_start: true
+task_planner:
+  ros__parameters:
+    wall_timeout_s: 60.0

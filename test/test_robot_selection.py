@@ -1,0 +1,137 @@
+"""One package, two robots: table files by format, fine-motion laws by model, tasks as tours.
+
+Oracles: the law a model gets, the gains a params file gives, the class a table file loads
+into, the tasks a tour file lists (against the PUMA task set's own loader).
+"""
+
+import json
+import zipfile
+
+import numpy as np
+import pytest
+
+from cell_controller.core.computed_torque import ComputedTorqueController, ComputedTorqueGains
+from cell_controller.core.fine_motion import FineMotionController, FineMotionGains
+from cell_controller.core.fine_motion_laws import (law_of, make_fine_motion, make_gains,
+                                                   resolve_law)
+from cell_controller.nodes.task_planner import load_tasks
+from cell_controller.offline.closed_loop import fine_motion_gains_from_nodes_config
+from cell_tables.errors import ConfigError, TableFileError
+from cell_tables.models import DoubleIntegrator, Pendulum
+from cell_tables.puma import Puma560, load_puma_tasks
+from cell_tables.resources import config_dir, nodes_params_file, tasks_file
+from cell_tables.sparse.cells import SparseCellGrid
+from cell_tables.table_files import open_tables, table_format
+
+
+@pytest.mark.parametrize("model, law", [(Pendulum(), "pd_gravity"),
+                                        (DoubleIntegrator(), "pd_gravity"),
+                                        (Puma560(), "computed_torque")])
+def test_auto_law_is_computed_torque_for_an_arm_only(model, law):
+    assert resolve_law(model, "auto") == law
+    assert resolve_law(model, "pd_gravity") == "pd_gravity"        # a named law is kept
+    controller = make_fine_motion(model, make_gains(law))
+    assert type(controller) is {"pd_gravity": FineMotionController,
+                                "computed_torque": ComputedTorqueController}[law]
+
+
+def test_law_names_and_gain_fields_are_checked():
+    with pytest.raises(ConfigError, match="expected one of"):
+        resolve_law(Pendulum(), "lqr")
+    with pytest.raises(ConfigError, match="unknown field"):
+        make_gains("pd_gravity", kq=(1.0,))
+    assert make_gains("computed_torque", kp=[1, 2, 3]).kp == (1.0, 2.0, 3.0)
+    assert law_of(FineMotionGains()) == "pd_gravity"
+    assert law_of(ComputedTorqueGains()) == "computed_torque"
+    with pytest.raises(ConfigError):
+        law_of(object())
+
+
+def test_the_puma_params_file_gives_computed_torque_with_its_gains():
+    gains = fine_motion_gains_from_nodes_config(model=Puma560())
+    assert isinstance(gains, ComputedTorqueGains)
+    assert gains.kp == (625.0,) * 3 and gains.kd == (50.0,) * 3
+    assert nodes_params_file("puma560_arm").name == "puma560_nodes.yaml"
+    # The pendulum's file, for the pendulum (and for a model kind without a file of its own).
+    assert isinstance(fine_motion_gains_from_nodes_config(model=Pendulum()), FineMotionGains)
+    assert nodes_params_file("double_integrator").name == "nodes.yaml"
+
+
+def test_computed_torque_holds_the_puma_at_rest_with_gravity_only():
+    """At the target at rest the law's effort is the gravity torque (oracle: the model's)."""
+    model = Puma560()
+    law = make_fine_motion(model, fine_motion_gains_from_nodes_config(model=model))
+    q = np.array([-0.2, 1.0, -1.2])
+    state = np.concatenate([q, np.zeros(3)])
+    np.testing.assert_allclose(law.effort(state, state), model.gravity_effort(q), atol=1e-9)
+
+
+def test_the_puma_tour_file_is_the_task_sets_moves():
+    joints, settle, tasks = load_tasks(tasks_file("puma560_arm"))
+    task_set = load_puma_tasks(tasks_file("puma560_arm"))
+    assert joints == list(Puma560().joint_names) and settle
+    assert [t["name"] for t in tasks] == [t.name for t in task_set.tasks]
+    for task, move in zip(tasks, task_set.tasks):
+        assert task["position"] == list(move.target_rad)
+        assert task["velocity"] == [0.0] * 3
+
+
+def test_a_tour_that_jumps_is_refused(tmp_path):
+    path = tmp_path / "tour.yaml"
+    path.write_text("joints: [a]\nconfigurations: {x: [0.0], y: [1.0], z: [2.0]}\n"
+                    "moves: [[x, y], [z, x]]\n")
+    with pytest.raises(ConfigError, match="starts at 'z'"):
+        load_tasks(path)
+    path.write_text("joints: [a]\nconfigurations: {x: [0.0]}\nmoves: [[x, w]]\n")
+    with pytest.raises(ConfigError, match="moves\\[0\\]"):
+        load_tasks(path)
+
+
+def test_open_tables_reads_either_format(default_tables, tmp_path):
+    from cell_tables.puma import Puma560
+    from cell_tables.sparse.design import SwathSpec
+    from cell_tables.sparse.pipeline import SparseCompileOptions, compile_sparse_tables
+    from cell_tables.sparse.tablefile import save_sparse_tables
+
+    tables, path, _ = default_tables
+    assert table_format(path) == "cell_mapping_tables"
+    dense = open_tables(path)
+    assert dense.grid.n_cells == tables.grid.n_cells and dense.model == tables.model
+    # A tiny sparse swath: two rest states 0.1 rad apart, a straight sampled line between.
+    start, target = np.array([-0.2, 1.0, -1.2]), np.array([-0.1, 1.1, -1.1])
+    line = np.hstack([start + np.linspace(0, 1, 11)[:, None] * (target - start),
+                      np.zeros((11, 3))])
+    rest = np.array([list(start) + [0.0] * 3, list(target) + [0.0] * 3])
+    spec = SwathSpec((0.1,) * 3, (2.0,) * 3, (1.0,) * 3, (0.05,) * 3, (0.5,) * 3,
+                     (0.05,) * 3, (0.5,) * 3)
+    options = SparseCompileOptions(integration_step_s=0.005, n_samples=4, refine_passes=0,
+                                   progress=False, workers=0)
+    sparse_tables, _ = compile_sparse_tables(Puma560(), line, rest, spec, options)
+    sparse_path = save_sparse_tables(sparse_tables, tmp_path / "puma.npz")
+    assert table_format(sparse_path) == "cell_mapping_sparse_tables"
+    loaded = open_tables(sparse_path)
+    assert isinstance(loaded.grid, SparseCellGrid)
+    assert loaded.grid.n_cells == sparse_tables.grid.n_cells
+    assert loaded.model.kind == "puma560_arm"
+
+
+def test_open_tables_refuses_what_it_cannot_read(tmp_path):
+    missing = tmp_path / "none.npz"
+    with pytest.raises(TableFileError, match="no such table file"):
+        open_tables(missing)
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"not a zip")
+    with pytest.raises(TableFileError, match="not a readable table file"):
+        open_tables(junk)
+    other = tmp_path / "other.npz"
+    np.savez(other, meta=np.frombuffer(json.dumps({"format": "someone_else"}).encode(),
+                                       np.uint8))
+    with pytest.raises(TableFileError, match="expected a format in"):
+        open_tables(other)
+    assert zipfile.is_zipfile(other)
+
+
+def test_shipped_files_exist_for_every_robot():
+    for kind in ("pendulum", "puma560_arm"):
+        assert nodes_params_file(kind).is_file() and tasks_file(kind).is_file()
+    assert nodes_params_file("pendulum").parent == config_dir()
