@@ -213,6 +213,8 @@ def continuous_optimum(model, start_rad, target_rad):
     import logging
 
     from cell_tables.errors import CellMappingError
+    if np.max(np.abs(np.asarray(target_rad, float) - np.asarray(start_rad, float))) < 1e-3:
+        return None                     # already there: no move to compare with
     try:
         if len(target_rad) == 1:
             from cell_tables.optimum import rest_to_rest_optimum

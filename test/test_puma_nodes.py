@@ -1,0 +1,85 @@
+"""The PUMA 560 through the real nodes (rclpy, one process, discovery OFF), on a small swath.
+
+sim_plant runs the ``puma560_arm`` model, fine motion picks computed torque for it, and the
+task planner runs a tour file. Oracles: with the model exact, computed torque holds the arm
+where it starts against gravity (to integration error); a move to where the arm already rests
+arrives and settles at once; whatever a task's outcome, it is reported with a reason, and no
+effort ever exceeds the limits (checked on every recorded command).
+"""
+
+import numpy as np
+import pytest
+
+START = (-0.2, 1.0, -1.2)
+NEAR = (-0.1, 1.1, -1.1)
+
+
+@pytest.fixture(scope="module")
+def small_puma_tables(tmp_path_factory):
+    """A few thousand 6-D cells around the straight line START → NEAR (both rest targets)."""
+    from cell_tables.puma import Puma560
+    from cell_tables.sparse.design import SwathSpec
+    from cell_tables.sparse.pipeline import SparseCompileOptions, compile_sparse_tables
+    from cell_tables.sparse.tablefile import save_sparse_tables
+
+    start, near = np.array(START), np.array(NEAR)
+    line = np.hstack([start + np.linspace(0, 1, 11)[:, None] * (near - start),
+                      np.zeros((11, 3))])
+    rest = np.array([list(start) + [0.0] * 3, list(near) + [0.0] * 3])
+    spec = SwathSpec((0.1,) * 3, (2.0,) * 3, (1.0,) * 3, (0.1,) * 3, (1.0,) * 3,
+                     (0.1,) * 3, (1.0,) * 3)
+    options = SparseCompileOptions(integration_step_s=0.005, n_samples=4, refine_passes=0,
+                                   progress=False, workers=0,
+                                   target_position_radius_rad=(0.05,) * 3)
+    tables, _ = compile_sparse_tables(Puma560(), line, rest, spec, options)
+    return save_sparse_tables(tables, tmp_path_factory.mktemp("puma") / "puma_small.npz")
+
+
+def _tour(path, moves):
+    path.write_text(
+        "joints: [puma_joint_1, puma_joint_2, puma_joint_3]\ntimeout_s: 2.0\nsettle: true\n"
+        f"configurations: {{start: {list(START)}, near: {list(NEAR)}}}\n"
+        "moves:\n" + "".join(f"  - [{a}, {b}]\n" for a, b in moves))
+    return path
+
+
+@pytest.mark.slow
+def test_puma_through_the_nodes_holds_moves_and_stays_within_limits(ros_context,
+                                                                    small_puma_tables,
+                                                                    tmp_path):
+    from cell_controller.offline.analysis import analyse_file, load_run
+    from cell_tables.puma import Puma560
+    from sim_plant.bringup import build_nodes, run_until_done
+
+    # The plant starts at START (config/puma560_nodes.yaml starts it at ready_centre, the
+    # same configuration); the first move is to START itself, the second to NEAR and back.
+    tasks = _tour(tmp_path / "tour.yaml", [("near", "start"), ("start", "near"),
+                                           ("near", "start")])
+    recording = tmp_path / "puma.mcap"
+    nodes = build_nodes(small_puma_tables, tasks, record=recording, context=ros_context)
+    fine = nodes["fine_motion"]
+    assert fine.law == "computed_torque"          # config/puma560_nodes.yaml (auto: the same)
+    assert nodes["sim_plant"].model.kind == "puma560_arm"
+    assert run_until_done(nodes, 240, context=ros_context)
+    results = nodes["task_planner"].results
+    for node in nodes.values():
+        node.destroy_node()
+
+    assert [r["name"] for r in results] == ["near_to_start", "start_to_near", "near_to_start"]
+    assert results[0]["status"] == "succeeded", results[0]
+    for result in results:                  # never silent: an outcome and, if not, why
+        assert result["status"] in ("succeeded", "failed", "timeout"), result
+        assert result["status"] == "succeeded" or result.get("reason"), result
+
+    run = load_run(recording)
+    assert run.joint_names == list(Puma560().joint_names)
+    # Held against gravity before the first target takes effect (planner: 0.5 s).
+    before = run.time_s < 0.45
+    assert before.sum() >= 40
+    assert np.max(np.abs(run.position[before] - np.array(START))) < 1e-3
+    limits = Puma560().effort_limits
+    assert np.all(np.isfinite(run.commands))
+    assert np.all(np.abs(run.commands) <= limits + 1e-9)
+    report = analyse_file(recording, tables_path=small_puma_tables)
+    assert report.limit_violations == 0
+    assert report.tasks[0].outcome == "arrived"
