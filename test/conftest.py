@@ -4,6 +4,7 @@ import os
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
@@ -28,6 +29,34 @@ def default_tables(tmp_path_factory):
     tables, trajectories = compile_tables(config)
     path = save_tables(tables, tmp_path_factory.mktemp("tables") / "pendulum_tables.npz")
     return load_tables(path), path, trajectories
+
+
+#: The small PUMA swath's two rest configurations (rad).
+PUMA_START = (-0.2, 1.0, -1.2)
+PUMA_NEAR = (-0.1, 1.1, -1.1)
+
+
+@pytest.fixture(scope="session")
+def small_puma_tables(tmp_path_factory):
+    """(path, tables): sparse PUMA tables of about a thousand 6-D cells around the straight
+    line PUMA_START → PUMA_NEAR, both rest targets (seconds to compile; no OCP)."""
+    from cell_tables.puma import Puma560
+    from cell_tables.sparse.design import SwathSpec
+    from cell_tables.sparse.pipeline import SparseCompileOptions, compile_sparse_tables
+    from cell_tables.sparse.tablefile import save_sparse_tables
+
+    start, near = np.array(PUMA_START), np.array(PUMA_NEAR)
+    line = np.hstack([start + np.linspace(0, 1, 11)[:, None] * (near - start),
+                      np.zeros((11, 3))])
+    rest = np.array([list(start) + [0.0] * 3, list(near) + [0.0] * 3])
+    spec = SwathSpec((0.1,) * 3, (2.0,) * 3, (1.0,) * 3, (0.1,) * 3, (1.0,) * 3,
+                     (0.1,) * 3, (1.0,) * 3)
+    options = SparseCompileOptions(integration_step_s=0.005, n_samples=4, refine_passes=0,
+                                   progress=False, workers=0,
+                                   target_position_radius_rad=(0.05,) * 3)
+    tables, _ = compile_sparse_tables(Puma560(), line, rest, spec, options)
+    path = save_sparse_tables(tables, tmp_path_factory.mktemp("puma") / "puma_small.npz")
+    return path, tables
 
 
 # ----------------------------------------------------------------------------- ROS fixtures

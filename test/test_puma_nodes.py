@@ -10,29 +10,8 @@ effort ever exceeds the limits (checked on every recorded command).
 import numpy as np
 import pytest
 
-START = (-0.2, 1.0, -1.2)
-NEAR = (-0.1, 1.1, -1.1)
-
-
-@pytest.fixture(scope="module")
-def small_puma_tables(tmp_path_factory):
-    """A few thousand 6-D cells around the straight line START → NEAR (both rest targets)."""
-    from cell_tables.puma import Puma560
-    from cell_tables.sparse.design import SwathSpec
-    from cell_tables.sparse.pipeline import SparseCompileOptions, compile_sparse_tables
-    from cell_tables.sparse.tablefile import save_sparse_tables
-
-    start, near = np.array(START), np.array(NEAR)
-    line = np.hstack([start + np.linspace(0, 1, 11)[:, None] * (near - start),
-                      np.zeros((11, 3))])
-    rest = np.array([list(start) + [0.0] * 3, list(near) + [0.0] * 3])
-    spec = SwathSpec((0.1,) * 3, (2.0,) * 3, (1.0,) * 3, (0.1,) * 3, (1.0,) * 3,
-                     (0.1,) * 3, (1.0,) * 3)
-    options = SparseCompileOptions(integration_step_s=0.005, n_samples=4, refine_passes=0,
-                                   progress=False, workers=0,
-                                   target_position_radius_rad=(0.05,) * 3)
-    tables, _ = compile_sparse_tables(Puma560(), line, rest, spec, options)
-    return save_sparse_tables(tables, tmp_path_factory.mktemp("puma") / "puma_small.npz")
+from conftest import PUMA_NEAR as NEAR
+from conftest import PUMA_START as START
 
 
 def _tour(path, moves):
@@ -51,12 +30,13 @@ def test_puma_through_the_nodes_holds_moves_and_stays_within_limits(ros_context,
     from cell_tables.puma import Puma560
     from sim_plant.bringup import build_nodes, run_until_done
 
+    path, _ = small_puma_tables
     # The plant starts at START (config/puma560_nodes.yaml starts it at ready_centre, the
     # same configuration); the first move is to START itself, the second to NEAR and back.
     tasks = _tour(tmp_path / "tour.yaml", [("near", "start"), ("start", "near"),
                                            ("near", "start")])
     recording = tmp_path / "puma.mcap"
-    nodes = build_nodes(small_puma_tables, tasks, record=recording, context=ros_context)
+    nodes = build_nodes(path, tasks, record=recording, context=ros_context)
     fine = nodes["fine_motion"]
     assert fine.law == "computed_torque"          # config/puma560_nodes.yaml (auto: the same)
     assert nodes["sim_plant"].model.kind == "puma560_arm"
@@ -80,6 +60,6 @@ def test_puma_through_the_nodes_holds_moves_and_stays_within_limits(ros_context,
     limits = Puma560().effort_limits
     assert np.all(np.isfinite(run.commands))
     assert np.all(np.abs(run.commands) <= limits + 1e-9)
-    report = analyse_file(recording, tables_path=small_puma_tables)
+    report = analyse_file(recording, tables_path=path)
     assert report.limit_violations == 0
     assert report.tasks[0].outcome == "arrived"

@@ -87,27 +87,12 @@ def test_a_tour_that_jumps_is_refused(tmp_path):
         load_tasks(path)
 
 
-def test_open_tables_reads_either_format(default_tables, tmp_path):
-    from cell_tables.puma import Puma560
-    from cell_tables.sparse.design import SwathSpec
-    from cell_tables.sparse.pipeline import SparseCompileOptions, compile_sparse_tables
-    from cell_tables.sparse.tablefile import save_sparse_tables
-
+def test_open_tables_reads_either_format(default_tables, small_puma_tables):
     tables, path, _ = default_tables
     assert table_format(path) == "cell_mapping_tables"
     dense = open_tables(path)
     assert dense.grid.n_cells == tables.grid.n_cells and dense.model == tables.model
-    # A tiny sparse swath: two rest states 0.1 rad apart, a straight sampled line between.
-    start, target = np.array([-0.2, 1.0, -1.2]), np.array([-0.1, 1.1, -1.1])
-    line = np.hstack([start + np.linspace(0, 1, 11)[:, None] * (target - start),
-                      np.zeros((11, 3))])
-    rest = np.array([list(start) + [0.0] * 3, list(target) + [0.0] * 3])
-    spec = SwathSpec((0.1,) * 3, (2.0,) * 3, (1.0,) * 3, (0.05,) * 3, (0.5,) * 3,
-                     (0.05,) * 3, (0.5,) * 3)
-    options = SparseCompileOptions(integration_step_s=0.005, n_samples=4, refine_passes=0,
-                                   progress=False, workers=0)
-    sparse_tables, _ = compile_sparse_tables(Puma560(), line, rest, spec, options)
-    sparse_path = save_sparse_tables(sparse_tables, tmp_path / "puma.npz")
+    sparse_path, sparse_tables = small_puma_tables
     assert table_format(sparse_path) == "cell_mapping_sparse_tables"
     loaded = open_tables(sparse_path)
     assert isinstance(loaded.grid, SparseCellGrid)
