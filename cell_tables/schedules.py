@@ -80,6 +80,20 @@ def _target_sets(target_sets, n_rows):
     return members, is_target
 
 
+def _member_mask(members, n_rows) -> np.ndarray:
+    """(T, n_rows) bool of padded target members (T, k) (SINK = padding), checked as
+    :func:`_target_sets` checks them, without a Python loop over the cells."""
+    valid = members != SINK
+    if members.shape[0] == 0 or not valid.any(axis=1).all():
+        raise DimensionError("target_sets: expected at least one non-empty set")
+    bad = np.unique(members[valid & ((members < 1) | (members >= n_rows))])
+    if bad.size:
+        raise DimensionError(f"target cells {bad.tolist()}: expected ids in 1 … {n_rows - 1}")
+    mask = np.zeros((members.shape[0], n_rows), dtype=bool)
+    mask[np.nonzero(valid)[0], members[valid]] = True
+    return mask
+
+
 def _blocked_cells(n_rows, forbidden_cells) -> np.ndarray:
     """(n_rows,) bool: the sink and the forbidden cells (never entered)."""
     blocked = np.zeros(n_rows, dtype=bool)
@@ -491,8 +505,7 @@ class ExpectedTimeScheduleTable:
         members = readonly(self.target_members, np.int32)
         expect_shape("image", image, (best.shape[1], None))
         expect_shape("target_members", members, (best.shape[0], None))
-        _, at_target = _target_sets([[c for c in row if c != SINK] for row in members.tolist()],
-                                    best.shape[1])
+        at_target = _member_mask(members, best.shape[1])
         for name, item in (("best_input", best), ("image", image),
                            ("target_members", members), ("at_target", readonly(at_target, bool))):
             object.__setattr__(self, name, item)
@@ -501,7 +514,9 @@ class ExpectedTimeScheduleTable:
             expect_shape("expected_steps", steps, best.shape)
             object.__setattr__(self, "expected_steps", steps)
         object.__setattr__(self, "_slot_of_set", _slot_map(members))
-        object.__setattr__(self, "_image_list", image.tolist())
+        # No whole-table Python lists at load (10⁵ cells × 8 inputs would take ~50 ms): a
+        # decision indexes ``image`` directly, and a target's row becomes lists at its first
+        # use (:meth:`_lists`), when the target is set, not at a decision.
         object.__setattr__(self, "_slot_lists", {})
 
     n_targets = ScheduleTable.n_targets
@@ -538,7 +553,7 @@ class ExpectedTimeScheduleTable:
         """
         steps_list, best_list = self._lists(slot)
         u = best_list[cell_id]
-        return u, steps_list[cell_id], (self._image_list[cell_id][u] if u >= 0 else SINK)
+        return u, steps_list[cell_id], (int(self.image[cell_id, u]) if u >= 0 else SINK)
 
     plan = GeneralizedScheduleTable.plan
 
