@@ -216,7 +216,8 @@ def main(argv=None) -> int:
         overrides["model.viscous_friction_nms"] = args.plant_friction_nms
     rclpy.init()
     try:
-        nodes = build_nodes(args.tables, tasks, params_file=args.params_file,
+        nodes = build_nodes(args.tables, tasks,
+                            params_file=args.params_file or nodes_params_file(kind),
                             plant_overrides=overrides, policy=args.policy,
                             lockstep=not args.real_time, record=args.record,
                             executor=args.executor)

@@ -21,10 +21,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import logging
 import sys
 from pathlib import Path
 
 import numpy as np
+
+_log = logging.getLogger(__name__)
 
 
 def read_messages(path, topics=None):
@@ -210,8 +213,6 @@ def continuous_optimum(model, start_rad, target_rad):
     quadrature (:mod:`cell_tables.optimum`), for the PUMA by the CasADi minimum-time OCP
     (:mod:`cell_tables.puma.ocp`, torque and joint limits). None where neither applies or the
     solver fails (the report then shows no ratio rather than a wrong one)."""
-    import logging
-
     from cell_tables.errors import CellMappingError
     if np.max(np.abs(np.asarray(target_rad, float) - np.asarray(start_rad, float))) < 1e-3:
         return None                     # already there: no move to compare with
@@ -224,9 +225,12 @@ def continuous_optimum(model, start_rad, target_rad):
             from cell_tables.puma.ocp import solve_min_time
             solution = solve_min_time(model, tuple(float(x) for x in start_rad),
                                       tuple(float(x) for x in target_rad))
+            if not solution.success:
+                _log.warning(f"no T* from {list(start_rad)} to {list(target_rad)}: the OCP "
+                             f"failed ({solution.solver_status})")
             return solution.final_time_s if solution.success else None
     except CellMappingError as exc:
-        logging.getLogger(__name__).warning(f"no T* from {list(start_rad)} to "
+        _log.warning(f"no T* from {list(start_rad)} to "
                                             f"{list(target_rad)}: {exc}")
     return None
 

@@ -18,15 +18,12 @@ independently of the tables.
 from __future__ import annotations
 
 import dataclasses
-import logging
 
 import numpy as np
 
 from cell_controller.core.fine_motion_laws import make_fine_motion, make_gains
 from cell_controller.offline.closed_loop import (LoopSettings, RatioSummary, cell_mapping_factory,
                                                  ratios_to_optimum, run_tasks)
-
-_log = logging.getLogger(__name__)
 
 #: ω (rad/s) tried for the computed-torque peer (Kp = ω², Kd = 2ω).
 PEER_OMEGAS = (10.0, 15.0, 20.0, 25.0, 35.0, 50.0)
@@ -64,17 +61,11 @@ class ComputedTorqueOnly:
 
 
 def optimal_times(model, moves) -> list:
-    """T* (s) per move: the minimum-time OCP (torque and joint limits), None if it fails."""
-    from cell_tables.puma.ocp import solve_min_time
+    """T* (s) per move: the minimum-time OCP (torque and joint limits), None if it fails
+    (:func:`cell_controller.offline.analysis.continuous_optimum`, as the run analysis)."""
+    from cell_controller.offline.analysis import continuous_optimum
 
-    times = []
-    for move in moves:
-        solution = solve_min_time(model, move.start_state[:3], move.target_state[:3],
-                                  task_name=move.name)
-        times.append(solution.final_time_s if solution.success else None)
-        if not solution.success:
-            _log.warning(f"{move.name}: the OCP failed ({solution.solver_status})")
-    return times
+    return [continuous_optimum(model, m.start_state[:3], m.target_state[:3]) for m in moves]
 
 
 def _summaries(outcomes, optimum_s):
