@@ -232,9 +232,9 @@ class SimPlant(Node):
         self.stopped = True
 
     def on_shutdown(self) -> None:
-        """SIGINT or SIGTERM: stop between callbacks. Having it makes ``run_node`` take the
-        signal as a flag, so it never lands inside a step, between counting a state and
-        publishing it (the published count a listener is checked against stays exact)."""
+        """SIGINT or SIGTERM (``run_node`` takes them as a flag, between callbacks): stop
+        stepping, so a signal never lands between counting a state and publishing it (the
+        published count a listener is checked against stays exact)."""
         self.stop()
 
     # ----------------------------------------------------------------- stepping

@@ -196,27 +196,26 @@ def run_node(node_factory, args=None, until=None, usage: str | None = None) -> i
     returns 0 before rclpy starts. The node spins in the executor its ``executor_kind``
     names (:func:`declare_executor`; single-threaded if absent). A node class with an
     ``on_shutdown()`` method gets it called on SIGINT or SIGTERM while the context is still
-    up, so that it can leave the robot in a safe state (rclpy's own signal handlers, which
-    shut the context down first, are not installed for it).
+    up, so that it can leave the robot in a safe state. For every node SIGINT and SIGTERM only
+    end the spin, between callbacks: rclpy's own handlers, which shut the context down first,
+    are not installed (with them a signal landing while the executor builds its wait set
+    raised "context is not valid" from rcl and the node exited 1).
     """
     if usage is not None and wants_help(args, usage):
         return 0
     graceful = callable(getattr(node_factory, "on_shutdown", None))
     stop = []                 # the signal that ended the spin (checked between callbacks)
-    if graceful:
-        import signal
+    import signal
 
-        from rclpy.signals import SignalHandlerOptions
+    from rclpy.signals import SignalHandlerOptions
 
-        def interrupt(signum, frame):
-            stop.append(signum)   # no exception: it could land inside a callback
+    def interrupt(signum, frame):
+        stop.append(signum)   # no exception: it could land inside a callback
 
-        # Both, explicitly: a background process may have inherited SIGINT ignored.
-        signal.signal(signal.SIGINT, interrupt)
-        signal.signal(signal.SIGTERM, interrupt)
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    else:
-        rclpy.init(args=args)
+    # Both, explicitly: a background process may have inherited SIGINT ignored.
+    signal.signal(signal.SIGINT, interrupt)
+    signal.signal(signal.SIGTERM, interrupt)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     try:
         node = node_factory()
         executor = make_executor(getattr(node, "executor_kind", "single_threaded"))
