@@ -21,25 +21,28 @@ timing:
   dt_cell_s: 0.01                # Δt = the controller period
   integration_step_s: 0.005      # RK4 step of the compile (2 per Δt: ~1e-5 rad, ≪ a cell)
 cells:
-  position_spacing_rad: [0.15, 0.15, 0.15]    # largest position cell (a centre on every target)
-  velocity_spacing_rads: [1.5, 1.5, 2.4]      # velocity cells
-  velocity_zero_width_rads: [1.2, 1.2, 1.8]   # the rest velocity cell
-  position_margin_rad: [0.15, 0.15, 0.15]     # tube half-width around the trajectories
-  velocity_margin_rads: [1.5, 1.5, 2.4]
+  # 0.12 rad / 1.2 rad/s: finer cells switch closer to the optimum (settled/T* median 1.263
+  # at 0.15 / 1.5, 1.225 here, 1.214 at 0.10 / 1.0); the tube is one cell wide either way, so
+  # it narrows with them and more moves leave it (README, "The PUMA 560").
+  position_spacing_rad: [0.12, 0.12, 0.12]    # largest position cell (a centre on every target)
+  velocity_spacing_rads: [1.2, 1.2, 1.9]      # velocity cells
+  velocity_zero_width_rads: [0.96, 0.96, 1.44]  # the rest velocity cell
+  position_margin_rad: [0.12, 0.12, 0.12]     # tube half-width around the trajectories
+  velocity_margin_rads: [1.2, 1.2, 1.9]
   rest_position_radius_rad: [0.2, 0.2, 0.2]   # box around every rest target in the swath
   rest_velocity_radius_rads: [1.0, 1.0, 1.6]
 transitions:
   n_samples: 16                  # scrambled Sobol points per cell (a power of 2), any dimension
   # The cell-exit mapping: each point is integrated Δt by Δt until it leaves its cell, as the
   # controller holds a cell's input while the state stays in it; at most this many Δt (the
-  # slowest crossing of a velocity cell, 1.5 rad/s at ~19 rad/s², is ~8). 1: one-Δt mapping.
+  # slowest crossing of a velocity cell, 1.2 rad/s at ~19 rad/s², is ~6). 1: one-Δt mapping.
   max_dwell_steps: 12
   seed: 0
 schedules:
   # The target set: the cell holding the rest state and the ring of its neighbours (centres
   # within one cell spacing per axis); fine motion takes over from any of them.
-  target_position_radius_rad: [0.16, 0.16, 0.16]
-  target_velocity_radius_rads: [1.6, 1.6, 2.5]
+  target_position_radius_rad: [0.13, 0.13, 0.13]   # just over one cell spacing
+  target_velocity_radius_rads: [1.3, 1.3, 2.0]
   exit_accel_rad_s2: [19.0, 27.0, 85.0]  # leaving the swath: per-joint double-integrator bound
   exit_penalty_steps: 20.0               # … plus this many Δt steps
   exit_halo_cells: 1.5           # > 0: a sample leaving the swath within this many cell sides

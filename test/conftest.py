@@ -36,10 +36,10 @@ PUMA_START = (-0.2, 1.0, -1.2)
 PUMA_NEAR = (-0.1, 1.1, -1.1)
 
 
-def compile_small_puma_swath(samples, rest_states):
+def compile_small_puma_swath(samples, rest_states, **options):
     """Sparse PUMA tables around ``samples`` (K, 6) with rest targets ``rest_states`` (R, 6):
     0.1 rad / 2 rad/s cells, a one-cell tube, 4 Sobol samples, no refinement (about a
-    thousand cells, seconds; no OCP)."""
+    thousand cells, seconds; no OCP). ``options``: other :class:`SparseCompileOptions`."""
     from cell_tables.puma import Puma560
     from cell_tables.sparse.design import SwathSpec
     from cell_tables.sparse.pipeline import SparseCompileOptions, compile_sparse_tables
@@ -48,7 +48,7 @@ def compile_small_puma_swath(samples, rest_states):
                      (0.1,) * 3, (1.0,) * 3)
     options = SparseCompileOptions(integration_step_s=0.005, n_samples=4, refine_passes=0,
                                    progress=False, workers=0,
-                                   target_position_radius_rad=(0.05,) * 3)
+                                   target_position_radius_rad=(0.05,) * 3, **options)
     return compile_sparse_tables(Puma560(), samples, rest_states, spec, options)[0]
 
 

@@ -12,6 +12,8 @@ import logging
 import math
 import typing
 
+import numpy as np
+
 from cell_tables.cells import SINK
 from cell_tables.errors import ConfigError, DimensionError
 from cell_tables.schedules import UNREACHABLE, PlanStatus
@@ -101,9 +103,41 @@ class CellController:
             raise ConfigError(f"policy: expected one of {self.POLICIES} instead of {policy!r}")
         self.tables, self.policy = tables, policy
         self._grid = tables.grid
+        self.halo_cells = self._halo_of(tables)
+        #: Decisions taken in the halo (the state outside the swath, in its nearest cell).
+        self.halo_decisions = 0
         self._inputs = [tuple(row) for row in tables.model.bang_bang_inputs().tolist()]
         self._n_dims = tables.grid.n_dims
         self.clear_target()
+
+    @staticmethod
+    def _halo_of(tables) -> float:
+        """The compile's halo in median cell sides (sparse tables' ``exit_halo_cells``; 0
+        without one), with the grid's nearest-cell index built now, not in a decision."""
+        halo = (tables.info or {}).get("exit_halo_cells", 0.0)
+        if not (isinstance(halo, (int, float)) and math.isfinite(halo) and halo >= 0.0):
+            raise ConfigError(f"tables: exit_halo_cells: expected a finite number ≥ 0 "
+                              f"instead of {halo!r}")
+        if halo > 0.0:
+            if not callable(getattr(tables.grid, "nearest_cells", None)):
+                raise ConfigError(f"tables: exit_halo_cells {halo} needs a grid with "
+                                  f"nearest_cells; {type(tables.grid).__name__} has none")
+            tables.grid.nearest_cells(np.zeros((0, tables.grid.n_dims)))   # builds the index
+        return float(halo)
+
+    def cell_of(self, state) -> int:
+        """The cell a decision for ``state`` uses: the grid's, else (outside the swath) the
+        nearest cell within the compile's halo, else ``SINK``.
+
+        The compile maps a sample that leaves the swath within ``halo_cells`` median cell
+        sides of a centre to that cell (:func:`cell_tables.sparse.transitions.map_chunk`), so
+        its schedules assume the policy goes on from there; online the same rule keeps a
+        state that grazes the tube's surface on its schedule instead of losing it."""
+        cell = self._grid.cell_of(state)
+        if cell != SINK or self.halo_cells <= 0.0 or not all(map(math.isfinite, state)):
+            return cell
+        return int(self._grid.nearest_cells(np.asarray(state, float)[None],
+                                            self.halo_cells)[0])
 
     # ----------------------------------------------------------------- target
     def clear_target(self) -> None:
@@ -159,6 +193,11 @@ class CellController:
             raise DimensionError(f"state: expected {self._n_dims} values instead of "
                                  f"{len(state)}")
         cell = self._grid.cell_of(state)
+        if cell == SINK and self.halo_cells > 0.0:
+            cell = self.cell_of(state)
+            if cell != SINK and self._slot is not None:
+                self.halo_decisions += 1
+                _log.debug("state outside the swath, decided in its nearest cell %d", cell)
         if self._slot is None:
             return self._decision(Event.NONE, None, cell, SINK, 0)
         if cell == SINK:

@@ -552,9 +552,10 @@ class Supervisor:
         return tuple(float(x) for x in positions[int(np.argmin(distance))])
 
     def _outside_swath(self) -> bool:
-        """Is the newest plausible state in no swath cell (None: no state yet, not outside)?"""
+        """Is the newest plausible state in no swath cell, nor within the tables' halo (None:
+        no state yet, not outside)?"""
         return (self._last_good is not None
-                and self.core.tables.grid.cell_of(self._last_good) == SINK)
+                and self.core.cell_of(self._last_good) == SINK)
 
     def holds_in_a_cell(self, hold) -> bool:
         """Is the rest state at ``hold`` (positions) in a swath cell?"""

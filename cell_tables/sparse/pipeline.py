@@ -178,6 +178,8 @@ def compile_sparse_tables(model, samples, rest_states, spec: SwathSpec,
                            info={**(info or {}), "n_samples": options.n_samples,
                                  "seed": options.seed,
                                  "max_dwell_steps": options.max_dwell_steps,
+                                 # The online controller applies the same halo.
+                                 "exit_halo_cells": options.exit_halo_cells,
                                  "passes": [{k: v for k, v in p.items()
                                              if not k.endswith(("_s", "_mib"))}
                                             for p in passes]},
