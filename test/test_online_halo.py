@@ -132,7 +132,7 @@ def test_a_state_in_the_halo_counts_as_inside_for_the_supervisor(tube):
     assert "back inside the swath" not in received["message"]
 
 
-@pytest.mark.parametrize("halo", [-1.0, float("nan"), "wide"])
+@pytest.mark.parametrize("halo", [-1.0, float("nan"), "wide", True])
 def test_a_bad_halo_in_the_tables_is_refused(tube, halo):
     tables = tube[0]
     broken = dataclasses.replace(tables, info={**tables.info, "exit_halo_cells": halo})

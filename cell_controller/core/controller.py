@@ -115,7 +115,8 @@ class CellController:
         """The compile's halo in median cell sides (sparse tables' ``exit_halo_cells``; 0
         without one), with the grid's nearest-cell index built now, not in a decision."""
         halo = (tables.info or {}).get("exit_halo_cells", 0.0)
-        if not (isinstance(halo, (int, float)) and math.isfinite(halo) and halo >= 0.0):
+        if (isinstance(halo, bool) or not isinstance(halo, (int, float))
+                or not (math.isfinite(halo) and halo >= 0.0)):
             raise ConfigError(f"tables: exit_halo_cells: expected a finite number ≥ 0 "
                               f"instead of {halo!r}")
         if halo > 0.0:
@@ -134,8 +135,12 @@ class CellController:
         its schedules assume the policy goes on from there; online the same rule keeps a
         state that grazes the tube's surface on its schedule instead of losing it."""
         cell = self._grid.cell_of(state)
-        if cell != SINK or self.halo_cells <= 0.0 or not all(map(math.isfinite, state)):
-            return cell
+        return self._in_halo(state) if cell == SINK else cell
+
+    def _in_halo(self, state) -> int:
+        """The nearest cell within the halo of ``state`` (in no cell), else ``SINK``."""
+        if self.halo_cells <= 0.0 or not all(map(math.isfinite, state)):
+            return SINK
         return int(self._grid.nearest_cells(np.asarray(state, float)[None],
                                             self.halo_cells)[0])
 
@@ -194,7 +199,7 @@ class CellController:
                                  f"{len(state)}")
         cell = self._grid.cell_of(state)
         if cell == SINK and self.halo_cells > 0.0:
-            cell = self.cell_of(state)
+            cell = self._in_halo(state)
             if cell != SINK and self._slot is not None:
                 self.halo_decisions += 1
                 _log.debug("state outside the swath, decided in its nearest cell %d", cell)

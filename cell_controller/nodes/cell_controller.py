@@ -139,7 +139,7 @@ class CellControllerNode(Node):
         self.get_logger().info(
             f"{self.tables.grid.n_cells} cells, Δt {self.tables.dt_cell_s} s = "
             f"{self.periods_per_cell_step} × {self.controller_period_s} s, policy {policy}, "
-            f"joints {self.joints}")
+            f"halo {self.supervisor.core.halo_cells:g} cells, joints {self.joints}")
         self._emit(self.supervisor.started())
 
     # ----------------------------------------------------------------- parameters
