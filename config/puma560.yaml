@@ -43,6 +43,10 @@ schedules:
   # within one cell spacing per axis); fine motion takes over from any of them.
   target_position_radius_rad: [0.13, 0.13, 0.13]   # just over one cell spacing
   target_velocity_radius_rads: [1.3, 1.3, 2.0]
+  # A list (rad/s², per joint) adds, within the position radius, the cells moving towards the
+  # target no faster than braking at it stops them there (sqrt(2 a |e|)). null: not used; no
+  # value measured better on both task sets (README, "The PUMA 560").
+  target_braking_accel_rad_s2: null
   exit_accel_rad_s2: [19.0, 27.0, 85.0]  # leaving the swath: per-joint double-integrator bound
   exit_penalty_steps: 20.0               # … plus this many Δt steps
   exit_halo_cells: 1.5           # > 0: a sample leaving the swath within this many cell sides

@@ -83,8 +83,23 @@ def test_optional_config_keys_default_to_the_old_behaviour(tmp_path):
     assert config.spec.rest_split_levels == (0, 0, 0)
     assert config.spec.rest_velocity_split_levels is None
     assert config.options.max_dwell_steps == 1
+    assert config.options.target_braking_accel_rad_s2 == ()
     shipped = load_puma_compile_config(_write_config(tmp_path))
     assert shipped.seeds == "bang_bang" and shipped.options.max_dwell_steps == 12
+    assert shipped.options.target_braking_accel_rad_s2 == ()
+    path = _write_config(tmp_path)
+    doc = yaml.safe_load(path.read_text())
+    doc["schedules"]["target_braking_accel_rad_s2"] = [18, 18.0, 73.0]
+    path.write_text(yaml.safe_dump(doc))
+    assert load_puma_compile_config(path).options.target_braking_accel_rad_s2 == (
+        18.0, 18.0, 73.0)
+    for bad in ([0.0, 27.0, 85.0], [19.0, 27.0], "fast"):
+        path = _write_config(tmp_path)
+        doc = yaml.safe_load(path.read_text())
+        doc["schedules"]["target_braking_accel_rad_s2"] = bad
+        path.write_text(yaml.safe_dump(doc))
+        with pytest.raises(ConfigError, match="target_braking_accel_rad_s2"):
+            load_puma_compile_config(path)
     for bad in (0, 1.5):
         path = _write_config(tmp_path)
         doc = yaml.safe_load(path.read_text())

@@ -296,3 +296,35 @@ def test_rollouts_follow_the_policy_and_growth_only_adds_cells(model, compiled):
     assert first["rollouts"] == 3 and first["visited_states"] >= 1
     with pytest.raises(ConfigError, match="rollout starts"):
         compile_sparse_tables(model, _samples(), REST, SPEC, grown_options)
+
+
+@pytest.mark.parametrize("accel", [(19.0, 27.0, 85.0), (200.0, 200.0, 200.0)])
+def test_braking_target_sets_add_the_cells_braking_stops_at_the_target(compiled, accel):
+    """The target set along each joint's braking curve, against a per-cell, per-joint loop:
+    within the position radius, a centre moving towards the target up to sqrt(2 a |e|) joins
+    it; one moving away never does beyond the velocity radius."""
+    from cell_tables.sparse.pipeline import target_sets
+
+    grid = compiled[0].grid
+    position_radius, velocity_radius = (0.1,) * 3, (0.5,) * 3
+    plain = target_sets(grid, REST, position_radius, velocity_radius)
+    braking = target_sets(grid, REST, position_radius, velocity_radius, accel)
+    centres = grid.centres()
+    for rest, without, with_braking in zip(REST, plain, braking):
+        expected = set(without)
+        for cell in range(1, grid.n_cells + 1):
+            inside = True
+            for j in range(3):
+                e, v = centres[cell, j] - rest[j], centres[cell, 3 + j]
+                limit = velocity_radius[j]
+                if e * v < 0.0:                              # towards the target
+                    limit = max(limit, (2.0 * accel[j] * abs(e)) ** 0.5)
+                inside &= abs(e) <= position_radius[j] + 1e-12 and abs(v) <= limit + 1e-12
+            if inside:
+                expected.add(cell)
+        assert set(with_braking) == expected
+        assert set(without) < set(with_braking)             # the curve adds cells here
+        for cell in set(with_braking) - set(without):
+            e, v = centres[cell, :3] - rest[:3], centres[cell, 3:]
+            fast = np.abs(v) > 0.5 + 1e-12
+            assert np.all(e[fast] * v[fast] < 0.0)          # only faster towards the target

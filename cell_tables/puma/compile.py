@@ -56,6 +56,7 @@ _OPTIONAL = {
     "cells": {"rest_split_levels": (list, [0, 0, 0]),
               "rest_velocity_split_levels": ((list, type(None)), None)},
     "transitions": {"max_dwell_steps": (int, 1)},
+    "schedules": {"target_braking_accel_rad_s2": ((list, type(None)), None)},
 }
 
 #: optimum.seeds: the swath's trajectories.
@@ -150,6 +151,13 @@ def load_puma_compile_config(path) -> PumaCompileConfig:
         raise ConfigError(f"{path}: transitions.max_dwell_steps must be ≥ 1, got "
                           f"{doc['transitions']['max_dwell_steps']}")
     sched = doc["schedules"]
+    braking = sched["target_braking_accel_rad_s2"]
+    if braking is not None:
+        _check("target_braking_accel_rad_s2", braking, list,
+               f"{path}.schedules.target_braking_accel_rad_s2")
+        if min(braking) <= 0:
+            raise ConfigError(f"{path}: schedules.target_braking_accel_rad_s2 must be > 0, "
+                              f"got {braking}")
     options = SparseCompileOptions(
         dt_cell_s=float(doc["timing"]["dt_cell_s"]),
         integration_step_s=float(doc["timing"]["integration_step_s"]),
@@ -157,6 +165,7 @@ def load_puma_compile_config(path) -> PumaCompileConfig:
         max_dwell_steps=doc["transitions"]["max_dwell_steps"],
         target_position_radius_rad=tuple(sched["target_position_radius_rad"]),
         target_velocity_radius_rads=tuple(sched["target_velocity_radius_rads"]),
+        target_braking_accel_rad_s2=() if braking is None else tuple(map(float, braking)),
         exit_accel_rad_s2=tuple(sched["exit_accel_rad_s2"]),
         exit_penalty_steps=float(sched["exit_penalty_steps"]),
         exit_halo_cells=float(sched["exit_halo_cells"]),

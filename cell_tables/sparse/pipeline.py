@@ -39,6 +39,9 @@ class SparseCompileOptions:
     :func:`.transitions.map_chunk`);
     target_position_radius_rad, target_velocity_radius_rads: per joint, the target set is the
     cells with centres this close to the rest target (and the cell holding it);
+    target_braking_accel_rad_s2: per joint (rad/s²), or empty: the target set also takes the
+    cells within the position radii that move towards the target no faster than braking at
+    this acceleration stops them there (:func:`target_sets`);
     exit_accel_rad_s2, exit_penalty_steps: the swath's boundary cost
     (:func:`.transitions.exit_cost_steps`); exit_halo_cells, halo_penalty_steps: samples
     leaving the swath this close to a cell land in it at this cost
@@ -56,6 +59,7 @@ class SparseCompileOptions:
     max_dwell_steps: int = 1
     target_position_radius_rad: tuple = (0.0, 0.0, 0.0)
     target_velocity_radius_rads: tuple = (0.0, 0.0, 0.0)
+    target_braking_accel_rad_s2: tuple = ()
     exit_accel_rad_s2: tuple = (19.0, 27.0, 85.0)
     exit_penalty_steps: float = 10.0
     exit_halo_cells: float = 0.0
@@ -75,15 +79,32 @@ class SparseCompileOptions:
     progress: bool = True
 
 
-def target_sets(grid: SparseCellGrid, rest_states, position_radius, velocity_radius) -> list:
-    """Per rest state, the cell holding it plus every cell whose centre is within the radii."""
+def target_sets(grid: SparseCellGrid, rest_states, position_radius, velocity_radius,
+                braking_accel=()) -> list:
+    """Per rest state, the cell holding it plus every cell whose centre is within the radii.
+
+    ``braking_accel`` (n,) rad/s², or empty: per joint j, a centre moving towards the target
+    may also be faster than the velocity radius, up to the braking curve sqrt(2 aⱼ |eⱼ|) at
+    its position error eⱼ (still within the position radius). Those are cells fine motion
+    can brake from without overshoot; without them the chain must slow the arm to the
+    velocity radius before it hands over, and fine motion accelerates it again.
+    """
     rest_states = np.asarray(rest_states, float)
-    radii = np.concatenate([np.asarray(position_radius, float),
-                            np.asarray(velocity_radius, float)])
+    position_radius = np.asarray(position_radius, float)
+    velocity_radius = np.asarray(velocity_radius, float)
+    n = position_radius.size
     centres = grid.centres()[1:]
     sets = []
     for state in rest_states:
-        near = np.flatnonzero(np.all(np.abs(centres - state) <= radii + 1e-12, axis=1)) + 1
+        error, velocity = centres[:, :n] - state[:n], centres[:, n:] - state[n:]
+        speed_limit = np.broadcast_to(velocity_radius, error.shape)
+        if len(braking_accel):
+            towards = np.sign(error) * velocity < 0.0
+            braking = np.sqrt(2.0 * np.asarray(braking_accel, float) * np.abs(error))
+            speed_limit = np.where(towards, np.maximum(speed_limit, braking), speed_limit)
+        inside = ((np.abs(error) <= position_radius + 1e-12)
+                  & (np.abs(velocity) <= speed_limit + 1e-12)).all(axis=1)
+        near = np.flatnonzero(inside) + 1
         own = grid.cell_of(state.tolist())
         if own == 0:
             raise ConfigError(f"rest target {state.tolist()} lies outside the swath")
@@ -132,7 +153,8 @@ def compile_sparse_tables(model, samples, rest_states, spec: SwathSpec,
             max_dwell_steps=options.max_dwell_steps)
         mapped = time.perf_counter()
         sets = target_sets(grid, rest_states, options.target_position_radius_rad,
-                           options.target_velocity_radius_rads)
+                           options.target_velocity_radius_rads,
+                           options.target_braking_accel_rad_s2)
         schedules = compile_exit_cost_schedules(transitions, exit_cost, sets,
                                                 dwell_steps=dwell_steps)
         done = time.perf_counter()
