@@ -75,6 +75,15 @@ def _write_config(tmp_path, cells=None, *, without_optional=False, **optimum):
     return path
 
 
+def _with_key(tmp_path, section, key, value):
+    """The shipped config with ``section.key`` set to ``value``."""
+    path = _write_config(tmp_path)
+    doc = yaml.safe_load(path.read_text())
+    doc[section][key] = value
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
 def test_optional_config_keys_default_to_the_old_behaviour(tmp_path):
     from cell_tables.puma.compile import load_puma_compile_config
 
@@ -87,26 +96,14 @@ def test_optional_config_keys_default_to_the_old_behaviour(tmp_path):
     shipped = load_puma_compile_config(_write_config(tmp_path))
     assert shipped.seeds == "bang_bang" and shipped.options.max_dwell_steps == 12
     assert shipped.options.target_braking_accel_rad_s2 == ()
-    path = _write_config(tmp_path)
-    doc = yaml.safe_load(path.read_text())
-    doc["schedules"]["target_braking_accel_rad_s2"] = [18, 18.0, 73.0]
-    path.write_text(yaml.safe_dump(doc))
-    assert load_puma_compile_config(path).options.target_braking_accel_rad_s2 == (
+    braking = _with_key(tmp_path, "schedules", "target_braking_accel_rad_s2", [18, 18.0, 73.0])
+    assert load_puma_compile_config(braking).options.target_braking_accel_rad_s2 == (
         18.0, 18.0, 73.0)
-    for bad in ([0.0, 27.0, 85.0], [19.0, 27.0], "fast"):
-        path = _write_config(tmp_path)
-        doc = yaml.safe_load(path.read_text())
-        doc["schedules"]["target_braking_accel_rad_s2"] = bad
-        path.write_text(yaml.safe_dump(doc))
-        with pytest.raises(ConfigError, match="target_braking_accel_rad_s2"):
-            load_puma_compile_config(path)
-    for bad in (0, 1.5):
-        path = _write_config(tmp_path)
-        doc = yaml.safe_load(path.read_text())
-        doc["transitions"]["max_dwell_steps"] = bad
-        path.write_text(yaml.safe_dump(doc))
-        with pytest.raises(ConfigError, match="max_dwell_steps"):
-            load_puma_compile_config(path)
+    for section, key, bad in [("schedules", "target_braking_accel_rad_s2", value)
+                              for value in ([0.0, 27.0, 85.0], [19.0, 27.0], "fast")] + [
+            ("transitions", "max_dwell_steps", value) for value in (0, 1.5)]:
+        with pytest.raises(ConfigError, match=key):
+            load_puma_compile_config(_with_key(tmp_path, section, key, bad))
     config = load_puma_compile_config(_write_config(tmp_path, seeds="bang_bang",
                                                     bang_bang_slack=0.05))
     assert config.seeds == "bang_bang" and config.bang_bang_slack == 0.05
