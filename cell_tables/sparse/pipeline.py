@@ -85,10 +85,10 @@ def target_sets(grid: SparseCellGrid, rest_states, position_radius, velocity_rad
 
     ``braking_accel`` (n,) rad/s², or empty: per joint j, a centre moving towards the target
     may also be faster than the velocity radius, up to the braking curve sqrt(2 aⱼ |eⱼ|) at
-    its position error eⱼ (still within the position radius). Those are cells fine motion
-    can brake from without overshoot; without them the chain must slow the arm to the
-    velocity radius before it hands over, and fine motion accelerates it again.
-    """
+    its position error eⱼ (still within the position radius): cells fine motion may brake
+    from, so the chain need not slow the arm to the velocity radius before it hands over.
+    A centre on the curve does not bound its cell: a state there can still overshoot (on the
+    PUMA, one move did at aⱼ = 19 / 27 / 85 rad/s²; README, "The PUMA 560")."""
     rest_states = np.asarray(rest_states, float)
     position_radius = np.asarray(position_radius, float)
     velocity_radius = np.asarray(velocity_radius, float)
