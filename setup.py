@@ -22,7 +22,7 @@ EXECUTABLES = {
     "replay": "cell_controller.recording.replay:main",
     "analyse_run": "cell_controller.offline.analysis:main",
     "resimulate": "cell_controller.offline.resimulate:main",
-    "compile_puma_tables": "cell_tables.puma.compile:main",
+    "compile_puma_tables": "cell_controller.offline.compile_puma:main",
     "soak": "sim_plant.soak:main",
 }
 

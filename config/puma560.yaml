@@ -1,5 +1,5 @@
 # Compile configuration of the PUMA 560 tables (joints 1–3, 6-D state), for
-# `python -m cell_tables.puma.compile --config config/puma560.yaml --out-dir build/puma`.
+# `compile_puma_tables --config config/puma560.yaml --out-dir build/puma`.
 # Units are in the key names; per-joint lists are joints 1, 2, 3. Unknown or missing keys are
 # errors.
 model:
@@ -44,9 +44,15 @@ schedules:
   target_position_radius_rad: [0.13, 0.13, 0.13]   # just over one cell spacing
   target_velocity_radius_rads: [1.3, 1.3, 2.0]
   # A list (rad/s², per joint) adds, within the position radius, the cells moving towards the
-  # target no faster than braking at it stops them there (sqrt(2 a |e|)). null: not used; no
-  # value measured better on both task sets (README, "The PUMA 560").
-  target_braking_accel_rad_s2: null
+  # target no faster than braking at it stops them there (sqrt(2 a |e|)): the cells may hand
+  # over at speed instead of braking to the ring's velocity first. null: not used.
+  target_braking_accel_rad_s2: [19.0, 27.0, 85.0]
+  # The hand-over cost: each target cell is worth the Δt steps fine motion takes to settle
+  # from its centre, run in closed loop on the model with the fine_motion law and gains of
+  # this node-parameters file (the nodes' own), at most handover_max_steps; the schedules
+  # then minimise arrival plus hand-over. null: 0 in every target cell (the time to the set).
+  handover_fine_motion: puma560_nodes.yaml
+  handover_max_steps: 60
   exit_accel_rad_s2: [19.0, 27.0, 85.0]  # leaving the swath: per-joint double-integrator bound
   exit_penalty_steps: 20.0               # … plus this many Δt steps
   exit_halo_cells: 1.5           # > 0: a sample leaving the swath within this many cell sides

@@ -48,7 +48,7 @@ def compile_small_puma_swath(samples, rest_states, **options):
                      (0.1,) * 3, (1.0,) * 3)
     options = SparseCompileOptions(integration_step_s=0.005, n_samples=4, refine_passes=0,
                                    progress=False, workers=0,
-                                   target_position_radius_rad=(0.05,) * 3, **options)
+                                   **{"target_position_radius_rad": (0.05,) * 3, **options})
     return compile_sparse_tables(Puma560(), samples, rest_states, spec, options)[0]
 
 

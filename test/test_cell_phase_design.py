@@ -69,7 +69,11 @@ def _write_config(tmp_path, cells=None, *, without_optional=False, **optimum):
                 doc[section].pop(key, None)
     doc["optimum"].update(optimum)
     doc["cells"].update(cells or {})
-    doc["tasks_file"] = str(Path(__file__).parents[1] / "config" / "puma560_tasks.yaml")
+    config_dir = Path(__file__).parents[1] / "config"
+    doc["tasks_file"] = str(config_dir / "puma560_tasks.yaml")
+    if doc["schedules"].get("handover_fine_motion"):
+        doc["schedules"]["handover_fine_motion"] = str(
+            config_dir / doc["schedules"]["handover_fine_motion"])
     path = tmp_path / "puma.yaml"
     path.write_text(yaml.safe_dump(doc))
     return path
@@ -93,15 +97,20 @@ def test_optional_config_keys_default_to_the_old_behaviour(tmp_path):
     assert config.spec.rest_velocity_split_levels is None
     assert config.options.max_dwell_steps == 1
     assert config.options.target_braking_accel_rad_s2 == ()
+    assert config.handover_nodes_file is None and config.options.handover_law is None
     shipped = load_puma_compile_config(_write_config(tmp_path))
     assert shipped.seeds == "bang_bang" and shipped.options.max_dwell_steps == 12
-    assert shipped.options.target_braking_accel_rad_s2 == ()
+    assert shipped.options.target_braking_accel_rad_s2 == (19.0, 27.0, 85.0)
+    assert shipped.handover_nodes_file.name == "puma560_nodes.yaml"
+    assert shipped.options.handover_max_steps == 60
     braking = _with_key(tmp_path, "schedules", "target_braking_accel_rad_s2", [18, 18.0, 73.0])
     assert load_puma_compile_config(braking).options.target_braking_accel_rad_s2 == (
         18.0, 18.0, 73.0)
     for section, key, bad in [("schedules", "target_braking_accel_rad_s2", value)
                               for value in ([0.0, 27.0, 85.0], [19.0, 27.0], "fast")] + [
-            ("transitions", "max_dwell_steps", value) for value in (0, 1.5)]:
+            ("transitions", "max_dwell_steps", value) for value in (0, 1.5)] + [
+            ("schedules", "handover_max_steps", value) for value in (0, 2.5)] + [
+            ("schedules", "handover_fine_motion", value) for value in ("no_such.yaml", 3)]:
         with pytest.raises(ConfigError, match=key):
             load_puma_compile_config(_with_key(tmp_path, section, key, bad))
     config = load_puma_compile_config(_write_config(tmp_path, seeds="bang_bang",

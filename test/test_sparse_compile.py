@@ -79,11 +79,13 @@ def test_swath_holds_targets_and_every_cell_reaches_them(compiled):
     assert report["passes"][0]["n_cells"] == grid.n_cells
 
 
-@pytest.mark.parametrize("max_dwell_steps", [1, 6])
-def test_expected_steps_satisfy_the_bellman_equation(model, compiled, max_dwell_steps):
-    """Value 0 on the target set, ≥ 1 elsewhere, and one more sweep changes nothing: the
-    chosen input attains the minimum over the 8 inputs of the one-step equation. With the
-    cell-exit mapping a transition costs its mean dwell, a step into a target cell too."""
+@pytest.mark.parametrize("max_dwell_steps, with_handover", [(1, False), (6, False), (6, True)])
+def test_expected_steps_satisfy_the_bellman_equation(model, compiled, max_dwell_steps,
+                                                     with_handover):
+    """Value 0 on the target set (or its hand-over steps), ≥ 1 more elsewhere, and one more
+    sweep changes nothing: the chosen input attains the minimum over the 8 inputs of the
+    one-step equation. With the cell-exit mapping a transition costs its mean dwell, a step
+    into a target cell too, plus that cell's hand-over steps."""
     tables, _ = compiled
     grid = tables.grid
     transitions, exit_cost, dwell = compute_transitions(
@@ -93,22 +95,27 @@ def test_expected_steps_satisfy_the_bellman_equation(model, compiled, max_dwell_
         exit_accel_rad_s2=OPTIONS.exit_accel_rad_s2,
         exit_penalty_steps=OPTIONS.exit_penalty_steps)
     sets = [[c for c in row if c] for row in tables.target_members.tolist()]
+    rng = np.random.default_rng(7)
+    handover = [rng.uniform(0.0, 20.0, len(s)) for s in sets] if with_handover else None
     schedules = compile_exit_cost_schedules(transitions, exit_cost, sets, dwell_steps=dwell,
-                                            tolerance_steps=1e-5)
+                                            handover_steps=handover, tolerance_steps=1e-5)
     if max_dwell_steps == 1:          # the compile's own tables (one-Δt mapping)
         np.testing.assert_array_equal(schedules.best_input, tables.generalized.best_input)
     value = schedules.expected_steps.astype(np.float64)              # (T, rows)
     matrices = probability_matrices(transitions)
     for slot in range(len(sets)):
         goal = schedules.at_target[slot]
-        assert np.all(value[slot][goal] == 0)
+        terminal = np.zeros(goal.shape)
+        if with_handover:
+            terminal[sets[slot]] = handover[slot]
+        np.testing.assert_allclose(value[slot][goal], terminal[goal], rtol=1e-6)
         assert np.all(value[slot][1:][~goal[1:]] >= 1 - 1e-6)
         v = value[slot].copy()
         v[0] = 0.0
         q = np.stack([matrices[u] @ v + dwell[:, u] + exit_cost[:, u, slot]
                       for u in range(8)], axis=1)                       # (rows, U)
         arrive = goal[transitions.image]                                # (rows, U)
-        q = np.where(arrive, dwell, q)
+        q = np.where(arrive, dwell + terminal[transitions.image], q)
         rows = np.flatnonzero(~goal)[1:]
         best = schedules.best_input[slot][rows]
         assert np.all(best >= 0)

@@ -82,20 +82,41 @@ class RolloutServoController(TimeOptimalServoController):
 
     def effort(self, state, target) -> np.ndarray:
         """(n_joints,) effort in N·m, within the limits, for ``state`` and ``target``."""
-        own = self._fast.efforts(self._split(state), self._split(target))
-        if self.settled(state, target):
+        self._split(state), self._split(target)                  # checked here, not per batch
+        return self.efforts_many(np.asarray(state, float)[None], np.asarray(target, float))[0]
+
+    def efforts_many(self, states, target) -> np.ndarray:
+        """(P, n_joints) efforts in N·m, within the limits: the law at each of ``states``
+        (P, 2n) for one ``target`` (2n,) (unchecked: for the compile's hand-over cost,
+        :func:`cell_tables.sparse.handover.settle_steps`). Row p is ``effort(states[p])``."""
+        n = self.n_joints
+        states = np.asarray(states, float)
+        target = np.asarray(target, float)
+        own = self._fast.efforts((states[:, :n], states[:, n:]), (target[:n], target[n:]))
+        moving = ~np.all(np.abs(states - target) <= self._tolerance, axis=1)
+        if not moving.any():
             return own
-        candidates = self._candidates.copy()
-        candidates[0] = own
-        return candidates[self.best_candidate(np.asarray(state, float),
-                                              np.asarray(target, float), candidates)]
+        candidates = np.broadcast_to(self._candidates, (int(moving.sum()),) +
+                                     self._candidates.shape).copy()
+        candidates[:, 0] = own[moving]
+        best = self.best_candidates(states[moving], target, candidates)
+        out = own.copy()
+        out[moving] = candidates[np.arange(len(best)), best]
+        return out
 
     def best_candidate(self, state, target, candidates) -> int:
         """Index into ``candidates`` (C, n) of the one whose rollout from ``state`` settles
         first (the lowest index on ties)."""
+        return int(self.best_candidates(np.asarray(state, float)[None], target,
+                                        np.asarray(candidates, float)[None])[0])
+
+    def best_candidates(self, states, target, candidates) -> np.ndarray:
+        """(P,) index into each state's ``candidates`` (P, C, n) of the one whose rollout from
+        ``states`` (P, 2n) settles first (the lowest index on ties)."""
         n, gains, fast = self.n_joints, self.gains, self._fast
-        states = simulate(fast.model, np.broadcast_to(state, (len(candidates), 2 * n)),
-                          candidates, gains.period_s, gains.rollout_step_s)
+        n_states, n_candidates = candidates.shape[:2]
+        states = simulate(fast.model, np.repeat(states, n_candidates, axis=0),
+                          candidates.reshape(-1, n), gains.period_s, gains.rollout_step_s)
         tolerance = self._tolerance
         inside = []
         for _ in range(int(gains.horizon_steps)):
@@ -106,7 +127,7 @@ class RolloutServoController(TimeOptimalServoController):
         # Settled at period k: inside from k to the horizon's end.
         stays = np.flip(np.cumprod(np.flip(np.array(inside), 0), 0), 0).astype(bool)
         settle_step = np.where(stays.any(axis=0), np.argmax(stays, axis=0), len(inside))
-        return int(np.argmin(settle_step))                 # argmin: the first on ties
+        return np.argmin(settle_step.reshape(n_states, n_candidates), axis=1)   # first on ties
 
 
 __all__ = ["RolloutServoController", "RolloutServoGains"]

@@ -1,7 +1,9 @@
 """Compile the PUMA 560's 6-D tables: OCP trajectories → sparse swath → transitions → schedules.
 
-``python -m cell_tables.puma.compile --config config/puma560.yaml --out-dir build/puma``
-(``--scheduler tcp://host:8786`` runs the chunks on a Dask cluster). The configuration is
+``compile_puma_tables --config config/puma560.yaml --out-dir build/puma``
+(``--scheduler tcp://host:8786`` runs the chunks on a Dask cluster). That command is
+:mod:`cell_controller.offline.compile_puma`, which hands this module the fine-motion law for
+the hand-over cost; ``python -m cell_tables.puma.compile`` compiles configurations without one. The configuration is
 documented in ``config/puma560.yaml``; unknown or missing keys are errors naming the key.
 """
 
@@ -56,7 +58,9 @@ _OPTIONAL = {
     "cells": {"rest_split_levels": (list, [0, 0, 0]),
               "rest_velocity_split_levels": ((list, type(None)), None)},
     "transitions": {"max_dwell_steps": (int, 1)},
-    "schedules": {"target_braking_accel_rad_s2": ((list, type(None)), None)},
+    "schedules": {"target_braking_accel_rad_s2": ((list, type(None)), None),
+                  "handover_fine_motion": ((str, type(None)), None),
+                  "handover_max_steps": (int, 60)},
 }
 
 #: optimum.seeds: the swath's trajectories.
@@ -78,6 +82,7 @@ class PumaCompileConfig:
     source: str = ""
     seeds: str = "min_time"
     bang_bang_slack: float = 0.03
+    handover_nodes_file: Path | None = None
 
 
 def _check(section, value, schema, where, optional=None):
@@ -158,6 +163,15 @@ def load_puma_compile_config(path) -> PumaCompileConfig:
         if min(braking) <= 0:
             raise ConfigError(f"{path}: schedules.target_braking_accel_rad_s2 must be > 0, "
                               f"got {braking}")
+    if sched["handover_max_steps"] < 1:
+        raise ConfigError(f"{path}: schedules.handover_max_steps must be ≥ 1, got "
+                          f"{sched['handover_max_steps']}")
+    handover_file = sched["handover_fine_motion"]
+    if handover_file is not None:
+        handover_file = path.parent / handover_file
+        if not handover_file.is_file():
+            raise ConfigError(f"{path}: schedules.handover_fine_motion: no such file "
+                              f"{handover_file}")
     options = SparseCompileOptions(
         dt_cell_s=float(doc["timing"]["dt_cell_s"]),
         integration_step_s=float(doc["timing"]["integration_step_s"]),
@@ -166,6 +180,7 @@ def load_puma_compile_config(path) -> PumaCompileConfig:
         target_position_radius_rad=tuple(sched["target_position_radius_rad"]),
         target_velocity_radius_rads=tuple(sched["target_velocity_radius_rads"]),
         target_braking_accel_rad_s2=() if braking is None else tuple(map(float, braking)),
+        handover_max_steps=sched["handover_max_steps"],
         exit_accel_rad_s2=tuple(sched["exit_accel_rad_s2"]),
         exit_penalty_steps=float(sched["exit_penalty_steps"]),
         exit_halo_cells=float(sched["exit_halo_cells"]),
@@ -192,7 +207,8 @@ def load_puma_compile_config(path) -> PumaCompileConfig:
                              spec=spec, options=options,
                              table_file=doc["output"]["table_file"], source=str(path),
                              seeds=optimum["seeds"],
-                             bang_bang_slack=float(optimum["bang_bang_slack"]))
+                             bang_bang_slack=float(optimum["bang_bang_slack"]),
+                             handover_nodes_file=handover_file)
 
 
 def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
@@ -248,8 +264,20 @@ def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
 
 
 def compile_puma_tables(config: PumaCompileConfig, *, scheduler=None, workers=None,
-                        progress=True, cache_dir=None):
-    """(CellMapTables, report) for the configuration's task set."""
+                        progress=True, cache_dir=None, handover_law=None):
+    """(CellMapTables, report) for the configuration's task set.
+
+    ``handover_law``: with ``schedules.handover_fine_motion`` set, a callable
+    ``(model, nodes_file, dt_cell_s) → (law, (position_tol_rad, velocity_tol_rads), info)``
+    that builds the fine-motion law of that node-parameters file
+    (:class:`cell_tables.sparse.handover.BatchedLaw`; ``compile_puma_tables`` passes
+    :func:`cell_controller.offline.compile_puma.fine_motion_handover`). The law lives with
+    the online code, so it is handed in rather than imported here.
+    """
+    if config.handover_nodes_file is not None and handover_law is None:   # before the OCPs
+        raise ConfigError(f"{config.source}: schedules.handover_fine_motion needs the "
+                          f"fine-motion law of {config.handover_nodes_file}: compile with "
+                          f"compile_puma_tables (cell_controller.offline.compile_puma)")
     task_set = load_puma_tasks(config.tasks_file, config.model.position_limits_rad)
     samples, t_star = optimal_trajectories(config, task_set.tasks, cache_dir)
     rest = np.array([list(q) + [0.0, 0.0, 0.0] for _, q in task_set.configurations])
@@ -263,11 +291,20 @@ def compile_puma_tables(config: PumaCompileConfig, *, scheduler=None, workers=No
     info = {"tasks": [t.name for t in task_set.tasks],
             "configurations": [name for name, _ in task_set.configurations],
             "t_star_s": t_star, "source": config.source}
+    if config.handover_nodes_file is not None:
+        law, box, law_info = handover_law(config.model, config.handover_nodes_file,
+                                          options.dt_cell_s)
+        options = dataclasses.replace(options, handover_law=law,
+                                      handover_settle_box=tuple(map(float, box)))
+        # The tables are finished by this law: a reader can check it is the one it runs.
+        info["handover"] = {**law_info, "max_steps": options.handover_max_steps,
+                            "settle_box": list(options.handover_settle_box)}
     return compile_sparse_tables(config.model, samples, rest, config.spec, options, info=info,
                                  rollout_starts=starts, rollout_slots=slots)
 
 
-def main(argv=None) -> int:
+def main(argv=None, *, handover_law=None) -> int:
+    """The command line; ``handover_law`` as :func:`compile_puma_tables` takes it."""
     parser = argparse.ArgumentParser(
         prog="compile_puma_tables",
         description="Compile the PUMA 560's sparse 6-D cell-mapping tables.")
@@ -287,7 +324,8 @@ def main(argv=None) -> int:
         started = time.perf_counter()
         tables, report = compile_puma_tables(config, scheduler=args.scheduler,
                                              workers=args.workers,
-                                             progress=not args.no_progress, cache_dir=out_dir)
+                                             progress=not args.no_progress, cache_dir=out_dir,
+                                             handover_law=handover_law)
         path = save_sparse_tables(tables, out_dir / config.table_file)
     except ConfigError as exc:
         print(f"compile_puma_tables: {exc}", file=sys.stderr)

@@ -25,6 +25,7 @@ from ..tablefile import CellMapTables
 from .cells import SparseCellGrid
 from .design import SwathSpec, design_swath, flag_cells, refine_edges, swath_grid
 from .growth import perturbed_starts, rollout_policy
+from .handover import settle_steps
 from .schedules import compile_exit_cost_schedules
 from .transitions import compute_transitions, unique_image_share
 
@@ -42,6 +43,10 @@ class SparseCompileOptions:
     target_braking_accel_rad_s2: per joint (rad/s²), or empty: the target set also takes the
     cells within the position radii that move towards the target no faster than braking at
     this acceleration stops them there (:func:`target_sets`);
+    handover_law: None, or the fine-motion law that finishes from the target sets
+    (:class:`.handover.BatchedLaw`), whose closed-loop settle time from each target cell's
+    centre on the model, in Δt steps, becomes that cell's value (:mod:`.handover`), with
+    handover_settle_box (rad, rad/s) and at most handover_max_steps Δt;
     exit_accel_rad_s2, exit_penalty_steps: the swath's boundary cost
     (:func:`.transitions.exit_cost_steps`); exit_halo_cells, halo_penalty_steps: samples
     leaving the swath this close to a cell land in it at this cost
@@ -60,6 +65,9 @@ class SparseCompileOptions:
     target_position_radius_rad: tuple = (0.0, 0.0, 0.0)
     target_velocity_radius_rads: tuple = (0.0, 0.0, 0.0)
     target_braking_accel_rad_s2: tuple = ()
+    handover_law: object = None
+    handover_settle_box: tuple = (0.03, 0.05)
+    handover_max_steps: int = 60
     exit_accel_rad_s2: tuple = (19.0, 27.0, 85.0)
     exit_penalty_steps: float = 10.0
     exit_halo_cells: float = 0.0
@@ -112,6 +120,26 @@ def target_sets(grid: SparseCellGrid, rest_states, position_radius, velocity_rad
     return sets
 
 
+def handover_steps(model, grid: SparseCellGrid, rest_states, sets, options):
+    """Per target set, fine motion's settle steps from each member's centre
+    (:func:`.handover.settle_steps` with ``options.handover_law``); None without a law."""
+    if options.handover_law is None:
+        return None
+    started = time.perf_counter()
+    centres = grid.centres()
+    position_tol, velocity_tol = options.handover_settle_box
+    out = [settle_steps(model, options.handover_law, centres[np.asarray(members)], state,
+                        period_s=options.dt_cell_s,
+                        integration_step_s=options.integration_step_s,
+                        position_tol_rad=position_tol, velocity_tol_rads=velocity_tol,
+                        max_steps=options.handover_max_steps)
+           for members, state in zip(sets, np.asarray(rest_states, float))]
+    _log.info("hand-over cost: %d target cells in %.1f s, median %.1f Δt steps",
+              sum(len(s) for s in sets), time.perf_counter() - started,
+              float(np.median(np.concatenate(out))))
+    return out
+
+
 def _peak_rss_mib() -> dict:
     own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
@@ -155,8 +183,10 @@ def compile_sparse_tables(model, samples, rest_states, spec: SwathSpec,
         sets = target_sets(grid, rest_states, options.target_position_radius_rad,
                            options.target_velocity_radius_rads,
                            options.target_braking_accel_rad_s2)
+        handover = handover_steps(model, grid, rest_states, sets, options)
         schedules = compile_exit_cost_schedules(transitions, exit_cost, sets,
-                                                dwell_steps=dwell_steps)
+                                                dwell_steps=dwell_steps,
+                                                handover_steps=handover)
         done = time.perf_counter()
         reachable = [float(np.mean(schedules.reachable(s)[1:])) for s in range(len(sets))]
         passes.append({"pass": refinement, "n_cells": grid.n_cells, "counts": list(grid.counts),

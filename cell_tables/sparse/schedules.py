@@ -30,8 +30,29 @@ _log = logging.getLogger(__name__)
 _NEVER = np.float32(1e6)
 
 
+def _terminal_values(target_sets, handover_steps, shape) -> np.ndarray:
+    """(rows, T) float32: each target set's hand-over steps on its cells, 0 elsewhere."""
+    terminal = np.zeros(shape, np.float32)
+    if handover_steps is None:
+        return terminal
+    if len(handover_steps) != len(target_sets):
+        raise DimensionError(f"handover_steps: expected one array per target set "
+                             f"({len(target_sets)}) instead of {len(handover_steps)}")
+    for slot, (members, steps) in enumerate(zip(target_sets, handover_steps)):
+        members = np.asarray(members, np.int64)
+        steps = np.asarray(steps, np.float32)
+        if steps.shape != members.shape:
+            raise DimensionError(f"handover_steps[{slot}]: expected shape {members.shape} "
+                                 f"instead of {steps.shape}")
+        if not np.all(np.isfinite(steps) & (steps >= 0)):
+            raise DimensionError(f"handover_steps[{slot}]: expected finite steps ≥ 0")
+        terminal[members, slot] = steps
+    return terminal
+
+
 def compile_exit_cost_schedules(transitions: TransitionTable, exit_cost, target_sets, *,
-                                dwell_steps=None, tolerance_steps: float = 1e-3,
+                                dwell_steps=None, handover_steps=None,
+                                tolerance_steps: float = 1e-3,
                                 max_sweeps: int = 5000) -> ExpectedTimeScheduleTable:
     """Value iteration for the minimum expected number of Δt steps to each target set.
 
@@ -39,6 +60,9 @@ def compile_exit_cost_schedules(transitions: TransitionTable, exit_cost, target_
     cost of the samples that leave the swath (their probability is in the sink column, whose
     value is 0). ``dwell_steps``: (n_cells + 1, U), each transition's mean duration in Δt
     steps (the cell-exit mapping, :func:`.transitions.map_chunk`); None: one step each.
+    ``handover_steps``: per target set, (len(set),) Δt steps fine motion takes from each of
+    its cells, in the set's order (:mod:`.handover`): the target cells' value, so the
+    schedules minimise arrival plus hand-over; None: 0 (the time to the set alone).
     Ties go to the lower input index.
     """
     n_rows, n_inputs = transitions.image.shape
@@ -48,6 +72,7 @@ def compile_exit_cost_schedules(transitions: TransitionTable, exit_cost, target_
         raise DimensionError(f"exit_cost: expected shape {(n_rows, n_inputs, members.shape[0])} "
                              f"instead of {exit_cost.shape}")
     goal = np.ascontiguousarray(is_target.T)                          # (rows, T)
+    terminal = _terminal_values(target_sets, handover_steps, goal.shape)
     dwell = (np.ones((n_rows, n_inputs), np.float32) if dwell_steps is None
              else np.asarray(dwell_steps, np.float32))
     if dwell.shape != (n_rows, n_inputs):
@@ -69,10 +94,11 @@ def compile_exit_cost_schedules(transitions: TransitionTable, exit_cost, target_
         constant.append(dwell[:, u, None] + exit_cost[:, u, :])
         # The arrival convention decides on the centre's image; the step costs the samples'
         # mean dwell, as every other step: the state entering the cell is anywhere in it.
-        hit = np.nonzero(goal[transitions.image[:, u]])
-        arrive.append((hit, dwell[hit[0], u]))
+        image = transitions.image[:, u]
+        hit = np.nonzero(goal[image])
+        arrive.append((hit, dwell[hit[0], u] + terminal[image[hit[0]], hit[1]]))
     goal_at = np.nonzero(goal)
-    value = np.zeros(goal.shape, np.float32)
+    value = terminal.copy()
     for sweep in range(max_sweeps):
         candidates = []
         for matrix, inv, const, (hit, hit_steps) in zip(off_diagonal, inv_leave, constant,
@@ -85,7 +111,7 @@ def compile_exit_cost_schedules(transitions: TransitionTable, exit_cost, target_
             q[hit] = hit_steps
             candidates.append(q)
         new = np.minimum.reduce(candidates)
-        new[goal_at] = 0
+        new[goal_at] = terminal[goal_at]
         new[0] = 0                            # the sink: its exit cost is in `const`
         change = float(np.max(np.abs(new - value)))
         value = new
