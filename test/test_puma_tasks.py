@@ -1,5 +1,7 @@
 """The PUMA 560 task set of config/puma560_tasks.yaml and its loader's checks."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -24,8 +26,12 @@ def write(tmp_path, text):
     return path
 
 
-def test_default_task_set_is_documented_size_and_within_limits():
-    tasks = load_puma_tasks()
+SECOND = Path(__file__).parents[1] / "config" / "puma560_tasks_second.yaml"
+
+
+@pytest.mark.parametrize("path", [None, SECOND], ids=["shipped", "second"])
+def test_default_task_set_is_documented_size_and_within_limits(path):
+    tasks = load_puma_tasks(path)
     assert len(tasks.configurations) >= 4 and len(tasks.tasks) >= 12
     assert tasks.is_tour
     lo, hi = Puma560().position_limits_rad
@@ -39,6 +45,26 @@ def test_default_task_set_is_documented_size_and_within_limits():
     assert len({t.name for t in tasks.tasks}) == len(tasks.tasks)
     assert tasks.task(tasks.tasks[3].name) is tasks.tasks[3]
     assert default_tasks_file().name == "puma560_tasks.yaml"
+
+
+def test_the_second_set_shares_no_configuration_with_the_shipped_one():
+    shipped = {tuple(q) for _, q in load_puma_tasks().configurations}
+    assert not shipped & {tuple(q) for _, q in load_puma_tasks(SECOND).configurations}
+
+
+def test_tables_for_other_tasks_are_refused_by_name(small_puma_tables, tmp_path, capsys):
+    """The benchmark and the compile refuse a task file that does not fit, before any OCP."""
+    from cell_controller.offline.benchmark import main as benchmark
+    from cell_tables.puma.compile import main as compile_puma
+
+    path, _ = small_puma_tables
+    assert benchmark(["--only", "puma", "--puma-tables", str(path),
+                      "--puma-tasks", str(SECOND)]) == 2
+    assert "no compiled target for the moves" in capsys.readouterr().err
+    config = Path(__file__).parents[1] / "config" / "puma560.yaml"
+    assert compile_puma(["--config", str(config), "--tasks", str(tmp_path / "none.yaml"),
+                         "--out-dir", str(tmp_path)]) == 2
+    assert "--tasks: no such file" in capsys.readouterr().err
 
 
 def test_small_file_loads(tmp_path):

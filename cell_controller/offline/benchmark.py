@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cell_tables.errors import CellMappingError
 from cell_tables.resources import config_dir
 
 
@@ -100,6 +101,9 @@ def main(argv=None) -> int:
                                            "latency", "puma"], default=None)
     parser.add_argument("--puma-tables", type=Path, default=None,
                         help="PUMA table file (compile_puma_tables) for the PUMA section")
+    parser.add_argument("--puma-tasks", type=Path, default=None,
+                        help="PUMA task file the tables were compiled for (default: the "
+                             "shipped config/puma560_tasks.yaml)")
     parser.add_argument("--seed", type=int, default=None,
                         help="seed of the random task set (default: the fixed benchmark seed)")
     parser.add_argument("--n-random", type=int, default=100,
@@ -128,7 +132,7 @@ def main(argv=None) -> int:
         sections["latency"] = node_benchmarks.bench_latency
     if args.puma_tables is not None:
         from cell_controller.offline.puma_benchmark import bench_puma
-        sections["puma"] = lambda: bench_puma(args.puma_tables,
+        sections["puma"] = lambda: bench_puma(args.puma_tables, tasks_file=args.puma_tasks,
                                               json_out=details.setdefault("puma", {}))
     elif args.only == "puma":
         parser.error("--only puma needs --puma-tables (compile_puma_tables writes them)")
@@ -136,7 +140,11 @@ def main(argv=None) -> int:
     for name, fn in sections.items():
         # The sweep compiles a dozen tables: only when asked for.
         if args.only == name or (args.only is None and name != "sweep"):
-            rows.extend(fn())
+            try:
+                rows.extend(fn())
+            except CellMappingError as exc:       # bad tables, tasks or config: no traceback
+                print(f"benchmark: {exc}", file=sys.stderr)
+                return 2
     print(f"Machine: {_machine()}; date {time.strftime('%Y-%m-%d')}")
     print("| measurement | result | target |\n|---|---|---|")
     for what, result, target in rows:

@@ -28,6 +28,7 @@ import numpy as np
 from cell_controller.core.fine_motion_laws import make_fine_motion, make_gains, with_period
 from cell_controller.offline.closed_loop import (LoopSettings, RatioSummary, cell_mapping_factory,
                                                  ratios_to_optimum, run_tasks)
+from cell_tables.errors import ConfigError
 
 #: ω (rad/s) tried for the computed-torque peer (Kp = ω², Kd = 2ω).
 PEER_OMEGAS = (10.0, 15.0, 20.0, 25.0, 35.0, 50.0)
@@ -119,6 +120,13 @@ def bench_puma(tables_path, *, tasks_file=None, window_s=2.0, json_out=None) -> 
     tables = open_tables(tables_path)
     model = tables.model
     moves = moves_of(load_puma_tasks(tasks_file, model.position_limits_rad))
+    compiled = np.asarray(tables.target_states, float)
+    foreign = [m.name for m in moves
+               if not np.any(np.all(np.isclose(compiled, m.target_state, atol=1e-9), axis=1))]
+    if foreign:
+        raise ConfigError(f"{tables_path}: no compiled target for the moves {foreign} of "
+                          f"{tasks_file or 'the shipped task set'}: compile the tables for "
+                          f"that task file (compile_puma_tables --tasks)")
     optimum = optimal_times(model, moves)
     if any(t is None for t in optimum):
         usable = [i for i, t in enumerate(optimum) if t is not None]

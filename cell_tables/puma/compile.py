@@ -290,7 +290,8 @@ def compile_puma_tables(config: PumaCompileConfig, *, scheduler=None, workers=No
                                   else workers)
     info = {"tasks": [t.name for t in task_set.tasks],
             "configurations": [name for name, _ in task_set.configurations],
-            "t_star_s": t_star, "source": config.source}
+            "t_star_s": t_star, "source": config.source,
+            "tasks_file": config.tasks_file.name}
     if config.handover_nodes_file is not None:
         law, box, law_info = handover_law(config.model, config.handover_nodes_file,
                                           options.dt_cell_s)
@@ -314,11 +315,18 @@ def main(argv=None, *, handover_law=None) -> int:
                         help="Dask distributed scheduler address (default: local processes)")
     parser.add_argument("--workers", type=int, default=None,
                         help="local worker processes (default: the config's, else every core)")
+    parser.add_argument("--tasks", type=Path, default=None,
+                        help="task file instead of the config's tasks_file (e.g. "
+                             "config/puma560_tasks_second.yaml)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
         config = load_puma_compile_config(args.config)
+        if args.tasks is not None:
+            if not args.tasks.is_file():
+                raise ConfigError(f"--tasks: no such file {args.tasks}")
+            config = dataclasses.replace(config, tasks_file=args.tasks)
         out_dir = Path(args.out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
         started = time.perf_counter()
