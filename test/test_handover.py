@@ -122,6 +122,17 @@ def test_the_compile_takes_the_nodes_fine_motion_law():
     assert info["gains"]["kp"] == params["kp"] and info["gains"]["period_s"] == 0.01
 
 
+def test_fine_motion_is_told_when_it_is_not_the_law_the_tables_assumed():
+    from cell_controller.core.fine_motion_laws import handover_mismatch
+
+    info = {"handover": {"law": "rollout_servo"}}
+    assert handover_mismatch(info, "rollout_servo") is None
+    assert handover_mismatch({}, "computed_torque") is None       # no hand-over cost
+    assert handover_mismatch(None, "computed_torque") is None
+    message = handover_mismatch(info, "computed_torque")
+    assert "rollout_servo" in message and "computed_torque" in message
+
+
 def test_a_hand_over_config_needs_the_law(tmp_path):
     from cell_tables.puma.compile import compile_puma_tables, load_puma_compile_config
 

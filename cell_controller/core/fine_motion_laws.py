@@ -87,10 +87,21 @@ def with_period(gains, period_s: float):
     return dataclasses.replace(gains, period_s=float(period_s))
 
 
+def handover_mismatch(tables_info, law: str) -> str | None:
+    """Why ``law`` does not fit tables whose hand-over cost another law's settle times gave
+    (``tables_info["handover"]["law"]``, :mod:`cell_tables.sparse.handover`), or None if it
+    fits or the tables have no hand-over cost."""
+    compiled_for = ((tables_info or {}).get("handover") or {}).get("law")
+    if compiled_for in (None, law):
+        return None
+    return (f"the tables' hand-over cost is {compiled_for}'s settle time; this node runs "
+            f"{law}, so the cells may hand over where it finishes slower")
+
+
 def make_fine_motion(model, gains) -> FineMotionController:
     """The controller of the law ``gains`` belong to, on ``model``."""
     return LAWS[law_of(gains)][0](model, gains)
 
 
-__all__ = ["LAWS", "LAW_CHOICES", "default_gains", "law_of", "make_fine_motion", "make_gains",
-           "resolve_law", "with_period"]
+__all__ = ["LAWS", "LAW_CHOICES", "default_gains", "handover_mismatch", "law_of",
+           "make_fine_motion", "make_gains", "resolve_law", "with_period"]

@@ -48,7 +48,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, Header, String
 
 from cell_controller.core.fine_motion import FineMotionController
-from cell_controller.core.fine_motion_laws import (LAW_CHOICES, default_gains, make_fine_motion,
+from cell_controller.core.fine_motion_laws import (LAW_CHOICES, default_gains,
+                                                    handover_mismatch, make_fine_motion,
                                                     make_gains, resolve_law, with_period)
 from cell_controller.core.handoff import Arrival, OwnershipGate
 from cell_controller.core.joint_io import StateError, state_from_named
@@ -89,12 +90,9 @@ class FineMotionNode(Node):
         self.law = resolve_law(self.model, rc.declare(
             self, "law", "auto", f"fine-motion law: one of {list(LAW_CHOICES)} (auto: PD plus "
             f"gravity for one joint, computed torque for an arm)", read_only=True))
-        compiled_for = ((tables.info or {}).get("handover") or {}).get("law")
-        if compiled_for not in (None, self.law):
-            # The schedules value each target cell by that law's settle time from it.
-            self.get_logger().warning(
-                f"the tables' hand-over cost is {compiled_for}'s settle time; this node runs "
-                f"{self.law}, so the cells may hand over where it finishes slower")
+        mismatch = handover_mismatch(tables.info, self.law)
+        if mismatch:
+            self.get_logger().warning(mismatch)
         defaults = default_gains(self.law)
         units = ("N·m/rad", "N·m·s/rad") if self.law == "pd_gravity" else ("1/s²", "1/s")
         values = {
