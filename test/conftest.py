@@ -52,6 +52,31 @@ def compile_small_puma_swath(samples, rest_states, **options):
     return compile_sparse_tables(Puma560(), samples, rest_states, spec, options)[0]
 
 
+def write_puma_compile_config(tmp_path, cells=None, *, without_optional=False, **optimum):
+    """The shipped config/puma560.yaml in ``tmp_path`` with ``cells`` and ``optimum`` keys
+    changed, its files made absolute; ``without_optional``: as written before the optional
+    keys existed."""
+    import yaml
+
+    from cell_tables.puma.compile import _OPTIONAL
+
+    doc = yaml.safe_load((Path(__file__).parents[1] / "config" / "puma560.yaml").read_text())
+    if without_optional:          # as a file written before the optional keys existed
+        for section, keys in _OPTIONAL.items():
+            for key in keys:
+                doc[section].pop(key, None)
+    doc["optimum"].update(optimum)
+    doc["cells"].update(cells or {})
+    config_dir = Path(__file__).parents[1] / "config"
+    doc["tasks_file"] = str(config_dir / "puma560_tasks.yaml")
+    if doc["schedules"].get("handover_fine_motion"):
+        doc["schedules"]["handover_fine_motion"] = str(
+            config_dir / doc["schedules"]["handover_fine_motion"])
+    path = tmp_path / "puma.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
 @pytest.fixture(scope="session")
 def small_puma_tables(tmp_path_factory):
     """(path, tables): sparse PUMA tables of about a thousand 6-D cells around the straight

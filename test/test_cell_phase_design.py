@@ -8,6 +8,7 @@ import yaml
 from cell_tables.cells import SINK
 from cell_tables.errors import ConfigError
 from cell_tables.sparse.design import _margins_in_cells, axis_edges, design_swath, split_towards
+from conftest import write_puma_compile_config
 from test_sparse_cells import _spec  # the same small 2-D design
 
 
@@ -57,31 +58,9 @@ def test_rest_split_levels_narrow_the_target_cells_only():
     assert only[2].size == plain[2].size + 4 and only[3].size == plain[3].size + 2
 
 
-def _write_config(tmp_path, cells=None, *, without_optional=False, **optimum):
-    from pathlib import Path
-
-    from cell_tables.puma.compile import _OPTIONAL
-
-    doc = yaml.safe_load((Path(__file__).parents[1] / "config" / "puma560.yaml").read_text())
-    if without_optional:          # as a file written before the optional keys existed
-        for section, keys in _OPTIONAL.items():
-            for key in keys:
-                doc[section].pop(key, None)
-    doc["optimum"].update(optimum)
-    doc["cells"].update(cells or {})
-    config_dir = Path(__file__).parents[1] / "config"
-    doc["tasks_file"] = str(config_dir / "puma560_tasks.yaml")
-    if doc["schedules"].get("handover_fine_motion"):
-        doc["schedules"]["handover_fine_motion"] = str(
-            config_dir / doc["schedules"]["handover_fine_motion"])
-    path = tmp_path / "puma.yaml"
-    path.write_text(yaml.safe_dump(doc))
-    return path
-
-
 def _with_key(tmp_path, section, key, value):
     """The shipped config with ``section.key`` set to ``value``."""
-    path = _write_config(tmp_path)
+    path = write_puma_compile_config(tmp_path)
     doc = yaml.safe_load(path.read_text())
     doc[section][key] = value
     path.write_text(yaml.safe_dump(doc))
@@ -91,14 +70,14 @@ def _with_key(tmp_path, section, key, value):
 def test_optional_config_keys_default_to_the_old_behaviour(tmp_path):
     from cell_tables.puma.compile import load_puma_compile_config
 
-    config = load_puma_compile_config(_write_config(tmp_path, without_optional=True))
+    config = load_puma_compile_config(write_puma_compile_config(tmp_path, without_optional=True))
     assert config.seeds == "min_time"
     assert config.spec.rest_split_levels == (0, 0, 0)
     assert config.spec.rest_velocity_split_levels is None
     assert config.options.max_dwell_steps == 1
     assert config.options.target_braking_accel_rad_s2 == ()
     assert config.handover_nodes_file is None and config.options.handover_law is None
-    shipped = load_puma_compile_config(_write_config(tmp_path))
+    shipped = load_puma_compile_config(write_puma_compile_config(tmp_path))
     assert shipped.seeds == "bang_bang" and shipped.options.max_dwell_steps == 12
     assert shipped.options.target_braking_accel_rad_s2 == (19.0, 27.0, 85.0)
     assert shipped.handover_nodes_file.name == "puma560_nodes.yaml"
@@ -109,24 +88,24 @@ def test_optional_config_keys_default_to_the_old_behaviour(tmp_path):
     for section, key, bad in [("schedules", "target_braking_accel_rad_s2", value)
                               for value in ([0.0, 27.0, 85.0], [19.0, 27.0], "fast")] + [
             ("transitions", "max_dwell_steps", value) for value in (0, 1.5)] + [
-            ("schedules", "handover_max_steps", value) for value in (0, 2.5)] + [
+            ("schedules", "handover_max_steps", value) for value in (0, 2.5, True)] + [
             ("schedules", "handover_fine_motion", value) for value in ("no_such.yaml", 3)]:
         with pytest.raises(ConfigError, match=key):
             load_puma_compile_config(_with_key(tmp_path, section, key, bad))
-    config = load_puma_compile_config(_write_config(tmp_path, seeds="bang_bang",
+    config = load_puma_compile_config(write_puma_compile_config(tmp_path, seeds="bang_bang",
                                                     bang_bang_slack=0.05))
     assert config.seeds == "bang_bang" and config.bang_bang_slack == 0.05
-    config = load_puma_compile_config(_write_config(
+    config = load_puma_compile_config(write_puma_compile_config(
         tmp_path, cells={"rest_split_levels": [1, 0, 0], "rest_velocity_split_levels": [2, 2, 1]}))
     assert config.spec.rest_split_levels == (1, 0, 0)
     assert config.spec.rest_velocity_split_levels == (2, 2, 1)
     for bad in ({"seeds": "bang"}, {"bang_bang_slack": -0.1}, {"slack": 0.1}):
         with pytest.raises(ConfigError):
-            load_puma_compile_config(_write_config(tmp_path, **bad))
+            load_puma_compile_config(write_puma_compile_config(tmp_path, **bad))
     for bad in ({"rest_split_levels": [1.5, 0, 0]}, {"rest_velocity_split_levels": [1, 1]},
                 {"rest_velocity_split_levels": 2}):
         with pytest.raises(ConfigError):
-            load_puma_compile_config(_write_config(tmp_path, cells=bad))
+            load_puma_compile_config(write_puma_compile_config(tmp_path, cells=bad))
 
 
 @pytest.mark.slow

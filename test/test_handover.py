@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from conftest import PUMA_NEAR, PUMA_START, compile_small_puma_swath
+from conftest import (PUMA_NEAR, PUMA_START, compile_small_puma_swath,
+                      write_puma_compile_config)
 
 from cell_controller.core.rollout_servo import RolloutServoController, RolloutServoGains
 from cell_controller.offline.compile_puma import fine_motion_handover
@@ -39,18 +40,15 @@ def _moving_states(seed, count=6):
 
 
 def _settle_steps_one_by_one(model, law, state, max_steps, quiet_steps=8):
-    """The oracle: one state, the law's single-state effort, the box checked each period."""
+    """The oracle: one state, the law's single-state effort; the first period k ≤ max_steps
+    from which the state is in the box for quiet_steps + 1 periods running, else max_steps."""
     tolerance = np.array([0.03] * 3 + [0.05] * 3)
-    entry = None
-    for period in range(max_steps):
-        if np.all(np.abs(state - TARGET) <= tolerance):
-            entry = period if entry is None else entry
-            if period - entry >= quiet_steps:
-                return entry
-        else:
-            entry = None
+    inside = []
+    for _ in range(max_steps + quiet_steps + 1):
+        inside.append(bool(np.all(np.abs(state - TARGET) <= tolerance)))
         state = simulate(model, state, law.effort(state, TARGET), 0.01, 0.005)
-    return max_steps
+    return next((k for k in range(max_steps + 1) if all(inside[k:k + quiet_steps + 1])),
+                max_steps)
 
 
 @pytest.mark.parametrize("seed", [0, 1])
@@ -71,6 +69,20 @@ def test_settle_steps_match_a_per_state_loop(servo, seed):
     assert np.all(steps[:-1] > 0)
 
 
+def test_the_window_caps_at_max_steps_and_counts_a_settle_at_the_cap(servo):
+    """At rest on the target: 0 even with max_steps = 1. A moving state that settles at
+    period s: s with max_steps = s (the cap itself counts), max_steps with max_steps < s."""
+    at_rest = TARGET[None]
+    assert settle_steps(servo.model, servo, at_rest, TARGET, max_steps=1, **BOX, **TIMING)[0] == 0
+    moving = _moving_states(0)[:1]
+    settled_at = settle_steps(servo.model, servo, moving, TARGET, max_steps=60, **BOX, **TIMING)
+    s = int(settled_at[0])
+    assert 2 <= s < 60
+    for cap, expected in ((s, s), (s - 1, s - 1), (1, 1)):
+        assert settle_steps(servo.model, servo, moving, TARGET, max_steps=cap, **BOX,
+                            **TIMING)[0] == expected
+
+
 def test_a_law_that_never_settles_costs_max_steps():
     class Limp:                                 # no effort: the arm falls under gravity
         def efforts_many(self, states, target):
@@ -85,8 +97,9 @@ def test_bad_arguments_are_refused(servo):
     states = _moving_states(0)
     with pytest.raises(DimensionError, match="states"):
         settle_steps(servo.model, servo, states[:, :3], TARGET, max_steps=5, **BOX, **TIMING)
-    with pytest.raises(ConfigError, match="max_steps"):
-        settle_steps(servo.model, servo, states, TARGET, max_steps=0, **BOX, **TIMING)
+    for bad in (0, True, 2.5):
+        with pytest.raises(ConfigError, match="max_steps"):
+            settle_steps(servo.model, servo, states, TARGET, max_steps=bad, **BOX, **TIMING)
     with pytest.raises(TimingError, match="integration_step_s"):
         settle_steps(servo.model, servo, states, TARGET, max_steps=5, period_s=0.01,
                      integration_step_s=0.003, **BOX)
@@ -136,11 +149,26 @@ def test_fine_motion_is_told_when_it_is_not_the_law_the_tables_assumed():
 def test_a_hand_over_config_needs_the_law(tmp_path):
     from cell_tables.puma.compile import compile_puma_tables, load_puma_compile_config
 
-    doc = yaml.safe_load((CONFIG / "puma560.yaml").read_text())
-    doc["tasks_file"] = str(CONFIG / "puma560_tasks.yaml")
-    doc["schedules"]["handover_fine_motion"] = str(CONFIG / "puma560_nodes.yaml")
-    path = tmp_path / "puma.yaml"
-    path.write_text(yaml.safe_dump(doc))
-    config = load_puma_compile_config(path)
+    config = load_puma_compile_config(write_puma_compile_config(tmp_path))
+    assert config.handover_nodes_file is not None          # the shipped config has one
     with pytest.raises(ConfigError, match="handover_fine_motion needs the fine-motion law"):
         compile_puma_tables(config, cache_dir=tmp_path)
+
+
+def test_a_law_without_a_batch_is_evaluated_state_by_state(tmp_path):
+    """Computed torque has no efforts_many: the compile evaluates it state by state, as the
+    node would."""
+    from cell_controller.core.fine_motion_laws import make_fine_motion, make_gains
+
+    nodes = yaml.safe_load((CONFIG / "puma560_nodes.yaml").read_text())
+    nodes["fine_motion"]["ros__parameters"].update(law="computed_torque", kp=[400.0] * 3,
+                                                   kd=[40.0] * 3)
+    path = tmp_path / "nodes.yaml"
+    path.write_text(yaml.safe_dump(nodes))
+    law, box, info = fine_motion_handover(Puma560(), path, 0.01)
+    assert info["law"] == "computed_torque" and box == (0.03, 0.05)
+    reference = make_fine_motion(Puma560(), make_gains("computed_torque", kp=[400.0] * 3,
+                                                        kd=[40.0] * 3))
+    states = _moving_states(1)
+    np.testing.assert_allclose(law.efforts_many(states, TARGET),
+                               [reference.effort(state, TARGET) for state in states])

@@ -53,7 +53,8 @@ def test_the_second_set_shares_no_configuration_with_the_shipped_one():
 
 
 def test_tables_for_other_tasks_are_refused_by_name(small_puma_tables, tmp_path, capsys):
-    """The benchmark and the compile refuse a task file that does not fit, before any OCP."""
+    """The benchmark refuses tables without a compiled target for a task of the file, and the
+    compile a task file that is not there, both before any OCP."""
     from cell_controller.offline.benchmark import main as benchmark
     from cell_tables.puma.compile import main as compile_puma
 

@@ -104,8 +104,9 @@ def _check(section, value, schema, where, optional=None):
             value.setdefault(key, default)
             _check(key, value[key], sub, f"{where}.{key}")
         return
-    ok = isinstance(value, schema) or (schema is float and isinstance(value, int)
-                                       and not isinstance(value, bool))
+    # bool is an int to isinstance: `true` is no count of steps.
+    ok = (isinstance(value, schema) and not (isinstance(value, bool) and schema is not bool)
+          ) or (schema is float and isinstance(value, int) and not isinstance(value, bool))
     if not ok:
         raise ConfigError(f"{where}: expected {getattr(schema, '__name__', schema)} instead of "
                           f"{value!r}")
@@ -299,6 +300,7 @@ def compile_puma_tables(config: PumaCompileConfig, *, scheduler=None, workers=No
                                       handover_settle_box=tuple(map(float, box)))
         # The tables are finished by this law: a reader can check it is the one it runs.
         info["handover"] = {**law_info, "max_steps": options.handover_max_steps,
+                            "quiet_steps": options.handover_quiet_steps,
                             "settle_box": list(options.handover_settle_box)}
     return compile_sparse_tables(config.model, samples, rest, config.spec, options, info=info,
                                  rollout_starts=starts, rollout_slots=slots)

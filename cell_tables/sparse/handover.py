@@ -38,11 +38,12 @@ def settle_steps(model: Model, law: BatchedLaw, states, target, *, period_s: flo
     """(P,) float64: the periods ``law`` takes on ``model`` from each of ``states`` (P, 2n)
     until the state is in the settle box around ``target`` (2n,) (|q − q*| ≤
     ``position_tol_rad`` and |q̇ − q̇*| ≤ ``velocity_tol_rads`` per joint) and stays there
-    for ``quiet_steps`` periods; ``max_steps`` where it does not within that many.
+    for ``quiet_steps`` periods; ``max_steps`` where it has not entered by period
+    ``max_steps`` (the loop runs ``quiet_steps`` further to check the last entries).
 
     Each period holds the law's effort (a zero-order hold, as online) and integrates it with
-    RK4 at ``integration_step_s``. A state leaves the batch once settled, so the cost is
-    dominated by the slow ones.
+    RK4 at ``integration_step_s``. A state leaves the batch once settled or past entering,
+    so the cost is dominated by the slow ones.
     """
     states = np.array(states, dtype=float)
     target = np.asarray(target, dtype=float)
@@ -50,23 +51,25 @@ def settle_steps(model: Model, law: BatchedLaw, states, target, *, period_s: flo
     if states.ndim != 2 or states.shape[1] != 2 * n or target.shape != (2 * n,):
         raise DimensionError(f"settle_steps: expected states (P, {2 * n}) and target "
                              f"({2 * n},) instead of {states.shape} and {target.shape}")
-    if int(max_steps) != max_steps or max_steps < 1 or int(quiet_steps) != quiet_steps \
-            or quiet_steps < 0:
-        raise ConfigError(f"settle_steps: expected max_steps ≥ 1 and quiet_steps ≥ 0 "
-                          f"(integers) instead of {max_steps!r} and {quiet_steps!r}")
+    if not all(isinstance(k, (int, np.integer)) and not isinstance(k, bool)
+               for k in (max_steps, quiet_steps)) or max_steps < 1 or quiet_steps < 0:
+        raise ConfigError(f"settle_steps: expected integers max_steps ≥ 1 and quiet_steps ≥ 0 "
+                          f"instead of {max_steps!r} and {quiet_steps!r}")
     compute_n_steps(period_s, integration_step_s, what="settle_steps: period_s / "
                     "integration_step_s")
     tolerance = np.concatenate([np.full(n, position_tol_rad), np.full(n, velocity_tol_rads)])
     steps = np.full(len(states), float(max_steps))
     entered = np.full(len(states), -1)          # period of the latest entry into the box
     active = np.arange(len(states))
-    for period in range(int(max_steps)):
+    for period in range(max_steps + quiet_steps + 1):
         inside = np.all(np.abs(states[active] - target) <= tolerance, axis=1)
         entry = np.where(inside, np.where(entered[active] < 0, period, entered[active]), -1)
         entered[active] = entry
         quiet = inside & (period - entry >= quiet_steps)
-        steps[active[quiet]] = entry[quiet]
-        active = active[~quiet]
+        steps[active[quiet]] = np.minimum(entry[quiet], max_steps)
+        # Settled, or outside with no entry left by max_steps: max_steps (already set).
+        done = quiet | (~inside & (period >= max_steps)) | (entry > max_steps)
+        active = active[~done]
         if not active.size:
             break
         effort = law.efforts_many(states[active], target)

@@ -46,7 +46,8 @@ class SparseCompileOptions:
     handover_law: None, or the fine-motion law that finishes from the target sets
     (:class:`.handover.BatchedLaw`), whose closed-loop settle time from each target cell's
     centre on the model, in Δt steps, becomes that cell's value (:mod:`.handover`), with
-    handover_settle_box (rad, rad/s) and at most handover_max_steps Δt;
+    handover_settle_box (rad, rad/s), at most handover_max_steps Δt, settled once inside
+    for handover_quiet_steps;
     exit_accel_rad_s2, exit_penalty_steps: the swath's boundary cost
     (:func:`.transitions.exit_cost_steps`); exit_halo_cells, halo_penalty_steps: samples
     leaving the swath this close to a cell land in it at this cost
@@ -68,6 +69,7 @@ class SparseCompileOptions:
     handover_law: object = None
     handover_settle_box: tuple = (0.03, 0.05)
     handover_max_steps: int = 60
+    handover_quiet_steps: int = 8
     exit_accel_rad_s2: tuple = (19.0, 27.0, 85.0)
     exit_penalty_steps: float = 10.0
     exit_halo_cells: float = 0.0
@@ -132,7 +134,8 @@ def handover_steps(model, grid: SparseCellGrid, rest_states, sets, options):
                         period_s=options.dt_cell_s,
                         integration_step_s=options.integration_step_s,
                         position_tol_rad=position_tol, velocity_tol_rads=velocity_tol,
-                        max_steps=options.handover_max_steps)
+                        max_steps=options.handover_max_steps,
+                        quiet_steps=options.handover_quiet_steps)
            for members, state in zip(sets, np.asarray(rest_states, float))]
     _log.info("hand-over cost: %d target cells in %.1f s, median %.1f Δt steps",
               sum(len(s) for s in sets), time.perf_counter() - started,
