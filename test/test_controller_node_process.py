@@ -65,9 +65,15 @@ def test_sigterm_mid_task_hands_fine_motion_a_hold_and_ends_every_status(
     state_pub = probe.create_publisher(JointState, rc.JOINT_STATES, rc.STREAM_QOS)
     target_pub = probe.create_publisher(JointTrajectory, rc.TARGET, 10)     # volatile
 
-    def spin_until(predicate, timeout_s=30.0):
+    def spin_until(predicate, timeout_s=30.0, after_exit_s=2.0):
         deadline = time.monotonic() + timeout_s
-        while not predicate() and time.monotonic() < deadline and child.poll() is None:
+        exited_at = None
+        while not predicate() and time.monotonic() < deadline:
+            if child.poll() is not None:
+                # What it sent before it went may still wait in our readers' queues.
+                exited_at = exited_at or time.monotonic()
+                if time.monotonic() - exited_at > after_exit_s:
+                    break
             spinner.spin_once(timeout_sec=0.05)
         return predicate()
 

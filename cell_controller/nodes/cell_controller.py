@@ -268,8 +268,12 @@ class CellControllerNode(Node):
         """Before the node goes: fine motion holds a safe position, statuses end."""
         from rclpy.duration import Duration
         self._emit(self.supervisor.shutdown())
+        # Delivered before the node goes: fine motion must get its hold. At most 2 s in all
+        # (loopback needs ms; a loaded machine took over 0.5 s; a dead reader never acks).
+        deadline = time.monotonic() + 2.0
         for pub in (self.handoff_pub, self.status_pub):
-            pub.wait_for_all_acked(Duration(seconds=0.5))   # delivered before the node goes
+            left_s = max(0.0, deadline - time.monotonic())
+            pub.wait_for_all_acked(Duration(nanoseconds=int(left_s * 1e9)))
 
 
 def main(args=None):
