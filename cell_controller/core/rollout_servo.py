@@ -82,13 +82,15 @@ class RolloutServoController(TimeOptimalServoController):
 
     def effort(self, state, target) -> np.ndarray:
         """(n_joints,) effort in N·m, within the limits, for ``state`` and ``target``."""
-        self._split(state), self._split(target)                  # checked here, not per batch
+        self._split(state)                          # shapes checked here, not per batch
+        self._split(target)
         return self.efforts_many(np.asarray(state, float)[None], np.asarray(target, float))[0]
 
     def efforts_many(self, states, target) -> np.ndarray:
         """(P, n_joints) efforts in N·m, within the limits: the law at each of ``states``
         (P, 2n) for one ``target`` (2n,) (unchecked: for the compile's hand-over cost,
-        :func:`cell_tables.sparse.handover.settle_steps`). Row p is ``effort(states[p])``."""
+        :func:`cell_tables.sparse.handover.settle_steps`). Row p is ``effort(states[p])``, to
+        rounding (tested to 1e-9)."""
         n = self.n_joints
         states = np.asarray(states, float)
         target = np.asarray(target, float)
