@@ -32,6 +32,7 @@ import numpy as np
 from .cells import CellGrid
 from .errors import CellMappingError, DimensionError, TableFileError, expect_shape, readonly
 from .models import Model, model_from_config
+from .moves import CompiledMoves
 from .schedules import ExpectedTimeScheduleTable, GeneralizedScheduleTable, ScheduleTable
 from .timing import compute_n_steps
 from .transitions import TransitionTable
@@ -57,6 +58,9 @@ class CellMapTables:
         The generalized-mapping schedules (expected discounted arrival), if compiled.
     info : dict
         JSON-able compile facts (task starts/targets, sample count, options).
+    moves : CompiledMoves or None
+        Each compiled task's open-loop law on the Δt grid (:mod:`cell_tables.moves`), which
+        the controller follows while the measured cell is the anticipated one.
     """
 
     model: Model
@@ -69,6 +73,7 @@ class CellMapTables:
     info: dict = dataclasses.field(default_factory=dict)
     target_states: np.ndarray | None = None
     store_transitions: bool = True
+    moves: "CompiledMoves | None" = None
 
     def __post_init__(self):
         compute_n_steps(self.dt_cell_s, self.integration_step_s,
@@ -95,6 +100,8 @@ class CellMapTables:
                     slots_of_cell.setdefault(cell, []).append(slot)
         object.__setattr__(self, "_slots_of_cell", slots_of_cell)
         object.__setattr__(self, "_target_list", states.tolist())
+        if self.moves is not None:
+            self.moves.check_matches(self.grid.n_cells, members.shape[0], self.model.n_joints)
 
     @property
     def target_members(self) -> np.ndarray:
@@ -250,10 +257,12 @@ def write_checked_archive(path: Path, meta: dict, arrays: dict) -> Path:
     return path
 
 
-def read_checked_archive(path: Path, format_name: str, format_version: int):
+def read_checked_archive(path: Path, format_name: str, format_version: int, *,
+                         rebuild: str | None = None):
     """(meta, arrays) of a file :func:`write_checked_archive` wrote, after checking that it
     exists, unpacks, is of ``format_name`` at ``format_version`` and matches its checksum;
-    anything else raises :class:`TableFileError` saying which."""
+    anything else raises :class:`TableFileError` saying which (for another version, with
+    ``rebuild``: the command that writes the current one)."""
     if not path.is_file():
         raise TableFileError(f"{path}: no such table file")
     try:
@@ -271,7 +280,8 @@ def read_checked_archive(path: Path, format_name: str, format_version: int):
                              f"{meta.get('format')!r}")
     if meta.get("version") != format_version:
         raise TableFileError(f"{path}: expected format version {format_version} instead of "
-                             f"{meta.get('version')!r}")
+                             f"{meta.get('version')!r}"
+                             + (f": rebuild it with {rebuild}" if rebuild else ""))
     stored = meta.pop("checksum_sha256", None)
     actual = _checksum(meta, contents)
     if stored != actual:

@@ -17,6 +17,13 @@ optimum:
   # in ⌈(1 + slack) T*/Δt⌉ steps): the tube follows moves the 8 inputs can hold.
   seeds: bang_bang
   bang_bang_slack: 0.03
+  # The compiled moves (cell_tables/moves.py): each task's open-loop law on the Δt grid, the
+  # optimum's efforts tracked in ⌈(1 + moves_slack) T*/Δt⌉ steps (one more per failed solve),
+  # stored in integer ticks with the cell of every step. The controller follows it while the
+  # measured cell is the anticipated one and replans through the cells on a deviation; its
+  # trajectory joins the swath's samples. false: the cell schedules alone.
+  moves: true
+  moves_slack: 0.005
 timing:
   dt_cell_s: 0.01                # Δt = the controller period
   integration_step_s: 0.005      # RK4 step of the compile (2 per Δt: ~1e-5 rad, ≪ a cell)

@@ -3,6 +3,11 @@
 Once per Δt (:meth:`CellController.decide`): find the current cell; in the target set → hand
 off to fine motion; in the anticipated cell → go on with the schedule; elsewhere → replan from
 the cell it is in. Every decision is a handful of integer look-ups into the compiled tables.
+
+Where the tables hold a compiled move (:mod:`cell_tables.moves`) from the cell a target is
+first planned in, the schedule is that move's open-loop law on the Δt grid: step k's effort
+while the measured cell is the k-th anticipated one, the target handed over at its last step;
+a deviation replans from the cell schedules, which take over for the rest of the move.
 """
 
 from __future__ import annotations
@@ -50,8 +55,14 @@ class TargetStatus(enum.Enum):
     INVALID = "invalid"              # wrong length or non-finite values
 
 
+#: ``Decision.input_index`` of a compiled move's step (its effort is not a bang-bang input).
+MOVE_STEP = -1
+
+
 class Decision(typing.NamedTuple):
-    """One Δt decision. ``input_index`` is None when no bang-bang input is to be applied.
+    """One Δt decision. ``input_index`` is None when no input is to be applied, the bang-bang
+    input's index, or ``MOVE_STEP`` for a compiled move's step; ``effort`` (N·m per joint) is
+    what to apply whenever ``input_index`` is not None.
 
     A NamedTuple rather than a frozen dataclass: built once per Δt on the hot path, where a
     frozen dataclass's __init__ alone costs several µs.
@@ -66,6 +77,7 @@ class Decision(typing.NamedTuple):
     steps_to_go: int
     replans: int
     nominal_cells: tuple = ()        # the anticipated cell sequence, on a target's first plan
+    effort: tuple | None = None
 
 
 class CellController:
@@ -87,6 +99,9 @@ class CellController:
     """
 
     POLICIES = ("generalized", "nominal")
+    #: A compiled move goes on from a step up to this many steps from the expected one
+    #: whose anticipated cell the measured cell is (0: the expected step only).
+    MOVE_RESYNC_STEPS = 2
 
     def __init__(self, tables: CellMapTables, policy: str = "generalized"):
         if policy == "generalized":
@@ -108,6 +123,15 @@ class CellController:
         self.halo_decisions = 0
         self._inputs = [tuple(row) for row in tables.model.bang_bang_inputs().tolist()]
         self._n_dims = tables.grid.n_dims
+        #: Compiled moves followed, and those left on a deviation (for status and benchmarks).
+        self.moves_started = 0
+        self.move_deviations = 0
+        self._moves = tables.moves if policy == "generalized" else None
+        # Each move's efforts as floats once, here: a step is then one comparison and a list
+        # index, no arithmetic.
+        self._move_steps = [] if self._moves is None else [
+            (tables.moves.efforts_nm(m, tables.model.effort_limits).tolist(),
+             tables.moves.steps_of(m)[1].tolist()) for m in range(tables.moves.n_moves)]
         self.clear_target()
 
     @staticmethod
@@ -155,6 +179,7 @@ class CellController:
         self.phase = Phase.IDLE
 
     def _reset_plan(self):
+        self._move, self._move_step = None, 0
         self._anticipated = None
         self._prev_slot = self._schedules.fresh_prev_slot
         self._switches_left = self._schedules.fresh_switches
@@ -209,6 +234,22 @@ class CellController:
             self.phase = Phase.OUTSIDE_SWATH
             self._reset_plan()
             return self._decision(Event.LOST, None, cell, SINK, UNREACHABLE)
+        if not self._planned and self._moves is not None:
+            move = self._moves.find(cell, self._slot)
+            if move is not None:
+                self._planned, self._move = True, move
+                self.moves_started += 1
+                return self._move_decision(cell, Event.PLANNED)
+        if self._move is not None:
+            cells, k = self._move_steps[self._move][1], self._move_step
+            for step in self._resync_order(k, len(cells)):
+                if cells[step] == cell:
+                    self._move_step = step
+                    return self._move_decision(cell, Event.ON_PLAN)
+            self.move_deviations += 1
+            _log.debug("compiled move %d left at step %d in cell %d", self._move,
+                       self._move_step, cell)
+            self._reset_plan()
         if cell == self._anticipated:
             event, prev, left = Event.ON_PLAN, self._prev_slot, self._switches_left
         else:
@@ -217,10 +258,7 @@ class CellController:
             prev, left = self._schedules.fresh_prev_slot, self._schedules.fresh_switches
         u, steps, anticipated = self._schedules.lookup(self._slot, cell, prev, left)
         if steps == 0:
-            self.phase = Phase.ARRIVED
-            self._reset_plan()
-            self._slot = None
-            return self._decision(Event.ARRIVED, None, cell, SINK, 0)
+            return self._arrive(cell)
         if u == UNREACHABLE:
             self.phase = Phase.UNREACHABLE
             self._reset_plan()
@@ -237,9 +275,37 @@ class CellController:
         self.phase = Phase.MOVING
         self._prev_slot, self._switches_left = self._schedules.next_state(prev, left, u)
         self._anticipated = anticipated
-        return self._decision(event, u, cell, anticipated, steps, nominal)
+        return self._decision(event, u, cell, anticipated, steps, nominal, self._inputs[u])
 
-    def _decision(self, event, u, cell, anticipated, steps, nominal=()):
+    def _resync_order(self, k, n_cells):
+        """The steps whose anticipated cell may take the measured one, nearest to ``k``
+        first: a plant a little slower or faster than the model reaches a cell of the move
+        a step or two late or early, and then goes on from that step (the switches then
+        follow the cells, not the clock)."""
+        order = [k]
+        for offset in range(1, self.MOVE_RESYNC_STEPS + 1):
+            order.extend(s for s in (k - offset, k + offset) if 0 <= s < n_cells)
+        return order
+
+    def _arrive(self, cell) -> Decision:
+        self.phase = Phase.ARRIVED
+        self._reset_plan()
+        self._slot = None
+        return self._decision(Event.ARRIVED, None, cell, SINK, 0)
+
+    def _move_decision(self, cell, event) -> Decision:
+        """Step ``self._move_step`` of the compiled move, whose anticipated cell ``cell`` is."""
+        efforts, cells = self._move_steps[self._move]
+        k = self._move_step
+        if k == len(efforts):                     # its last step done, in the target's cell
+            return self._arrive(cell)
+        self._move_step = k + 1
+        self.phase = Phase.MOVING
+        nominal = tuple(cells) if event is Event.PLANNED else ()
+        return self._decision(event, MOVE_STEP, cell, cells[k + 1], len(efforts) - k, nominal,
+                              efforts[k])
+
+    def _decision(self, event, u, cell, anticipated, steps, nominal=(), effort=None):
         # Positional: the hot path (keyword arguments cost measurably here).
         return Decision(self.phase, event, u, cell, anticipated, self.target_cell, steps,
-                        self.replans, nominal)
+                        self.replans, nominal, effort)

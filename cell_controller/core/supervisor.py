@@ -463,7 +463,7 @@ class Supervisor:
                          f"motion holds {[round(q, 4) for q in hold[:self.n_joints]]} ({where})",
                          decision=decision, stamp_ns=stamp_ns, hold=hold)
             return
-        self._command(out, self.core.effort_of(decision.input_index), stamp_ns)
+        self._command(out, decision.effort, stamp_ns)
         self._status(out, StatusEvent(decision.event.value), StatusPhase.MOVING, "ok",
                      f"cell {decision.current_cell} → {decision.anticipated_cell}"
                      + (f", {decision.steps_to_go} Δt to go" if decision.steps_to_go >= 0

@@ -21,7 +21,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from ..cells import SINK
 from ..errors import ConfigError
+from ..moves import compile_moves
 from ..sparse.design import SwathSpec, sample_trajectory
 from ..sparse.pipeline import SparseCompileOptions, compile_sparse_tables
 from ..sparse.tablefile import save_sparse_tables
@@ -54,7 +56,8 @@ _SCHEMA = {
 #: section → {key: (type, default)}: keys that may be left out (the default is the behaviour
 #: before the key existed).
 _OPTIONAL = {
-    "optimum": {"seeds": (str, "min_time"), "bang_bang_slack": (float, 0.03)},
+    "optimum": {"seeds": (str, "min_time"), "bang_bang_slack": (float, 0.03),
+                "moves": (bool, False), "moves_slack": (float, 0.005)},
     "cells": {"rest_split_levels": (list, [0, 0, 0]),
               "rest_velocity_split_levels": ((list, type(None)), None)},
     "transitions": {"max_dwell_steps": (int, 1)},
@@ -83,6 +86,8 @@ class PumaCompileConfig:
     seeds: str = "min_time"
     bang_bang_slack: float = 0.03
     handover_nodes_file: Path | None = None
+    moves: bool = False
+    moves_slack: float = 0.005
 
 
 def _check(section, value, schema, where, optional=None):
@@ -147,9 +152,9 @@ def load_puma_compile_config(path) -> PumaCompileConfig:
     if optimum["seeds"] not in _SEEDS:
         raise ConfigError(f"{path}: optimum.seeds: expected one of {list(_SEEDS)} instead of "
                           f"{optimum['seeds']!r}")
-    if optimum["bang_bang_slack"] < 0:
-        raise ConfigError(f"{path}: optimum.bang_bang_slack must be ≥ 0, got "
-                          f"{optimum['bang_bang_slack']}")
+    for key in ("bang_bang_slack", "moves_slack"):
+        if optimum[key] < 0:
+            raise ConfigError(f"{path}: optimum.{key} must be ≥ 0, got {optimum[key]}")
     for key in ("position_spacing_rad", "velocity_spacing_rads", "velocity_zero_width_rads"):
         if min(getattr(spec, key)) <= 0:
             raise ConfigError(f"{path}: cells.{key} must be > 0, got {getattr(spec, key)}")
@@ -209,16 +214,40 @@ def load_puma_compile_config(path) -> PumaCompileConfig:
                              table_file=doc["output"]["table_file"], source=str(path),
                              seeds=optimum["seeds"],
                              bang_bang_slack=float(optimum["bang_bang_slack"]),
-                             handover_nodes_file=handover_file)
+                             handover_nodes_file=handover_file, moves=optimum["moves"],
+                             moves_slack=float(optimum["moves_slack"]))
+
+
+#: Move laws on the grid: tried with moves_slack, then this many Δt steps more each time.
+_MOVE_RETRIES = 3
+
+
+def _move_law(model, solution, config):
+    """The move's open-loop law on the Δt grid (:mod:`cell_tables.moves`): the optimum's
+    efforts tracked in ceil((1 + moves_slack)·T*/Δt) steps, or one step more per failure."""
+    from .ocp import solve_bang_bang_seed
+
+    dt = config.options.dt_cell_s
+    slack = config.moves_slack
+    for _ in range(_MOVE_RETRIES + 1):
+        law = solve_bang_bang_seed(model, solution, dt, slack=slack, objective="track_optimum")
+        if law.success:
+            return law
+        slack = (law.final_time_s + dt) / solution.final_time_s - 1.0 + 1e-9
+    raise ConfigError(f"{config.source}: the move law of {solution.task_name} failed "
+                      f"({law.solver_status}) up to {law.final_time_s:.3f} s")
 
 
 def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
-    """(samples (K, 6), T* per task name): the plain minimum-time OCPs, re-integrated densely.
+    """(samples (K, 6), T* per task name, move laws): the plain minimum-time OCPs,
+    re-integrated densely.
 
     With ``config.seeds == "bang_bang"`` the samples are those of
     :func:`.ocp.solve_bang_bang_seed` instead (the move redone on the cells' Δt grid in
     (1 + bang_bang_slack)·T*, as near full effort as the ends allow); T* stays the plain
-    optimum's.
+    optimum's. With ``config.moves`` each task's law on the grid (:func:`_move_law`) is
+    returned too, name → efforts (N, 3) N·m, and its trajectory is added to the samples, so
+    the swath holds every step of it; without, the laws are ``{}``.
 
     With ``cache_dir`` the result is kept in ``puma560_ocp_<hash>.npz`` there (the hash covers
     the model, the tasks and the OCP settings), since the 12 solves take about a minute.
@@ -229,6 +258,8 @@ def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
     if config.seeds != "min_time":   # the old key for the old seeds: caches stay valid
         settings.update(seeds=config.seeds, slack=config.bang_bang_slack,
                         dt=config.options.dt_cell_s)
+    if config.moves:
+        settings.update(moves_slack=config.moves_slack, dt=config.options.dt_cell_s)
     key = hashlib.sha256(json.dumps({**settings,
                                      "tasks": [(t.name, t.start_rad, t.target_rad)
                                                for t in tasks]}, sort_keys=True).encode()
@@ -236,11 +267,13 @@ def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
     cache = None if cache_dir is None else Path(cache_dir) / f"puma560_ocp_{key}.npz"
     if cache is not None and cache.is_file():
         with np.load(cache) as archive:
-            return archive["samples"], dict(zip(archive["names"].tolist(),
-                                                archive["t_star"].tolist()))
+            names = archive["names"].tolist()
+            laws = {name: archive[f"law_{k}"] for k, name in enumerate(names)
+                    if f"law_{k}" in archive.files}
+            return archive["samples"], dict(zip(names, archive["t_star"].tolist())), laws
     from .ocp import solve_bang_bang_seed, solve_task
 
-    samples, t_star = [], {}
+    samples, t_star, laws = [], {}, {}
     for task in tasks:
         solution = solve_task(model, task, n_intervals=config.n_intervals)
         if not solution.success:
@@ -257,11 +290,18 @@ def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
             efforts, interval = seed.efforts, seed.interval_s
         samples.append(sample_trajectory(model, solution.states[0], efforts, interval,
                                          config.sample_step_s))
+        if config.moves:
+            law = _move_law(model, solution, config)
+            laws[task.name] = np.asarray(law.efforts)
+            samples.append(sample_trajectory(model, solution.states[0], law.efforts,
+                                             law.interval_s, config.sample_step_s))
     samples = np.vstack(samples)
     if cache is not None:
-        np.savez(cache, samples=samples, names=np.array(list(t_star)),
-                 t_star=np.array(list(t_star.values())))
-    return samples, t_star
+        names = list(t_star)
+        np.savez(cache, samples=samples, names=np.array(names),
+                 t_star=np.array(list(t_star.values())),
+                 **{f"law_{k}": laws[name] for k, name in enumerate(names) if name in laws})
+    return samples, t_star, laws
 
 
 def compile_puma_tables(config: PumaCompileConfig, *, scheduler=None, workers=None,
@@ -280,7 +320,7 @@ def compile_puma_tables(config: PumaCompileConfig, *, scheduler=None, workers=No
                           f"fine-motion law of {config.handover_nodes_file}: compile with "
                           f"compile_puma_tables (cell_controller.offline.compile_puma)")
     task_set = load_puma_tasks(config.tasks_file, config.model.position_limits_rad)
-    samples, t_star = optimal_trajectories(config, task_set.tasks, cache_dir)
+    samples, t_star, laws = optimal_trajectories(config, task_set.tasks, cache_dir)
     rest = np.array([list(q) + [0.0, 0.0, 0.0] for _, q in task_set.configurations])
     # The closed loop's starts for growth: every task's start at rest, towards its target.
     names = [name for name, _ in task_set.configurations]
@@ -302,8 +342,40 @@ def compile_puma_tables(config: PumaCompileConfig, *, scheduler=None, workers=No
         info["handover"] = {**law_info, "max_steps": options.handover_max_steps,
                             "quiet_steps": options.handover_quiet_steps,
                             "settle_box": list(options.handover_settle_box)}
-    return compile_sparse_tables(config.model, samples, rest, config.spec, options, info=info,
-                                 rollout_starts=starts, rollout_slots=slots)
+    tables, report = compile_sparse_tables(config.model, samples, rest, config.spec, options,
+                                           info=info, rollout_starts=starts,
+                                           rollout_slots=slots)
+    if laws:
+        tables = dataclasses.replace(tables, moves=_compiled_moves(tables, task_set.tasks,
+                                                                   laws, options))
+    return tables, report
+
+
+def _compiled_moves(tables, tasks, laws, options):
+    """The tasks' move laws as :class:`~cell_tables.moves.CompiledMoves` of ``tables``: the
+    cells of their steps by the online rule (the grid's cell, else the nearest within the
+    compile's halo, as :meth:`CellController.cell_of`)."""
+    grid, halo = tables.grid, options.exit_halo_cells
+
+    def cell_of(state):
+        cell = grid.cell_of(state)
+        if cell == SINK and halo > 0 and np.all(np.isfinite(state)):
+            cell = int(grid.nearest_cells(np.asarray(state, float)[None], halo)[0])
+        return cell
+
+    rest = (0.0,) * 3
+    entries = []
+    for task in tasks:
+        target = tuple(task.target_rad) + rest
+        slot = tables.slot_for_target(target)
+        if slot is None or task.name not in laws:
+            continue
+        entries.append((task.name, tuple(task.start_rad) + rest, slot, laws[task.name]))
+    moves = compile_moves(tables.model, cell_of, entries, tables.integration_step_s,
+                          tables.dt_cell_s)
+    _log.info("compiled moves: %d of %d tasks", 0 if moves is None else moves.n_moves,
+              len(tasks))
+    return moves
 
 
 def main(argv=None, *, handover_law=None) -> int:

@@ -1,6 +1,6 @@
 """The sparse table file: cells by box key, the expected-time policy and the anticipated cells.
 
-Format ``cell_mapping_sparse_tables`` version 1: a deflate-compressed NumPy ``.npz`` (readable
+Format ``cell_mapping_sparse_tables`` version 2: a deflate-compressed NumPy ``.npz`` (readable
 without this package) with the member ``meta`` (UTF-8 JSON: format, version, model kind and
 parameters, joint names, Δt, integration step, inputs, counts, compile facts, and a SHA-256
 checksum over the metadata and every array, computed as in :mod:`cell_tables.tablefile`).
@@ -9,7 +9,10 @@ Members: ``edges_<axis>``; ``key_steps`` (int64: the first swath box key, then t
 between sorted keys, which compress to ~1 byte a cell); ``target_members``, ``target_states``;
 ``policy_bits`` (bit planes per target: reachable, then the input index bits, as the dense
 format packs them); ``image_steps`` (int32: anticipated cell id − own id, 0 − own id for the
-sink). Loading returns a :class:`cell_tables.tablefile.CellMapTables` whose grid is a
+sink); with compiled moves (:mod:`cell_tables.moves`, version 2 on) ``move_start_cells``,
+``move_target_slots``, ``move_n_steps``, ``move_effort_ticks``, ``move_anticipated_cells``.
+A file of another version is refused, naming its version and the command that rebuilds it.
+Loading returns a :class:`cell_tables.tablefile.CellMapTables` whose grid is a
 :class:`SparseCellGrid` and whose ``generalized`` schedules are an
 :class:`cell_tables.schedules.ExpectedTimeScheduleTable`, so the online controller takes it.
 """
@@ -23,6 +26,7 @@ import numpy as np
 
 from ..errors import CellMappingError, TableFileError
 from ..models import model_from_config
+from ..moves import moves_arrays, moves_from_arrays
 from ..schedules import ExpectedTimeScheduleTable
 from ..tablefile import (CellMapTables, _pack_policy, _unpack_policy, read_checked_archive,
                          write_checked_archive)
@@ -31,7 +35,9 @@ from .cells import SparseCellGrid
 _log = logging.getLogger(__name__)
 
 FORMAT_NAME = "cell_mapping_sparse_tables"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: What rebuilds a file of another version (named in the refusal).
+REBUILD_COMMAND = "compile_puma_tables --config config/puma560.yaml --out-dir DIR"
 
 
 def _arrays(tables: CellMapTables) -> dict:
@@ -51,6 +57,8 @@ def _arrays(tables: CellMapTables) -> dict:
                   target_states=tables.target_states,
                   policy_bits=_pack_policy(tables.generalized),
                   image_steps=(image - rows).astype(np.int32))
+    if tables.moves is not None:
+        arrays.update(moves_arrays(tables.moves))
     return arrays
 
 
@@ -67,6 +75,7 @@ def save_sparse_tables(tables: CellMapTables, path) -> Path:
         "inputs_nm": inputs.tolist(), "n_dims": tables.grid.n_dims,
         "n_cells": tables.grid.n_cells, "n_inputs": int(inputs.shape[0]),
         "info": tables.info,
+        "move_names": [] if tables.moves is None else list(tables.moves.names),
     }
     return write_checked_archive(path, meta, arrays)
 
@@ -74,7 +83,8 @@ def save_sparse_tables(tables: CellMapTables, path) -> Path:
 def load_sparse_tables(path) -> CellMapTables:
     """Read and validate a sparse table file; a bad one raises :class:`TableFileError`."""
     path = Path(path)
-    meta, contents = read_checked_archive(path, FORMAT_NAME, FORMAT_VERSION)
+    meta, contents = read_checked_archive(path, FORMAT_NAME, FORMAT_VERSION,
+                                          rebuild=REBUILD_COMMAND)
     try:
         model = model_from_config(meta["model"]["kind"], meta["model"]["params"])
         edges = tuple(contents[f"edges_{a}"] for a in range(meta["n_dims"]))
@@ -92,7 +102,8 @@ def load_sparse_tables(path) -> CellMapTables:
                                integration_step_s=meta["integration_step_s"], grid=grid,
                                transitions=None, schedules=None, generalized=generalized,
                                info=meta["info"], target_states=contents["target_states"],
-                               store_transitions=False)
+                               store_transitions=False,
+                               moves=moves_from_arrays(contents, meta.get("move_names")))
     except (KeyError, TypeError) as exc:
         raise TableFileError(f"{path}: incomplete table file: missing {exc}") from exc
     except TableFileError:

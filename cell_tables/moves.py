@@ -1,0 +1,179 @@
+"""The compiled moves: each task's open-loop minimum-time law on the Δt grid, in integer form.
+
+The paper's controller is an open-loop optimal law with feedback monitoring and correction:
+it keeps the scheduled input while the measured cell is the one anticipated, and replans from
+the cell it is in on a deviation. The cell schedules alone switch where the cells' sides
+fall, not where the optimum does (on the PUMA they chattered: 5 sign changes per joint and
+move, against the optimum's 1–3). So for every compiled task (a start at rest, a compiled
+target) the table also stores the move's law on the grid: the minimum-time optimum redone
+with efforts held per Δt (:func:`cell_tables.puma.ocp.solve_bang_bang_seed` with
+``objective="track_optimum"``), quantised to integer ticks, and the cell each step starts in
+(the cells' own :meth:`cell_of`, the compile's halo included), found by integrating the
+quantised efforts on the compile's model. Online
+(:meth:`cell_controller.core.controller.CellController.decide`) a target whose current cell is
+a move's start cell follows that move step by step while the measured cell is the anticipated
+one; any other cell is a deviation, and the cell schedules take over from there.
+
+Efforts are ticks of ``τmax / EFFORT_TICKS`` per joint (int16): the quantisation is 3·10⁻⁵
+of the limit, and the anticipated cells are those of the quantised law, so the table holds
+what is applied.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+
+import numpy as np
+
+from .cells import SINK
+from .errors import DimensionError, TableFileError, expect_shape, readonly
+from .models import simulate
+
+_log = logging.getLogger(__name__)
+
+#: Effort resolution: ±EFFORT_TICKS is ±τmax.
+EFFORT_TICKS = 32767
+
+
+@dataclasses.dataclass(frozen=True, eq=False)   # holds arrays
+class CompiledMoves:
+    """M compiled moves, their N_m steps concatenated.
+
+    start_cells: (M,) int32, the cell a move starts from (its start state's, at rest).
+    target_slots: (M,) int32, the compiled target (slot into the tables' target sets).
+    n_steps: (M,) int32, N_m ≥ 1, the move's Δt steps.
+    effort_ticks: (ΣN_m, n_joints) int16, the effort of each step in ticks of
+    τmax / ``EFFORT_TICKS`` per joint (|ticks| ≤ EFFORT_TICKS).
+    anticipated_cells: (ΣN_m + M,) int32, per move the N_m + 1 cells its steps start in and
+    the one it ends in (its target's cell); never ``SINK``.
+    names: (M,) task names, for logs and statuses (not used in a decision).
+    """
+
+    start_cells: np.ndarray
+    target_slots: np.ndarray
+    n_steps: np.ndarray
+    effort_ticks: np.ndarray
+    anticipated_cells: np.ndarray
+    names: tuple = ()
+
+    def __post_init__(self):
+        for name, dtype in (("start_cells", np.int32), ("target_slots", np.int32),
+                            ("n_steps", np.int32), ("effort_ticks", np.int16),
+                            ("anticipated_cells", np.int32)):
+            object.__setattr__(self, name, readonly(getattr(self, name), dtype))
+        n_moves = self.start_cells.shape[0]
+        expect_shape("target_slots", self.target_slots, (n_moves,))
+        expect_shape("n_steps", self.n_steps, (n_moves,))
+        if np.any(self.n_steps < 1):
+            raise DimensionError(f"n_steps: expected every move ≥ 1 step instead of "
+                                 f"{self.n_steps.tolist()}")
+        total = int(self.n_steps.sum())
+        expect_shape("effort_ticks", self.effort_ticks, (total, None))
+        expect_shape("anticipated_cells", self.anticipated_cells, (total + n_moves,))
+        if np.any(np.abs(self.effort_ticks.astype(np.int32)) > EFFORT_TICKS):
+            raise DimensionError(f"effort_ticks: expected |ticks| ≤ {EFFORT_TICKS}")
+        if np.any(self.anticipated_cells == SINK) or np.any(self.start_cells == SINK):
+            raise DimensionError("compiled moves: a start or anticipated cell is the sink")
+        if self.names and len(self.names) != n_moves:
+            raise DimensionError(f"names: expected {n_moves} instead of {len(self.names)}")
+        object.__setattr__(self, "names", tuple(self.names))
+        steps = np.concatenate([[0], np.cumsum(self.n_steps)]).astype(np.int64)
+        object.__setattr__(self, "_step_offsets", steps)
+        index = {}
+        for move, key in enumerate(zip(self.start_cells.tolist(), self.target_slots.tolist())):
+            index.setdefault(key, move)            # the first compiled move wins a tie
+        object.__setattr__(self, "_index", index)
+
+    @property
+    def n_moves(self) -> int:
+        return int(self.start_cells.shape[0])
+
+    def find(self, start_cell: int, target_slot: int) -> int | None:
+        """The move from ``start_cell`` to the target ``target_slot``, or None."""
+        return self._index.get((start_cell, target_slot))
+
+    def steps_of(self, move: int) -> tuple:
+        """(effort_ticks (N, n) int16, anticipated_cells (N + 1,) int32) of ``move``."""
+        first, last = self._step_offsets[move], self._step_offsets[move + 1]
+        return (self.effort_ticks[first:last],
+                self.anticipated_cells[first + move:last + move + 1])
+
+    def efforts_nm(self, move: int, effort_limits) -> np.ndarray:
+        """(N, n) float64, N·m: ``move``'s efforts as applied (ticks × τmax / EFFORT_TICKS)."""
+        return self.steps_of(move)[0] * (np.asarray(effort_limits, float) / EFFORT_TICKS)
+
+    def check_matches(self, n_cells: int, n_targets: int, n_joints: int) -> None:
+        """Raise :class:`TableFileError` unless the moves fit tables of these sizes."""
+        cells = np.concatenate([self.start_cells, self.anticipated_cells])
+        if cells.size and (cells.min() < 1 or cells.max() > n_cells):
+            raise TableFileError(f"compiled moves: expected cells in 1…{n_cells} instead of "
+                                 f"{cells.min()}…{cells.max()}")
+        if self.target_slots.size and (self.target_slots.min() < 0
+                                       or self.target_slots.max() >= n_targets):
+            raise TableFileError(f"compiled moves: expected target slots in 0…{n_targets - 1} "
+                                 f"instead of {self.target_slots.min()}…"
+                                 f"{self.target_slots.max()}")
+        if self.effort_ticks.shape[1] != n_joints:
+            raise TableFileError(f"compiled moves: expected {n_joints} joints instead of "
+                                 f"{self.effort_ticks.shape[1]}")
+
+
+def quantise_efforts(efforts_nm, effort_limits) -> np.ndarray:
+    """(N, n) int16 ticks of ``efforts_nm`` (N, n) N·m, rounded and clipped to ±τmax."""
+    limits = np.asarray(effort_limits, float)
+    ticks = np.rint(np.asarray(efforts_nm, float) / limits * EFFORT_TICKS)
+    return np.clip(ticks, -EFFORT_TICKS, EFFORT_TICKS).astype(np.int16)
+
+
+def compile_moves(model, cell_of, moves, integration_step_s: float,
+                  dt_cell_s: float) -> CompiledMoves | None:
+    """The compiled moves of ``moves``, a sequence of ``(name, start_state (2n,),
+    target_slot, efforts_nm (N, n))``: each law quantised, integrated on ``model`` (RK4 at
+    ``integration_step_s``, held ``dt_cell_s``) from its start, and the cell of every step
+    taken by ``cell_of(state) → cell id`` (the online rule). A move some step of which lands
+    in no cell is left out (logged): the cell schedules serve it. None if none is left."""
+    kept = []
+    for name, start, slot, efforts in moves:
+        ticks = quantise_efforts(efforts, model.effort_limits)
+        applied = ticks * (model.effort_limits / EFFORT_TICKS)
+        state = np.asarray(start, float)
+        cells = [cell_of(state)]
+        for effort in applied:
+            state = simulate(model, state, effort, dt_cell_s, integration_step_s)
+            cells.append(cell_of(state))
+        if SINK in cells:
+            _log.warning("compiled move %s: step %d of %d lands in no cell; left out (the cell "
+                         "schedules serve it)", name, cells.index(SINK), len(applied))
+            continue
+        kept.append((name, cells, slot, ticks))
+    if not kept:
+        return None
+    return CompiledMoves(start_cells=[k[1][0] for k in kept], target_slots=[k[2] for k in kept],
+                         n_steps=[len(k[3]) for k in kept],
+                         effort_ticks=np.concatenate([k[3] for k in kept]),
+                         anticipated_cells=np.concatenate([k[1] for k in kept]),
+                         names=tuple(k[0] for k in kept))
+
+
+def moves_arrays(moves: CompiledMoves) -> dict:
+    """The table file's members of ``moves`` (names go to the metadata)."""
+    return {"move_start_cells": moves.start_cells, "move_target_slots": moves.target_slots,
+            "move_n_steps": moves.n_steps, "move_effort_ticks": moves.effort_ticks,
+            "move_anticipated_cells": moves.anticipated_cells}
+
+
+def moves_from_arrays(contents, names) -> CompiledMoves | None:
+    """:class:`CompiledMoves` from a table file's members, None if it has none."""
+    if "move_start_cells" not in contents:
+        return None
+    return CompiledMoves(start_cells=contents["move_start_cells"],
+                         target_slots=contents["move_target_slots"],
+                         n_steps=contents["move_n_steps"],
+                         effort_ticks=contents["move_effort_ticks"],
+                         anticipated_cells=contents["move_anticipated_cells"],
+                         names=tuple(names or ()))
+
+
+__all__ = ["CompiledMoves", "EFFORT_TICKS", "compile_moves", "moves_arrays",
+           "moves_from_arrays", "quantise_efforts"]

@@ -1,0 +1,181 @@
+"""The compiled moves (cell_tables.moves): integer laws, the table file, and the controller
+following them while the measured cell is the anticipated one, replanning on a deviation."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from cell_controller.core.controller import MOVE_STEP, CellController, Event
+from cell_controller.offline.closed_loop import (LoopSettings, cell_mapping_factory, run_tasks,
+                                                 sign_changes)
+from cell_tables.cells import SINK
+from cell_tables.errors import DimensionError, TableFileError
+from cell_tables.models import simulate
+from cell_tables.moves import EFFORT_TICKS, CompiledMoves, compile_moves, quantise_efforts
+from cell_tables.puma import Puma560
+from cell_tables.sparse.design import sample_trajectory
+from cell_tables.sparse.tablefile import load_sparse_tables, save_sparse_tables
+from cell_tables.tablefile import read_checked_archive, write_checked_archive
+from conftest import compile_small_puma_swath
+
+DT_S = 0.01
+STEP_S = 0.005
+
+
+@dataclasses.dataclass(frozen=True)
+class _Move:
+    start_state: tuple
+    target_state: tuple
+
+
+def _synthetic_law(model, start_q, n_half=10, share=0.5):
+    """A two-arc law on joint 1 (gravity held at the start): +share·τmax for n_half steps,
+    then −share·τmax; joints 2 and 3 nearly still. Not optimal: a trajectory to follow."""
+    gravity = model.gravity_effort(np.asarray(start_q, float))
+    kick = np.zeros(3)
+    kick[0] = share * model.effort_limits[0]
+    return np.vstack([np.tile(gravity + kick, (n_half, 1)), np.tile(gravity - kick, (n_half, 1))])
+
+
+@pytest.fixture(scope="module")
+def followed():
+    """Small tables around a synthetic law, with the law compiled as a move."""
+    model = Puma560()
+    start = np.array([0.0, 0.5, -0.8, 0.0, 0.0, 0.0])
+    law = _synthetic_law(model, start[:3])
+    applied = quantise_efforts(law, model.effort_limits) * (model.effort_limits / EFFORT_TICKS)
+    state, states = start.copy(), [start.copy()]
+    for effort in applied:
+        state = simulate(model, state, effort, DT_S, STEP_S)
+        states.append(state)
+    target = np.concatenate([states[-1][:3], np.zeros(3)])
+    samples = sample_trajectory(model, start, applied, DT_S, 0.001)
+    tables = compile_small_puma_swath(samples, np.vstack([start, target]))
+    slot = tables.slot_for_target(target)
+    moves = compile_moves(model, tables.grid.cell_of, [("kick", start, slot, law)], STEP_S, DT_S)
+    return model, dataclasses.replace(tables, moves=moves), start, target, applied, states
+
+
+def test_quantised_efforts_round_and_clip():
+    limits = np.array([97.6, 186.4, 89.4])
+    efforts = np.array([[97.6, -186.4, 0.0], [200.0, -500.0, 44.7]])
+    ticks = quantise_efforts(efforts, limits)
+    assert ticks.dtype == np.int16
+    np.testing.assert_array_equal(ticks, [[EFFORT_TICKS, -EFFORT_TICKS, 0],
+                                          [EFFORT_TICKS, -EFFORT_TICKS, 16384]])
+    back = ticks * (limits / EFFORT_TICKS)
+    assert np.max(np.abs(back[0] - efforts[0])) < 1e-12
+    assert abs(back[1, 2] - 44.7) <= 0.5 * 89.4 / EFFORT_TICKS + 1e-12
+
+
+@pytest.mark.parametrize("change, message", [
+    (dict(n_steps=[0]), "≥ 1 step"),
+    (dict(anticipated_cells=[3, SINK, 4]), "sink"),
+    (dict(effort_ticks=np.zeros((3, 3))), "effort_ticks"),
+    (dict(target_slots=[0, 1]), "target_slots"),
+])
+def test_compiled_moves_refuse_inconsistent_arrays(change, message):
+    good = dict(start_cells=[3], target_slots=[0], n_steps=[2],
+                effort_ticks=np.zeros((2, 3)), anticipated_cells=[3, 4, 5])
+    CompiledMoves(**good)
+    with pytest.raises(DimensionError, match=message):
+        CompiledMoves(**{**good, **change})
+
+
+def test_anticipated_cells_are_the_cells_of_the_law_integrated_at_the_plant_step(followed):
+    """Oracle: the law integrated independently at the plant's 1 ms step passes through the
+    anticipated cells (the compile integrated at 5 ms)."""
+    model, tables, start, _, applied, _ = followed
+    ticks, cells = tables.moves.steps_of(0)
+    np.testing.assert_array_equal(ticks * (model.effort_limits / EFFORT_TICKS), applied)
+    state, measured = start.copy(), [tables.grid.cell_of(start)]
+    for effort in applied:
+        state = simulate(model, state, effort, DT_S, 0.001)
+        measured.append(tables.grid.cell_of(state))
+    assert measured == cells.tolist()
+    assert len(set(measured)) > 3                # the law crosses cells: the check can fail
+
+
+def test_moves_survive_the_table_file_and_an_old_version_is_refused(followed, tmp_path):
+    _, tables, *_ = followed
+    path = save_sparse_tables(tables, tmp_path / "t.npz")
+    loaded = load_sparse_tables(path)
+    for name in ("start_cells", "target_slots", "n_steps", "effort_ticks",
+                 "anticipated_cells"):
+        np.testing.assert_array_equal(getattr(loaded.moves, name), getattr(tables.moves, name))
+    assert loaded.moves.names == ("kick",)
+    meta, contents = read_checked_archive(path, "cell_mapping_sparse_tables", 2)
+    old = tmp_path / "old.npz"
+    write_checked_archive(old, {**meta, "version": 1}, contents)
+    with pytest.raises(TableFileError, match=r"version 2 instead of 1.*compile_puma_tables"):
+        load_sparse_tables(old)
+
+
+def test_a_move_outside_the_swath_is_left_to_the_cells(followed):
+    model, tables, start, target, applied, _ = followed
+    far = np.array([1.5, 0.0, 0.0, 0.0, 0.0, 0.0])    # no cell there
+    moves = compile_moves(model, tables.grid.cell_of,
+                          [("far", far, 0, applied), ("kick", start, 0, applied)], STEP_S, DT_S)
+    assert moves.names == ("kick",)
+    assert compile_moves(model, tables.grid.cell_of, [("far", far, 0, applied)], STEP_S,
+                         DT_S) is None
+
+
+def test_the_controller_follows_the_move_step_by_step_then_hands_over(followed):
+    model, tables, start, target, applied, _ = followed
+    loop = cell_mapping_factory(tables, "generalized")()
+    outcome, = run_tasks(lambda: loop, model, [_Move(tuple(start), tuple(target))],
+                         LoopSettings(window_s=0.4))
+    n = len(applied)
+    assert loop.events[:n + 1] == ["planned"] + ["on_plan"] * (n - 1) + ["arrived"]
+    np.testing.assert_array_equal(outcome.efforts[:n], applied)   # the law, as stored
+    assert outcome.arrival_time_s == pytest.approx(n * DT_S)
+    core = loop.nodes.supervisor.core
+    assert (core.moves_started, core.move_deviations) == (1, 0)
+    statuses = [s for s in loop.nodes.statuses if s.get("event") in ("planned", "on_plan")]
+    assert {s["input_index"] for s in statuses} == {MOVE_STEP}
+    assert len(statuses[0]["nominal_cells"]) == n + 1
+    assert list(sign_changes(outcome.efforts[:n], model.effort_limits)) == [1, 0, 0]
+
+
+def test_a_deviation_replans_through_the_cells():
+    """A heavier plant leaves the anticipated cells: the schedules take over with bang-bang
+    inputs, and the move is counted as left."""
+    model = Puma560()
+    start = np.array([0.0, 0.5, -0.8, 0.0, 0.0, 0.0])
+    law = _synthetic_law(model, start[:3], n_half=12, share=0.8)
+    applied = quantise_efforts(law, model.effort_limits) * (model.effort_limits / EFFORT_TICKS)
+    state = start.copy()
+    for effort in applied:
+        state = simulate(model, state, effort, DT_S, STEP_S)
+    target = np.concatenate([state[:3], np.zeros(3)])
+    samples = sample_trajectory(model, start, applied, DT_S, 0.001)
+    tables = compile_small_puma_swath(samples, np.vstack([start, target]))
+    moves = compile_moves(model, tables.grid.cell_of,
+                          [("kick", start, tables.slot_for_target(target), law)], STEP_S, DT_S)
+    tables = dataclasses.replace(tables, moves=moves)
+    loop = cell_mapping_factory(tables, "generalized")()
+    heavy = model.with_params(payload_kg=8.0)
+    outcome, = run_tasks(lambda: loop, heavy, [_Move(tuple(start), tuple(target))],
+                         LoopSettings(window_s=0.5))
+    core = loop.nodes.supervisor.core
+    assert core.move_deviations == 1
+    k = loop.events.index("replanned")
+    assert 0 < k < len(applied)
+    np.testing.assert_array_equal(outcome.efforts[:k], applied[:k])
+    inputs = {tuple(row) for row in model.bang_bang_inputs().tolist()}
+    assert tuple(outcome.efforts[k]) in inputs
+    assert np.all(np.abs(outcome.efforts) <= model.effort_limits + 1e-9)
+
+
+def test_tables_without_moves_plan_through_the_cells(followed):
+    """Without compiled moves the first decision plans through the cell schedules."""
+    _, tables, start, target, *_ = followed
+    bare = CellController(dataclasses.replace(tables, moves=None))
+    bare.set_target(tuple(target))
+    decision = bare.decide(tuple(start))
+    assert decision.event is Event.PLANNED and decision.input_index != MOVE_STEP
+    assert decision.effort == bare.effort_of(decision.input_index)
