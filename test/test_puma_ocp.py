@@ -64,3 +64,26 @@ def test_small_task_solved_reaches_target_above_lower_bound():
                           velocity_limits_rad_s=(1.0, 1.0, 1.0))
     assert slow.success and slow.final_time_s > solution.final_time_s
     assert np.all(slow.peak_velocity_rad_s <= 1.0 + 1e-6)
+
+
+@pytest.mark.slow
+def test_multi_start_is_deterministic_and_never_worse_than_the_straight_line():
+    model = Puma560()
+    start, target = np.array([-0.5, 1.8, -0.4]), np.array([1.5, -0.2, -1.8])
+    first = solve_min_time(model, start, target, n_intervals=40)
+    again = solve_min_time(model, start, target, n_intervals=40)
+    assert first.success and again.success
+    assert first.n_starts == 6 and 1 <= first.n_agreed <= first.n_starts
+    assert abs(first.final_time_s - again.final_time_s) < 1e-9
+    np.testing.assert_array_equal(first.efforts, again.efforts)
+    single = solve_min_time(model, start, target, n_intervals=40, n_starts=1)
+    assert single.n_starts == 1
+    assert first.final_time_s <= single.final_time_s + 1e-9
+    # The independent OCP's best: 0.5517 s (a seeded random start finds it; the line 0.5551 s).
+    assert first.final_time_s <= 0.5517 * 1.002
+
+
+def test_n_starts_must_be_positive():
+    from cell_tables.errors import ConfigError
+    with pytest.raises(ConfigError):
+        solve_min_time(Puma560(), np.zeros(3), np.ones(3), n_starts=0)

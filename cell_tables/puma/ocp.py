@@ -63,6 +63,8 @@ class MinTimeSolution:
     success: IPOPT reported an optimal (or acceptable) point; ``solver_status`` its words.
     iterations, solve_time_s (wall clock), n_intervals, substeps, resim_substeps.
     effort_limits_nm: (3,) float64, the model's effort limits the OCP used.
+    n_starts: warm starts tried; n_agreed: how many of them succeeded with this T* (to 1e-6
+    relative).
     """
 
     task_name: str
@@ -82,6 +84,8 @@ class MinTimeSolution:
     substeps: int
     resim_substeps: int
     effort_limits_nm: np.ndarray
+    n_starts: int = 1
+    n_agreed: int = 1
 
     @property
     def peak_velocity_rad_s(self) -> np.ndarray:
@@ -148,14 +152,98 @@ def min_time_lower_bound(model, start_rad, target_rad, accel_bound=None) -> floa
     return float(np.max(2.0 * np.sqrt(travel / a)))
 
 
+def _path_guess(model, q, duration_s):
+    """A warm start from joint positions ``q`` (N + 1, 3) rad at equal times over ``duration_s``
+    (s): velocities and accelerations by finite differences (rest at both ends), efforts the
+    model's inverse dynamics clipped to its limits. Returns (states (N + 1, 6), efforts (N, 3),
+    T)."""
+    n = q.shape[0] - 1
+    times = np.linspace(0.0, duration_s, n + 1)
+    qd = np.gradient(q, times, axis=0)
+    qd[0] = qd[-1] = 0.0
+    qdd = np.gradient(qd, times, axis=0)
+    tau = model.saturate(model.inverse_dynamics(q, qd, qdd))
+    return np.concatenate([q, qd], 1), tau[:n], float(duration_s)
+
+
+def _warm_starts(model, start, target, n, lower_bound, n_starts):
+    """The first ``n_starts`` warm starts of :func:`solve_min_time`, as (label, guess) pairs.
+
+    In order: the smooth (cubic) straight line in 1.5 × the lower bound (the single start of
+    old, so one start reproduces it); each joint on its own bang-bang double-integrator
+    profile, its duration in proportion to its own lower bound; a detour of the shoulder and
+    elbow through the configuration of least waist inertia they can reach and leave within
+    the move's lower bound (long waist moves are faster with the arm folded in); then smooth random
+    bumps on the straight line, from fixed seeds, alternating with the straight line at other
+    durations. Every guess is clipped to the joint limits.
+    """
+    lo, hi = (np.asarray(v, float) for v in model.position_limits_rad)
+    s = np.linspace(0.0, 1.0, n + 1)
+    blend = 3 * s**2 - 2 * s**3
+    travel = target - start
+    line = start + blend[:, None] * travel
+    accel = max_rest_acceleration(model)
+    t_line = 1.5 * lower_bound
+    starts = []
+    # 0: the straight line, its rate and acceleration exact for the cubic (as it always was).
+    qd = ((6 * s - 6 * s**2) / t_line)[:, None] * travel
+    qdd = ((6 - 12 * s) / t_line**2)[:, None] * travel
+    tau = model.saturate(model.inverse_dynamics(line, qd, qdd))
+    starts.append(("line", (np.concatenate([line, qd], 1), tau[:n], t_line)))
+    if n_starts > 1:   # 1: per-joint bang-bang, each joint done at its own share of T
+        t_bb = 1.3 * lower_bound
+        own = 2.0 * np.sqrt(np.abs(travel) / accel)
+        share = np.clip(s[:, None] * own.max() / np.maximum(own, 1e-12), 0.0, 1.0)
+        profile = np.where(share < 0.5, 2 * share**2, 1 - 2 * (1 - share)**2)
+        starts.append(("bang_bang", _path_guess(model, start + profile * travel, t_bb)))
+    if n_starts > 2:   # 2: shoulder and elbow via the reachable least-waist-inertia pose
+        grid = 31
+        q2, q3 = np.meshgrid(np.linspace(lo[1] + 0.05, hi[1] - 0.05, grid),
+                             np.linspace(lo[2] + 0.05, hi[2] - 0.05, grid), indexing="ij")
+        via = np.stack([np.zeros(q2.size), q2.ravel(), q3.ravel()], -1)
+        # double-integrator time of start → via → target per joint (each leg from rest)
+        legs = (2 * np.sqrt(np.abs(via[:, 1:] - start[1:]) / accel[1:])
+                + 2 * np.sqrt(np.abs(target[1:] - via[:, 1:]) / accel[1:]))
+        reachable = np.all(legs <= lower_bound, axis=1)
+        inertia = model.mass_matrix(via)[:, 0, 0]
+        best = via[np.argmin(np.where(reachable, inertia, np.inf))] if reachable.any() \
+            else 0.5 * (start + target)
+        first, second = np.clip(2 * s, 0, 1), np.clip(2 * s - 1, 0, 1)
+        q = line.copy()
+        q[:, 1:] = (start[1:] + (3 * first**2 - 2 * first**3)[:, None] * (best[1:] - start[1:])
+                    + (3 * second**2 - 2 * second**3)[:, None] * (target[1:] - best[1:]))
+        starts.append(("detour", _path_guess(model, q, t_line)))
+    for k in range(3, n_starts):   # 3, …: seeded random bumps; every third one a line
+        if k % 3 == 2:
+            factor = (2.0, 1.2, 1.8, 1.0)[(k // 3) % 4]
+            starts.append((f"line_{factor}", _path_guess(model, line, factor * lower_bound)))
+            continue
+        rng = np.random.default_rng(k)
+        centre = rng.uniform(0.3, 0.7)
+        bump = np.exp(-((s - centre) / 0.25) ** 2)
+        bump -= bump[0] * (1 - s) + bump[-1] * s          # zero at both ends
+        amplitude = rng.uniform(-1.0, 1.0, 3) * np.array([0.3, 1.0, 1.5])   # rad
+        q = np.clip(line + bump[:, None] * amplitude, lo, hi)
+        starts.append((f"random_{k}", _path_guess(model, q, rng.uniform(1.2, 1.8) * lower_bound)))
+    return starts
+
+
 def solve_min_time(model, start_rad, target_rad, *, n_intervals=40, substeps=2,
                    resim_substeps=8, velocity_limits_rad_s=None, task_name="",
-                   ipopt_options=None) -> MinTimeSolution:
+                   ipopt_options=None, n_starts=6) -> MinTimeSolution:
     """Minimum-time rest-to-rest move of ``model`` from ``start_rad`` to ``target_rad`` (3,).
 
     ``velocity_limits_rad_s`` (3,) optionally bounds |q̇| at the nodes (default: unbounded, as
     the cell mapping's swath is); ``ipopt_options`` update the defaults. A failed solve is a
     result with ``success`` False, not an exception.
+
+    The OCP is not convex: on long coupled moves one warm start can end in a local optimum.
+    It is solved from ``n_starts`` (≥ 1) warm starts (:func:`_warm_starts`: the straight line,
+    per-joint bang-bang, a detour through low waist inertia, seeded random bumps), all on
+    the same NLP, and the successful solution of least T is returned (the first start's if
+    none succeeds). Deterministic: the starts and their order are fixed. ``solve_time_s`` is
+    the wall clock of all the IPOPT runs; ``iterations`` and ``solver_status`` are the
+    returned start's.
     """
     import casadi as ca
 
@@ -164,6 +252,8 @@ def solve_min_time(model, start_rad, target_rad, *, n_intervals=40, substeps=2,
     for name, value in (("start_rad", start), ("target_rad", target)):
         if value.shape != (3,):
             raise DimensionError(f"{name}: expected shape (3,) instead of {value.shape}")
+    if int(n_starts) < 1:
+        raise ConfigError(f"n_starts: expected at least 1 instead of {n_starts}")
     n = int(n_intervals)
     limits = model.effort_limits
     lo, hi = (np.asarray(v, float) for v in model.position_limits_rad)
@@ -190,40 +280,45 @@ def solve_min_time(model, start_rad, target_rad, *, n_intervals=40, substeps=2,
         v = np.tile(np.asarray(velocity_limits_rad_s, float)[:, None], n + 1)
         opti.subject_to(opti.bounded(-v, X[3:, :], v))
     opti.subject_to(T >= 0.5 * lower_bound)
-
-    # Warm start: a smooth (cubic) straight-line move in 1.5 × the lower bound, its efforts
-    # from the model's inverse dynamics, clipped to the limits.
-    t_guess = 1.5 * lower_bound
-    s = np.linspace(0.0, 1.0, n + 1)
-    blend, rate, accel = 3 * s**2 - 2 * s**3, (6 * s - 6 * s**2) / t_guess, \
-        (6 - 12 * s) / t_guess**2
-    travel = target - start
-    q_guess = start + blend[:, None] * travel
-    qd_guess = rate[:, None] * travel
-    tau_guess = model.saturate(model.inverse_dynamics(q_guess, qd_guess,
-                                                      accel[:, None] * travel))
-    opti.set_initial(X, np.concatenate([q_guess, qd_guess], 1).T)
-    opti.set_initial(U, tau_guess[:n].T)
-    opti.set_initial(T, t_guess)
     opti.solver("ipopt", {"expand": True, "print_time": False},
                 {**_IPOPT, **(ipopt_options or {})})
 
-    started = time.perf_counter()
-    try:
-        solution = opti.solve()
-        values, stats = solution.value, solution.stats()
-    except RuntimeError:  # IPOPT did not converge: report the last iterate as a failure
-        values, stats = opti.debug.value, opti.stats()
-    solve_time = time.perf_counter() - started
-    status = str(stats.get("return_status", "unknown"))
-    success = bool(stats.get("success", False)) or status == "Solved_To_Acceptable_Level"
+    # Every start reuses the one NLP (CasADi builds IPOPT's problem once: most of a single
+    # solve's wall time), so an extra start costs only its IPOPT iterations.
+    zero_duals = np.zeros(opti.ng)
+    outcomes, solve_time = [], 0.0
+    for label, (states0, efforts0, t0) in _warm_starts(model, start, target, n, lower_bound,
+                                                       int(n_starts)):
+        opti.set_initial(X, states0.T)
+        opti.set_initial(U, efforts0.T)
+        opti.set_initial(T, t0)
+        opti.set_initial(opti.lam_g, zero_duals)   # no start inherits the last one's duals
+        started = time.perf_counter()
+        try:
+            solution = opti.solve()
+            values, stats = solution.value, solution.stats()
+        except RuntimeError:  # IPOPT did not converge: keep the last iterate as a failure
+            values, stats = opti.debug.value, opti.stats()
+        solve_time += time.perf_counter() - started
+        status = str(stats.get("return_status", "unknown"))
+        success = bool(stats.get("success", False)) or status == "Solved_To_Acceptable_Level"
+        outcomes.append((label, success, status, int(stats.get("iter_count", -1)),
+                         float(values(T)), np.asarray(values(X), dtype=float),
+                         np.asarray(values(U), dtype=float)))
+        _log.debug("%s: start %s: T = %.6f s (%s)", task_name or "move", label,
+                   outcomes[-1][4], status)
+    succeeded = [o for o in outcomes if o[1]]
+    label, success, status, iterations, final_time, states, efforts = \
+        min(succeeded, key=lambda o: o[4]) if succeeded else outcomes[0]
+    # starts that found the same optimum (to 1e-6 relative): a confidence measure
+    agreed = sum(abs(o[4] - final_time) <= 1e-6 * final_time for o in succeeded)
 
-    final_time = float(values(T))
-    states = np.asarray(values(X), dtype=float).T.reshape(n + 1, 6)
-    efforts = np.asarray(values(U), dtype=float).T.reshape(n, 3)
+    states = states.T.reshape(n + 1, 6)
+    efforts = efforts.T.reshape(n, 3)
     resim = resimulate(model, x0, efforts, final_time / n, resim_substeps)
-    _log.info("%s: T* = %.4f s (%s, %d iterations, %.2f s), re-simulation error %.2e",
-              task_name or "move", final_time, status, stats.get("iter_count", -1), solve_time,
+    _log.info("%s: T* = %.4f s from start %s (%s, %d iterations; %d of %d starts agree, "
+              "%.2f s), re-simulation error %.2e", task_name or "move", final_time, label,
+              status, iterations, agreed, len(outcomes), solve_time,
               np.abs(resim[-1] - xf).max())
     return MinTimeSolution(
         task_name=task_name, final_time_s=final_time,
@@ -233,9 +328,10 @@ def solve_min_time(model, start_rad, target_rad, *, n_intervals=40, substeps=2,
         resim_final_error=float(np.abs(resim[-1] - xf).max()),
         resim_max_deviation=float(np.abs(resim - states).max()),
         lower_bound_s=lower_bound, success=success, solver_status=status,
-        iterations=int(stats.get("iter_count", -1)), solve_time_s=solve_time,
+        iterations=iterations, solve_time_s=solve_time,
         n_intervals=n, substeps=int(substeps), resim_substeps=int(resim_substeps),
-        effort_limits_nm=readonly(limits, np.float64))
+        effort_limits_nm=readonly(limits, np.float64),
+        n_starts=len(outcomes), n_agreed=agreed)
 
 
 def resimulate(model, initial_state, efforts, interval_s, substeps) -> np.ndarray:
@@ -286,18 +382,33 @@ class BangBangSeed:
     solver_status: str
 
 
+#: objective of :func:`solve_bang_bang_seed`: what the move on the Δt grid is pushed towards.
+GRID_OBJECTIVES = ("bang_bang", "track_optimum")
+
+
 def solve_bang_bang_seed(model, solution: MinTimeSolution, interval_s: float, *,
-                         slack: float = 0.03, substeps: int = 2,
+                         slack: float = 0.03, substeps: int = 2, objective: str = "bang_bang",
                          ipopt_options=None) -> BangBangSeed:
     """The move of ``solution`` redone with efforts held per ``interval_s`` (the cells' Δt),
-    in N = ceil((1 + slack)·T*/Δt) steps, as close to bang-bang as the rest-to-rest ends allow.
+    in N = ceil((1 + slack)·T*/Δt) steps.
 
-    Minimises Σ (1 − (τ/τmax)²) over the joint-steps (0 when every joint is at a limit),
-    subject to the same dynamics, limits and rest ends as :func:`solve_min_time`, warm
-    started from ``solution`` interpolated onto the Δt grid. The minimum-time optimum's
-    non-limiting joints use interior torques that no ±τmax input holds; a tube around this
-    trajectory is one the cell policy can follow.
+    ``objective="bang_bang"``: as close to bang-bang as the rest-to-rest ends allow:
+    minimises Σ (1 − (τ/τmax)²) over the joint-steps (0 when every joint is at a limit). The
+    minimum-time optimum's non-limiting joints use interior torques that no ±τmax input
+    holds; a tube around this trajectory is one the cell policy can follow.
+
+    ``objective="track_optimum"``: as close to the minimum-time optimum's own efforts as the
+    grid allows: minimises Σ ((τ − τ*(t))/τmax)² with τ*(t) the optimum's effort at the same
+    share of the move. It switches where the optimum does (once per switch of τ*, a step at
+    an interior torque standing in for a switch between grid times), so it is the move's
+    open-loop law on the grid (:mod:`cell_tables.moves`); use a small slack.
+
+    Both are subject to the same dynamics, limits and rest ends as :func:`solve_min_time`,
+    warm started from ``solution`` interpolated onto the Δt grid.
     """
+    if objective not in GRID_OBJECTIVES:
+        raise ConfigError(f"objective: expected one of {list(GRID_OBJECTIVES)} instead of "
+                          f"{objective!r}")
     import casadi as ca
 
     if not (interval_s > 0 and slack >= 0):
@@ -316,7 +427,15 @@ def solve_bang_bang_seed(model, solution: MinTimeSolution, interval_s: float, *,
     X = opti.variable(6, n + 1)
     U = opti.variable(3, n)
     scaled = U / np.tile(limits[:, None], n)
-    opti.minimize(ca.sum1(ca.sum2(1.0 - scaled * scaled)))
+    s_old = np.linspace(0.0, 1.0, solution.n_intervals + 1)
+    s_new = np.linspace(0.0, 1.0, n + 1)
+    mid = 0.5 * (s_new[1:] + s_new[:-1])
+    index = np.minimum((mid * solution.n_intervals).astype(int), solution.n_intervals - 1)
+    if objective == "bang_bang":
+        opti.minimize(ca.sum1(ca.sum2(1.0 - scaled * scaled)))
+    else:
+        error = scaled - (solution.efforts[index] / limits).T
+        opti.minimize(ca.sum1(ca.sum2(error * error)))
     opti.subject_to(X[:, 1:] == interval.map(n)(X[:, :n], U))
     opti.subject_to(X[:, 0] == x0)
     opti.subject_to(X[:, n] == xf)
@@ -324,15 +443,12 @@ def solve_bang_bang_seed(model, solution: MinTimeSolution, interval_s: float, *,
     opti.subject_to(opti.bounded(np.tile(lo[:, None], n + 1), X[:3, :],
                                  np.tile(hi[:, None], n + 1)))
     # Warm start: the minimum-time solution stretched onto the longer Δt grid, its efforts
-    # pushed to the nearer limit (the objective's optimum is at the bounds).
-    s_old = np.linspace(0.0, 1.0, solution.n_intervals + 1)
-    s_new = np.linspace(0.0, 1.0, n + 1)
+    # pushed to the nearer limit for bang-bang (the objective's optimum is at the bounds).
     states = np.stack([np.interp(s_new, s_old, solution.states[:, a]) for a in range(6)], 1)
     states[:, 3:] *= solution.final_time_s / (n * interval_s)
-    mid = 0.5 * (s_new[1:] + s_new[:-1])
-    index = np.minimum((mid * solution.n_intervals).astype(int), solution.n_intervals - 1)
     opti.set_initial(X, states.T)
-    opti.set_initial(U, (0.9 * np.sign(solution.efforts[index]) * limits).T)
+    opti.set_initial(U, (0.9 * np.sign(solution.efforts[index]) * limits).T
+                     if objective == "bang_bang" else solution.efforts[index].T)
     opti.solver("ipopt", {"expand": True, "print_time": False},
                 {**_IPOPT, **(ipopt_options or {})})
     try:
@@ -345,8 +461,8 @@ def solve_bang_bang_seed(model, solution: MinTimeSolution, interval_s: float, *,
     efforts = np.asarray(values(U), dtype=float).T.reshape(n, 3)
     states = np.asarray(values(X), dtype=float).T.reshape(n + 1, 6)
     share = float(np.mean(np.abs(efforts) >= 0.99 * limits))
-    _log.info("%s: bang-bang seed in %d × %.3f s (%.3f T*), %.0f %% of joint-steps saturated "
-              "(%s)", solution.task_name or "move", n, interval_s,
+    _log.info("%s: %s on the Δt grid in %d × %.3f s (%.3f T*), %.0f %% of joint-steps "
+              "saturated (%s)", solution.task_name or "move", objective, n, interval_s,
               n * interval_s / solution.final_time_s, 100 * share, status)
     return BangBangSeed(task_name=solution.task_name, interval_s=float(interval_s),
                         states=readonly(states, np.float64),
