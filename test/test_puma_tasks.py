@@ -101,3 +101,35 @@ def test_limits_come_from_the_model(tmp_path):
     tight = Puma560(position_hi_rad=(0.4, 3.0, 0.0))
     with pytest.raises(ConfigError, match="joint 1 at 0.5 rad"):
         load_puma_tasks(write(tmp_path, GOOD), position_limits_rad=tight.position_limits_rad)
+
+
+LONG = Path(__file__).parents[1] / "config" / "puma560_tasks_long.yaml"
+
+
+def test_the_long_set_loads_as_a_tour_of_every_ordered_pair():
+    tasks = load_puma_tasks(LONG)
+    assert len(tasks.configurations) == 4 and len(tasks.tasks) == 12
+    assert tasks.is_tour and tasks.tasks[-1].target_name == tasks.tasks[0].start_name
+    names = [name for name, _ in tasks.configurations]
+    assert {(t.start_name, t.target_name) for t in tasks.tasks} == \
+        {(a, b) for a in names for b in names if a != b}
+    for task in tasks.tasks:
+        assert task.name == f"{task.start_name}_to_{task.target_name}"
+
+
+def test_the_long_set_shares_no_configuration_with_the_shipped_sets():
+    long = {tuple(q) for _, q in load_puma_tasks(LONG).configurations}
+    for path in (None, SECOND):
+        assert not long & {tuple(q) for _, q in load_puma_tasks(path).configurations}
+
+
+def test_every_long_move_has_a_joint_travelling_at_least_1_5_rad():
+    for task in load_puma_tasks(LONG).tasks:
+        assert np.abs(task.displacement_rad).max() >= 1.5, task.name
+
+
+def test_the_long_set_stays_a_quarter_radian_inside_the_limits():
+    lo, hi = (np.array(v) for v in Puma560().position_limits_rad)
+    for name, position in load_puma_tasks(LONG).configurations:
+        assert np.all(np.array(position) >= lo + 0.25), name
+        assert np.all(np.array(position) <= hi - 0.25), name
