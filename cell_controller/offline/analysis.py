@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .closed_loop import SIGN_DEADBAND, sign_changes
+
 _log = logging.getLogger(__name__)
 
 
@@ -124,6 +126,8 @@ class TaskReport:
     optimum_s: float | None = None        # T* from start_state's position, at rest, to target
     arrival_ratio: float | None = None    # arrival_time_s / optimum_s
     settled_ratio: float | None = None    # settle_time_s / optimum_s
+    sign_changes: list | None = None      # per joint, gross motion (start to the handoff)
+    optimum_switches: list | None = None  # per joint, the optimum's (T*'s) sign changes
 
 
 @dataclasses.dataclass
@@ -149,6 +153,21 @@ class RunReport:
     def ratio_worsts(self):
         """(worst arrival/T*, worst settled/T*), as :meth:`ratio_medians`."""
         return tuple(float(np.max(r)) if r else None for r in self._ratios())
+
+    def switching(self):
+        """(median, worst) over joints and tasks of the gross motion's sign changes, and of
+        their excess over the optimum's switches (where T*'s are known); Nones if no task
+        has both."""
+        counted = [t for t in self.tasks if t.sign_changes is not None]
+        if not counted:
+            return None, None, None, None
+        changes = np.concatenate([t.sign_changes for t in counted])
+        excess = [np.subtract(t.sign_changes, t.optimum_switches) for t in counted
+                  if t.optimum_switches is not None]
+        excess = np.concatenate(excess) if excess else None
+        return (float(np.median(changes)), int(np.max(changes)),
+                None if excess is None else float(np.median(excess)),
+                None if excess is None else int(np.max(excess)))
 
     def summary_text(self) -> str:
         """The per-task table (times from the task's first decision, s) with the medians
@@ -187,6 +206,13 @@ class RunReport:
                      f"{self.settle_position_tol_rad} rad and {self.settle_velocity_tol_rads} "
                      f"rad/s of the target for good, until the next target takes effect; "
                      f"both from the task's first decision")
+        median_changes, worst_changes, median_excess, worst_excess = self.switching()
+        if median_changes is not None:
+            lines.append(f"gross-motion sign changes per joint and task: median "
+                         f"{median_changes:g}, worst {worst_changes}"
+                         + (f"; over the optimum's: median {median_excess:+g}, worst "
+                            f"{worst_excess:+d}" if median_excess is not None else "")
+                         + f" (|τ| < {SIGN_DEADBAND:g} τmax counts as no sign)")
         lines.append(f"peak commanded effort {self.peak_command} N·m (limits "
                      f"{self.effort_limits}); limit violations: {self.limit_violations}")
         return "\n".join(lines)
@@ -196,32 +222,42 @@ class RunReport:
 
 
 def _optimum_at_start(model, run, start_s, q_ref):
-    """(start state, T*) for a task whose target took effect at ``start_s``: the continuous
-    rest-to-rest minimum time from the position there to ``q_ref``, by an independent solver
-    (:func:`continuous_optimum`); T* None without a model or one that no solver covers."""
+    """(start state, T*, the optimum's switches per joint) for a task whose target took
+    effect at ``start_s``: the continuous rest-to-rest minimum time from the position there
+    to ``q_ref``, by an independent solver (:func:`continuous_optimum`); T* None without a
+    model or one that no solver covers."""
     if start_s is None or run.time_s.size == 0:
-        return None, None
+        return None, None, None
     k = min(int(np.searchsorted(run.time_s, start_s - 1e-9)), run.time_s.size - 1)
     start_state = run.position[k].tolist() + run.velocity[k].tolist()
     if model is None:
-        return start_state, None
-    optimum = continuous_optimum(model, run.position[k], q_ref)
-    return start_state, (optimum if optimum and optimum > 0 else None)
+        return start_state, None, None
+    optimum, switches = continuous_optimum(model, run.position[k], q_ref, with_switches=True)
+    if not (optimum and optimum > 0):
+        return start_state, None, None
+    return start_state, optimum, switches.tolist()
 
 
-def continuous_optimum(model, start_rad, target_rad):
+def continuous_optimum(model, start_rad, target_rad, *, with_switches: bool = False):
     """Rest-to-rest minimum time (s) from ``start_rad`` to ``target_rad``: for one joint by
     quadrature (:mod:`cell_tables.optimum`), for the PUMA by the CasADi minimum-time OCP
     (:mod:`cell_tables.puma.ocp`, torque and joint limits). None where neither applies or the
-    solver fails (the report then shows no ratio rather than a wrong one)."""
+    solver fails (the report then shows no ratio rather than a wrong one).
+
+    ``with_switches``: (T*, switches) instead, ``switches`` (n,) int the optimum's sign
+    changes per joint (one for the one-joint optimum's single switch; the OCP's efforts
+    counted by :func:`~cell_controller.offline.closed_loop.sign_changes`), or (None, None)."""
     from cell_tables.errors import CellMappingError
+
+    nothing = (None, None) if with_switches else None
     if np.max(np.abs(np.asarray(target_rad, float) - np.asarray(start_rad, float))) < 1e-3:
-        return None                     # already there: no move to compare with
+        return nothing                  # already there: no move to compare with
     try:
         if len(target_rad) == 1:
             from cell_tables.optimum import rest_to_rest_optimum
-            return rest_to_rest_optimum(model, float(start_rad[0]),
-                                        float(target_rad[0])).total_time_s
+            t_star = rest_to_rest_optimum(model, float(start_rad[0]),
+                                          float(target_rad[0])).total_time_s
+            return (t_star, np.array([1])) if with_switches else t_star
         if model.kind == "puma560_arm":
             from cell_tables.puma.ocp import solve_min_time
             solution = solve_min_time(model, tuple(float(x) for x in start_rad),
@@ -229,11 +265,15 @@ def continuous_optimum(model, start_rad, target_rad):
             if not solution.success:
                 _log.warning(f"no T* from {list(start_rad)} to {list(target_rad)}: the OCP "
                              f"failed ({solution.solver_status})")
-            return solution.final_time_s if solution.success else None
+                return nothing
+            if with_switches:
+                return (solution.final_time_s,
+                        sign_changes(solution.efforts, model.effort_limits))
+            return solution.final_time_s
     except CellMappingError as exc:
         _log.warning(f"no T* from {list(start_rad)} to "
                                             f"{list(target_rad)}: {exc}")
-    return None
+    return nothing
 
 
 def _takes_effect_s(target_id, starts, activation_of):
@@ -315,7 +355,12 @@ def analyse(run: RunData, effort_limits, *, settle_position_tol_rad=0.03,
         peak = (np.abs(run.applied_effort[window]).max(axis=0).tolist() if window.any()
                 else [0.0] * len(limits))
         arrival_time = None if arrival is None or start is None else arrival - start
-        start_state, optimum = _optimum_at_start(model, run, start, q_ref)
+        start_state, optimum, switches = _optimum_at_start(model, run, start, q_ref)
+        changes = None
+        if start is not None and handed is not None:
+            # The effort stamped at a state was applied over the period before it.
+            gross = (run.time_s > start + 1e-9) & (run.time_s <= handed + 1e-9)
+            changes = sign_changes(run.applied_effort[gross], limits).tolist()
         tasks.append(TaskReport(
             target_id=tid, target=list(q_ref), outcome=outcome, start_s=start,
             arrival_time_s=arrival_time,
@@ -327,7 +372,8 @@ def analyse(run: RunData, effort_limits, *, settle_position_tol_rad=0.03,
             peak_effort=peak, start_state=start_state, optimum_s=optimum,
             arrival_ratio=(arrival_time / optimum if optimum and arrival_time is not None
                            else None),
-            settled_ratio=settle / optimum if optimum and settle is not None else None))
+            settled_ratio=settle / optimum if optimum and settle is not None else None,
+            sign_changes=changes, optimum_switches=switches))
     commanded = np.abs(run.commands).max(axis=0) if run.commands.size else limits * 0
     # A violation: an applied or a commanded effort beyond the limit (expected: none).
     violations = int((np.abs(run.applied_effort) > limits + 1e-9).any(axis=1).sum()

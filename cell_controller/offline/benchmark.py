@@ -104,6 +104,13 @@ def main(argv=None) -> int:
     parser.add_argument("--puma-tasks", type=Path, default=None,
                         help="PUMA task file the tables were compiled for (default: the "
                              "shipped config/puma560_tasks.yaml)")
+    parser.add_argument("--puma-peers", default="toppra,rollout_servo,time_optimal_servo,"
+                        "computed_torque",
+                        help="comma-separated PUMA peers beside the cells (default: all of "
+                             "toppra, rollout_servo, time_optimal_servo, computed_torque)")
+    parser.add_argument("--puma-plants", choices=["both", "model"], default="both",
+                        help="PUMA plants: plant = model and the mismatch (default), or the "
+                             "model only")
     parser.add_argument("--seed", type=int, default=None,
                         help="seed of the random task set (default: the fixed benchmark seed)")
     parser.add_argument("--n-random", type=int, default=100,
@@ -132,8 +139,11 @@ def main(argv=None) -> int:
         sections["latency"] = node_benchmarks.bench_latency
     if args.puma_tables is not None:
         from cell_controller.offline.puma_benchmark import bench_puma
+        peers = tuple(p for p in args.puma_peers.split(",") if p)
         sections["puma"] = lambda: bench_puma(args.puma_tables, tasks_file=args.puma_tasks,
-                                              json_out=details.setdefault("puma", {}))
+                                              json_out=details.setdefault("puma", {}),
+                                              peers=peers,
+                                              mismatch=args.puma_plants == "both")
     elif args.only == "puma":
         parser.error("--only puma needs --puma-tables (compile_puma_tables writes them)")
     rows = []

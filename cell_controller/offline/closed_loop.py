@@ -141,6 +141,37 @@ def settle_times(times_s, states, target_state, settings: LoopSettings, after_s=
     return entry, float(times_s[k])
 
 
+#: |effort| below this share of the joint's limit counts as no sign: a reversal through the
+#: band counts once, and a servo's flicker around zero at rest does not count.
+SIGN_DEADBAND = 0.01
+
+
+def sign_changes(efforts, effort_limits, deadband: float = SIGN_DEADBAND) -> np.ndarray:
+    """(n,) int: how often each joint's effort reverses sign over ``efforts`` (K, n) N·m,
+    efforts within ``deadband`` × ``effort_limits`` (n,) of zero left out (the optimum's
+    switch count, for a bang-bang move; torque reversals through a gearbox otherwise)."""
+    efforts = np.asarray(efforts, float).reshape(-1, len(effort_limits))
+    signs = np.where(np.abs(efforts) > deadband * np.asarray(effort_limits, float),
+                     np.sign(efforts), 0.0)
+    counts = []
+    for column in signs.T:
+        nonzero = column[column != 0.0]
+        counts.append(int(np.count_nonzero(nonzero[1:] != nonzero[:-1])))
+    return np.array(counts, int)
+
+
+def outcome_sign_changes(outcome, effort_limits, period_s: float, *,
+                         until: str = "settled") -> np.ndarray | None:
+    """(n,) sign changes of ``outcome``'s efforts from its start to its settled time
+    (``until="settled"``) or its hand-over (``"arrival"``); None if that never came."""
+    end_s = outcome.settled_time_s if until == "settled" else outcome.arrival_time_s
+    if until not in ("settled", "arrival"):
+        raise ConfigError(f"until: expected 'settled' or 'arrival' instead of {until!r}")
+    if end_s is None:
+        return None
+    return sign_changes(outcome.efforts[:int(round(end_s / period_s))], effort_limits)
+
+
 class _PerTaskBatch:
     """A batch of per-task :class:`Controller` instances behind the batch interface."""
 

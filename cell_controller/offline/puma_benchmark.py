@@ -6,32 +6,39 @@ hold) on the task set of ``config/puma560_tasks.yaml``, every move from rest at 
 - this package: the sparse tables through :class:`~.closed_loop.InProcessNodes` (the node's
   supervisor and fine motion's handoff rules, the law and gains of
   ``config/puma560_nodes.yaml``);
-- the peers a user would pick instead, straight to the target with no cells: saturated
-  computed torque (tuned: the best ω of a sweep, ζ = 1, by median settled time), the
-  proximate time-optimal servo through the inverse dynamics
-  (:mod:`cell_controller.core.time_optimal_servo`, its defaults), and the rollout servo on
-  top of it (:mod:`cell_controller.core.rollout_servo`, its defaults; the PUMA's fine
-  motion);
+- the peers a user would pick instead: the straight joint-space line timed by TOPP-RA and
+  tracked by computed torque with its feed-forward (:mod:`.toppra_peer`, what a MoveIt user
+  runs), and, straight to the target with no path: saturated computed torque (tuned: the
+  best ω of a sweep, ζ = 1, by median settled time), the proximate time-optimal servo
+  through the inverse dynamics (:mod:`cell_controller.core.time_optimal_servo`, its
+  defaults), and the rollout servo on top of it (:mod:`cell_controller.core.rollout_servo`,
+  its defaults; the PUMA's fine motion);
 
 plant = model, and a mismatch (2 kg payload on link 3 and the joints' published viscous and
 Coulomb friction, unmodelled). Settled/T* and arrival/T*, T* per move from the CasADi
 minimum-time OCP (:mod:`cell_tables.puma.ocp`, the same torque and joint limits), solved here,
-independently of the tables.
+independently of the tables. For each: the sign changes of the effort per joint and move
+(from the start to settling; for the cells also to the hand-over), against the optimum's
+own, and the wall time of each controller period (everything the controller does in it).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import time
 
 import numpy as np
 
 from cell_controller.core.fine_motion_laws import make_fine_motion, make_gains, with_period
 from cell_controller.offline.closed_loop import (LoopSettings, RatioSummary, cell_mapping_factory,
-                                                 ratios_to_optimum, run_tasks)
+                                                 outcome_sign_changes, ratios_to_optimum,
+                                                 run_tasks)
 from cell_tables.errors import ConfigError
 
 #: ω (rad/s) tried for the computed-torque peer (Kp = ω², Kd = 2ω).
 PEER_OMEGAS = (10.0, 15.0, 20.0, 25.0, 35.0, 50.0)
+#: The peers :func:`puma_peer_runs` knows.
+PEERS = ("toppra", "rollout_servo", "time_optimal_servo", "computed_torque")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,17 +73,129 @@ class FineMotionOnly:
         return self.law.effort(state, self.target)
 
 
-def optimal_times(model, moves) -> list:
+def optimal_times(model, moves, *, with_switches: bool = False) -> list:
     """T* (s) per move: the minimum-time OCP (torque and joint limits), None if it fails
-    (:func:`cell_controller.offline.analysis.continuous_optimum`, as the run analysis)."""
+    (:func:`cell_controller.offline.analysis.continuous_optimum`, as the run analysis);
+    ``with_switches``: (T*, the optimum's sign changes per joint) per move."""
     from cell_controller.offline.analysis import continuous_optimum
 
-    return [continuous_optimum(model, m.start_state[:3], m.target_state[:3]) for m in moves]
+    return [continuous_optimum(model, m.start_state[:3], m.target_state[:3],
+                               with_switches=with_switches) for m in moves]
 
 
 def _summaries(outcomes, optimum_s):
     settled, arrival = ratios_to_optimum(outcomes, optimum_s)
     return RatioSummary.of(settled), RatioSummary.of(arrival), settled
+
+
+class Timed:
+    """A controller with the wall time of each ``effort`` call kept (``call_ns``): the whole
+    online cost of one controller period, whatever the controller does in it."""
+
+    def __init__(self, controller):
+        self.controller = controller
+        self.call_ns = []
+
+    def __getattr__(self, name):                  # handoff_time_s, has_handoff, …
+        return getattr(self.controller, name)
+
+    def reset(self, target_state) -> None:
+        self.controller.reset(target_state)
+
+    def effort(self, t_s, state):
+        started = time.perf_counter_ns()
+        effort = self.controller.effort(t_s, state)
+        self.call_ns.append(time.perf_counter_ns() - started)
+        return effort
+
+
+@dataclasses.dataclass(frozen=True)
+class PeerRun:
+    """One controller on one plant over a task set: settled/T* and arrival/T* summaries, the
+    sign changes per joint and move from the start to settling (and, for the cells, to the
+    hand-over), their excess over the optimum's switches, and the online cost per period."""
+
+    plant: str
+    controller: str
+    settled: RatioSummary
+    arrival: RatioSummary
+    settled_per_task: list
+    sign_changes: list            # per move (settled ones), per joint
+    gross_sign_changes: list      # per move (arrived ones), per joint, cells only
+    excess_median: float | None
+    excess_worst: int | None
+    period_median_us: float
+    period_p99_us: float
+    peak_effort_fraction: float
+    arrived_through_cells: int
+    recovered: int
+
+
+def _excess(changes, switches):
+    rows = [np.subtract(c, w) for c, w in zip(changes, switches)
+            if c is not None and w is not None]
+    if not rows:
+        return None, None
+    flat = np.concatenate(rows)
+    return float(np.median(flat)), int(np.max(flat))
+
+
+def run_peer(label, controller_name, factory, plant, moves, optimum, switches, settings,
+             effort_limits) -> PeerRun:
+    """Run ``factory``'s controller on ``plant`` over ``moves``: a :class:`PeerRun`."""
+    timed = []
+
+    def timed_factory():
+        timed.append(Timed(factory()))
+        return timed[-1]
+
+    outcomes = run_tasks(timed_factory, plant, moves, settings)
+    settled, arrival, per_task = _summaries(outcomes, optimum)
+    period = settings.controller_period_s
+    changes = [outcome_sign_changes(o, effort_limits, period) for o in outcomes]
+    handed = [o.arrival_time_s is not None for o in outcomes]
+    cells = bool(getattr(timed[0].controller, "has_handoff", False))
+    gross = [outcome_sign_changes(o, effort_limits, period, until="arrival") if cells
+             else None for o in outcomes]
+    excess_median, excess_worst = _excess(gross if cells else changes, switches)
+    call_us = np.concatenate([t.call_ns for t in timed]) * 1e-3
+    return PeerRun(
+        plant=label, controller=controller_name, settled=settled, arrival=arrival,
+        settled_per_task=per_task,
+        sign_changes=[c.tolist() for c in changes if c is not None],
+        gross_sign_changes=[g.tolist() for g in gross if g is not None],
+        excess_median=excess_median, excess_worst=excess_worst,
+        period_median_us=float(np.median(call_us)),
+        period_p99_us=float(np.percentile(call_us, 99)),
+        peak_effort_fraction=max(float(np.max(np.abs(o.efforts) / effort_limits))
+                                 for o in outcomes),
+        arrived_through_cells=sum(handed) if cells else 0,
+        recovered=sum(o.recovery_time_s is not None for o in outcomes))
+
+
+def _changes_text(rows) -> str:
+    if not rows:
+        return "-"
+    flat = np.concatenate(rows)
+    return f"{np.median(flat):g} / {int(np.max(flat))}"
+
+
+def peer_row(run: PeerRun, target: str) -> tuple:
+    """(what, result, target) of one :class:`PeerRun` for the benchmark table."""
+    cells = run.controller.startswith("cell")
+    how = (f"; {run.arrived_through_cells} arrived through the cells, {run.recovered} lost "
+           f"and recovered by fine motion; gross-motion sign changes "
+           f"{_changes_text(run.gross_sign_changes)}" if cells else "")
+    excess = ("-" if run.excess_median is None
+              else f"{run.excess_median:+g} / {run.excess_worst:+d}")
+    return (f"PUMA {run.plant}: {run.controller}",
+            f"settled {run.settled.count}/{run.settled.n_tasks}; settled/T* median "
+            f"{run.settled.median:.3f}, worst {run.settled.worst:.3f}; arrival/T* median "
+            f"{run.arrival.median:.3f}; sign changes per joint and move (to settled) median / "
+            f"worst {_changes_text(run.sign_changes)}, over the optimum's {excess}"
+            f"{' (gross motion)' if cells else ''}; online cost per period median "
+            f"{run.period_median_us:.0f} µs, p99 {run.period_p99_us:.0f} µs; peak |τ|/τmax "
+            f"{run.peak_effort_fraction:.3f}{how}", target)
 
 
 def table_timings(tables_path, tables, *, n_loads=10, n_states=20000, seed=0) -> dict:
@@ -112,8 +231,77 @@ def table_timings(tables_path, tables, *, n_loads=10, n_states=20000, seed=0) ->
             "decide_p90_us": float(np.percentile(decide_us, 90)), "decide_states": n_states}
 
 
-def bench_puma(tables_path, *, tasks_file=None, window_s=2.0, json_out=None) -> list:
-    """Rows (what, result, target) of the side-by-side run; details into ``json_out``."""
+def tune_computed_torque(model, moves, optimum, settings) -> tuple:
+    """(best ω, {ω: median settled/T*}): the computed-torque peer tuned on plant = model by
+    median settled time over :data:`PEER_OMEGAS`."""
+    tuning = {}
+    for omega in PEER_OMEGAS:
+        outcomes = run_tasks(computed_torque_factory(model, omega), model, moves, settings)
+        tuning[omega] = _summaries(outcomes, optimum)[0].median
+    return min(tuning, key=tuning.get), tuning
+
+
+def computed_torque_factory(model, omega):
+    """Saturated computed torque straight to the target (Kp = ω², Kd = 2ω), no cells."""
+    gains = make_gains("computed_torque", kp=(omega ** 2,) * 3, kd=(2 * omega,) * 3)
+    return lambda: FineMotionOnly(model, gains)
+
+
+def servo_factory(model, law, settings):
+    """A servo law alone from the start (its defaults, the loop's period and settle box: the
+    rollout servo's choice depends on the box it aims for)."""
+    box = dict(settle_position_tol_rad=settings.settle_position_tol_rad,
+               settle_velocity_tol_rads=settings.settle_velocity_tol_rads)
+    gains = with_period(make_gains(law, **box), settings.controller_period_s)
+    return lambda: FineMotionOnly(model, gains)
+
+
+def puma_peer_runs(tables, moves, optimum, switches, plants, settings, *, peers=PEERS,
+                   details=None) -> list:
+    """:class:`PeerRun` of this package and of each of ``peers`` on each of ``plants``
+    (label → model), in the same loop. The computed-torque peer is tuned on the model
+    first; the TOPP-RA peer runs with its documented margin and bandwidth."""
+    from cell_controller.offline import toppra_peer
+
+    model = tables.model
+    factories = [("cell mapping (this package)", cell_mapping_factory(tables, "generalized"))]
+    if "toppra" in peers:
+        # Two torque margins, as a user would tune it: none (the fastest plan, best when the
+        # model is exact) and the documented default (best under the mismatch).
+        for margin in (0.0, toppra_peer.DEFAULT_TORQUE_MARGIN):
+            factories.append((f"TOPP-RA straight line + computed-torque tracking (margin "
+                              f"{margin:g}, ω = {toppra_peer.DEFAULT_OMEGA_RADS:g} rad/s)",
+                              toppra_peer.factory(model, torque_margin=margin)))
+    for law in ("rollout_servo", "time_optimal_servo"):
+        if law in peers:
+            factories.append((f"{law.replace('_', ' ')} alone ({law}, defaults)",
+                              servo_factory(model, law, settings)))
+    if "computed_torque" in peers:
+        best_omega, tuning = tune_computed_torque(model, moves, optimum, settings)
+        if details is not None:
+            details["peer_tuning_median_settled"] = {str(k): v for k, v in tuning.items()}
+        factories.append((f"computed torque alone, tuned (ω = {best_omega:g} rad/s)",
+                          computed_torque_factory(model, best_omega)))
+    return [run_peer(label, name, factory, plant, moves, optimum, switches, settings,
+                     model.effort_limits)
+            for label, plant in plants.items() for name, factory in factories]
+
+
+def _jsonable_run(run: PeerRun) -> dict:
+    out = dataclasses.asdict(run)
+    for key in ("settled", "arrival"):
+        out[key] = dataclasses.asdict(getattr(run, key))
+    return out
+
+
+def bench_puma(tables_path, *, tasks_file=None, window_s=2.0, json_out=None, peers=PEERS,
+               mismatch: bool = True) -> list:
+    """Rows (what, result, target) of the side-by-side run; details into ``json_out``.
+    ``peers``: which of :data:`PEERS` run beside the cells; ``mismatch``: the mismatched
+    plant too."""
+    unknown = sorted(set(peers) - set(PEERS))
+    if unknown:
+        raise ConfigError(f"peers: unknown {unknown}; expected some of {list(PEERS)}")
     from cell_tables.puma import load_puma_tasks, published_friction
     from cell_tables.table_files import open_tables
 
@@ -127,15 +315,18 @@ def bench_puma(tables_path, *, tasks_file=None, window_s=2.0, json_out=None) -> 
         raise ConfigError(f"{tables_path}: no compiled target for the moves {foreign} of "
                           f"{tasks_file or 'the shipped task set'}: compile the tables for "
                           f"that task file (compile_puma_tables --tasks)")
-    optimum = optimal_times(model, moves)
-    if any(t is None for t in optimum):
-        usable = [i for i, t in enumerate(optimum) if t is not None]
-        moves, optimum = [moves[i] for i in usable], [optimum[i] for i in usable]
+    solved = optimal_times(model, moves, with_switches=True)
+    usable = [i for i, (t, _) in enumerate(solved) if t is not None]
+    moves = [moves[i] for i in usable]
+    optimum = [solved[i][0] for i in usable]
+    switches = [solved[i][1] for i in usable]
     settings = LoopSettings(window_s=window_s)
-    plants = {"plant = model": model,
-              "2 kg payload + published friction, unmodelled":
-                  model.with_params(payload_kg=2.0, **published_friction())}
-    rows, details = [], {"tasks": [m.name for m in moves], "t_star_s": optimum}
+    plants = {"plant = model": model}
+    if mismatch:
+        plants["2 kg payload + published friction, unmodelled"] = model.with_params(
+            payload_kg=2.0, **published_friction())
+    rows, details = [], {"tasks": [m.name for m in moves], "t_star_s": optimum,
+                         "optimum_switches": [w.tolist() for w in switches]}
     timings = table_timings(tables_path, tables)
     details["timings"] = timings
     rows.append(("PUMA table file: open_tables (validated, checksummed), "
@@ -146,59 +337,21 @@ def bench_puma(tables_path, *, tasks_file=None, window_s=2.0, json_out=None) -> 
                  f"{timings['decide_states']} seeded swath states)",
                  f"median {timings['decide_median_us']:.1f} µs, p90 "
                  f"{timings['decide_p90_us']:.1f} µs", "≤ 10 µs median"))
-
-    def peer_factory(omega):
-        gains = make_gains("computed_torque", kp=(omega ** 2,) * 3, kd=(2 * omega,) * 3)
-        return lambda: FineMotionOnly(model, gains)
-
-    # The peer is tuned on plant = model, by median settled time; then run as tuned.
-    tuning = {}
-    for omega in PEER_OMEGAS:
-        outcomes = run_tasks(peer_factory(omega), model, moves, settings)
-        tuning[omega] = _summaries(outcomes, optimum)[0].median
-    best_omega = min(tuning, key=tuning.get)
-    details["peer_tuning_median_settled"] = {str(k): v for k, v in tuning.items()}
-
-    def servo_peer(label, law):
-        # Its defaults, but the loop's period and settle box: the rollout servo's choice
-        # depends on the box it aims for.
-        box = dict(settle_position_tol_rad=settings.settle_position_tol_rad,
-                   settle_velocity_tol_rads=settings.settle_velocity_tol_rads)
-        gains = with_period(make_gains(law, **box), settings.controller_period_s)
-        return f"{label} alone ({law}, defaults)", lambda: FineMotionOnly(model, gains)
-
-    for label, plant in plants.items():
-        for name, factory in (("cell mapping (this package)",
-                               cell_mapping_factory(tables, "generalized")),
-                              (f"computed torque alone, tuned (ω = {best_omega:g} rad/s)",
-                               peer_factory(best_omega)),
-                              servo_peer("time-optimal servo", "time_optimal_servo"),
-                              servo_peer("rollout servo", "rollout_servo")):
-            outcomes = run_tasks(factory, plant, moves, settings)
-            settled, arrival, per_task = _summaries(outcomes, optimum)
-            peak = max(float(np.max(np.abs(o.efforts) / model.effort_limits)) for o in outcomes)
-            # How the moves ended: through the cells (arrival), or lost and handed to fine
-            # motion towards the target (on_lost: target).
-            through_cells = sum(o.arrival_time_s is not None for o in outcomes)
-            recovered = sum(o.recovery_time_s is not None for o in outcomes)
-            how = (f"; {through_cells} arrived through the cells, {recovered} lost and "
-                   f"recovered by fine motion" if name.startswith("cell") else "")
-            rows.append((f"PUMA {label}: {name}",
-                         f"settled {settled.count}/{settled.n_tasks}; settled/T* median "
-                         f"{settled.median:.3f}, worst {settled.worst:.3f}; arrival/T* median "
-                         f"{arrival.median:.3f}; peak |τ|/τmax {peak:.3f}{how}",
-                         "median ≤ 1.25, worst ≤ 1.5; mismatch ≥ 11/12 settle"
-                         if name.startswith("cell") else "(peer)"))
-            details.setdefault("runs", []).append({
-                "plant": label, "controller": name, "settled_over_t_star": per_task,
-                "median_settled": settled.median, "worst_settled": settled.worst,
-                "median_arrival": arrival.median, "settled_count": settled.count,
-                "arrived_through_cells": through_cells, "recovered": recovered,
-                "peak_effort_fraction": peak})
+    rows.append(("PUMA optimum (CasADi OCP): sign changes per joint and move",
+                 _changes_text([w for w in switches]), "(reference)"))
+    for run in puma_peer_runs(tables, moves, optimum, switches, plants, settings,
+                              peers=peers, details=details):
+        cells = run.controller.startswith("cell")
+        rows.append(peer_row(run, "median ≤ 1.10, worst ≤ 1.20 (plant = model); mismatch "
+                             "12/12, median ≤ 1.25; sign changes ≤ optimum + 1 / + 3"
+                             if cells else "(peer)"))
+        details.setdefault("runs", []).append(_jsonable_run(run))
     if json_out is not None:
         json_out.update(details)
     return rows
 
 
-__all__ = ["FineMotionOnly", "Move", "PEER_OMEGAS", "bench_puma", "moves_of",
-           "optimal_times", "table_timings"]
+__all__ = ["FineMotionOnly", "Move", "PEERS", "PEER_OMEGAS", "PeerRun", "Timed", "bench_puma",
+           "computed_torque_factory", "moves_of", "optimal_times", "peer_row",
+           "puma_peer_runs", "run_peer", "servo_factory", "table_timings",
+           "tune_computed_torque"]
