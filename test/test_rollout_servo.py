@@ -1,6 +1,8 @@
 """The rollout servo (no ROS): policy improvement over its base servo on the PUMA, the double
 integrator's bang-bang time as a lower bound, effort limits, and its period from the tables."""
 
+import pickle
+
 import numpy as np
 import pytest
 
@@ -103,3 +105,108 @@ def test_the_period_comes_from_the_tables(arm):
     gains = with_period(make_gains("rollout_servo"), 0.02)
     assert gains.period_s == 0.02 and gains.rollout_step_s == 0.01
     assert make_fine_motion(arm, gains).gains.period_s == 0.02   # built (and warmed up)
+
+
+# --------------------------------------------------------------------------- the fused kernel
+FRICTION = dict(viscous_friction_nms=(4.0, 3.0, 2.0), coulomb_friction_pos_nm=(5.0, 4.0, 3.0),
+                coulomb_friction_neg_nm=(6.0, 2.0, 3.0))
+
+
+def _equality_states(seed, n):
+    """Seeded states around TARGET: a handoff's (a cell and a half, moving; half of them),
+    far ones (anywhere in the travel, up to 4 rad/s; a third) and settled ones (in the box)."""
+    rng = np.random.default_rng(seed)
+    lo, hi = (np.asarray(v) for v in Puma560().position_limits_rad)
+    tolerance = np.repeat([BOX["settle_position_tol_rad"], BOX["settle_velocity_tol_rads"]], 3)
+    states = []
+    for k in range(n):
+        kind = k % 6
+        if kind < 3:
+            offset = np.concatenate([rng.uniform(-0.15, 0.15, 3), rng.uniform(-1.5, 1.5, 3)])
+            states.append(TARGET + offset)
+        elif kind < 5:
+            states.append(np.concatenate([rng.uniform(lo, hi), rng.uniform(-4.0, 4.0, 3)]))
+        else:
+            states.append(TARGET + rng.uniform(-0.9, 0.9, 6) * tolerance)
+    return np.array(states)
+
+
+@pytest.fixture(scope="module")
+def fused_and_numpy(arm):
+    gains = RolloutServoGains(**BOX)
+    return (RolloutServoController(arm, gains),
+            RolloutServoController(arm, gains, fused=False))
+
+
+def test_fused_batched_decisions_are_the_numpy_paths(fused_and_numpy):
+    # Oracle: the numpy path (fused=False): the same candidate, its effort to 1e-9.
+    fused, numpy_path = fused_and_numpy
+    assert fused.fused and not numpy_path.fused
+    states = _equality_states(11, 240)
+    efforts, index = fused.decisions(states, TARGET)
+    expected, expected_index = numpy_path.decisions(states, TARGET)
+    np.testing.assert_array_equal(index, expected_index)
+    np.testing.assert_allclose(efforts, expected, rtol=0.0, atol=1e-9)
+    np.testing.assert_array_equal(fused.efforts_many(states, TARGET), efforts)
+    # The states exercise the law's branches: the base servo's own effort and bang-bang ones.
+    assert np.sum(index == 0) >= 40 and np.sum(index > 0) >= 20, np.bincount(index)
+
+
+def test_fused_single_state_efforts_are_the_numpy_paths(fused_and_numpy):
+    fused, numpy_path = fused_and_numpy
+    states = _equality_states(12, 210)
+    expected, expected_index = numpy_path.decisions(states, TARGET)
+    for k, state in enumerate(states):
+        effort = fused.effort(state, TARGET)
+        efforts, index = fused.decisions(state[None], TARGET)
+        assert index[0] == expected_index[k], k
+        np.testing.assert_array_equal(effort, efforts[0])
+        np.testing.assert_allclose(effort, expected[k], rtol=0.0, atol=1e-9)
+        if k % 10 == 0:                                 # the numpy single-state path itself
+            np.testing.assert_allclose(effort, numpy_path.effort(state, TARGET), rtol=0.0,
+                                       atol=1e-9)
+    assert np.sum(expected_index > 0) >= 20
+
+
+@pytest.mark.parametrize("plant_params, fields", [
+    (FRICTION, {}),                                          # friction in the law's model
+    ({}, dict(usable_acceleration_rads2=(40.0, 30.0, 60.0))),
+    ({}, dict(rollout_step_s=0.005))])                        # 2 RK4 steps a period
+def test_fused_decisions_are_the_numpy_paths_for_other_models_and_gains(arm, plant_params,
+                                                                         fields):
+    plant = arm.with_params(**plant_params)
+    gains = RolloutServoGains(**{**BOX, **fields})
+    fused = RolloutServoController(plant, gains)
+    numpy_path = RolloutServoController(plant, gains, fused=False)
+    assert fused.fused
+    states = _equality_states(13, 120)
+    efforts, index = fused.decisions(states, TARGET)
+    expected, expected_index = numpy_path.decisions(states, TARGET)
+    np.testing.assert_array_equal(index, expected_index)
+    np.testing.assert_allclose(efforts, expected, rtol=0.0, atol=1e-9)
+    assert np.any(index > 0)
+
+
+def test_fused_best_candidates_are_the_numpy_paths(fused_and_numpy, arm):
+    fused, numpy_path = fused_and_numpy
+    rng = np.random.default_rng(14)
+    states = _equality_states(15, 30)
+    candidates = rng.uniform(-1.2, 1.2, (30, 5, 3)) * arm.effort_limits   # some saturate
+    best = fused.best_candidates(states, TARGET, candidates)
+    np.testing.assert_array_equal(best, numpy_path.best_candidates(states, TARGET, candidates))
+    assert len(set(best.tolist())) > 1
+
+
+def test_without_a_fused_kernel_it_keeps_the_numpy_path_and_fused_pickles(arm):
+    controller = RolloutServoController(UnitMassJoints(), RolloutServoGains(**BOX))
+    assert not controller.fused
+    assert np.all(np.isfinite(controller.effort(np.full(6, 0.1), np.zeros(6))))
+    with pytest.raises(CellMappingError, match="fused"):
+        RolloutServoController(UnitMassJoints(), RolloutServoGains(**BOX), fused=True)
+    fused = RolloutServoController(arm)
+    with pytest.raises(CellMappingError, match="expected states"):
+        fused.efforts_many(np.zeros((2, 5)), TARGET)
+    copy = pickle.loads(pickle.dumps(fused))                  # the kernels are rebuilt
+    state = TARGET + np.array([0.1, -0.1, 0.05, 1.0, -1.0, 0.5])
+    assert copy.fused
+    np.testing.assert_array_equal(copy.effort(state, TARGET), fused.effort(state, TARGET))

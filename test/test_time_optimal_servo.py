@@ -3,6 +3,7 @@ as the oracle, computed torque in the linear zone, and invariants on the PUMA 56
 
 import dataclasses
 import itertools
+import pickle
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ from cell_controller.core.time_optimal_servo import (TimeOptimalServoController,
                                                      TimeOptimalServoGains)
 from cell_controller.offline.closed_loop import LoopSettings, run_tasks
 from cell_controller.offline.puma_benchmark import FineMotionOnly, Move
-from cell_tables.errors import ConfigError
+from cell_tables.errors import ConfigError, DimensionError
 from cell_tables.models import Model, Pendulum
 from cell_tables.puma.dynamics import Puma560
 
@@ -211,3 +212,70 @@ def test_the_models_own_terms_equal_its_inverse_dynamics(arm):
     mass, bias = controller.dynamics_at(q, qd)
     np.testing.assert_allclose(np.einsum("bij,bj->bi", mass, qdd) + bias,
                                plant.inverse_dynamics(q, qd, qdd), rtol=1e-12, atol=1e-9)
+
+
+# --------------------------------------------------------------------------- the fused kernel
+FRICTION = dict(viscous_friction_nms=(4.0, 3.0, 2.0), coulomb_friction_pos_nm=(5.0, 4.0, 3.0),
+                coulomb_friction_neg_nm=(6.0, 2.0, 3.0))
+
+
+def _seeded_states_and_targets(seed, n):
+    """Seeded (state, target) pairs near (a cell and a half) and far (anywhere in the travel,
+    up to 4 rad/s) from targets in the travel, and some with zero errors (sign(0))."""
+    rng = np.random.default_rng(seed)
+    lo, hi = (np.asarray(v) for v in Puma560().position_limits_rad)
+    pairs = []
+    for k in range(n):
+        target = np.concatenate([rng.uniform(lo + 0.5, hi - 0.5), np.zeros(3)])
+        if k % 3 == 0:
+            state = np.concatenate([rng.uniform(lo, hi), rng.uniform(-4.0, 4.0, 3)])
+        else:
+            state = target + np.concatenate([rng.uniform(-0.15, 0.15, 3),
+                                             rng.uniform(-1.5, 1.5, 3)])
+        if k % 10 == 1:
+            joint = rng.integers(3)
+            state[joint], state[3 + joint] = target[joint], 0.0
+        pairs.append((state, target))
+    return pairs
+
+
+@pytest.mark.parametrize("plant_params, fields", [
+    ({}, {}),
+    (FRICTION, {}),                                         # τ_f in h: the kernel carries it
+    ({}, dict(usable_acceleration_rads2=(30.0, 20.0, 45.0))),
+    ({}, dict(acceleration_margin=0.7, kp=(2500.0, 4900.0, 6400.0), kd=(80.0, 100.0, 120.0)))])
+def test_the_fused_single_state_effort_is_the_numpy_path(arm, plant_params, fields):
+    # Oracle: the numpy path (fused=False), batched over all the states at once.
+    plant = arm.with_params(**plant_params)
+    gains = TimeOptimalServoGains(**fields)
+    fused = TimeOptimalServoController(plant, gains)
+    numpy_path = TimeOptimalServoController(plant, gains, fused=False)
+    assert fused.fused and not numpy_path.fused
+    pairs = _seeded_states_and_targets(21, 300)
+    states, targets = (np.array(a) for a in zip(*pairs))
+    expected = numpy_path.efforts((states[:, :3], states[:, 3:]),
+                                  (targets[:, :3], targets[:, 3:]))
+    efforts = np.array([fused.effort(state, target) for state, target in pairs])
+    np.testing.assert_allclose(efforts, expected, rtol=0.0, atol=1e-9)
+    # Both branches of the law occur: saturated somewhere, and inside the limits.
+    saturated = np.isclose(np.abs(efforts), plant.effort_limits)
+    assert saturated.any() and (~saturated).any()
+
+
+def test_only_the_closed_form_with_coupling_none_is_fused(arm):
+    assert not TimeOptimalServoController(UnitMassJoints()).fused
+    assert not TimeOptimalServoController(arm.with_params(evaluation="pinocchio")).fused
+    assert not TimeOptimalServoController(
+        arm, TimeOptimalServoGains(coupling_bound="worst_case")).fused
+    with pytest.raises(ConfigError, match="fused"):
+        TimeOptimalServoController(UnitMassJoints(), fused=True)
+
+
+def test_a_fused_controller_pickles_and_checks_shapes(arm):
+    servo = TimeOptimalServoController(arm)
+    copy = pickle.loads(pickle.dumps(servo))
+    state, target = np.array([0.1, 1.0, -1.0, 0.5, -0.3, 0.2]), np.array([0, 1.1, -0.9, 0, 0, 0])
+    assert copy.fused
+    np.testing.assert_array_equal(copy.effort(state, target), servo.effort(state, target))
+    with pytest.raises(DimensionError):
+        servo.effort(state[:5], target)

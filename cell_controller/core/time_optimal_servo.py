@@ -35,6 +35,11 @@ the PUMA it plans with about half the torque and was slower (h9's measurement, 2
 settled/T* median 1.40 alone from the start, against 1.20 without it, plant = model).
 
 Each joint settles on its own; arrivals are not coordinated (not needed for a rest target).
+
+On a model with a fused kernel (the PUMA's closed form under numba,
+:mod:`cell_controller.core.servo_kernels`) the single-state :meth:`~TimeOptimalServoController.
+effort` runs compiled, the same arithmetic as the numpy path (equal to rounding, tested to
+1e-9); batches (:meth:`~TimeOptimalServoController.efforts`) stay on numpy.
 """
 
 from __future__ import annotations
@@ -44,6 +49,7 @@ import dataclasses
 import numpy as np
 
 from cell_controller.core.fine_motion import FineMotionController
+from cell_controller.core.servo_kernels import fused_kernels, pack_parameters
 from cell_tables.errors import ConfigError
 
 #: Floor of the usable acceleration (rad/s²): keeps the linear zone finite where the model
@@ -88,9 +94,16 @@ class TimeOptimalServoController(FineMotionController):
 
     :class:`cell_controller.core.fine_motion.FineMotionController`'s interface (``effort``,
     ``errors``, ``settled``, attributes ``model``, ``gains``, ``n_joints``).
+
+    ``fused``: run :meth:`effort` through the fused kernel of
+    :mod:`cell_controller.core.servo_kernels` (compiled here, a few seconds once per
+    process): None where the model has one (the default), False never (the numpy path),
+    True always (a model without one raises :class:`ConfigError`). The kernel needs
+    ``coupling_bound = "none"``.
     """
 
-    def __init__(self, model, gains: TimeOptimalServoGains = TimeOptimalServoGains()):
+    def __init__(self, model, gains: TimeOptimalServoGains = TimeOptimalServoGains(), *,
+                 fused: bool | None = None):
         if not callable(getattr(model, "inverse_dynamics", None)):
             raise ConfigError(f"the time-optimal servo needs a model with inverse_dynamics; "
                               f"{type(model).__name__} has none")
@@ -121,6 +134,61 @@ class TimeOptimalServoController(FineMotionController):
         # ID(q, q̇, q̈) = M(q) q̈ + bias(q, q̇) + τ_f(q̇) where the model offers those terms.
         self._split_dynamics = all(callable(getattr(model, name, None)) for name in
                                    ("mass_matrix", "bias_effort", "friction_effort"))
+        self._fused_request = fused
+        self._attach_kernels()
+
+    # ----------------------------------------------------------------- the fused kernel
+    #: The kernels of :class:`~cell_controller.core.servo_kernels.FusedKernels` this law's
+    #: decisions call (compiled at construction).
+    _kernel_entries = ("servo",)
+
+    def _kernel_model(self):
+        """The model the fused kernel must reproduce: the one the numpy path evaluates."""
+        return self.model
+
+    def _attach_kernels(self):
+        """Set ``_kernels`` (or None) and the packed parameters for them, per ``fused``."""
+        self._kernels = None
+        if self._fused_request is False:
+            return
+        kernel_model = self._kernel_model()
+        kernels = (fused_kernels(kernel_model) if self.gains.coupling_bound == "none"
+                   else None)
+        if kernels is None:
+            if self._fused_request:
+                raise ConfigError(f"{type(self).__name__}: fused: no fused kernel for "
+                                  f"{type(kernel_model).__name__} with coupling_bound "
+                                  f"{self.gains.coupling_bound!r} (needs the PUMA closed "
+                                  f"form, numba and coupling_bound 'none')")
+            return
+        self._kernel_floats, self._kernel_flags = pack_parameters(
+            kernel_model, self.gains, self._kp, self._kd, self._alpha,
+            self._fixed_acceleration, MIN_USABLE_ACCELERATION_RADS2)
+        # Compiled here, not in the first decision.
+        self._kernels = kernels.compile(*self._kernel_entries)
+
+    @property
+    def fused(self) -> bool:
+        """Whether :meth:`effort` runs through the fused kernel."""
+        return self._kernels is not None
+
+    def _kernel_vector(self, state):
+        """``state`` (2n,) as the kernels take it: float64, contiguous, writeable (another
+        array type would compile another specialisation in the decision)."""
+        vector = np.ascontiguousarray(state, dtype=float)
+        if vector.shape != (2 * self.n_joints,):
+            self._split(vector)                     # raises the DimensionError
+        return vector if vector.flags.writeable else vector.copy()
+
+    def __getstate__(self):
+        # numba dispatchers of generated source do not pickle: rebuilt after unpickling.
+        state = self.__dict__.copy()
+        state["_kernels"] = None
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._attach_kernels()
 
     # ----------------------------------------------------------------- the model's share
     def dynamics_at(self, q, qd):
@@ -195,7 +263,12 @@ class TimeOptimalServoController(FineMotionController):
     # ----------------------------------------------------------------- the law
     def effort(self, state, target) -> np.ndarray:
         """(n_joints,) effort in N·m, within the limits, for ``state`` and ``target``."""
-        return self.efforts(self._split(state), self._split(target))
+        if self._kernels is None:
+            return self.efforts(self._split(state), self._split(target))
+        out = np.empty(self.n_joints)
+        self._kernels.servo(self._kernel_vector(state), self._kernel_vector(target),
+                            self._kernel_floats, self._kernel_flags, out)
+        return out
 
     def efforts(self, state, target) -> np.ndarray:
         """(..., n_joints) efforts in N·m, within the limits, for (q, q̇) = ``state`` and
