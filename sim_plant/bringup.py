@@ -202,6 +202,10 @@ def main(argv=None) -> int:
                         help="model mismatch, any model: the plant's model.NAME parameter "
                              "(VALUE in YAML, e.g. payload_kg=2.0 or "
                              "viscous_friction_nms=[5.8,9.5,4.0]); repeatable")
+    parser.add_argument("--peers", action="store_true",
+                        help="with --record and --plots, for an arm: also run the TOPP-RA "
+                             "straight line and the rollout servo in process on the same "
+                             "moves and print them beside this run")
     parser.add_argument("--real-time", action="store_true", help="wall-clock plant, no lockstep")
     parser.add_argument("--wall-timeout-s", type=float, default=600.0)
     parser.add_argument("--executor", choices=sorted(EXECUTORS), default="single",
@@ -255,6 +259,10 @@ def main(argv=None) -> int:
             report = analyse_file(args.record, tables_path=args.tables, plots_dir=args.plots)
             print(report.summary_text())
             print("plots: " + ", ".join(report.plots))
+            if args.peers:
+                from cell_controller.offline.puma_benchmark import peers_beside_run
+                from cell_tables.table_files import open_tables
+                print(peers_beside_run(report, open_tables(args.tables)))
     ok = finished and all(r["status"] == "succeeded" for r in planner.results)
     return 0 if ok else 1
 

@@ -30,9 +30,9 @@ import time
 import numpy as np
 
 from cell_controller.core.fine_motion_laws import make_fine_motion, make_gains, with_period
-from cell_controller.offline.closed_loop import (LoopSettings, RatioSummary, cell_mapping_factory,
-                                                 outcome_sign_changes, ratios_to_optimum,
-                                                 run_tasks)
+from cell_controller.offline.closed_loop import (SIGN_DEADBAND, LoopSettings, RatioSummary,
+                                                 cell_mapping_factory, outcome_sign_changes,
+                                                 ratios_to_optimum, run_tasks)
 from cell_tables.errors import ConfigError
 
 #: ω (rad/s) tried for the computed-torque peer (Kp = ω², Kd = 2ω).
@@ -257,14 +257,15 @@ def servo_factory(model, law, settings):
 
 
 def puma_peer_runs(tables, moves, optimum, switches, plants, settings, *, peers=PEERS,
-                   details=None) -> list:
-    """:class:`PeerRun` of this package and of each of ``peers`` on each of ``plants``
-    (label → model), in the same loop. The computed-torque peer is tuned on the model
-    first; the TOPP-RA peer runs with its documented margin and bandwidth."""
+                   cells: bool = True, details=None) -> list:
+    """:class:`PeerRun` of this package (``cells``) and of each of ``peers`` on each of
+    ``plants`` (label → model), in the same loop. The computed-torque peer is tuned on the
+    model first; the TOPP-RA peer runs without a torque margin and with its documented one."""
     from cell_controller.offline import toppra_peer
 
     model = tables.model
-    factories = [("cell mapping (this package)", cell_mapping_factory(tables, "generalized"))]
+    factories = [("cell mapping (this package)", cell_mapping_factory(tables, "generalized"))
+                 ] if cells else []
     if "toppra" in peers:
         # Two torque margins, as a user would tune it: none (the fastest plan, best when the
         # model is exact) and the documented default (best under the mismatch).
@@ -285,6 +286,37 @@ def puma_peer_runs(tables, moves, optimum, switches, plants, settings, *, peers=
     return [run_peer(label, name, factory, plant, moves, optimum, switches, settings,
                      model.effort_limits)
             for label, plant in plants.items() for name, factory in factories]
+
+
+def peers_beside_run(report, tables, *, peers=("toppra", "rollout_servo"),
+                     window_s: float = 2.0) -> str:
+    """Lines that put a node run's result (``report``, :func:`.analysis.analyse`) beside the
+    peers' on the same moves: each task that had a T* from its start state, run in process
+    on plant = model with the same T* and optimum switches (no OCP solved again)."""
+    tasks = [t for t in report.tasks if t.optimum_s and t.start_state is not None]
+    if not tasks:
+        return "peers: no task with a T* to compare"
+    n = tables.model.n_joints
+    moves = [Move(t.target_id, tuple(t.start_state),
+                  tuple(t.target) + (0.0,) * n) for t in tasks]
+    optimum = [t.optimum_s for t in tasks]
+    switches = [t.optimum_switches for t in tasks]
+    settings = LoopSettings(window_s=window_s)
+    settled = [np.inf if t.settled_ratio is None else t.settled_ratio for t in tasks]
+    gross = [t.sign_changes for t in tasks if t.sign_changes is not None]
+    lines = [f"{'controller':<58} {'settled/T* median':>17} {'worst':>6} "
+             f"{'sign changes median / worst':>28}",
+             f"{'cell mapping, through the nodes (this run; gross motion)':<58} "
+             f"{np.median(settled):17.3f} {np.max(settled):6.3f} {_changes_text(gross):>28}"]
+    for run in puma_peer_runs(tables, moves, optimum, switches, {"plant = model": tables.model},
+                              settings, peers=peers, cells=False):
+        lines.append(f"{run.controller[:58]:<58} {run.settled.median:17.3f} "
+                     f"{run.settled.worst:6.3f} {_changes_text(run.sign_changes):>28}")
+    lines.append(f"optimum (the OCP's T* efforts): sign changes "
+                 f"{_changes_text([w for w in switches if w is not None])}; peers in process "
+                 f"(RK4 at 1 ms, 10 ms hold), sign changes to settled, |τ| < "
+                 f"{SIGN_DEADBAND:g} τmax counts as no sign")
+    return "\n".join(lines)
 
 
 def _jsonable_run(run: PeerRun) -> dict:
@@ -353,5 +385,6 @@ def bench_puma(tables_path, *, tasks_file=None, window_s=2.0, json_out=None, pee
 
 __all__ = ["FineMotionOnly", "Move", "PEERS", "PEER_OMEGAS", "PeerRun", "Timed", "bench_puma",
            "computed_torque_factory", "moves_of", "optimal_times", "peer_row",
+           "peers_beside_run",
            "puma_peer_runs", "run_peer", "servo_factory", "table_timings",
            "tune_computed_torque"]
