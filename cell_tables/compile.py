@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import logging
 import sys
 import time
@@ -24,6 +25,7 @@ from .cells import SINK
 from .config import CompileConfig, load_compile_config
 from .design import design_rest_cells, design_swath_cells, rest_to_rest_trajectories
 from .errors import CellMappingError, ConfigError
+from .moves import compile_moves, snap_bang_bang_to_grid
 from .optimum import OneJointDynamics, rest_to_rest_optimum
 from .schedules import (UNREACHABLE, PlanStatus, compile_expected_time_schedules,
                         compile_generalized_schedules, compile_schedules)
@@ -152,7 +154,34 @@ def compile_tables(config: CompileConfig, progress=None, *, tasks=None
                            generalized=generalized, info=info, target_states=target_states,
                            store_transitions=config.store_transitions)
     check_tasks_reachable(tables, pairs)
+    if config.moves:
+        tables = dataclasses.replace(tables, moves=one_joint_moves(tables, pairs))
     return tables, trajectories
+
+
+def one_joint_moves(tables: CellMapTables, pairs):
+    """The compiled moves (:mod:`cell_tables.moves`) of every rest-to-rest task ``pairs``:
+    the closed-form one-switch optimum snapped onto the Δt grid."""
+    model = tables.model
+    dynamics = OneJointDynamics.from_model(model)
+    entries = []
+    for start_rad, target_rad in pairs:
+        optimum = rest_to_rest_optimum(dynamics, start_rad, target_rad)
+        slot = tables.slot_for_target((target_rad, 0.0))
+        if slot is None or optimum.total_time_s <= 0.0:
+            continue
+        law = snap_bang_bang_to_grid(
+            model, (start_rad, 0.0), (target_rad, 0.0),
+            lambda t, o=optimum: o.input_sign(t)[..., None], optimum.total_time_s,
+            tables.dt_cell_s, tables.integration_step_s)
+        if law is not None:
+            entries.append((f"{start_rad:+.4g}->{target_rad:+.4g}", (start_rad, 0.0), slot,
+                            law))
+    moves = compile_moves(model, tables.grid.cell_of, entries, tables.integration_step_s,
+                          tables.dt_cell_s)
+    _log.info("compiled moves: %d of %d tasks", 0 if moves is None else moves.n_moves,
+              len(pairs))
+    return moves
 
 
 def check_tasks_reachable(tables: CellMapTables, pairs) -> None:

@@ -59,6 +59,7 @@ class CompileConfig:
     table_file: str
     store_transitions: bool      # keep the transition table in the file (reports, analysis)
     source: str = ""
+    moves: bool = False          # compile every task's law on the Δt grid (cell_tables.moves)
 
     # Old names, read by reports and tests.
     @property
@@ -149,6 +150,11 @@ def load_compile_config(path) -> CompileConfig:
     unknown = sorted(set(doc) - set(_SCHEMA))
     if unknown:
         raise ConfigError(f"{path}: unknown section(s) {unknown}; expected {sorted(_SCHEMA)}")
+    # schedules.moves may be left out (files written before it existed): no compiled moves.
+    moves = doc.get("schedules", {}).pop("moves", False) if isinstance(
+        doc.get("schedules"), dict) else False
+    if not isinstance(moves, bool):
+        raise ConfigError(f"{path}: schedules.moves = {moves!r} is not of type bool")
     s = {name: _section(doc, name, path) for name in _SCHEMA}
     cell_kind, cells = s["cells"]
     sched = s["schedules"]
@@ -190,4 +196,4 @@ def load_compile_config(path) -> CompileConfig:
         target_position_radius_rad=sched["target_position_radius_rad"],
         forbidden_cells=tuple(int(c) for c in sched["forbidden_cells"]),
         table_file=s["output"]["table_file"],
-        store_transitions=s["output"]["store_transitions"], source=str(path))
+        store_transitions=s["output"]["store_transitions"], source=str(path), moves=moves)

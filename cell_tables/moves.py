@@ -126,6 +126,55 @@ def quantise_efforts(efforts_nm, effort_limits) -> np.ndarray:
     return np.clip(ticks, -EFFORT_TICKS, EFFORT_TICKS).astype(np.int16)
 
 
+def snap_bang_bang_to_grid(model, start_state, target_state, reference_sign, t_star_s: float,
+                           dt_cell_s: float, integration_step_s: float, *,
+                           tolerance: float = 1e-6):
+    """A bang-bang optimum's law on the Δt grid, by shooting: (N, n) efforts N·m, or None.
+
+    ``reference_sign(t_s) → (..., n)`` is the optimum's effort sign (±1, 0 after T*) of a move
+    of ``t_star_s`` s. Its N = ceil(T*/Δt) steps take the sign at full effort; the steps
+    inside which a joint's sign changes (one interior effort stands in for a switch between
+    grid times) and the last step are then solved for (scipy least squares, within
+    the limits) so that the move ends at ``target_state``. None if that leaves more than
+    ``tolerance`` (rad, rad/s): for the one-switch optimum of a one-joint plant
+    (:mod:`cell_tables.optimum`) the two unknowns meet the two end conditions; a multi-joint
+    optimum with interior arcs needs the OCP (:func:`cell_tables.puma.ocp.solve_bang_bang_seed`).
+    """
+    from scipy.optimize import least_squares
+
+    limits = np.asarray(model.effort_limits, float)
+    n_steps = int(np.ceil(t_star_s / dt_cell_s - 1e-9))
+    if n_steps < 1:
+        return None
+    starts_s = np.arange(n_steps) * dt_cell_s
+    sign = np.asarray(reference_sign(starts_s), float).reshape(n_steps, -1)
+    # A step inside which the sign changes (a switch, or T*) is solved for.
+    changed = sign != np.asarray(reference_sign(starts_s + dt_cell_s * (1 - 1e-9)),
+                                 float).reshape(n_steps, -1)
+    changed[-1] = True
+    efforts = sign * limits
+    free = np.argwhere(changed)
+    target = np.asarray(target_state, float)
+
+    def end_error(values):
+        trial = efforts.copy()
+        trial[free[:, 0], free[:, 1]] = values
+        state = np.asarray(start_state, float)
+        for effort in trial:
+            state = simulate(model, state, effort, dt_cell_s, integration_step_s)
+        return state - target
+
+    bound = limits[free[:, 1]]
+    fit = least_squares(end_error, efforts[free[:, 0], free[:, 1]] * 0.5, bounds=(-bound, bound),
+                        xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    if np.max(np.abs(fit.fun)) > tolerance:
+        _log.warning("grid law: %d steps end %.2e from the target; none", n_steps,
+                     float(np.max(np.abs(fit.fun))))
+        return None
+    efforts[free[:, 0], free[:, 1]] = fit.x
+    return efforts
+
+
 def compile_moves(model, cell_of, moves, integration_step_s: float,
                   dt_cell_s: float) -> CompiledMoves | None:
     """The compiled moves of ``moves``, a sequence of ``(name, start_state (2n,),
@@ -176,4 +225,4 @@ def moves_from_arrays(contents, names) -> CompiledMoves | None:
 
 
 __all__ = ["CompiledMoves", "EFFORT_TICKS", "compile_moves", "moves_arrays",
-           "moves_from_arrays", "quantise_efforts"]
+           "moves_from_arrays", "quantise_efforts", "snap_bang_bang_to_grid"]

@@ -1,6 +1,6 @@
 """The table file: integer online tables plus the metadata that makes them checkable.
 
-Format ``cell_mapping_tables`` version 2: a deflate-compressed NumPy ``.npz`` archive
+Format ``cell_mapping_tables`` version 3: a deflate-compressed NumPy ``.npz`` archive
 (readable without this package) whose member ``meta`` holds UTF-8 JSON: format, version,
 model kind and parameters, joint names, Δt, integration step, inputs, target sets, compile
 options, which parts are present, and a SHA-256 checksum over the metadata and every array.
@@ -14,7 +14,9 @@ the input index bits — packed with ``np.packbits``; the two input regions of a
 to a few hundred bytes), and the transitions (``image``, ``nominal_share``, ``gen_images``,
 ``gen_probs``) when stored; without them only the nominal image (the anticipated cell), as
 per-axis box-index steps ``image_box_delta`` (int8, −128 on axis 0: the sink) or, if a step
-does not fit, as ``nominal_image``.
+does not fit, as ``nominal_image``; with compiled moves (:mod:`cell_tables.moves`, version 3
+on) their ``move_*`` members. A file of another version is refused, naming its version and
+the command that rebuilds it.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ import numpy as np
 from .cells import CellGrid
 from .errors import CellMappingError, DimensionError, TableFileError, expect_shape, readonly
 from .models import Model, model_from_config
-from .moves import CompiledMoves
+from .moves import CompiledMoves, moves_arrays, moves_from_arrays
 from .schedules import ExpectedTimeScheduleTable, GeneralizedScheduleTable, ScheduleTable
 from .timing import compute_n_steps
 from .transitions import TransitionTable
@@ -40,7 +42,9 @@ from .transitions import TransitionTable
 _log = logging.getLogger(__name__)
 
 FORMAT_NAME = "cell_mapping_tables"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
+#: What rebuilds a file of another version (named in the refusal).
+REBUILD_COMMAND = "compile_tables --config config/pendulum.yaml --out-dir DIR"
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -231,6 +235,8 @@ def _arrays(tables: CellMapTables) -> dict:
                       generalized_best_input=tables.generalized.best_input)
     elif isinstance(tables.generalized, ExpectedTimeScheduleTable):
         arrays["policy_bits"] = _pack_policy(tables.generalized)
+    if tables.moves is not None:
+        arrays.update(moves_arrays(tables.moves))
     return arrays
 
 
@@ -312,6 +318,7 @@ def save_tables(tables: CellMapTables, path) -> Path:
         "generalized_discount": getattr(tables.generalized, "discount", None),
         "transitions_stored": "image" in arrays,
         "info": tables.info,
+        "move_names": [] if tables.moves is None else list(tables.moves.names),
     }
     return write_checked_archive(path, meta, arrays)
 
@@ -319,7 +326,8 @@ def save_tables(tables: CellMapTables, path) -> Path:
 def load_tables(path) -> CellMapTables:
     """Read and validate a table file; a bad one raises :class:`TableFileError` saying why."""
     path = Path(path)
-    meta, contents = read_checked_archive(path, FORMAT_NAME, FORMAT_VERSION)
+    meta, contents = read_checked_archive(path, FORMAT_NAME, FORMAT_VERSION,
+                                          rebuild=REBUILD_COMMAND)
     try:
         model = model_from_config(meta["model"]["kind"], meta["model"]["params"])
         edges = tuple(contents[f"edges_{a}"] for a in range(meta["n_dims"]))
@@ -365,7 +373,8 @@ def load_tables(path) -> CellMapTables:
                                transitions=transitions, schedules=schedules,
                                generalized=generalized, info=meta["info"],
                                target_states=contents["target_states"],
-                               store_transitions=transitions is not None)
+                               store_transitions=transitions is not None,
+                               moves=moves_from_arrays(contents, meta.get("move_names")))
     except (KeyError, TypeError) as exc:
         raise TableFileError(f"{path}: incomplete table file: missing {exc}") from exc
     except TableFileError:

@@ -35,6 +35,10 @@ schedules:
   target_cells: task             # task: a target set per task target; all: every cell a target
   target_position_radius_rad: 0.02  # task target set: rest cells with centres this close
   forbidden_cells: []            # travel limits, as cell ids
+  # Every task's law on the Δt grid (cell_tables/moves.py): the closed-form one-switch
+  # optimum snapped onto the grid, followed while the measured cell is the anticipated one;
+  # a deviation replans through the cells. false: the cell schedules alone.
+  moves: true
 output:
   table_file: pendulum_tables.npz
   store_transitions: false       # keep the transition table in the file (Table-1 analysis)

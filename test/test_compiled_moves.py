@@ -179,3 +179,82 @@ def test_tables_without_moves_plan_through_the_cells(followed):
     decision = bare.decide(tuple(start))
     assert decision.event is Event.PLANNED and decision.input_index != MOVE_STEP
     assert decision.effort == bare.effort_of(decision.input_index)
+
+
+# ------------------------------------------------------------------- one joint: the pendulum
+@pytest.fixture(scope="module")
+def pendulum():
+    from pathlib import Path
+
+    from cell_tables.config import load_compile_config
+    return load_compile_config(Path(__file__).parents[1] / "config" / "pendulum.yaml")
+
+
+@pytest.mark.parametrize("start_rad, target_rad", [(-1.2, 0.3), (-0.3, 0.3), (1.2, -0.9),
+                                                   (0.6, -0.6)])
+def test_the_one_switch_optimum_snapped_to_the_grid_ends_at_rest_on_the_target(
+        pendulum, start_rad, target_rad):
+    """Oracle: the closed-form T* and switch (cell_tables.optimum); the snapped law takes
+    ceil(T*/Δt) steps, switches once, in the step holding the optimum's switch, at an
+    interior effort, and integrated independently (RK4 at 0.1 ms) ends at rest on the
+    target."""
+    from cell_tables.moves import snap_bang_bang_to_grid
+    from cell_tables.optimum import OneJointDynamics, rest_to_rest_optimum
+
+    model = pendulum.model
+    optimum = rest_to_rest_optimum(OneJointDynamics.from_model(model), start_rad, target_rad)
+    law = snap_bang_bang_to_grid(model, (start_rad, 0.0), (target_rad, 0.0),
+                                 lambda t: optimum.input_sign(t)[..., None],
+                                 optimum.total_time_s, pendulum.dt_cell_s,
+                                 pendulum.integration_step_s)
+    assert law.shape == (int(np.ceil(optimum.total_time_s / pendulum.dt_cell_s)), 1)
+    limit = model.effort_limits[0]
+    # One switch; the last, partial step may already push against gravity at the target.
+    assert list(sign_changes(law[:-1], model.effort_limits)) == [1]
+    switch_step = int(optimum.switch_time_s // pendulum.dt_cell_s)
+    assert abs(law[switch_step, 0]) < limit
+    assert np.all(np.abs(law[:switch_step, 0]) == limit)
+    state = np.array([start_rad, 0.0])
+    for effort in law:
+        state = simulate(model, state, effort, pendulum.dt_cell_s, 1e-4)
+    np.testing.assert_allclose(state, [target_rad, 0.0], atol=1e-5)
+
+
+def test_pendulum_tables_carry_their_moves_through_the_file(pendulum, tmp_path):
+    from cell_tables.compile import compile_tables, one_joint_moves
+    from cell_tables.tablefile import load_tables, save_tables
+
+    config = dataclasses.replace(pendulum.with_task((-0.6,), (0.6,)), moves=True)
+    tables, _ = compile_tables(config)
+    assert tables.moves.n_moves == 1
+    assert one_joint_moves(tables, [(-0.6, 0.6)]).names == ("-0.6->+0.6",)
+    path = save_tables(tables, tmp_path / "p.npz")
+    loaded = load_tables(path)
+    np.testing.assert_array_equal(loaded.moves.effort_ticks, tables.moves.effort_ticks)
+    meta, contents = read_checked_archive(path, "cell_mapping_tables", 3)
+    old = tmp_path / "old.npz"
+    write_checked_archive(old, {**meta, "version": 2}, contents)
+    with pytest.raises(TableFileError, match=r"version 3 instead of 2.*compile_tables"):
+        load_tables(old)
+
+
+@pytest.mark.parametrize("value, moves", [(None, False), (True, True), (False, False)])
+def test_schedules_moves_is_optional_and_boolean(tmp_path, value, moves):
+    from pathlib import Path
+
+    import yaml
+
+    from cell_tables.config import load_compile_config
+    from cell_tables.errors import ConfigError
+
+    doc = yaml.safe_load((Path(__file__).parents[1] / "config" / "pendulum.yaml").read_text())
+    doc["schedules"].pop("moves", None)
+    if value is not None:
+        doc["schedules"]["moves"] = value
+    path = tmp_path / "p.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    assert load_compile_config(path).moves is moves
+    doc["schedules"]["moves"] = 1
+    path.write_text(yaml.safe_dump(doc))
+    with pytest.raises(ConfigError, match="schedules.moves"):
+        load_compile_config(path)
