@@ -19,14 +19,21 @@ cell_controller:
     # motion, whose law reaches it from anywhere in the joint range; the task is then
     # reported as recovered (no arrival through the cells).
     on_lost: target
+    # A deviation from a compiled move (the measured cell not the anticipated one, ±2
+    # steps): fine motion takes the arm to the target from there. The cell schedules from a
+    # deviation (move_deviation: cells) switch on the cells' sides and hand over moving;
+    # under the mismatch that settled later (median 1.49 against 1.38).
+    move_deviation: fine_motion
 fine_motion:
   ros__parameters:
     # A proximate time-optimal servo per joint through the inverse dynamics (the braking
     # curve of each joint's usable acceleration, computed torque with these gains near the
-    # target; α = 2·kp/kd² = 0.89 ≤ 1), with a one-period rollout over the 8 bang-bang
-    # inputs on the model: the arm is handed over moving, where the servo alone overshoots
-    # on the coupling (benchmark --only puma runs both alone).
-    law: rollout_servo
+    # target; α = 2·kp/kd² = 0.89 ≤ 1). With the compiled moves the arm is handed over at
+    # rest on the target (plant = model) or at a deviation (move_deviation: fine_motion);
+    # from a deviation under a mismatched plant (2 kg payload + friction) it settles sooner
+    # than the rollout servo (settled/T* median 1.38 against 1.45, benchmark --only puma
+    # runs both alone too).
+    law: time_optimal_servo
     kp: [6400.0, 6400.0, 6400.0]   # 1/s²
     kd: [120.0, 120.0, 120.0]      # 1/s
     settle_position_tol_rad: 0.03   # the settle box of the analysis and the benchmark

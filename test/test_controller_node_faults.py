@@ -268,12 +268,21 @@ def test_parameters_are_honoured_or_refused_with_a_reason(ros_context, lattice_t
                                 ("tables_file", "other.npz", "read-only"),
                                 ("joints", ["elbow"], "read-only"),
                                 ("controller_period_s", 0.02, "read-only"),
-                                ("executor", "events", "read-only")):
+                                ("executor", "events", "read-only"),
+                                ("move_deviation", "fine_motion", "read-only")):
         result = controller.set_parameters([Parameter(name, value=value)])[0]
         assert not result.successful and reason in result.reason, (name, result.reason)
     controller.supervisor.on_target(0, (0.0, 0.0), "pending", 0.0)
     result = controller.set_parameters([Parameter("policy", value="generalized")])[0]
     assert not result.successful and "between targets" in result.reason
+    # A deviation handed to fine motion needs on_lost: target, which then stays.
+    handing = _node(CellControllerNode, ros_context, tables_file=str(lattice_tables),
+                    controller_period_s=0.05, on_lost="target", move_deviation="fine_motion")
+    assert handing.supervisor.core.move_deviation == "fine_motion"
+    result = handing.set_parameters([Parameter("on_lost", value="hold")])[0]
+    assert not result.successful and "move_deviation" in result.reason
+    assert handing.supervisor.on_lost == "target"
+    handing.destroy_node()
     tasks = tmp_path / "tasks.yaml"
     tasks.write_text("joints: [pendulum_joint]\ntasks:\n  - {name: a, position: [0.9]}\n")
     planner = _node(TaskPlanner, ros_context, tasks_file=str(tasks))

@@ -14,6 +14,7 @@ from conftest import (PUMA_NEAR, PUMA_START, compile_small_puma_swath,
                       write_puma_compile_config)
 
 from cell_controller.core.rollout_servo import RolloutServoController, RolloutServoGains
+from cell_controller.core.fine_motion_laws import LAWS
 from cell_controller.offline.compile_puma import fine_motion_handover
 from cell_tables.errors import ConfigError, DimensionError, TimingError
 from cell_tables.models import simulate
@@ -130,9 +131,13 @@ def test_the_compile_takes_the_nodes_fine_motion_law():
     law, box, info = fine_motion_handover(Puma560(), CONFIG / "puma560_nodes.yaml", 0.01)
     nodes = yaml.safe_load((CONFIG / "puma560_nodes.yaml").read_text())
     params = nodes["fine_motion"]["ros__parameters"]
-    assert isinstance(law, RolloutServoController) and info["law"] == params["law"]
+    # A law without a batched evaluation comes wrapped, evaluated state by state.
+    controller = getattr(law, "_controller", law)
+    assert type(controller) is LAWS[params["law"]][0] and info["law"] == params["law"]
     assert box == (params["settle_position_tol_rad"], params["settle_velocity_tol_rads"])
-    assert info["gains"]["kp"] == params["kp"] and info["gains"]["period_s"] == 0.01
+    assert info["gains"]["kp"] == params["kp"]
+    # A law that holds candidates for a period gets the tables' Δt.
+    assert info["gains"].get("period_s", 0.01) == 0.01
 
 
 def test_fine_motion_is_told_when_it_is_not_the_law_the_tables_assumed():

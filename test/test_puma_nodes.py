@@ -40,7 +40,7 @@ def test_puma_through_the_nodes_holds_moves_and_stays_within_limits(ros_context,
     recording = tmp_path / "puma.mcap"
     nodes = build_nodes(path, tasks, record=recording, context=ros_context)
     fine = nodes["fine_motion"]
-    assert fine.law == "rollout_servo"            # config/puma560_nodes.yaml
+    assert fine.law == "time_optimal_servo"       # config/puma560_nodes.yaml
     assert nodes["sim_plant"].model.kind == "puma560_arm"
     assert run_until_done(nodes, 240, context=ros_context)
     results = nodes["task_planner"].results

@@ -47,12 +47,17 @@ def test_law_names_and_gain_fields_are_checked():
         law_of(object())
 
 
-def test_the_puma_params_file_gives_the_rollout_servo_with_its_gains():
-    from cell_controller.core.rollout_servo import RolloutServoGains
+def test_the_puma_params_file_gives_the_time_optimal_servo_with_its_gains():
+    from cell_controller.core.time_optimal_servo import TimeOptimalServoGains
+    from cell_controller.offline.closed_loop import (move_deviation_from_nodes_config,
+                                                     on_lost_from_nodes_config)
 
     gains = fine_motion_gains_from_nodes_config(model=Puma560())
-    assert isinstance(gains, RolloutServoGains) and law_of(gains) == "rollout_servo"
-    assert gains.period_s == 0.01                  # the PUMA tables' Δt
+    assert type(gains) is TimeOptimalServoGains and law_of(gains) == "time_optimal_servo"
+    # A deviation from a compiled move is handed to fine motion, which needs on_lost: target.
+    assert move_deviation_from_nodes_config(model=Puma560()) == "fine_motion"
+    assert on_lost_from_nodes_config(model=Puma560()) == "target"
+    assert move_deviation_from_nodes_config(model=Pendulum()) == "cells"
     assert gains.kp == (6400.0,) * 3 and gains.kd == (120.0,) * 3
     assert gains.settle_position_tol_rad == 0.03 and gains.settle_velocity_tol_rads == 0.05
     assert nodes_params_file("puma560_arm").name == "puma560_nodes.yaml"

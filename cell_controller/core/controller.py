@@ -7,7 +7,8 @@ the cell it is in. Every decision is a handful of integer look-ups into the comp
 Where the tables hold a compiled move (:mod:`cell_tables.moves`) from the cell a target is
 first planned in, the schedule is that move's open-loop law on the Δt grid: step k's effort
 while the measured cell is the k-th anticipated one, the target handed over at its last step;
-a deviation replans from the cell schedules, which take over for the rest of the move.
+a deviation replans from the cell schedules, which take over for the rest of the move, or
+(``move_deviation="fine_motion"``) hands the target to fine motion.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ class Phase(enum.Enum):
     ARRIVED = "arrived"              # in the target cell: control handed to fine motion
     UNREACHABLE = "unreachable"      # no schedule from the current cell: hold
     OUTSIDE_SWATH = "outside_swath"  # the state left the cells: hold
+    DEVIATED = "deviated"            # left a compiled move: fine motion takes it to the target
 
 
 class Event(enum.Enum):
@@ -93,17 +95,32 @@ class CellController:
         is). ``"nominal"``: the simple-cell-mapping minimum-time schedules of the paper, with
         their switch bookkeeping (compiled only with ``schedules.nominal: true``).
 
+    move_deviation : {"cells", "fine_motion"}
+        What a deviation from a compiled move does (:data:`MOVE_DEVIATIONS`): ``"cells"``
+        replans from the cell schedules; ``"fine_motion"`` ends the gross motion with a
+        ``LOST`` decision in phase ``DEVIATED`` (no input), for a supervisor that then hands
+        fine motion the target itself (``on_lost: target``). Under a plant that differs from
+        the model (PUMA: a 2 kg payload and friction) the move deviates within a few steps,
+        and the cell schedules from there switch on the cells' sides (chatter) and hand over
+        moving fast, which fine motion then takes longer to settle than from the deviation.
+
     A target state is served by the compiled target set that holds its cell (the nearest
     compiled target if several do): arrival is entering that set, then fine motion takes the
     state to the exact target.
     """
 
     POLICIES = ("generalized", "nominal")
+    MOVE_DEVIATIONS = ("cells", "fine_motion")
     #: A compiled move goes on from a step up to this many steps from the expected one
     #: whose anticipated cell the measured cell is (0: the expected step only).
     MOVE_RESYNC_STEPS = 2
 
-    def __init__(self, tables: CellMapTables, policy: str = "generalized"):
+    def __init__(self, tables: CellMapTables, policy: str = "generalized", *,
+                 move_deviation: str = "cells"):
+        if move_deviation not in self.MOVE_DEVIATIONS:
+            raise ConfigError(f"move_deviation: expected one of {list(self.MOVE_DEVIATIONS)} "
+                              f"instead of {move_deviation!r}")
+        self.move_deviation = move_deviation
         if policy == "generalized":
             if tables.generalized is None:
                 raise ConfigError("policy 'generalized' needs tables compiled with "
@@ -250,6 +267,10 @@ class CellController:
             _log.debug("compiled move %d left at step %d in cell %d", self._move,
                        self._move_step, cell)
             self._reset_plan()
+            if self.move_deviation == "fine_motion":
+                self.phase = Phase.DEVIATED
+                self._slot = None
+                return self._decision(Event.LOST, None, cell, SINK, UNREACHABLE)
         if cell == self._anticipated:
             event, prev, left = Event.ON_PLAN, self._prev_slot, self._switches_left
         else:

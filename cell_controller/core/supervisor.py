@@ -176,13 +176,29 @@ class Supervisor:
         back after a loss, or a start outside) asks for control once a state is back inside,
         or after this long (wall), whichever comes first: taken up outside, it would only be
         lost at its first decision.
+    move_deviation : {"cells", "fine_motion"}
+        What the core does on a deviation from a compiled move
+        (:attr:`CellController.MOVE_DEVIATIONS`), set on ``core``. ``"fine_motion"`` needs
+        ``on_lost: target``: fine motion is handed the target at the deviation, which under
+        a mismatched plant settles sooner than the cell schedules' fallback (PUMA, 2 kg
+        payload and friction: median settled/T* 1.45 against 1.50).
     """
 
     def __init__(self, core: CellController, limits: StateLimits, controller_period_s: float,
                  *, state_timeout_s: float = 0.5, release_retry_s: float = 0.5,
-                 on_lost: str = "hold", return_wait_s: float = 1.0):
+                 on_lost: str = "hold", return_wait_s: float = 1.0,
+                 move_deviation: str = "cells"):
         self.core, self.limits = core, limits
         self.on_lost = self.check_on_lost(on_lost)
+        if move_deviation not in CellController.MOVE_DEVIATIONS:
+            raise ConfigError(f"move_deviation: expected one of "
+                              f"{list(CellController.MOVE_DEVIATIONS)} instead of "
+                              f"{move_deviation!r}")
+        if move_deviation == "fine_motion" and self.on_lost != "target":
+            # Fine motion is handed the target only with on_lost: target; a hold would end
+            # the task where it deviated.
+            raise ConfigError("move_deviation: 'fine_motion' needs on_lost: 'target'")
+        self.move_deviation = core.move_deviation = move_deviation
         self.periods_per_cell_step = core.tables.check_matches(
             controller_period_s=controller_period_s)
         self.dt_cell_ns = int(round(core.tables.dt_cell_s * 1e9))
@@ -242,7 +258,7 @@ class Supervisor:
             raise ConfigError(f"policy: can change only between targets (target "
                               f"{self.pending.target_id if self.pending else self.target_id} "
                               f"is in effect or pending)")
-        core = CellController(self.core.tables, policy)
+        core = CellController(self.core.tables, policy, move_deviation=self.move_deviation)
 
         def apply():
             self.core = core
@@ -589,6 +605,8 @@ class Supervisor:
         phase = self.core.phase
         if phase is Phase.MOVING:
             return StatusPhase.MOVING
+        if phase is Phase.DEVIATED:
+            return StatusPhase.RECOVERING     # only with on_lost: target (move_deviation)
         return StatusPhase.IDLE if phase is Phase.IDLE else StatusPhase(phase.value)
 
     def _status(self, out, event, phase, level, message, *, decision=None, stamp_ns=None,

@@ -44,7 +44,7 @@ from cell_controller.core.limits import StateLimits
 from cell_controller.core.supervisor import (STATUS_KEYS, Command, Handoff, ReleaseRequest,
                                              Status, Supervisor)
 from cell_controller.ros import common as rc
-from cell_tables.errors import CellMappingError, TableFileError
+from cell_tables.errors import CellMappingError, ConfigError, TableFileError
 from cell_tables.table_files import open_tables
 
 _LEVEL = {"ok": DiagnosticStatus.OK, "warn": DiagnosticStatus.WARN,
@@ -97,12 +97,18 @@ class CellControllerNode(Node):
                                    "a target received while fine motion holds the arm outside "
                                    "the swath asks for control once a state is back inside, "
                                    "or after this long (wall, s)", range_=(0.0, 60.0))
+        move_deviation = rc.declare(self, "move_deviation", "cells",
+                                    "a deviation from a compiled move (the measured cell not "
+                                    "the anticipated one): replan through the cell schedules "
+                                    "(cells) or hand fine motion the target (fine_motion; "
+                                    "needs on_lost: target)", read_only=True)
         self.executor_kind = rc.declare_executor(self)
         self.supervisor = Supervisor(CellController(self.tables, policy),
                                      StateLimits.from_tables(self.tables),
                                      self.controller_period_s, state_timeout_s=state_timeout_s,
                                      release_retry_s=release_retry_s, on_lost=on_lost,
-                                     return_wait_s=return_wait_s)
+                                     return_wait_s=return_wait_s,
+                                     move_deviation=move_deviation)
         rc.honour_parameters(self, {"policy": self._set_policy,
                                     "state_timeout_s": self._set_state_timeout,
                                     "release_retry_s": self._set_release_retry,
@@ -148,6 +154,10 @@ class CellControllerNode(Node):
 
     def _set_on_lost(self, value):
         value = self.supervisor.check_on_lost(value)
+        if self.supervisor.move_deviation == "fine_motion" and value != "target":
+            raise ConfigError(f"on_lost: expected 'target' with move_deviation 'fine_motion' "
+                              f"(fine motion is handed the target at a deviation) instead of "
+                              f"{value!r}")
         return lambda: setattr(self.supervisor, "on_lost", value)
 
     def _set_return_wait(self, value):

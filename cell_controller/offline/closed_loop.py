@@ -295,6 +295,11 @@ def on_lost_from_nodes_config(path=None, model=None) -> str:
     return _node_params("cell_controller", path, model).get("on_lost", "hold")
 
 
+def move_deviation_from_nodes_config(path=None, model=None) -> str:
+    """cell_controller's ``move_deviation`` in a params file (default ``cells``)."""
+    return _node_params("cell_controller", path, model).get("move_deviation", "cells")
+
+
 def fine_motion_gains_from_nodes_config(path=None, model=None):
     """The fine-motion gains and tolerances a params file gives the node (by default the
     file shipped for ``model``'s kind, :func:`cell_tables.resources.nodes_params_file`), of the
@@ -431,13 +436,15 @@ class InProcessNodes:
 
     def __init__(self, tables, policy: str = "generalized", gains=None,
                  controller_period_s: float = 0.01, hold_on_start: bool = True,
-                 on_lost: str | None = None):
+                 on_lost: str | None = None, move_deviation: str | None = None):
         from cell_controller.core.supervisor import Supervisor
 
         self.supervisor = Supervisor.from_tables(
             tables, policy, controller_period_s, state_timeout_s=math.inf,
             release_retry_s=math.inf,
-            on_lost=on_lost or on_lost_from_nodes_config(model=tables.model))
+            on_lost=on_lost or on_lost_from_nodes_config(model=tables.model),
+            move_deviation=move_deviation or move_deviation_from_nodes_config(
+                model=tables.model))
         self.fine = FineMotionSide(tables, gains or fine_motion_gains_from_nodes_config(
                                        model=tables.model),
                                    hold_on_start)
