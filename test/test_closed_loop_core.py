@@ -29,7 +29,7 @@ def _run(tables, q0, q1, plant, window_s=2.0):
                 in_fine, arrived = True, k * 0.01
             else:
                 assert decision.input_index is not None, decision
-                effort = np.array(controller.effort_of(decision.input_index))
+                effort = np.array(decision.effort)
         if in_fine:
             effort = fine.effort(state, (q1, 0.0))
         assert np.all(np.abs(effort) <= 15.0)
@@ -87,8 +87,11 @@ def compiled_in_memory():
 def test_expected_time_falls_along_the_closed_loop(compiled_in_memory, q0, q1):
     """Along a closed-loop trip (plant = model) the compiled expected steps-to-go of the
     visited cells fall: by at least 3 over every 5 decisions, and the start's value is the
-    trip's length within 10 %."""
-    tables = compiled_in_memory
+    trip's length within 10 %. The cell schedules' own property: the compiled moves
+    (which would take the trip instead) are left out."""
+    import dataclasses
+
+    tables = dataclasses.replace(compiled_in_memory, moves=None)
     controller = CellController(tables)
     controller.set_target((q1, 0.0))
     slot = controller._slot
@@ -99,8 +102,7 @@ def test_expected_time_falls_along_the_closed_loop(compiled_in_memory, q0, q1):
         if decision.event is Event.ARRIVED:
             break
         values.append(float(value[decision.current_cell]))
-        state = simulate(tables.model, state, np.array(controller.effort_of(
-            decision.input_index)), 0.01, 0.001)
+        state = simulate(tables.model, state, np.array(decision.effort), 0.01, 0.001)
     values = np.array(values)
     assert decision.event is Event.ARRIVED
     assert np.all(values[:-5] - values[5:] >= 3.0)
@@ -123,8 +125,10 @@ def test_a_move_lost_outside_the_swath_is_recovered_by_fine_motion_or_held(
     assert tables.grid.cell_of(tuple(start) + (0.0,) * 3) == 0
     target = tuple(PUMA_NEAR) + (0.0,) * 3
     planner = dataclasses.replace(closed_loop.PlannerSettings(), timeout_s=3.0)
+    # A deviation handed to fine motion needs on_lost: target; with hold, the cells replan.
     run = closed_loop.run_sequence(tables, tables.model, tuple(start) + (0.0,) * 3,
-                                   [("near", target)], planner=planner, on_lost=on_lost)
+                                   [("near", target)], planner=planner, on_lost=on_lost,
+                                   move_deviation="cells" if on_lost == "hold" else None)
     task = run.tasks[0]
     assert task.status == status and task.arrival_ns is None
     phases = [s["phase"] for s in run.statuses if s["event"] == "lost"]

@@ -157,7 +157,7 @@ def test_a_deviation_replans_through_the_cells():
     moves = compile_moves(model, tables.grid.cell_of,
                           [("kick", start, tables.slot_for_target(target), law)], STEP_S, DT_S)
     tables = dataclasses.replace(tables, moves=moves)
-    loop = cell_mapping_factory(tables, "generalized")()
+    loop = cell_mapping_factory(tables, "generalized", move_deviation="cells")()
     heavy = model.with_params(payload_kg=8.0)
     outcome, = run_tasks(lambda: loop, heavy, [_Move(tuple(start), tuple(target))],
                          LoopSettings(window_s=0.5))

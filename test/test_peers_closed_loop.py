@@ -130,8 +130,11 @@ def test_cell_mapping_loop_is_the_nodes_handoff(default_tables):
     k = int(round(outcome.arrival_time_s / 0.01))
     assert loop.events[-1] == "arrived" and "arrived" not in loop.events[:-1]
     assert len(loop.events) == k + 1                   # Δt = the period: one decision each
-    bang_bang = {tuple(e) for e in tables.model.bang_bang_inputs().tolist()}
-    assert all(tuple(e) in bang_bang for e in outcome.efforts[:k])
+    # Up to the arrival: the compiled move's law, step by step (cell_tables.moves).
+    move = tables.moves.find(tables.grid.cell_of(TASKS[0].start_state),
+                             tables.slot_for_target(TASKS[0].target_state))
+    np.testing.assert_array_equal(outcome.efforts[:k],
+                                  tables.moves.efforts_nm(move, tables.model.effort_limits))
     assert loop.nodes.handoffs == [("cell_controller", -1),
                                    ("fine_motion", (k - 1) * 10_000_000)]
     # Every state commanded exactly once, by whichever side owned it.
@@ -168,10 +171,12 @@ def test_one_task_sequence_is_the_harness_run(default_tables):
     assert run.started_ns == 10_000_000
     trip = type("Trip", (), {"start_state": tuple(sequence.states[1]),
                              "target_state": task.target_state})()
-    window_s = round((sequence.stamps_ns[-1] - run.started_ns) * 1e-9, 9)
+    # One period more than the sequence ran: the harness decides at a state only once it
+    # steps past it, and the sequence ended on the arrival's state.
+    window_s = round((sequence.stamps_ns[-1] - run.started_ns) * 1e-9, 9) + 0.01
     [outcome] = run_tasks(cell_mapping_factory(tables, "generalized"), tables.model, [trip],
                           LoopSettings(window_s=window_s))
-    assert np.array_equal(outcome.states, sequence.states[1:])
+    assert np.array_equal(outcome.states[:-1], sequence.states[1:])
     assert int(round(outcome.arrival_time_s * 1e9)) == run.arrival_ns - run.started_ns
 
 

@@ -230,7 +230,11 @@ class CellController:
         return TargetStatus.ACCEPTED
 
     def effort_of(self, input_index: int) -> tuple:
-        """Effort per joint (N·m) of a bang-bang input index."""
+        """Effort per joint (N·m) of a bang-bang input index (a compiled move's step,
+        ``MOVE_STEP``, has its effort in :attr:`Decision.effort` only)."""
+        if not 0 <= input_index < len(self._inputs):
+            raise DimensionError(f"input_index: expected 0…{len(self._inputs) - 1} instead of "
+                                 f"{input_index} (a move step's effort is Decision.effort)")
         return self._inputs[input_index]
 
     # ----------------------------------------------------------------- decision

@@ -163,10 +163,13 @@ def sign_changes(efforts, effort_limits, deadband: float = SIGN_DEADBAND) -> np.
 def outcome_sign_changes(outcome, effort_limits, period_s: float, *,
                          until: str = "settled") -> np.ndarray | None:
     """(n,) sign changes of ``outcome``'s efforts from its start to its settled time
-    (``until="settled"``) or its hand-over (``"arrival"``); None if that never came."""
-    end_s = outcome.settled_time_s if until == "settled" else outcome.arrival_time_s
-    if until not in ("settled", "arrival"):
-        raise ConfigError(f"until: expected 'settled' or 'arrival' instead of {until!r}")
+    (``until="settled"``) or its hand-over to fine motion (``"handover"``: the arrival, or
+    where a lost or deviated move was handed over); None if that never came."""
+    if until not in ("settled", "handover"):
+        raise ConfigError(f"until: expected 'settled' or 'handover' instead of {until!r}")
+    end_s = (outcome.settled_time_s if until == "settled" else
+             outcome.arrival_time_s if outcome.arrival_time_s is not None
+             else outcome.recovery_time_s)
     if end_s is None:
         return None
     return sign_changes(outcome.efforts[:int(round(end_s / period_s))], effort_limits)
@@ -511,11 +514,14 @@ class CellMappingLoop:
 
     has_handoff = True
 
-    def __init__(self, tables, policy: str, gains=None, controller_period_s: float = 0.01):
+    def __init__(self, tables, policy: str, gains=None, controller_period_s: float = 0.01,
+                 move_deviation: str | None = None):
         # The robot's params file is read once here, not at every task's reset.
         self.tables, self.policy = tables, policy
         self.gains = gains or fine_motion_gains_from_nodes_config(model=tables.model)
         self.on_lost = on_lost_from_nodes_config(model=tables.model)
+        self.move_deviation = move_deviation or move_deviation_from_nodes_config(
+            model=tables.model)
         self.controller_period_s = controller_period_s
         self.decision_ns = []
         self.decision_states = []
@@ -524,7 +530,8 @@ class CellMappingLoop:
     def reset(self, target_state) -> None:
         self.target_state = tuple(float(x) for x in target_state)
         self.nodes = InProcessNodes(self.tables, self.policy, self.gains,
-                                    self.controller_period_s, on_lost=self.on_lost)
+                                    self.controller_period_s, on_lost=self.on_lost,
+                                    move_deviation=self.move_deviation)
         self.nodes.target(0, self.target_state, "task")
         self.handoff_time_s = None
         self.recovery_time_s = None
@@ -549,9 +556,10 @@ class CellMappingLoop:
         return np.asarray(effort, float)
 
 
-def cell_mapping_factory(tables, policy, gains=None, controller_period_s=0.01):
+def cell_mapping_factory(tables, policy, gains=None, controller_period_s=0.01,
+                         move_deviation=None):
     """A factory of :class:`CellMappingLoop` for :func:`run_tasks`."""
-    return lambda: CellMappingLoop(tables, policy, gains, controller_period_s)
+    return lambda: CellMappingLoop(tables, policy, gains, controller_period_s, move_deviation)
 
 
 # -------------------------------------------------------------------- a task list, as bringup
@@ -626,7 +634,8 @@ def run_sequence(tables, plant: Model, start_state, targets, *, policy="generali
                  gains=None, planner: PlannerSettings = PlannerSettings(),
                  controller_period_s: float = 0.01, integration_step_s: float = 0.001,
                  end_ns: int | None = None, max_s: float = 600.0,
-                 on_lost: str | None = None) -> SequenceRun:
+                 on_lost: str | None = None, move_deviation: str | None = None
+                 ) -> SequenceRun:
     """The task list ``targets`` (each q then q̇) in order from ``start_state`` at rest, as
     ``bringup`` runs it in lockstep: the plant (:func:`simulate`, ``integration_step_s``)
     stepped once per controller period under the effort commanded for its last state, the
@@ -634,14 +643,16 @@ def run_sequence(tables, plant: Model, start_state, targets, *, policy="generali
 
     Target ``i`` gets the id ``"<i>:<name>"`` when ``targets`` holds ``(name, state)`` pairs,
     else ``"<i>:task<i>"``. Runs until the planner is done, or to ``end_ns`` (plant time)
-    when given; at most ``max_s`` of plant time. ``on_lost``: the controller's rule for a
-    lost move (default: the robot's params file).
+    when given; at most ``max_s`` of plant time. ``on_lost``, ``move_deviation``: the
+    controller's rules for a lost move and a deviation from a compiled move (default: the
+    robot's params file).
     """
     named = [(f"task{i}", t) if not (len(t) == 2 and isinstance(t[0], str)) else t
              for i, t in enumerate(targets)]
     period_ns = int(round(controller_period_s * 1e9))
     lead_ns = int(round(planner.activation_lead_s * 1e9))
-    nodes = InProcessNodes(tables, policy, gains, controller_period_s, on_lost=on_lost)
+    nodes = InProcessNodes(tables, policy, gains, controller_period_s, on_lost=on_lost,
+                           move_deviation=move_deviation)
     n = tables.model.n_joints
     state = np.asarray(start_state, float).copy()
     stamps, states, applied = [], [], []

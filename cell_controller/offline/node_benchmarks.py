@@ -67,9 +67,7 @@ def bench_controller(config_path) -> list:
             controller.set_target(task.target_state)
             for state in loop.decision_states:
                 t0 = time.perf_counter_ns()
-                decision = controller.decide(state)
-                if decision.input_index is not None:
-                    controller.effort_of(decision.input_index)
+                decision = controller.decide(state)      # its effort included
                 dt = time.perf_counter_ns() - t0
                 times.append(dt)
                 if decision.event is Event.ON_PLAN:

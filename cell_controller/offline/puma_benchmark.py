@@ -121,7 +121,7 @@ class PeerRun:
     arrival: RatioSummary
     settled_per_task: list
     sign_changes: list            # per move (settled ones), per joint
-    gross_sign_changes: list      # per move (arrived ones), per joint, cells only
+    gross_sign_changes: list      # per move (handed-over ones), per joint, cells only
     excess_median: float | None
     excess_worst: int | None
     period_median_us: float
@@ -155,7 +155,7 @@ def run_peer(label, controller_name, factory, plant, moves, optimum, switches, s
     changes = [outcome_sign_changes(o, effort_limits, period) for o in outcomes]
     handed = [o.arrival_time_s is not None for o in outcomes]
     cells = bool(getattr(timed[0].controller, "has_handoff", False))
-    gross = [outcome_sign_changes(o, effort_limits, period, until="arrival") if cells
+    gross = [outcome_sign_changes(o, effort_limits, period, until="handover") if cells
              else None for o in outcomes]
     excess_median, excess_worst = _excess(gross if cells else changes, switches)
     call_us = np.concatenate([t.call_ns for t in timed]) * 1e-3
@@ -183,8 +183,8 @@ def _changes_text(rows) -> str:
 def peer_row(run: PeerRun, target: str) -> tuple:
     """(what, result, target) of one :class:`PeerRun` for the benchmark table."""
     cells = run.controller.startswith("cell")
-    how = (f"; {run.arrived_through_cells} arrived through the cells, {run.recovered} lost "
-           f"and recovered by fine motion; gross-motion sign changes "
+    how = (f"; {run.arrived_through_cells} arrived through the cells, {run.recovered} handed "
+           f"to fine motion at a loss or a deviation; gross-motion sign changes "
            f"{_changes_text(run.gross_sign_changes)}" if cells else "")
     excess = ("-" if run.excess_median is None
               else f"{run.excess_median:+g} / {run.excess_worst:+d}")
