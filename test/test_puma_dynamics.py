@@ -161,8 +161,14 @@ def test_joint_limits_carried_by_model_and_used_by_state_limits():
     edges = [np.array([-0.5, 0.5])] * 3 + [np.array([-2.0, 2.0])] * 3
     tables = types.SimpleNamespace(model=model, grid=types.SimpleNamespace(edges=edges))
     limits = StateLimits.from_tables(tables)
-    assert limits.plausible_lo == lo and limits.plausible_hi == hi
+    from cell_controller.core.limits import JOINT_LIMIT_TOLERANCE_RAD as tolerance
+    np.testing.assert_allclose(limits.plausible_lo, np.asarray(lo) - tolerance)
+    np.testing.assert_allclose(limits.plausible_hi, np.asarray(hi) + tolerance)
     assert limits.implausible((0.0, 3.5, 0.0, 0, 0, 0)) is None        # inside travel
+    # A move riding the elbow's limit passes it by a few µrad: plausible; 0.02 rad: not.
+    assert limits.implausible((0.0, 0.0, hi[2] + 1e-5, 0, 0, 0)) is None
+    assert "outside the plausible range" in limits.implausible((0.0, 0.0, hi[2] + 0.02,
+                                                                 0, 0, 0))
     assert "outside the plausible range" in limits.implausible((0.0, 4.0, 0.0, 0, 0, 0))
 
 

@@ -5,9 +5,10 @@ Two nested boxes per joint, both from the tables (the one source of truth online
 - the **swath box**: the position and velocity range the cells cover. A hold target is always
   clamped into its position range, so holding never drives the arm further out, and holding
   at a clamped position brings an arm that left the swath back to where targets are accepted;
-- the **plausible box**: the model's joint limits where it has them, otherwise the swath box
-  widened by its own width on each side. A state beyond it (1e20 rad, say) is a sensor fault,
-  not a place to go: it is refused, never held or commanded towards.
+- the **plausible box**: the model's joint limits where it has them, widened by
+  :data:`JOINT_LIMIT_TOLERANCE_RAD`, otherwise the swath box widened by its own width on each
+  side. A state beyond it (1e20 rad, say) is a sensor fault, not a place to go: it is
+  refused, never held or commanded towards.
 """
 
 from __future__ import annotations
@@ -18,6 +19,12 @@ import math
 import numpy as np
 
 from cell_tables.errors import DimensionError
+
+#: How far past a joint limit a measured position is still plausible (rad). A minimum-time
+#: move rides a joint limit where that is fastest (the PUMA's elbow on its long moves), and
+#: the plant, integrated finer than the OCP, passes it by a few µrad; an encoder at a soft
+#: limit reads past it too. A sensor fault is orders of magnitude beyond.
+JOINT_LIMIT_TOLERANCE_RAD = 0.01
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,6 +62,7 @@ class StateLimits:
         joint_limits = getattr(tables.model, "position_limits_rad", None)
         if joint_limits is not None:
             p_lo, p_hi = (np.asarray(x, dtype=float) for x in joint_limits)
+            p_lo, p_hi = p_lo - JOINT_LIMIT_TOLERANCE_RAD, p_hi + JOINT_LIMIT_TOLERANCE_RAD
         else:
             width = hi - lo
             p_lo, p_hi = lo - width, hi + width
