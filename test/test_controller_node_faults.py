@@ -319,6 +319,12 @@ def test_status_and_diagnostics_carry_the_same_closed_set_of_events(harness, ros
     assert tuple(values) == STATUS_KEYS                       # every key, every time
     assert values["event"] in events and last.message.startswith(values["phase"] + "/")
     assert values["event"] == harness.statuses[-1]["event"]   # in step with the JSON form
+    # The period budget beside it: every state callback counted, overruns reported.
+    period = diagnostics[-1].status[1]
+    counts = {kv.key: kv.value for kv in period.values}
+    assert period.name.endswith("/period") and int(counts["state_callbacks"]) >= 1
+    assert int(counts["period_overruns"]) <= int(counts["state_callbacks"])
+    assert float(counts["period_ms"]) > 0
 
 
 def test_two_namespaced_robots_do_not_see_each_other(harness, ros_context, default_tables):

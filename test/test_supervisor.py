@@ -500,3 +500,16 @@ def test_a_target_received_while_the_arm_is_outside_waits_for_it_to_be_back(latt
     loop.step(state=outside)
     assert loop.statuses("stuck")[-1]["phase"] == "outside_swath"
     _assert_invariants(loop)
+
+
+def test_the_period_budget_counts_overruns_and_keeps_the_worst():
+    from cell_controller.core.period_budget import PeriodBudget
+
+    budget = PeriodBudget(0.01)
+    assert [budget.record(t) for t in (0.004, 0.0101, 0.01, 0.03)] == [False, True, False, True]
+    assert (budget.calls, budget.overruns, budget.worst_s) == (4, 2, 0.03)
+    assert budget.summary() == {"state_callbacks": "4", "period_overruns": "2",
+                                "worst_callback_ms": "30.000", "period_ms": "10.000"}
+    for bad in (0.0, -1.0, float("nan"), "0.01"):
+        with pytest.raises(ConfigError, match="period_s"):
+            PeriodBudget(bad)

@@ -41,6 +41,7 @@ from trajectory_msgs.msg import JointTrajectory
 from cell_controller.core.controller import CellController
 from cell_controller.core.joint_io import StateError, state_from_named
 from cell_controller.core.limits import StateLimits
+from cell_controller.core.period_budget import PeriodBudget
 from cell_controller.core.supervisor import (STATUS_KEYS, Command, Handoff, ReleaseRequest,
                                              Status, Supervisor)
 from cell_controller.ros import common as rc
@@ -115,6 +116,7 @@ class CellControllerNode(Node):
                                     "on_lost": self._set_on_lost,
                                     "return_wait_s": self._set_return_wait})
         self.counts = collections.Counter()       # messages handled, per input (tests, fuzz)
+        self.budget = PeriodBudget(self.controller_period_s)
         self._seen_targets = collections.OrderedDict()
 
         self.command_pub = self.create_publisher(Float64MultiArray, rc.EFFORT_COMMANDS,
@@ -211,7 +213,8 @@ class CellControllerNode(Node):
             level=_LEVEL[s["level"]], name=self.get_fully_qualified_name().lstrip("/"),
             message=f"{s['phase']}/{s['event']}: {s['message']}",
             hardware_id="cell_mapping_control",
-            values=[KeyValue(key=k, value=_text(s.get(k))) for k in STATUS_KEYS])]
+            values=[KeyValue(key=k, value=_text(s.get(k))) for k in STATUS_KEYS]),
+            rc.period_diagnostics(self, self.budget)]
         self.diag_pub.publish(msg)
 
     # ----------------------------------------------------------------- callbacks
@@ -225,6 +228,7 @@ class CellControllerNode(Node):
         self._emit(actions)
 
     def _on_state(self, msg: JointState):
+        started = time.perf_counter()
         self.counts["states"] += 1
         stamp_ns = rc.stamp_to_ns(msg.header.stamp)
         try:
@@ -233,6 +237,7 @@ class CellControllerNode(Node):
         except StateError as exc:
             state, error = None, str(exc)
         self._guarded(self.supervisor.on_state, stamp_ns, state, time.monotonic(), error)
+        rc.record_period(self, self.budget, time.perf_counter() - started)
 
     def _on_target(self, msg: JointTrajectory, source: int):
         stamp_ns = rc.stamp_to_ns(msg.header.stamp)

@@ -54,6 +54,7 @@ from cell_controller.core.fine_motion_laws import (LAW_CHOICES, default_gains,
 from cell_controller.core.handoff import Arrival, OwnershipGate
 from cell_controller.core.joint_io import StateError, state_from_named
 from cell_controller.core.limits import StateLimits
+from cell_controller.core.period_budget import PeriodBudget
 from cell_controller.core.supervisor import CLOCK_RESTART_STATES
 from cell_controller.ros import common as rc
 from cell_tables.errors import DimensionError, TableFileError
@@ -134,6 +135,7 @@ class FineMotionNode(Node):
         self.counts = {"bad_state": 0, "target_refused": 0, "target_clamped": 0,
                        "state_lost": 0, "unsafe_effort": 0}
         self.received = {"state": 0, "handoff": 0, "release": 0}
+        self.budget = PeriodBudget(self.dt_cell_s)
 
         # STREAM_QOS with a deep history: a listener in another process that missed a
         # command (a recorder) can still get it again.
@@ -347,6 +349,13 @@ class FineMotionNode(Node):
         self._publish_status(None, released=was_active)
 
     def _on_state(self, msg: JointState, info=None):
+        started = time.perf_counter()
+        try:
+            self._handle_state(msg)
+        finally:
+            rc.record_period(self, self.budget, time.perf_counter() - started)
+
+    def _handle_state(self, msg: JointState):
         self.received["state"] += 1
         if not self._startup_decided:
             self._decide_startup()
@@ -429,7 +438,8 @@ class FineMotionNode(Node):
     def _status(self, event, level="ok", message="", released=False):
         return {"stamp_ns": self.gate.last_stamp_ns, "active": self.active,
                 "target": list(self.target or ()), "released": released, "event": event,
-                "level": level, "message": message}
+                "level": level, "message": message,
+                "period_overruns": self.budget.overruns}
 
     def _publish_event(self, event, level, message):
         # One call site per severity: rclpy refuses a severity change at one call site.

@@ -166,6 +166,29 @@ def make_executor(kind: str = "single_threaded", context=None):
     raise ConfigError(f"executor: expected one of {EXECUTORS} instead of {kind!r}")
 
 
+def record_period(node, budget, elapsed_s: float) -> None:
+    """Record a state callback's wall time in ``budget``
+    (:class:`cell_controller.core.period_budget.PeriodBudget`); an overrun is logged."""
+    if budget.record(elapsed_s):
+        node.get_logger().warning(
+            f"controller period overrun: a state callback took {elapsed_s * 1e3:.2f} ms > "
+            f"{budget.period_s * 1e3:.2f} ms ({budget.overruns} of {budget.calls} so far)",
+            throttle_duration_sec=1.0)
+
+
+def period_diagnostics(node, budget):
+    """A DiagnosticStatus of ``budget``'s counts (WARN once any callback overran)."""
+    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+
+    return DiagnosticStatus(
+        level=DiagnosticStatus.WARN if budget.overruns else DiagnosticStatus.OK,
+        name=node.get_fully_qualified_name().lstrip("/") + "/period",
+        message=f"{budget.overruns} of {budget.calls} state callbacks overran the "
+                f"{budget.period_s * 1e3:g} ms period",
+        hardware_id="cell_mapping_control",
+        values=[KeyValue(key=k, value=v) for k, v in budget.summary().items()])
+
+
 def json_message(payload: dict) -> String:
     return String(data=json.dumps(payload, separators=(",", ":")))
 
