@@ -34,6 +34,8 @@ _log = logging.getLogger(__name__)
 
 #: Effort resolution: ±EFFORT_TICKS is ±τmax.
 EFFORT_TICKS = 32767
+#: Newton steps :func:`snap_bang_bang_to_grid` takes at most (it converges in 2–4).
+_NEWTON_ITERATIONS = 12
 
 
 @dataclasses.dataclass(frozen=True, eq=False)   # holds arrays
@@ -134,14 +136,13 @@ def snap_bang_bang_to_grid(model, start_state, target_state, reference_sign, t_s
     ``reference_sign(t_s) → (..., n)`` is the optimum's effort sign (±1, 0 after T*) of a move
     of ``t_star_s`` s. Its N = ceil(T*/Δt) steps take the sign at full effort; the steps
     inside which a joint's sign changes (one interior effort stands in for a switch between
-    grid times) and the last step are then solved for (scipy least squares, within
-    the limits) so that the move ends at ``target_state``. None if that leaves more than
-    ``tolerance`` (rad, rad/s): for the one-switch optimum of a one-joint plant
+    grid times) and the last step are then solved for (Newton's method within the limits)
+    so that the move ends at ``target_state``. None if that leaves more than ``tolerance``
+    (rad, rad/s) after a few Newton steps: for the one-switch optimum of a one-joint plant
     (:mod:`cell_tables.optimum`) the two unknowns meet the two end conditions; a multi-joint
-    optimum with interior arcs needs the OCP (:func:`cell_tables.puma.ocp.solve_bang_bang_seed`).
+    optimum with interior arcs needs the OCP
+    (:func:`cell_tables.puma.ocp.solve_bang_bang_seed`).
     """
-    from scipy.optimize import least_squares
-
     limits = np.asarray(model.effort_limits, float)
     n_steps = int(np.ceil(t_star_s / dt_cell_s - 1e-9))
     if n_steps < 1:
@@ -155,23 +156,41 @@ def snap_bang_bang_to_grid(model, start_state, target_state, reference_sign, t_s
     efforts = sign * limits
     free = np.argwhere(changed)
     target = np.asarray(target_state, float)
+    bound = limits[free[:, 1]]
+    first = int(free[:, 0].min())
+    # The steps before the first free one are fixed: integrated once.
+    prefix = np.asarray(start_state, float)
+    for effort in efforts[:first]:
+        prefix = simulate(model, prefix, effort, dt_cell_s, integration_step_s)
 
-    def end_error(values):
-        trial = efforts.copy()
-        trial[free[:, 0], free[:, 1]] = values
-        state = np.asarray(start_state, float)
-        for effort in trial:
-            state = simulate(model, state, effort, dt_cell_s, integration_step_s)
+    def end_errors(values):
+        """(K, 2n) end-state errors of K candidate values (K, m), integrated as one batch."""
+        trial = np.broadcast_to(efforts[first:], (len(values),) + efforts[first:].shape).copy()
+        trial[:, free[:, 0] - first, free[:, 1]] = values
+        state = np.broadcast_to(prefix, (len(values), prefix.size)).copy()
+        for k in range(trial.shape[1]):
+            state = simulate(model, state, trial[:, k], dt_cell_s, integration_step_s)
         return state - target
 
-    bound = limits[free[:, 1]]
-    fit = least_squares(end_error, efforts[free[:, 0], free[:, 1]] * 0.5, bounds=(-bound, bound),
-                        xtol=1e-12, ftol=1e-12, gtol=1e-12)
-    if np.max(np.abs(fit.fun)) > tolerance:
-        _log.warning("grid law: %d steps end %.2e from the target; none", n_steps,
-                     float(np.max(np.abs(fit.fun))))
+    # Newton's method within the limits, the Jacobian by forward differences, every
+    # candidate of an iteration in one batched integration (a few per move).
+    values = 0.5 * efforts[free[:, 0], free[:, 1]]
+    step_nm = 1e-4 * bound
+    for _ in range(_NEWTON_ITERATIONS):
+        trials = np.vstack([values, values + np.diag(step_nm)])
+        errors = end_errors(trials)
+        if np.max(np.abs(errors[0])) <= tolerance:
+            break
+        jacobian = ((errors[1:] - errors[0]) / step_nm[:, None]).T
+        values = np.clip(values + np.linalg.lstsq(jacobian, -errors[0], rcond=None)[0],
+                         -bound, bound)
+    else:
+        errors = end_errors(values[None])
+    residual = float(np.max(np.abs(errors[0])))
+    if residual > tolerance:
+        _log.warning("grid law: %d steps end %.2e from the target; none", n_steps, residual)
         return None
-    efforts[free[:, 0], free[:, 1]] = fit.x
+    efforts[free[:, 0], free[:, 1]] = values
     return efforts
 
 
