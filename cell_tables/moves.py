@@ -49,6 +49,9 @@ class CompiledMoves:
     τmax / ``EFFORT_TICKS`` per joint (|ticks| ≤ EFFORT_TICKS).
     anticipated_cells: (ΣN_m + M,) int32, per move the N_m + 1 cells its steps start in and
     the one it ends in (its target's cell); never ``SINK``.
+    start_states: (M, 2n) float64, [q (rad), q̇ (rad/s)] the move starts from (a task's start
+    at rest): a target planned from a state within a tolerance of it but in the next cell
+    (a rest configuration on a cell's side) takes the move too.
     names: (M,) task names, for logs and statuses (not used in a decision).
     """
 
@@ -57,6 +60,7 @@ class CompiledMoves:
     n_steps: np.ndarray
     effort_ticks: np.ndarray
     anticipated_cells: np.ndarray
+    start_states: np.ndarray
     names: tuple = ()
 
     def __post_init__(self):
@@ -64,7 +68,11 @@ class CompiledMoves:
                             ("n_steps", np.int32), ("effort_ticks", np.int16),
                             ("anticipated_cells", np.int32)):
             object.__setattr__(self, name, readonly(getattr(self, name), dtype))
+        object.__setattr__(self, "start_states", readonly(self.start_states, np.float64))
         n_moves = self.start_cells.shape[0]
+        expect_shape("start_states", self.start_states,
+                     (n_moves, 2 * self.effort_ticks.shape[1]) if self.effort_ticks.ndim == 2
+                     else (n_moves, None))
         expect_shape("target_slots", self.target_slots, (n_moves,))
         expect_shape("n_steps", self.n_steps, (n_moves,))
         if np.any(self.n_steps < 1):
@@ -94,6 +102,18 @@ class CompiledMoves:
     def find(self, start_cell: int, target_slot: int) -> int | None:
         """The move from ``start_cell`` to the target ``target_slot``, or None."""
         return self._index.get((start_cell, target_slot))
+
+    def near(self, state, target_slot: int, tolerance) -> int | None:
+        """The move to ``target_slot`` whose start state is nearest to ``state`` (2n,), if
+        within ``tolerance`` (2n,) on every axis; else None."""
+        candidates = np.flatnonzero(self.target_slots == target_slot)
+        if candidates.size == 0:
+            return None
+        error = np.abs(self.start_states[candidates] - np.asarray(state, float))
+        inside = np.all(error <= np.asarray(tolerance, float), axis=1)
+        if not inside.any():
+            return None
+        return int(candidates[inside][np.argmin(error[inside].max(axis=1))])
 
     def steps_of(self, move: int) -> tuple:
         """(effort_ticks (N, n) int16, anticipated_cells (N + 1,) int32) of ``move``."""
@@ -214,13 +234,14 @@ def compile_moves(model, cell_of, moves, integration_step_s: float,
             _log.warning("compiled move %s: step %d of %d lands in no cell; left out (the cell "
                          "schedules serve it)", name, cells.index(SINK), len(applied))
             continue
-        kept.append((name, cells, slot, ticks))
+        kept.append((name, cells, slot, ticks, np.asarray(start, float)))
     if not kept:
         return None
     return CompiledMoves(start_cells=[k[1][0] for k in kept], target_slots=[k[2] for k in kept],
                          n_steps=[len(k[3]) for k in kept],
                          effort_ticks=np.concatenate([k[3] for k in kept]),
                          anticipated_cells=np.concatenate([k[1] for k in kept]),
+                         start_states=np.stack([k[4] for k in kept]),
                          names=tuple(k[0] for k in kept))
 
 
@@ -228,7 +249,8 @@ def moves_arrays(moves: CompiledMoves) -> dict:
     """The table file's members of ``moves`` (names go to the metadata)."""
     return {"move_start_cells": moves.start_cells, "move_target_slots": moves.target_slots,
             "move_n_steps": moves.n_steps, "move_effort_ticks": moves.effort_ticks,
-            "move_anticipated_cells": moves.anticipated_cells}
+            "move_anticipated_cells": moves.anticipated_cells,
+            "move_start_states": moves.start_states}
 
 
 def moves_from_arrays(contents, names) -> CompiledMoves | None:
@@ -240,6 +262,7 @@ def moves_from_arrays(contents, names) -> CompiledMoves | None:
                          n_steps=contents["move_n_steps"],
                          effort_ticks=contents["move_effort_ticks"],
                          anticipated_cells=contents["move_anticipated_cells"],
+                         start_states=contents["move_start_states"],
                          names=tuple(names or ()))
 
 

@@ -76,10 +76,12 @@ def test_quantised_efforts_round_and_clip():
     (dict(anticipated_cells=[3, SINK, 4]), "sink"),
     (dict(effort_ticks=np.zeros((3, 3))), "effort_ticks"),
     (dict(target_slots=[0, 1]), "target_slots"),
+    (dict(start_states=np.zeros((1, 4))), "start_states"),
 ])
 def test_compiled_moves_refuse_inconsistent_arrays(change, message):
     good = dict(start_cells=[3], target_slots=[0], n_steps=[2],
-                effort_ticks=np.zeros((2, 3)), anticipated_cells=[3, 4, 5])
+                effort_ticks=np.zeros((2, 3)), anticipated_cells=[3, 4, 5],
+                start_states=np.zeros((1, 6)))
     CompiledMoves(**good)
     with pytest.raises(DimensionError, match=message):
         CompiledMoves(**{**good, **change})
@@ -169,6 +171,33 @@ def test_a_deviation_replans_through_the_cells():
     inputs = {tuple(row) for row in model.bang_bang_inputs().tolist()}
     assert tuple(outcome.efforts[k]) in inputs
     assert np.all(np.abs(outcome.efforts) <= model.effort_limits + 1e-9)
+
+
+def test_a_start_across_a_cell_side_takes_the_move(followed):
+    """A rest configuration on a cell's side: the measured start a µrad across it is in the
+    next cell, and still takes the compiled move (within MOVE_START_TOLERANCE); beyond the
+    tolerance it plans through the cells."""
+    model, tables, start, target, applied, _ = followed
+    edges = tables.grid.edges[0]
+    edge = float(edges[np.argmin(np.abs(edges - start[0]))])
+    on_side = np.array([edge, *start[1:]])
+    slot = tables.slot_for_target(target)
+    moves = compile_moves(model, tables.grid.cell_of, [("side", on_side, slot, applied)],
+                          STEP_S, DT_S)
+    sided = dataclasses.replace(tables, moves=moves)
+    across = on_side.copy()
+    across[0] -= 1e-6
+    assert tables.grid.cell_of(across) != moves.start_cells[0] != SINK
+    assert moves.near(across, slot, (0.01,) * 3 + (0.05,) * 3) == 0
+    controller = CellController(sided)
+    controller.set_target(tuple(target))
+    decision = controller.decide(tuple(across))
+    assert decision.event is Event.PLANNED and decision.input_index == MOVE_STEP
+    assert decision.effort == tuple(applied[0].tolist())
+    far = on_side.copy()
+    far[0] -= 0.02                                   # beyond the tolerance
+    controller.set_target(tuple(target))
+    assert controller.decide(tuple(far)).input_index != MOVE_STEP
 
 
 def test_tables_without_moves_plan_through_the_cells(followed):

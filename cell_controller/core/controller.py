@@ -114,6 +114,10 @@ class CellController:
     #: A compiled move goes on from a step up to this many steps from the expected one
     #: whose anticipated cell the measured cell is (0: the expected step only).
     MOVE_RESYNC_STEPS = 2
+    #: A target planned from within this of a compiled move's start (rad, then rad/s, per
+    #: joint) takes that move even from the next cell: a rest configuration may lie on a
+    #: cell's side, and a settled arm a few µrad across it.
+    MOVE_START_TOLERANCE = (0.01, 0.05)
 
     def __init__(self, tables: CellMapTables, policy: str = "generalized", *,
                  move_deviation: str = "cells"):
@@ -147,8 +151,12 @@ class CellController:
         # Each move's efforts as floats once, here: a step is then one comparison and a list
         # index, no arithmetic.
         self._move_steps = [] if self._moves is None else [
-            (tables.moves.efforts_nm(m, tables.model.effort_limits).tolist(),
+            ([tuple(row) for row in tables.moves.efforts_nm(m, tables.model.effort_limits)
+              .tolist()],
              tables.moves.steps_of(m)[1].tolist()) for m in range(tables.moves.n_moves)]
+        n = tables.model.n_joints
+        self._start_tolerance = ((self.MOVE_START_TOLERANCE[0],) * n
+                                 + (self.MOVE_START_TOLERANCE[1],) * n)
         self.clear_target()
 
     @staticmethod
@@ -257,6 +265,8 @@ class CellController:
             return self._decision(Event.LOST, None, cell, SINK, UNREACHABLE)
         if not self._planned and self._moves is not None:
             move = self._moves.find(cell, self._slot)
+            if move is None:
+                move = self._moves.near(state, self._slot, self._start_tolerance)
             if move is not None:
                 self._planned, self._move = True, move
                 self.moves_started += 1
