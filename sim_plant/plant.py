@@ -67,6 +67,9 @@ class SimPlant(Node):
                                f"tables' is a model mismatch)", read_only=True)
             overrides[field.name] = tuple(value) if isinstance(default, tuple) else value
         self.model = base.with_params(**overrides)
+        # The same dynamics on the model's fastest single-state evaluation (the PUMA's closed
+        # form under numba: ~10× the numpy form for one state, which set the lockstep pace).
+        self._stepping_model = self.model.small_batch_model()
         n = self.model.n_joints
         q0 = rc.declare(self, "initial_position", [0.0] * n, "initial joint positions (rad)",
                         read_only=True)
@@ -239,7 +242,7 @@ class SimPlant(Node):
 
     # ----------------------------------------------------------------- stepping
     def _integrate(self, effort):
-        state = simulate(self.model, self.state, effort, self.publish_period_s,
+        state = simulate(self._stepping_model, self.state, effort, self.publish_period_s,
                          self.integration_step_s)
         if np.all(np.isfinite(state)):
             self.state = state

@@ -270,8 +270,8 @@ def puma_peer_runs(tables, moves, optimum, switches, plants, settings, *, peers=
         # Two torque margins, as a user would tune it: none (the fastest plan, best when the
         # model is exact) and the documented default (best under the mismatch).
         for margin in (0.0, toppra_peer.DEFAULT_TORQUE_MARGIN):
-            factories.append((f"TOPP-RA straight line + computed-torque tracking (margin "
-                              f"{margin:g}, ω = {toppra_peer.DEFAULT_OMEGA_RADS:g} rad/s)",
+            factories.append((f"TOPP-RA line + computed torque (margin {margin:g}, ω = "
+                              f"{toppra_peer.DEFAULT_OMEGA_RADS:g})",
                               toppra_peer.factory(model, torque_margin=margin)))
     for law in ("rollout_servo", "time_optimal_servo"):
         if law in peers:
