@@ -11,6 +11,7 @@ import pytest
 from cell_controller.core.controller import MOVE_STEP, CellController, Event
 from cell_controller.offline.closed_loop import (LoopSettings, cell_mapping_factory, run_tasks,
                                                  sign_changes)
+from cell_controller.offline.puma_benchmark import Move
 from cell_tables.cells import SINK
 from cell_tables.errors import DimensionError, TableFileError
 from cell_tables.models import simulate
@@ -23,12 +24,6 @@ from conftest import compile_small_puma_swath
 
 DT_S = 0.01
 STEP_S = 0.005
-
-
-@dataclasses.dataclass(frozen=True)
-class _Move:
-    start_state: tuple
-    target_state: tuple
 
 
 def _synthetic_law(model, start_q, n_half=10, share=0.5):
@@ -129,7 +124,7 @@ def test_a_move_outside_the_swath_is_left_to_the_cells(followed):
 def test_the_controller_follows_the_move_step_by_step_then_hands_over(followed):
     model, tables, start, target, applied, _ = followed
     loop = cell_mapping_factory(tables, "generalized")()
-    outcome, = run_tasks(lambda: loop, model, [_Move(tuple(start), tuple(target))],
+    outcome, = run_tasks(lambda: loop, model, [Move("kick", tuple(start), tuple(target))],
                          LoopSettings(window_s=0.4))
     n = len(applied)
     assert loop.events[:n + 1] == ["planned"] + ["on_plan"] * (n - 1) + ["arrived"]
@@ -161,7 +156,7 @@ def test_a_deviation_replans_through_the_cells():
     tables = dataclasses.replace(tables, moves=moves)
     loop = cell_mapping_factory(tables, "generalized", move_deviation="cells")()
     heavy = model.with_params(payload_kg=8.0)
-    outcome, = run_tasks(lambda: loop, heavy, [_Move(tuple(start), tuple(target))],
+    outcome, = run_tasks(lambda: loop, heavy, [Move("kick", tuple(start), tuple(target))],
                          LoopSettings(window_s=0.5))
     core = loop.nodes.supervisor.core
     assert core.move_deviations == 1
