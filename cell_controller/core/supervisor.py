@@ -181,7 +181,8 @@ class Supervisor:
         (:attr:`CellController.MOVE_DEVIATIONS`), set on ``core``. ``"fine_motion"`` needs
         ``on_lost: target``: fine motion is handed the target at the deviation, which under
         a mismatched plant settles sooner than the cell schedules' fallback (PUMA, 2 kg
-        payload and friction: median settled/T* 1.45 against 1.50).
+        payload and friction, the time-optimal servo as fine motion: median settled/T* 1.38
+        against 1.49 on the shipped task set).
     """
 
     def __init__(self, core: CellController, limits: StateLimits, controller_period_s: float,
