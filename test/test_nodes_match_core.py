@@ -101,12 +101,15 @@ def test_nodes_give_the_core_times(node_run, default_tables):
         trip = types.SimpleNamespace(start_state=tuple(task.start_state),
                                      target_state=tuple(task.target) + (0.0,))
         # The analysis window is [start, end): the state at `end` is the next task's first.
-        window_s = round(end_s - task.start_s - period_s, 9)
+        # The harness runs one period past it, as it decides at a state only by stepping
+        # past it (a compiled move arrives, at rest, on the window's last state); that last
+        # step is the harness's own and is not compared.
+        window_s = round(end_s - task.start_s, 9)
         [outcome] = run_tasks(cell_mapping_factory(tables, "generalized", gains),
                               tables.model, [trip], LoopSettings(window_s=window_s))
         k0 = int(np.searchsorted(recorded.time_s, task.start_s - 1e-9))
-        k1 = k0 + len(outcome.times_s)
-        assert np.array_equal(outcome.states[:, 0], recorded.position[k0:k1, 0])
-        assert np.array_equal(outcome.states[:, 1], recorded.velocity[k0:k1, 0])
+        k1 = k0 + len(outcome.times_s) - 1
+        assert np.array_equal(outcome.states[:-1, 0], recorded.position[k0:k1, 0])
+        assert np.array_equal(outcome.states[:-1, 1], recorded.velocity[k0:k1, 0])
         assert (_ns(outcome.arrival_time_s), _ns(outcome.settled_time_s)) == \
             (_ns(task.arrival_time_s), _ns(task.settle_time_s)), task.target_id
