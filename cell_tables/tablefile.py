@@ -245,7 +245,7 @@ def _checksum(meta: dict, arrays: dict) -> str:
     for name in sorted(arrays):
         a = np.ascontiguousarray(arrays[name])
         digest.update(f"{name}:{a.dtype.str}:{a.shape}".encode())
-        digest.update(a.tobytes())
+        digest.update(a.reshape(-1).view(np.uint8))   # the array's bytes, without a copy
     return digest.hexdigest()
 
 

@@ -30,7 +30,7 @@ timing:
 cells:
   # 0.12 rad / 1.2 rad/s: finer cells switch closer to the optimum (settled/T* median 1.263
   # at 0.15 / 1.5, 1.225 here, 1.214 at 0.10 / 1.0); the tube is one cell wide either way, so
-  # it narrows with them and more moves leave it (README, "The PUMA 560").
+  # it narrows with them and more moves leave it (docs/puma560.md).
   position_spacing_rad: [0.12, 0.12, 0.12]    # largest position cell (a centre on every target)
   velocity_spacing_rads: [1.2, 1.2, 1.9]      # velocity cells
   velocity_zero_width_rads: [0.96, 0.96, 1.44]  # the rest velocity cell

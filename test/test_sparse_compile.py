@@ -180,7 +180,16 @@ def test_table_file_round_trip(compiled, tmp_path):
     loaded = load_sparse_tables(path)
     assert loaded.grid.same_as(tables.grid)
     np.testing.assert_array_equal(loaded.generalized.best_input, tables.generalized.best_input)
-    np.testing.assert_array_equal(loaded.generalized.image, tables.generalized.image)
+    # The file keeps the anticipated cell where a schedule applies an input; every decision,
+    # in every cell for every target, is the compiled one.
+    for slot in range(tables.generalized.n_targets):
+        for cell in range(tables.grid.n_cells + 1):
+            assert (loaded.generalized.lookup(slot, cell)
+                    == tables.generalized.lookup(slot, cell))
+    stored = loaded.generalized.image != SINK
+    assert 0 < stored.sum() < stored.size
+    np.testing.assert_array_equal(loaded.generalized.image[stored],
+                                  tables.generalized.image[stored])
     np.testing.assert_array_equal(loaded.target_states, tables.target_states)
     assert loaded.model.params() == tables.model.params()
     assert loaded.dt_cell_s == tables.dt_cell_s and loaded.info == tables.info

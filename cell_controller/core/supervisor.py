@@ -38,7 +38,7 @@ from cell_tables.errors import ConfigError
 
 
 class StatusEvent(enum.Enum):
-    """The closed set of ``event`` values in a controller status (README: "Controller status").
+    """The closed set of ``event`` values in a controller status (docs/ros.md: "Controller status").
     """
 
     NONE = "none"                        # started: waiting for a target

@@ -8,7 +8,7 @@ Usage::
               [--seed N] [--n-random N] [--plots DIR] [--json F]
               [--fine-motion-gains nodes|core]
 
-Prints Markdown tables (copy them into the README with the machine and the date). Core:
+Prints Markdown tables (copy them into docs/benchmarks.md with the machine and the date). Core:
 compile time and file size of the default tables, load time, state → cell id single and
 batched. Controller: the discrete-event decision per Δt (state → cell → command, core only).
 Optimality: side by side in one closed loop (10 ms hold, RK4 at 1 ms) — this package for each

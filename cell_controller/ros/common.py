@@ -209,7 +209,7 @@ def node_usage(executable: str, node_cls) -> str:
     doc = inspect.getdoc(sys.modules[node_cls.__module__]) or ""
     return (f"usage: ros2 run cell_mapping_control {executable} [--ros-args -p NAME:=VALUE "
             f"... -r __ns:=/NAMESPACE]\n\n{doc}\n\nParameters and their defaults: "
-            f"config/nodes.yaml and the README's parameter table.")
+            f"config/nodes.yaml and the parameter table in docs/ros.md.")
 
 
 def _wait_for_acks(node, timeout_s: float = 0.3) -> None:

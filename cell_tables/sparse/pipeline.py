@@ -98,7 +98,7 @@ def target_sets(grid: SparseCellGrid, rest_states, position_radius, velocity_rad
     its position error eⱼ (still within the position radius): cells fine motion may brake
     from, so the chain need not slow the arm to the velocity radius before it hands over.
     A centre on the curve does not bound its cell: a state there can still overshoot (on the
-    PUMA, one move did at aⱼ = 19 / 27 / 85 rad/s²; README, "The PUMA 560")."""
+    PUMA, one move did at aⱼ = 19 / 27 / 85 rad/s²; docs/puma560.md)."""
     rest_states = np.asarray(rest_states, float)
     position_radius = np.asarray(position_radius, float)
     velocity_radius = np.asarray(velocity_radius, float)

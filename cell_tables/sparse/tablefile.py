@@ -1,6 +1,6 @@
 """The sparse table file: cells by box key, the expected-time policy and the anticipated cells.
 
-Format ``cell_mapping_sparse_tables`` version 2: a deflate-compressed NumPy ``.npz`` (readable
+Format ``cell_mapping_sparse_tables`` version 3: a deflate-compressed NumPy ``.npz`` (readable
 without this package) with the member ``meta`` (UTF-8 JSON: format, version, model kind and
 parameters, joint names, Δt, integration step, inputs, counts, compile facts, and a SHA-256
 checksum over the metadata and every array, computed as in :mod:`cell_tables.tablefile`).
@@ -8,10 +8,17 @@ checksum over the metadata and every array, computed as in :mod:`cell_tables.tab
 Members: ``edges_<axis>``; ``key_steps`` (int64: the first swath box key, then the steps
 between sorted keys, which compress to ~1 byte a cell); ``target_members``, ``target_states``;
 ``policy_bits`` (bit planes per target: reachable, then the input index bits, as the dense
-format packs them); ``image_steps`` (int32: anticipated cell id − own id, 0 − own id for the
-sink); with compiled moves (:mod:`cell_tables.moves`, version 2 on) ``move_start_cells``,
+format packs them); ``image_steps`` (int32: anticipated cell id − own id, :data:`NOT_STORED` for the
+sink and for every input no target's schedule applies in that cell; version 3 on);
+with compiled moves (:mod:`cell_tables.moves`, version 2 on) ``move_start_cells``,
 ``move_target_slots``, ``move_n_steps``, ``move_effort_ticks``, ``move_anticipated_cells``.
 A file of another version is refused, naming its version and the command that rebuilds it.
+
+The file keeps the anticipated cell only where a decision can read it: under the input a
+schedule applies (:meth:`~cell_tables.schedules.ExpectedTimeScheduleTable.lookup`); the other
+entries load as ``SINK``. That is ~1/4 of the 8 inputs' images on the PUMA, and one constant
+for the rest, so the member inflates in a third of the time (load is bounded by inflating it).
+
 Loading returns a :class:`cell_tables.tablefile.CellMapTables` whose grid is a
 :class:`SparseCellGrid` and whose ``generalized`` schedules are an
 :class:`cell_tables.schedules.ExpectedTimeScheduleTable`, so the online controller takes it.
@@ -24,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..cells import SINK
 from ..errors import CellMappingError, TableFileError
 from ..models import model_from_config
 from ..moves import moves_arrays, moves_from_arrays
@@ -35,7 +43,9 @@ from .cells import SparseCellGrid
 _log = logging.getLogger(__name__)
 
 FORMAT_NAME = "cell_mapping_sparse_tables"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
+#: ``image_steps`` of an entry not stored (the sink, or an input no schedule applies there).
+NOT_STORED = np.iinfo(np.int32).min
 #: What rebuilds a file of another version (named in the refusal).
 REBUILD_COMMAND = "compile_puma_tables --config config/puma560.yaml --out-dir DIR"
 
@@ -49,14 +59,20 @@ def _arrays(tables: CellMapTables) -> dict:
         raise TableFileError("sparse table file: expected expected-time schedules")
     keys = grid.keys
     key_steps = np.concatenate([keys[:1], np.diff(keys)]) if keys.size else keys
-    image = tables.generalized.image.astype(np.int64)
+    schedules = tables.generalized
+    image = schedules.image.astype(np.int64)
     rows = np.arange(image.shape[0])[:, None]
+    applied = np.zeros(image.shape, dtype=bool)
+    for best in schedules.best_input:
+        cells = np.flatnonzero(best >= 0)
+        applied[cells, best[cells]] = True
+    steps = np.where(applied & (image != SINK), image - rows, NOT_STORED)
     arrays = {f"edges_{axis}": e for axis, e in enumerate(grid.edges)}
     arrays.update(key_steps=key_steps.astype(np.int64),
                   target_members=tables.target_members,
                   target_states=tables.target_states,
                   policy_bits=_pack_policy(tables.generalized),
-                  image_steps=(image - rows).astype(np.int32))
+                  image_steps=steps.astype(np.int32))
     if tables.moves is not None:
         arrays.update(moves_arrays(tables.moves))
     return arrays
@@ -93,8 +109,12 @@ def load_sparse_tables(path) -> CellMapTables:
             raise TableFileError(f"{path}: swath has {grid.n_cells} cells, metadata "
                                  f"{meta['n_cells']}")
         n_rows = grid.n_cells + 1
-        steps = contents["image_steps"].astype(np.int64)
-        image = (steps + np.arange(n_rows)[:, None]).astype(np.int32)
+        steps = contents["image_steps"]
+        if steps.dtype != np.int32 or steps.ndim != 2 or steps.shape[0] != n_rows:
+            raise TableFileError(f"{path}: image_steps: expected int32 ({n_rows}, n_inputs) "
+                                 f"instead of {steps.dtype} {steps.shape}")
+        image = steps + np.arange(n_rows, dtype=np.int32)[:, None]
+        image[steps == NOT_STORED] = SINK
         generalized = ExpectedTimeScheduleTable(
             best_input=_unpack_policy(contents["policy_bits"], n_rows), image=image,
             target_members=contents["target_members"])
