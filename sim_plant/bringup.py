@@ -234,7 +234,7 @@ def main(argv=None) -> int:
         print(f"bringup: error: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
-    t0 = time.monotonic()
+    t0, cpu0 = time.monotonic(), time.process_time()
     finished = False
     try:
         finished = run_until_done(nodes, args.wall_timeout_s, executor=args.executor)
@@ -244,12 +244,14 @@ def main(argv=None) -> int:
         for node in reversed(list(nodes.values())):
             node.destroy_node()      # the recorder finalises its file here
         rclpy.try_shutdown()
-    wall_s = time.monotonic() - t0
+    wall_s, cpu_s = time.monotonic() - t0, time.process_time() - cpu0
     planner = nodes["task_planner"]
     print(format_summary(planner.results))
     plant = nodes["sim_plant"]
-    print(f"plant time {plant.time_ns * 1e-9:.2f} s in {wall_s:.1f} s wall "
-          f"({plant.time_ns * 1e-9 / max(wall_s, 1e-9):.1f}× real time, {args.executor} "
+    # The CPU time too: on a busy machine the wall time says more about the others.
+    print(f"plant time {plant.time_ns * 1e-9:.2f} s in {wall_s:.1f} s wall, {cpu_s:.1f} s CPU "
+          f"({plant.time_ns * 1e-9 / max(wall_s, 1e-9):.1f}× real time, "
+          f"{plant.time_ns * 1e-9 / max(cpu_s, 1e-9):.1f}× per CPU second, {args.executor} "
           f"executor)"
           + ("" if finished else "; STOPPED before the task list ended"))
     if args.record is not None:

@@ -87,6 +87,10 @@ class SimPlant(Node):
         compute_n_steps(self.publish_period_s, self.integration_step_s,
                         what="publish_period_s / integration_step_s")
         self.period_ns = int(round(self.publish_period_s * 1e9))
+        # One period integrated now, and dropped: a compiled evaluation (numba) compiles at its
+        # first call, seconds that belong to start-up, not to the first command's callback.
+        simulate(self._stepping_model, np.zeros(2 * n), np.zeros(n), self.publish_period_s,
+                 self.integration_step_s)
         self.lockstep = rc.declare(self, "lockstep", False,
                                    "simulated time on /clock, one step per command",
                                    read_only=True)
