@@ -9,7 +9,7 @@ PACKAGE = "cell_mapping_control"
 
 # executable name → module:function. One table serves colcon and pip alike.
 EXECUTABLES = {
-    "compile_tables": "cell_tables.compile:main",
+    "compile_tables": "cell_controller.offline.compile:main",
     "paper_check": "cell_tables.paper:main",
     "benchmark": "cell_controller.offline.benchmark:main",
     "sim_plant": "sim_plant.plant:main",
@@ -22,7 +22,6 @@ EXECUTABLES = {
     "replay": "cell_controller.recording.replay:main",
     "analyse_run": "cell_controller.offline.analysis:main",
     "resimulate": "cell_controller.offline.resimulate:main",
-    "compile_puma_tables": "cell_controller.offline.compile_puma:main",
     "soak": "sim_plant.soak:main",
 }
 

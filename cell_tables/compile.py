@@ -2,7 +2,7 @@
 
 Usage::
 
-    cmc-compile --config config/pendulum.yaml --out-dir build/tables
+    compile_tables --config config/pendulum.yaml --out-dir build/tables
 
 writes the table file, ``transitions_report.csv`` (Table-1-like), ``task_schedules.csv``
 (every start → target of the task: steps, switches, cell sequence, continuous optimum) and
@@ -305,13 +305,22 @@ def plot_cells(tables: CellMapTables, trajectories, path, highlight_cells=()) ->
     plt.close(fig)
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="cmc-compile", description=__doc__.split("\n\n")[0])
+def main(argv=None, *, prog="compile_tables") -> int:
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
     parser.add_argument("--config", required=True, help="compile configuration YAML")
     parser.add_argument("--out-dir", default=".", help="folder for the table file and reports")
     parser.add_argument("--no-plot", action="store_true", help="skip cells.png")
+    # Accepted so that one command line serves every robot; the dense pipeline takes its
+    # tasks from the configuration's `task` section and runs in this process.
+    parser.add_argument("--tasks", default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--scheduler", default=None, help=argparse.SUPPRESS)
     parser.add_argument("-v", "--verbose", action="store_true")
     args = parser.parse_args(argv)
+    for option in ("tasks", "scheduler"):
+        if getattr(args, option) is not None:
+            parser.error(f"--{option}: {args.config} compiles through the dense pendulum "
+                         f"pipeline, which takes its tasks from the configuration's `task` "
+                         f"section and runs in one process")
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     from tqdm import tqdm
@@ -340,7 +349,7 @@ def main(argv=None) -> int:
             if not args.no_plot:
                 plot_cells(tables, trajectories, out_dir / "cells.png")
     except CellMappingError as exc:
-        print(f"cmc-compile: error: {exc}", file=sys.stderr)
+        print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
     reached = sum(r["status"] == "ok" for r in rows)
     print(f"{tables.grid.n_cells} cells, {tables.n_targets} target sets, compiled in "

@@ -1,5 +1,5 @@
 # Compile configuration of the PUMA 560 tables (joints 1–3, 6-D state), for
-# `compile_puma_tables --config config/puma560.yaml --out-dir build/puma`.
+# `compile_tables --config config/puma560.yaml --out-dir build/puma`.
 # Units are in the key names; per-joint lists are joints 1, 2, 3. Unknown or missing keys are
 # errors.
 model:

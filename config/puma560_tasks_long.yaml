@@ -1,6 +1,6 @@
 # A third PUMA 560 task set (joints 1–3, standard-DH angles in rad): long, coupled moves, where
 # the straight joint-space line costs time. Run it as the second set is run:
-#   compile_puma_tables --config config/puma560.yaml --tasks config/puma560_tasks_long.yaml \
+#   compile_tables --config config/puma560.yaml --tasks config/puma560_tasks_long.yaml \
 #       --out-dir build/puma_long
 #   benchmark --only puma --puma-tables build/puma_long/puma560_tables.npz \
 #       --puma-tasks config/puma560_tasks_long.yaml

@@ -1,7 +1,7 @@
 # A second PUMA 560 task set (joints 1–3, standard-DH angles in rad), for checking that the
 # method and the compile configuration are not tuned to the shipped set
 # (config/puma560_tasks.yaml):
-#   compile_puma_tables --config config/puma560.yaml --tasks config/puma560_tasks_second.yaml \
+#   compile_tables --config config/puma560.yaml --tasks config/puma560_tasks_second.yaml \
 #       --out-dir build/puma_second
 #   benchmark --only puma --puma-tables build/puma_second/puma560_tables.npz \
 #       --puma-tasks config/puma560_tasks_second.yaml

@@ -18,7 +18,7 @@ from cell_tables.models import simulate
 from cell_tables.moves import EFFORT_TICKS, CompiledMoves, compile_moves, quantise_efforts
 from cell_tables.puma import Puma560
 from cell_tables.sparse.design import sample_trajectory
-from cell_tables.sparse.tablefile import load_sparse_tables, save_sparse_tables
+from cell_tables.sparse.tablefile import FORMAT_VERSION, load_sparse_tables, save_sparse_tables
 from cell_tables.tablefile import read_checked_archive, write_checked_archive
 from conftest import compile_small_puma_swath
 
@@ -104,10 +104,11 @@ def test_moves_survive_the_table_file_and_an_old_version_is_refused(followed, tm
                  "anticipated_cells"):
         np.testing.assert_array_equal(getattr(loaded.moves, name), getattr(tables.moves, name))
     assert loaded.moves.names == ("kick",)
-    meta, contents = read_checked_archive(path, "cell_mapping_sparse_tables", 2)
+    meta, contents = read_checked_archive(path, "cell_mapping_sparse_tables", FORMAT_VERSION)
     old = tmp_path / "old.npz"
     write_checked_archive(old, {**meta, "version": 1}, contents)
-    with pytest.raises(TableFileError, match=r"version 2 instead of 1.*compile_puma_tables"):
+    with pytest.raises(TableFileError,
+                       match=rf"version {FORMAT_VERSION} instead of 1.*compile_tables"):
         load_sparse_tables(old)
 
 

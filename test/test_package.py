@@ -14,7 +14,7 @@ VENV_BIN = Path(sys.executable).parent
 EXPECTED_EXECUTABLES = {"compile_tables", "paper_check", "benchmark", "sim_plant",
                         "cell_controller", "fine_motion", "task_planner", "bringup",
                         "recorder", "recover_mcap", "replay", "analyse_run", "resimulate",
-                        "soak", "compile_puma_tables"}
+                        "soak"}
 
 
 def _declared_executables():

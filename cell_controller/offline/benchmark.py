@@ -100,7 +100,7 @@ def main(argv=None) -> int:
     parser.add_argument("--only", choices=["core", "controller", "optimality", "sweep",
                                            "latency", "puma"], default=None)
     parser.add_argument("--puma-tables", type=Path, default=None,
-                        help="PUMA table file (compile_puma_tables) for the PUMA section")
+                        help="PUMA table file (compile_tables --config config/puma560.yaml) for the PUMA section")
     parser.add_argument("--puma-tasks", type=Path, default=None,
                         help="PUMA task file the tables were compiled for (default: the "
                              "shipped config/puma560_tasks.yaml)")
@@ -145,7 +145,7 @@ def main(argv=None) -> int:
                                               peers=peers,
                                               mismatch=args.puma_plants == "both")
     elif args.only == "puma":
-        parser.error("--only puma needs --puma-tables (compile_puma_tables writes them)")
+        parser.error("--only puma needs --puma-tables (compile_tables --config config/puma560.yaml writes them)")
     rows = []
     for name, fn in sections.items():
         # The sweep compiles a dozen tables: only when asked for.

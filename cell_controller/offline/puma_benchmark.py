@@ -346,7 +346,7 @@ def bench_puma(tables_path, *, tasks_file=None, window_s=2.0, json_out=None, pee
     if foreign:
         raise ConfigError(f"{tables_path}: no compiled target for the moves {foreign} of "
                           f"{tasks_file or 'the shipped task set'}: compile the tables for "
-                          f"that task file (compile_puma_tables --tasks)")
+                          f"that task file (compile_tables --config config/puma560.yaml --tasks)")
     solved = optimal_times(model, moves, with_switches=True)
     usable = [i for i, (t, _) in enumerate(solved) if t is not None]
     moves = [moves[i] for i in usable]

@@ -1,8 +1,8 @@
 """Compile the PUMA 560's 6-D tables: OCP trajectories → sparse swath → transitions → schedules.
 
-``compile_puma_tables --config config/puma560.yaml --out-dir build/puma``
+``compile_tables --config config/puma560.yaml --out-dir build/puma``
 (``--scheduler tcp://host:8786`` runs the chunks on a Dask cluster). That command is
-:mod:`cell_controller.offline.compile_puma`, which hands this module the fine-motion law for
+:mod:`cell_controller.offline.compile`, which hands this module the fine-motion law for
 the hand-over cost; ``python -m cell_tables.puma.compile`` compiles configurations without one. The configuration is
 documented in ``config/puma560.yaml``; unknown or missing keys are errors naming the key.
 """
@@ -311,14 +311,14 @@ def compile_puma_tables(config: PumaCompileConfig, *, scheduler=None, workers=No
     ``handover_law``: with ``schedules.handover_fine_motion`` set, a callable
     ``(model, nodes_file, dt_cell_s) → (law, (position_tol_rad, velocity_tol_rads), info)``
     that builds the fine-motion law of that node-parameters file
-    (:class:`cell_tables.sparse.handover.BatchedLaw`; ``compile_puma_tables`` passes
-    :func:`cell_controller.offline.compile_puma.fine_motion_handover`). The law lives with
+    (:class:`cell_tables.sparse.handover.BatchedLaw`; ``compile_tables`` passes
+    :func:`cell_controller.offline.compile.fine_motion_handover`). The law lives with
     the online code, so it is handed in rather than imported here.
     """
     if config.handover_nodes_file is not None and handover_law is None:   # before the OCPs
         raise ConfigError(f"{config.source}: schedules.handover_fine_motion needs the "
                           f"fine-motion law of {config.handover_nodes_file}: compile with "
-                          f"compile_puma_tables (cell_controller.offline.compile_puma)")
+                          f"compile_tables (cell_controller.offline.compile)")
     task_set = load_puma_tasks(config.tasks_file, config.model.position_limits_rad)
     samples, t_star, laws = optimal_trajectories(config, task_set.tasks, cache_dir)
     rest = np.array([list(q) + [0.0, 0.0, 0.0] for _, q in task_set.configurations])
@@ -378,11 +378,10 @@ def _compiled_moves(tables, tasks, laws, options):
     return moves
 
 
-def main(argv=None, *, handover_law=None) -> int:
+def main(argv=None, *, handover_law=None, prog="python -m cell_tables.puma.compile") -> int:
     """The command line; ``handover_law`` as :func:`compile_puma_tables` takes it."""
     parser = argparse.ArgumentParser(
-        prog="compile_puma_tables",
-        description="Compile the PUMA 560's sparse 6-D cell-mapping tables.")
+        prog=prog, description="Compile an arm's sparse cell-mapping tables.")
     parser.add_argument("--config", required=True, help="compile configuration (YAML)")
     parser.add_argument("--out-dir", default=".", help="folder for the table file")
     parser.add_argument("--scheduler", default=None,
@@ -410,7 +409,7 @@ def main(argv=None, *, handover_law=None) -> int:
                                              handover_law=handover_law)
         path = save_sparse_tables(tables, out_dir / config.table_file)
     except ConfigError as exc:
-        print(f"compile_puma_tables: {exc}", file=sys.stderr)
+        print(f"{prog}: {exc}", file=sys.stderr)
         return 2
     last = report["passes"][-1]
     print(f"{path}: {tables.grid.n_cells} cells, {path.stat().st_size} bytes, "

@@ -1,0 +1,84 @@
+"""``compile_tables``: the one compile command, for every robot.
+
+``compile_tables --config FILE [--tasks FILE] [--scheduler ADDRESS] [--out-dir DIR]``
+
+The configuration says which pipeline compiles it:
+
+- an arm's (``config/puma560.yaml``: it names a ``tasks_file`` of rest configurations and
+  moves) goes through the sparse, dimension-generic pipeline (:mod:`cell_tables.puma.compile`),
+  on a process pool or, with ``--scheduler``, a Dask cluster;
+- the pendulum's (``config/pendulum.yaml``: a ``task`` section of starts and targets) through
+  the dense one (:mod:`cell_tables.compile`), in this process.
+
+The hand-over cost of the sparse schedules is the online fine-motion law's closed loop
+(:mod:`cell_tables.sparse.handover`), so the law comes from here, the online package, and is
+handed to the offline compiler, which does not import it: ``schedules.handover_fine_motion``
+in the compile configuration names the node-parameters file whose ``fine_motion`` section
+(law, gains, settle box) the nodes run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from cell_controller.core.fine_motion_laws import law_of, make_fine_motion, with_period
+from cell_controller.offline.closed_loop import fine_motion_gains_from_nodes_config
+from cell_tables import compile as dense_compile
+from cell_tables.puma import compile as sparse_compile
+
+PROG = "compile_tables"
+
+
+class _PerStateLaw:
+    """A law without a batched evaluation, evaluated state by state."""
+
+    def __init__(self, controller):
+        self._controller = controller
+
+    def efforts_many(self, states, target):
+        return np.array([self._controller.effort(state, target) for state in states])
+
+
+def fine_motion_handover(model, nodes_file, dt_cell_s):
+    """(law, settle box (rad, rad/s), description) of the ``fine_motion`` section of
+    ``nodes_file`` on ``model``, at the tables' period ``dt_cell_s``."""
+    gains = with_period(fine_motion_gains_from_nodes_config(nodes_file, model=model),
+                        dt_cell_s)
+    controller = make_fine_motion(model, gains)
+    law = controller if callable(getattr(controller, "efforts_many", None)) \
+        else _PerStateLaw(controller)
+    box = (gains.settle_position_tol_rad, gains.settle_velocity_tol_rads)
+    described = {k: list(v) if isinstance(v, tuple) else v
+                 for k, v in dataclasses.asdict(gains).items()}
+    return law, box, {"law": law_of(gains), "gains": described,
+                      "nodes_file": str(nodes_file.name)}
+
+
+def is_sparse_config(path) -> bool:
+    """Whether the compile configuration at ``path`` is an arm's (it names a ``tasks_file``);
+    an unreadable file is left to the pipeline's own loader to report."""
+    try:
+        doc = yaml.safe_load(Path(path).read_text())
+    except (OSError, yaml.YAMLError):
+        return False
+    return isinstance(doc, dict) and "tasks_file" in doc
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    peek = argparse.ArgumentParser(add_help=False)
+    peek.add_argument("--config")
+    known, _ = peek.parse_known_args(argv)
+    if known.config is not None and is_sparse_config(known.config):
+        return sparse_compile.main(argv, handover_law=fine_motion_handover, prog=PROG)
+    return dense_compile.main(argv, prog=PROG)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
