@@ -6,10 +6,15 @@ import numpy as np
 import pytest
 import yaml
 
+from cell_controller.offline.compile import main as one_command
 from cell_tables import ConfigError, PlanStatus
-from cell_tables.compile import main as compile_main
 from cell_tables.config import load_compile_config
 from conftest import DEFAULT_CONFIG
+
+
+def compile_main(argv):
+    """The one compile command, at this process's priority (it renices itself by default)."""
+    return one_command(["--nice", "0", *argv])
 
 
 def _edited(tmp_path, edit):
@@ -71,6 +76,17 @@ def test_compile_command_writes_table_reports_and_picture(tmp_path, capsys):
         rows = list(csv.reader(handle))
     assert rows[0] == ["cell", "p_image", "p_pct", "m_image", "m_pct"]
     assert "32/32 start→target pairs reachable" in capsys.readouterr().out
+
+
+def test_the_dense_pipeline_refuses_the_arm_options_naming_why(tmp_path, capsys):
+    for option in ("--tasks", "--scheduler"):
+        with pytest.raises(SystemExit) as exit_info:
+            compile_main(["--config", str(DEFAULT_CONFIG), "--out-dir", str(tmp_path),
+                          option, "x"])
+        assert exit_info.value.code == 2
+        assert f"{option}: " in capsys.readouterr().err
+    assert one_command(["--help"]) == 0
+    assert "for every robot" in capsys.readouterr().out
 
 
 def test_compile_command_reports_config_errors(tmp_path, capsys):

@@ -56,15 +56,15 @@ def test_tables_for_other_tasks_are_refused_by_name(small_puma_tables, tmp_path,
     """The benchmark refuses tables without a compiled target for a task of the file, and the
     compile a task file that is not there, both before any OCP."""
     from cell_controller.offline.benchmark import main as benchmark
-    from cell_tables.puma.compile import main as compile_puma
+    from cell_controller.offline.compile import main as compile_tables
 
     path, _ = small_puma_tables
     assert benchmark(["--only", "puma", "--puma-tables", str(path),
                       "--puma-tasks", str(SECOND)]) == 2
     assert "no compiled target for the moves" in capsys.readouterr().err
     config = Path(__file__).parents[1] / "config" / "puma560.yaml"
-    assert compile_puma(["--config", str(config), "--tasks", str(tmp_path / "none.yaml"),
-                         "--out-dir", str(tmp_path)]) == 2
+    assert compile_tables(["--nice", "0", "--config", str(config), "--tasks",
+                           str(tmp_path / "none.yaml"), "--out-dir", str(tmp_path)]) == 2
     assert "--tasks: no such file" in capsys.readouterr().err
 
 

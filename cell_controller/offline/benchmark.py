@@ -28,8 +28,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import platform
+import shlex
+import signal
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -119,6 +123,9 @@ def main(argv=None) -> int:
     parser.add_argument("--fine-motion-gains", choices=["nodes", "core"], default="nodes",
                         help="this package's fine-motion gains in the side-by-side run: "
                              "config/nodes.yaml (as the demo, default) or the core's defaults")
+    parser.add_argument("--beside", default=None, metavar="COMMAND",
+                        help="run COMMAND (e.g. a compile_tables) in the background while "
+                             "the sections run, as a load on the machine; stopped at the end")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
     details = {}
@@ -147,15 +154,17 @@ def main(argv=None) -> int:
     elif args.only == "puma":
         parser.error("--only puma needs --puma-tables (compile_tables --config config/puma560.yaml writes them)")
     rows = []
-    for name, fn in sections.items():
-        # The sweep compiles a dozen tables: only when asked for.
-        if args.only == name or (args.only is None and name != "sweep"):
-            try:
-                rows.extend(fn())
-            except CellMappingError as exc:       # bad tables, tasks or config: no traceback
-                print(f"benchmark: {exc}", file=sys.stderr)
-                return 2
-    print(f"Machine: {_machine()}; date {time.strftime('%Y-%m-%d')}")
+    with _Beside(args.beside) as beside:
+        for name, fn in sections.items():
+            # The sweep compiles a dozen tables: only when asked for.
+            if args.only == name or (args.only is None and name != "sweep"):
+                try:
+                    rows.extend(fn())
+                except CellMappingError as exc:   # bad tables, tasks or config: no traceback
+                    print(f"benchmark: {exc}", file=sys.stderr)
+                    return 2
+    print(f"Machine: {_machine()}; date {time.strftime('%Y-%m-%d')}"
+          + (f"; beside it: {beside.description}" if args.beside else ""))
     print("| measurement | result | target |\n|---|---|---|")
     for what, result, target in rows:
         print(f"| {what} | {result} | {target} |")
@@ -165,6 +174,34 @@ def main(argv=None) -> int:
             "machine": _machine(), "date": time.strftime("%Y-%m-%d"), "rows": rows,
             **details}), indent=1, default=_jsonable, allow_nan=False))
     return 0
+
+
+class _Beside:
+    """A command run in the background for the duration of a ``with`` block (a load on the
+    machine, e.g. a compile beside the controller); None runs nothing. Its own process group,
+    so that the pool workers of a compile stop with it."""
+
+    def __init__(self, command):
+        self.command, self.process, self.description = command, None, ""
+
+    def __enter__(self):
+        if self.command:
+            self.process = subprocess.Popen(shlex.split(self.command), stdout=subprocess.DEVNULL,
+                                            stderr=subprocess.DEVNULL, start_new_session=True)
+        return self
+
+    def __exit__(self, *exc):
+        if self.process is None:
+            return False
+        code = self.process.poll()
+        if code is None:
+            os.killpg(self.process.pid, signal.SIGTERM)
+            self.process.wait()
+            how = "still running at the end (stopped)"
+        else:
+            how = f"ended during the run (exit {code})"
+        self.description = f"`{self.command}`, {how}"
+        return False
 
 
 def _sweep_rows(node_benchmarks, args, details):
@@ -214,7 +251,6 @@ def _jsonable(value):
 
 
 def _cpu_count():
-    import os
     return os.cpu_count()
 
 

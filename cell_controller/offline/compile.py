@@ -1,6 +1,7 @@
 """``compile_tables``: the one compile command, for every robot.
 
-``compile_tables --config FILE [--tasks FILE] [--scheduler ADDRESS] [--out-dir DIR]``
+``compile_tables --config FILE [--tasks FILE] [--scheduler ADDRESS] [--out-dir DIR]
+[--nice N]`` (default: niceness +10, the compile's batch priority; ``--nice 0`` keeps it)
 
 The configuration says which pipeline compiles it:
 
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 from pathlib import Path
 
@@ -70,11 +72,25 @@ def is_sparse_config(path) -> bool:
     return isinstance(doc, dict) and "tasks_file" in doc
 
 
+#: How much a compile lowers its own priority (and its workers', who inherit it) by default:
+#: it is batch work, and a controller on the same machine must keep its period.
+DEFAULT_NICENESS = 10
+
+
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     peek = argparse.ArgumentParser(add_help=False)
     peek.add_argument("--config")
-    known, _ = peek.parse_known_args(argv)
+    peek.add_argument("--nice", type=int, default=DEFAULT_NICENESS)
+    known, argv = peek.parse_known_args(argv)
+    if known.config is None and {"-h", "--help"} & set(argv):
+        print(__doc__.split("The hand-over cost")[0].strip()
+              + "\n\n(with --config FILE, --help lists that pipeline's options)")
+        return 0
+    if known.config is not None:
+        argv = ["--config", known.config, *argv]
+    if known.nice:
+        os.nice(known.nice)
     if known.config is not None and is_sparse_config(known.config):
         return sparse_compile.main(argv, handover_law=fine_motion_handover, prog=PROG)
     return dense_compile.main(argv, prog=PROG)
