@@ -26,6 +26,11 @@ class TableFileError(CellMappingError, OSError):
     """A table file is missing, truncated, corrupted, of another version or mismatched."""
 
 
+class ClosedFormError(CellMappingError, RuntimeError):
+    """A closed form of a model's dynamics cannot be generated, or disagrees with the Pinocchio
+    model it was generated from."""
+
+
 def readonly(array, dtype):
     """A read-only copy of ``array`` as ``dtype`` (arrays held by frozen dataclasses)."""
     import numpy as np

@@ -8,94 +8,19 @@ parameters (:meth:`Model.with_params`), never a second copy of the equations.
 
 from __future__ import annotations
 
-import abc
 import dataclasses
 import logging
 import math
+from pathlib import Path
 
 import numpy as np
 
 from .errors import ConfigError, DimensionError
+from .model_base import Model
+from .serial_arm import SerialArm
 from .timing import compute_n_steps
 
 _log = logging.getLogger(__name__)
-
-
-class Model(abc.ABC):
-    """Interface of a rigid-body plant with box effort limits."""
-
-    #: Registry key, stored in table files.
-    kind: str = ""
-
-    @property
-    @abc.abstractmethod
-    def joint_names(self) -> tuple[str, ...]:
-        """Joint names, in state order."""
-
-    @property
-    @abc.abstractmethod
-    def effort_limits(self) -> np.ndarray:
-        """(n_joints,) float64, N·m: the largest effort magnitude per joint."""
-
-    @abc.abstractmethod
-    def acceleration(self, q: np.ndarray, qd: np.ndarray, effort: np.ndarray) -> np.ndarray:
-        """q̈ (rad/s²) for ``q``, ``qd``, ``effort`` of shape (..., n_joints)."""
-
-    @abc.abstractmethod
-    def gravity_effort(self, q: np.ndarray) -> np.ndarray:
-        """Effort (N·m) that holds ``q`` at rest, shape (..., n_joints)."""
-
-    @property
-    def n_joints(self) -> int:
-        return len(self.joint_names)
-
-    def params(self) -> dict:
-        """The parameters as plain numbers (stored in table files, compared at load)."""
-        return {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
-
-    def with_params(self, **overrides) -> "Model":
-        """A copy with some parameters changed (model mismatch); unknown names raise."""
-        names = {f.name for f in dataclasses.fields(self)}
-        unknown = sorted(set(overrides) - names)
-        if unknown:
-            raise ConfigError(f"{type(self).__name__} has no parameter(s) {unknown}; "
-                              f"expected some of {sorted(names)}")
-        return dataclasses.replace(self, **overrides)
-
-    def saturate(self, effort: np.ndarray) -> np.ndarray:
-        """Clip ``effort`` (..., n_joints) to ± :attr:`effort_limits`."""
-        limits = self.effort_limits
-        return np.clip(effort, -limits, limits)
-
-    def small_batch_model(self) -> "Model":
-        """The same model, evaluated the fastest way for many calls on a few states each (a
-        controller's model rollouts); by default the model itself."""
-        return self
-
-    def bang_bang_inputs(self) -> np.ndarray:
-        """(2**n_joints, n_joints) float64, N·m: every joint at +τmax or −τmax.
-
-        Input index convention: bit ``j`` of the index set means joint ``j`` at −τmax, so
-        index 0 is "all joints at +τmax" and, for one joint, index 1 is −τmax.
-        """
-        n = self.n_joints
-        index = np.arange(2 ** n)[:, None]
-        signs = np.where((index >> np.arange(n)[None, :]) & 1, -1.0, 1.0)
-        return signs * self.effort_limits[None, :]
-
-    def derivative(self, state: np.ndarray, effort: np.ndarray) -> np.ndarray:
-        """d(state)/dt for ``state`` (..., 2n) and ``effort`` (..., n)."""
-        n = self.n_joints
-        q, qd = state[..., :n], state[..., n:]
-        return np.concatenate([qd, self.acceleration(q, qd, effort)], axis=-1)
-
-
-def _plain(value):
-    if isinstance(value, (tuple, list)):
-        return [_plain(v) for v in value]
-    if isinstance(value, (np.floating, np.integer)):
-        return value.item()
-    return value
 
 
 class _OneJoint:
@@ -173,12 +98,8 @@ def double_integrator_min_time(position, velocity, accel_limit):
     return (sigma * v + 2.0 * np.sqrt(np.maximum(sigma * q * a + 0.5 * v ** 2, 0.0))) / a
 
 
-# The PUMA 560 lives in cell_tables.puma (its Pinocchio model and the closed form generated
-# from it). Imported after Model is defined: cell_tables.puma.dynamics subclasses it.
-from .puma.dynamics import Puma560 as Puma560Arm  # noqa: E402
-
 #: Registry of model kinds, for config files and table metadata.
-MODEL_KINDS = {cls.kind: cls for cls in (Pendulum, DoubleIntegrator, Puma560Arm)}
+MODEL_KINDS = {cls.kind: cls for cls in (Pendulum, DoubleIntegrator, SerialArm)}
 
 
 def model_from_config(kind: str, params: dict) -> Model:
@@ -195,6 +116,51 @@ def model_from_config(kind: str, params: dict) -> Model:
                           f"expected some of {sorted(names)}")
     converted = {k: tuple(v) if isinstance(v, list) else v for k, v in params.items()}
     return cls(**converted)
+
+
+def model_from_file(path) -> Model:
+    """The model of a config file's ``model`` section (``kind``, ``params`` and optionally
+    ``evaluation``), e.g. a compile config: ``model_from_file("puma560.yaml")``.
+
+    A relative ``path`` is relative to the package's ``config/`` folder.
+    """
+    import yaml
+
+    from .resources import config_dir
+    path = Path(path)
+    path = path if path.is_absolute() else config_dir() / path
+    try:
+        section = yaml.safe_load(path.read_text())["model"]
+    except (OSError, yaml.YAMLError, KeyError, TypeError) as exc:
+        raise ConfigError(f"{path}: cannot read a model section: {exc!r}") from None
+    if not isinstance(section, dict) or not {"kind", "params"} <= set(section) \
+            or not set(section) <= {"kind", "params", "evaluation"}:
+        raise ConfigError(f"{path}: model: expected the keys kind, params and optionally "
+                          f"evaluation instead of {section!r}")
+    params = dict(section["params"] or {})
+    if "evaluation" in section:
+        params["evaluation"] = section["evaluation"]
+    try:
+        return model_from_config(section["kind"], params)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+
+
+def model_overrides_from_file(path) -> dict:
+    """Parameter overrides (name → value, for :meth:`Model.with_params`) from a YAML mapping,
+    e.g. a robot's published friction; a relative ``path`` is relative to ``config/``."""
+    import yaml
+
+    from .resources import config_dir
+    path = Path(path)
+    path = path if path.is_absolute() else config_dir() / path
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f"{path}: cannot read model overrides: {exc}") from None
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{path}: expected a mapping of model parameters instead of {doc!r}")
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in doc.items()}
 
 
 def simulate(model: Model, state: np.ndarray, effort: np.ndarray, duration_s: float,
