@@ -2,6 +2,7 @@
 (where `ros2 run` looks); `pip install` puts them on the venv's PATH."""
 
 from glob import glob
+from os.path import isfile
 
 from setuptools import find_packages, setup
 
@@ -33,8 +34,9 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
-        (f"share/{PACKAGE}/config", [f for f in glob("config/*") if not f.endswith("paper")]),
-        (f"share/{PACKAGE}/config/paper", glob("config/paper/*")),
+        # Each config folder's files (robots/: the URDFs; robots/ur5/: vendored, with licence).
+        *((f"share/{PACKAGE}/{folder}", [f for f in glob(f"{folder}/*") if isfile(f)])
+          for folder in ("config", "config/paper", "config/robots", "config/robots/ur5")),
         (f"share/{PACKAGE}/launch", glob("launch/*.py")),
     ],
     install_requires=["setuptools"],

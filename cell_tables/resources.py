@@ -26,17 +26,25 @@ def config_dir() -> Path:
                       f"share/{PACKAGE}/config under {prefixes}")
 
 
-#: Shipped per model kind (``config/``): the node parameters file and the default tasks file.
+#: Shipped per robot (``config/``): the node parameters file and the default tasks file.
 ROBOT_FILES = {"pendulum": ("nodes.yaml", "tasks.yaml"),
-               "puma560_arm": ("puma560_nodes.yaml", "puma560_tasks.yaml")}
+               "puma560": ("puma560_nodes.yaml", "puma560_tasks.yaml")}
 
 
-def nodes_params_file(model_kind: str = "pendulum") -> Path:
-    """The shipped node parameters file for ``model_kind`` (the pendulum's for a kind without
-    one of its own, e.g. the double integrator of the tests)."""
-    return config_dir() / ROBOT_FILES.get(model_kind, ROBOT_FILES["pendulum"])[0]
+def robot_name(model_kind: str, model_params: dict | None = None) -> str:
+    """The robot a model is: its URDF file's stem for a ``serial_arm`` (``puma560``), else
+    its kind (``pendulum``). ``model_params``: the model's :meth:`params` (a table file's)."""
+    if model_kind == "serial_arm" and model_params:
+        return Path(model_params["urdf_file"]).stem
+    return model_kind
 
 
-def tasks_file(model_kind: str = "pendulum") -> Path:
-    """The shipped default tasks file for ``model_kind`` (as :func:`nodes_params_file`)."""
-    return config_dir() / ROBOT_FILES.get(model_kind, ROBOT_FILES["pendulum"])[1]
+def nodes_params_file(robot: str = "pendulum") -> Path:
+    """The shipped node parameters file for ``robot`` (:func:`robot_name`; the pendulum's for
+    a robot without one of its own, e.g. the double integrator of the tests)."""
+    return config_dir() / ROBOT_FILES.get(robot, ROBOT_FILES["pendulum"])[0]
+
+
+def tasks_file(robot: str = "pendulum") -> Path:
+    """The shipped default tasks file for ``robot`` (as :func:`nodes_params_file`)."""
+    return config_dir() / ROBOT_FILES.get(robot, ROBOT_FILES["pendulum"])[1]

@@ -3,7 +3,23 @@
 # Units are in the key names; per-joint lists are joints 1, 2, 3. Unknown or missing keys are
 # errors.
 model:
-  params: {}                     # Puma560 overrides of the compiler's model (e.g. payload_kg)
+  kind: serial_arm               # a URDF's joints through Pinocchio (cell_tables.serial_arm)
+  params:
+    urdf_file: robots/puma560.urdf   # relative to this folder; its SHA-256 is stored in the tables
+    active_joints: [puma_joint_1, puma_joint_2, puma_joint_3]
+    locked_joints: {}            # the URDF has joints 1–3 only (the wrist is a point mass)
+    # Motor inertia as armature G²·Jm: G = (−62.6111, 107.815, −53.7063), the consensus
+    # Jm = 200e-6 kg·m² per motor (AKB86's [291, 409, 299]e-6 would be one override).
+    armature_kgm2: [0.784029968642, 2.324814845, 0.576873331938]
+    payload_link: link_3         # a payload (payload_kg, 0 here) sits at the wrist centre,
+    payload_com_m: [0.0, 0.0, 0.4318]  # d4 along z3 of link 3's DH frame
+    # The URDF carries the published load-side speed limits (1.92, 1.51, 2.40 rad/s). These
+    # tables and their OCP optimum (T*) have always assumed none: full ±τmax bang-bang inputs
+    # cannot hold a speed limit (a speed-limited optimum needs interior torques on its
+    # constrained arcs), and the shipped moves reach ~5 rad/s. So no speed limit here, until
+    # the tables honour velocity limits as state constraints (issue 17, target 4).
+    velocity_limits_rads: [.inf, .inf, .inf]
+    # Effort and position limits: the URDF's <limit> (AKB86 torques, ±160°, −45…225°, −225…45°).
   evaluation: closed_form_numba  # closed_form (numpy) or closed_form_numba (the same source, numba)
 tasks_file: puma560_tasks.yaml   # relative to this file's folder: configurations and moves
 optimum:

@@ -3,7 +3,8 @@
 # tables_file / tasks_file are given on the command line (bringup --tables/--tasks).
 sim_plant:
   ros__parameters:
-    model_kind: puma560_arm
+    model_kind: serial_arm
+    model_config: puma560.yaml     # its model section: the URDF, active joints, armature
     initial_position: [-0.2, 1.0, -1.2]   # ready_centre: the tour's first start, at rest
     initial_velocity: [0.0, 0.0, 0.0]
     publish_period_s: 0.01         # = controller period = the tables' Δt (0.01 s)

@@ -29,7 +29,7 @@ from cell_controller.nodes.cell_controller import CellControllerNode
 from cell_controller.nodes.task_planner import TaskPlanner
 from cell_controller.ros import common as rc
 from cell_tables.errors import CellMappingError, ConfigError
-from cell_tables.resources import config_dir, nodes_params_file, tasks_file
+from cell_tables.resources import config_dir, nodes_params_file, robot_name, tasks_file
 from cell_tables.table_files import table_meta
 from sim_plant.plant import SimPlant
 
@@ -57,7 +57,8 @@ def build_nodes(tables, tasks, *, params_file=None, plant_overrides=(), policy=N
     names the executor they will be spun by (the events executor delivers no message info).
     """
     if params_file is None:           # the file shipped for the tables' robot
-        params_file = nodes_params_file(table_meta(tables)["model"]["kind"])
+        model = table_meta(tables)["model"]
+        params_file = nodes_params_file(robot_name(model["kind"], model["params"]))
     cli = ["--ros-args", "--params-file", str(params_file)]
     extra_overrides = dict(extra_overrides or {})
     if lockstep:
@@ -213,12 +214,13 @@ def main(argv=None) -> int:
                              "(rclpy.experimental.EventsExecutor)")
     args = parser.parse_args(argv)
     try:
-        kind = table_meta(args.tables)["model"]["kind"]
+        model = table_meta(args.tables)["model"]
+        robot = robot_name(model["kind"], model["params"])
         overrides = _plant_params(args.plant_param)
     except (CellMappingError, KeyError, TypeError) as exc:
         print(f"bringup: error: {exc}", file=sys.stderr)
         return 2
-    tasks = args.tasks or tasks_file(kind)
+    tasks = args.tasks or tasks_file(robot)
     if args.plant_mass_kg is not None:
         overrides["model.mass_kg"] = args.plant_mass_kg
     if args.plant_friction_nms is not None:
@@ -226,7 +228,7 @@ def main(argv=None) -> int:
     rclpy.init()
     try:
         nodes = build_nodes(args.tables, tasks,
-                            params_file=args.params_file or nodes_params_file(kind),
+                            params_file=args.params_file or nodes_params_file(robot),
                             plant_overrides=overrides, policy=args.policy,
                             lockstep=not args.real_time, record=args.record,
                             executor=args.executor)

@@ -42,8 +42,18 @@ from std_msgs.msg import Float64MultiArray
 
 from cell_controller.ros import common as rc
 from cell_tables.errors import ConfigError, DimensionError
-from cell_tables.models import MODEL_KINDS, simulate
+from cell_tables.models import MODEL_KINDS, model_from_file, simulate
 from cell_tables.timing import compute_n_steps
+
+
+def _is_parameter_value(value) -> bool:
+    """Whether ``value`` has a ROS 2 parameter type: a bool, int, float or str, or a non-empty
+    tuple of one of them."""
+    scalar = (bool, int, float, str)
+    if isinstance(value, tuple):
+        return bool(value) and all(isinstance(v, type(value[0])) for v in value) \
+            and isinstance(value[0], scalar)
+    return isinstance(value, scalar)
 
 
 class SimPlant(Node):
@@ -57,10 +67,19 @@ class SimPlant(Node):
         if kind not in MODEL_KINDS:
             raise ConfigError(f"model_kind: expected one of {sorted(MODEL_KINDS)} "
                               f"instead of {kind!r}")
-        base = MODEL_KINDS[kind]()
+        model_config = rc.declare(
+            self, "model_config", "", "a YAML file whose model section is the plant model "
+            "(relative to the package's config/), e.g. puma560.yaml; empty: model_kind's "
+            "defaults (a serial_arm has none: it needs its URDF)", read_only=True)
+        base = model_from_file(model_config) if model_config else MODEL_KINDS[kind]()
+        if base.kind != kind:
+            raise ConfigError(f"model_config {model_config}: expected a {kind!r} model "
+                              f"instead of {base.kind!r}")
         overrides = {}
         for field in dataclasses.fields(base):
             default = getattr(base, field.name)
+            if not _is_parameter_value(default):
+                continue        # no ROS parameter type (a mapping, an empty list): the file's
             value = rc.declare(self, f"model.{field.name}",
                                list(default) if isinstance(default, tuple) else default,
                                f"model parameter {field.name} (a value other than the "

@@ -31,6 +31,21 @@ def default_tables(tmp_path_factory):
     return load_tables(path), path, trajectories
 
 
+def puma_model(**overrides):
+    """The shipped PUMA 560 (the model section of config/puma560.yaml: its URDF through
+    Pinocchio) on the numpy closed form, with ``overrides`` (:meth:`Model.with_params`)."""
+    from cell_tables.models import model_from_file
+    return model_from_file(DEFAULT_CONFIG.parent / "puma560.yaml").with_params(
+        **{"evaluation": "closed_form", **overrides})
+
+
+def published_friction():
+    """The PUMA's published friction (config/robots/), as SerialArm overrides."""
+    from cell_tables.models import model_overrides_from_file
+    return model_overrides_from_file(DEFAULT_CONFIG.parent / "robots"
+                                     / "puma560_published_friction.yaml")
+
+
 #: The small PUMA swath's two rest configurations (rad).
 PUMA_START = (-0.2, 1.0, -1.2)
 PUMA_NEAR = (-0.1, 1.1, -1.1)
@@ -40,7 +55,6 @@ def compile_small_puma_swath(samples, rest_states, **options):
     """Sparse PUMA tables around ``samples`` (K, 6) with rest targets ``rest_states`` (R, 6):
     0.1 rad / 2 rad/s cells, a one-cell tube, 4 Sobol samples, no refinement (about a
     thousand cells, seconds; no OCP). ``options``: other :class:`SparseCompileOptions`."""
-    from cell_tables.puma import Puma560
     from cell_tables.sparse.design import SwathSpec
     from cell_tables.sparse.pipeline import SparseCompileOptions, compile_sparse_tables
 
@@ -49,7 +63,7 @@ def compile_small_puma_swath(samples, rest_states, **options):
     options = SparseCompileOptions(integration_step_s=0.005, n_samples=4, refine_passes=0,
                                    progress=False, workers=0,
                                    **{"target_position_radius_rad": (0.05,) * 3, **options})
-    return compile_sparse_tables(Puma560(), samples, rest_states, spec, options)[0]
+    return compile_sparse_tables(puma_model(), samples, rest_states, spec, options)[0]
 
 
 def write_puma_compile_config(tmp_path, cells=None, *, without_optional=False, **optimum):

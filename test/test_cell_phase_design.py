@@ -8,7 +8,7 @@ import yaml
 from cell_tables.cells import SINK
 from cell_tables.errors import ConfigError
 from cell_tables.sparse.design import _margins_in_cells, axis_edges, design_swath, split_towards
-from conftest import write_puma_compile_config
+from conftest import puma_model, write_puma_compile_config
 from test_sparse_cells import _spec  # the same small 2-D design
 
 
@@ -111,10 +111,9 @@ def test_optional_config_keys_default_to_the_old_behaviour(tmp_path):
 @pytest.mark.slow
 def test_bang_bang_seed_is_near_full_effort_and_rest_to_rest():
     pytest.importorskip("casadi")
-    from cell_tables.puma.dynamics import Puma560
     from cell_tables.puma.ocp import resimulate, solve_bang_bang_seed, solve_min_time
 
-    model = Puma560()
+    model = puma_model()
     start, target = np.array([-0.2, 1.0, -1.2]), np.array([0.2, 1.4, -1.6])
     optimum = solve_min_time(model, start, target, n_intervals=20)
     seed = solve_bang_bang_seed(model, optimum, 0.01, slack=0.05)

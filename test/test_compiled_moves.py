@@ -16,11 +16,10 @@ from cell_tables.cells import SINK
 from cell_tables.errors import DimensionError, TableFileError
 from cell_tables.models import simulate
 from cell_tables.moves import EFFORT_TICKS, CompiledMoves, compile_moves, quantise_efforts
-from cell_tables.puma import Puma560
 from cell_tables.sparse.design import sample_trajectory
 from cell_tables.sparse.tablefile import load_sparse_tables, save_sparse_tables
 from cell_tables.tablefile import read_checked_archive, write_checked_archive
-from conftest import compile_small_puma_swath
+from conftest import compile_small_puma_swath, puma_model
 
 DT_S = 0.01
 STEP_S = 0.005
@@ -38,7 +37,7 @@ def _synthetic_law(model, start_q, n_half=10, share=0.5):
 @pytest.fixture(scope="module")
 def followed():
     """Small tables around a synthetic law, with the law compiled as a move."""
-    model = Puma560()
+    model = puma_model()
     start = np.array([0.0, 0.5, -0.8, 0.0, 0.0, 0.0])
     law = _synthetic_law(model, start[:3])
     applied = quantise_efforts(law, model.effort_limits) * (model.effort_limits / EFFORT_TICKS)
@@ -141,7 +140,7 @@ def test_the_controller_follows_the_move_step_by_step_then_hands_over(followed):
 def test_a_deviation_replans_through_the_cells():
     """A heavier plant leaves the anticipated cells: the schedules take over with bang-bang
     inputs, and the move is counted as left."""
-    model = Puma560()
+    model = puma_model()
     start = np.array([0.0, 0.5, -0.8, 0.0, 0.0, 0.0])
     law = _synthetic_law(model, start[:3], n_half=12, share=0.8)
     applied = quantise_efforts(law, model.effort_limits) * (model.effort_limits / EFFORT_TICKS)

@@ -6,12 +6,12 @@ import pytest
 from cell_controller.core.computed_torque import ComputedTorqueController, ComputedTorqueGains
 from cell_tables.errors import ConfigError
 from cell_tables.models import Pendulum
-from cell_tables.puma.dynamics import Puma560
+from conftest import puma_model
 
 
 @pytest.fixture(scope="module")
 def arm():
-    return Puma560()
+    return puma_model()
 
 
 def test_at_the_target_it_applies_exactly_gravity(arm):

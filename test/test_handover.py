@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from conftest import (PUMA_NEAR, PUMA_START, compile_small_puma_swath,
+from conftest import (PUMA_NEAR, PUMA_START, compile_small_puma_swath, puma_model,
                       write_puma_compile_config)
 
 from cell_controller.core.rollout_servo import RolloutServoController, RolloutServoGains
@@ -18,7 +18,6 @@ from cell_controller.core.fine_motion_laws import LAWS
 from cell_controller.offline.compile_puma import fine_motion_handover
 from cell_tables.errors import ConfigError, DimensionError, TimingError
 from cell_tables.models import simulate
-from cell_tables.puma import Puma560
 from cell_tables.sparse.handover import settle_steps
 
 CONFIG = Path(__file__).parents[1] / "config"
@@ -29,7 +28,7 @@ TIMING = dict(period_s=0.01, integration_step_s=0.005)
 
 @pytest.fixture(scope="module")
 def servo():
-    return RolloutServoController(Puma560(), RolloutServoGains(
+    return RolloutServoController(puma_model(), RolloutServoGains(
         kp=(6400.0,), kd=(120.0,), settle_position_tol_rad=0.03, settle_velocity_tol_rads=0.05))
 
 
@@ -89,7 +88,7 @@ def test_a_law_that_never_settles_costs_max_steps():
         def efforts_many(self, states, target):
             return np.zeros((len(states), 3))
 
-    steps = settle_steps(Puma560(), Limp(), _moving_states(0)[:-1], TARGET, max_steps=15,
+    steps = settle_steps(puma_model(), Limp(), _moving_states(0)[:-1], TARGET, max_steps=15,
                          **BOX, **TIMING)
     np.testing.assert_array_equal(steps, 15)
 
@@ -128,7 +127,7 @@ def test_compiled_target_cells_are_worth_their_settle_steps(servo):
 
 
 def test_the_compile_takes_the_nodes_fine_motion_law():
-    law, box, info = fine_motion_handover(Puma560(), CONFIG / "puma560_nodes.yaml", 0.01)
+    law, box, info = fine_motion_handover(puma_model(), CONFIG / "puma560_nodes.yaml", 0.01)
     nodes = yaml.safe_load((CONFIG / "puma560_nodes.yaml").read_text())
     params = nodes["fine_motion"]["ros__parameters"]
     # A law without a batched evaluation comes wrapped, evaluated state by state.
@@ -170,9 +169,9 @@ def test_a_law_without_a_batch_is_evaluated_state_by_state(tmp_path):
                                                    kd=[40.0] * 3)
     path = tmp_path / "nodes.yaml"
     path.write_text(yaml.safe_dump(nodes))
-    law, box, info = fine_motion_handover(Puma560(), path, 0.01)
+    law, box, info = fine_motion_handover(puma_model(), path, 0.01)
     assert info["law"] == "computed_torque" and box == (0.03, 0.05)
-    reference = make_fine_motion(Puma560(), make_gains("computed_torque", kp=[400.0] * 3,
+    reference = make_fine_motion(puma_model(), make_gains("computed_torque", kp=[400.0] * 3,
                                                         kd=[40.0] * 3))
     states = _moving_states(1)
     np.testing.assert_allclose(law.efforts_many(states, TARGET),

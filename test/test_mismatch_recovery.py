@@ -12,7 +12,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from conftest import compile_small_puma_swath
+from conftest import compile_small_puma_swath, puma_model
 
 from cell_controller.core.controller import MOVE_STEP, CellController, Event, Phase
 from cell_controller.core.limits import StateLimits
@@ -26,7 +26,6 @@ from cell_controller.core.supervisor import (
 from cell_tables.errors import ConfigError
 from cell_tables.models import simulate
 from cell_tables.moves import EFFORT_TICKS, compile_moves, quantise_efforts
-from cell_tables.puma import Puma560
 from cell_tables.sparse.design import sample_trajectory
 
 DT_S, STEP_S = 0.01, 0.001
@@ -36,7 +35,7 @@ DT_S, STEP_S = 0.01, 0.001
 def kick():
     """Small tables around a two-arc law on joint 1, compiled as a move (as in
     test_compiled_moves), and a heavier plant that leaves it."""
-    model = Puma560()
+    model = puma_model()
     start = np.array([0.0, 0.5, -0.8, 0.0, 0.0, 0.0])
     gravity = model.gravity_effort(start[:3])
     push = np.zeros(3)

@@ -3,15 +3,16 @@ import math
 import numpy as np
 import pytest
 
-from cell_tables import DoubleIntegrator, Pendulum, Puma560Arm, TimingError, simulate
+from cell_tables import DoubleIntegrator, Pendulum, TimingError, simulate
 from cell_tables.errors import ConfigError
 from cell_tables.models import double_integrator_min_time, model_from_config
 from cell_tables.timing import compute_n_steps
+from conftest import puma_model
 
 
 def test_bang_bang_input_convention():
     assert Pendulum(effort_limit_nm=3.0).bang_bang_inputs().tolist() == [[3.0], [-3.0]]
-    inputs = Puma560Arm().bang_bang_inputs()
+    inputs = puma_model().bang_bang_inputs()
     assert inputs.shape == (8, 3)
     assert np.all(inputs[0] > 0) and np.all(inputs[7] < 0)
     assert inputs[2].tolist() == [97.6, -186.4, 89.4]     # bit 1 set: joint 2 negative
@@ -59,7 +60,7 @@ def test_gravity_effort_holds_pendulum_and_puma_at_rest():
     pendulum = Pendulum()
     q = np.linspace(-1.5, 1.5, 7)[:, None]
     assert np.allclose(pendulum.acceleration(q, 0 * q, pendulum.gravity_effort(q)), 0, atol=1e-12)
-    puma = Puma560Arm()
+    puma = puma_model()
     rng = np.random.default_rng(0)
     q3 = rng.uniform(-1, 1, (5, 3))
     acc = puma.acceleration(q3, 0 * q3, puma.gravity_effort(q3))

@@ -1,4 +1,5 @@
-"""The PUMA 560's generated closed form against Pinocchio, and the model's parameters."""
+"""The PUMA 560 (its URDF as a SerialArm): the generated closed form against Pinocchio, and the
+model's parameters. (A model outside the closed form's structure: test_urdf_robots.)"""
 
 import math
 import pickle
@@ -9,8 +10,7 @@ import pytest
 
 from cell_tables.errors import ConfigError, DimensionError
 from cell_tables.models import rk4_step, simulate
-from cell_tables.puma.dynamics import (ClosedFormDynamics, ClosedFormError, Puma560,
-                                       build_puma_pinocchio, published_friction)
+from conftest import published_friction, puma_model
 
 pin = pytest.importorskip("pinocchio")
 
@@ -22,7 +22,9 @@ A2, A3, D4 = 0.4318, 0.0203, 0.4318      # standard DH of the consensus model (m
 PARAMETER_SETS = {
     "consensus": {},
     "payload_offset": {"payload_kg": 2.0, "payload_com_m": (0.02, -0.01, 0.50)},
-    "akb86_motors": {"motor_inertia_kgm2": (291e-6, 409e-6, 299e-6)},
+    # AKB86's motor inertias as armature G²·Jm.
+    "akb86_motors": {"armature_kgm2": tuple(g * g * jm for g, jm in zip(
+        (-62.6111, 107.815, -53.7063), (291e-6, 409e-6, 299e-6)))},
 }
 
 
@@ -59,7 +61,7 @@ def pinocchio_reference(model, q, qd, tau):
 
 @pytest.mark.parametrize("name", sorted(PARAMETER_SETS))
 def test_closed_form_matches_pinocchio(name):
-    model = Puma560(**PARAMETER_SETS[name])
+    model = puma_model(**PARAMETER_SETS[name])
     q, qd, tau = random_states(seed=11)
     mass, bias, gravity, accel = pinocchio_reference(model, q, qd, tau)
     closed = model.closed_form
@@ -74,7 +76,7 @@ def test_closed_form_matches_pinocchio(name):
 @pytest.mark.slow     # numba compiles four kernels (~1.5 s each)
 def test_numba_path_matches_pinocchio():
     pytest.importorskip("numba")
-    model = Puma560(evaluation="closed_form_numba")
+    model = puma_model(evaluation="closed_form_numba")
     q, qd, tau = random_states(seed=12)
     mass, bias, gravity, accel = pinocchio_reference(model, q, qd, tau)
     assert relative(model.mass_matrix(q), mass) < TOLERANCE
@@ -87,7 +89,7 @@ def test_evaluation_paths_agree_with_friction_and_any_batch_shape():
     friction = published_friction()
     q, qd, tau = random_states(seed=13, n=240)
     q, qd, tau = (a.reshape(4, 60, 3) for a in (q, qd, tau))      # ≥ the parallel threshold
-    closed = Puma560(payload_kg=1.5, **friction)
+    closed = puma_model(payload_kg=1.5, **friction)
     reference = closed.with_params(evaluation="pinocchio")
     out = closed.acceleration(q, qd, tau)
     assert out.shape == (4, 60, 3)
@@ -105,7 +107,7 @@ def test_evaluation_paths_agree_with_friction_and_any_batch_shape():
 
 
 def test_inverse_dynamics_inverts_acceleration():
-    model = Puma560(payload_kg=2.0, **published_friction())
+    model = puma_model(payload_kg=2.0, **published_friction())
     q, qd, tau = random_states(seed=15)
     qdd = model.acceleration(q, qd, tau)
     assert np.max(np.abs(model.inverse_dynamics(q, qd, qdd) - tau)) < 1e-9 * 200
@@ -118,19 +120,19 @@ def test_inverse_dynamics_inverts_acceleration():
 def test_payload_changes_gravity_by_m_g_r(q, expected):
     mass = 2.0
     q = np.array(q)
-    delta = Puma560(payload_kg=mass).gravity_effort(q) - Puma560().gravity_effort(q)
+    delta = puma_model(payload_kg=mass).gravity_effort(q) - puma_model().gravity_effort(q)
     np.testing.assert_allclose(delta, mass * np.array(expected), rtol=1e-12, atol=1e-12)
 
 
 def test_payload_adds_inertia_about_joint_1():
     q = np.array([0.0, 0.0, -math.pi / 2])             # stretched: wrist at r = a2 + d4 ...
-    delta = Puma560(payload_kg=2.0).mass_matrix(q)[0, 0] - Puma560().mass_matrix(q)[0, 0]
+    delta = puma_model(payload_kg=2.0).mass_matrix(q)[0, 0] - puma_model().mass_matrix(q)[0, 0]
     offset = 0.15005                                   # ... and d3 off the axis of joint 1
     assert delta == pytest.approx(2.0 * ((A2 + D4) ** 2 + offset ** 2), rel=1e-12)
 
 
 def test_friction_overrides_change_net_effort_only():
-    base = Puma560()
+    base = puma_model()
     published = published_friction()
     assert published["coulomb_friction_pos_nm"][0] == pytest.approx(0.395 * 62.6111)
     assert published["viscous_friction_nms"][1] == pytest.approx(107.815 ** 2 * 0.817e-3)
@@ -151,7 +153,7 @@ def test_friction_overrides_change_net_effort_only():
 
 def test_joint_limits_carried_by_model_and_used_by_state_limits():
     from cell_controller.core.limits import StateLimits
-    model = Puma560()
+    model = puma_model()
     lo, hi = model.position_limits_rad
     np.testing.assert_allclose(np.degrees(lo), [-160, -45, -225])
     np.testing.assert_allclose(np.degrees(hi), [160, 225, 45])
@@ -173,7 +175,7 @@ def test_joint_limits_carried_by_model_and_used_by_state_limits():
 
 
 def test_model_interface_simulate_and_rk4_unchanged():
-    model = Puma560()
+    model = puma_model()
     reference = model.with_params(evaluation="pinocchio")
     state = np.array([[0.1, 0.8, -1.0, 0.0, 0.0, 0.0], [0.3, 0.2, -0.5, 1.0, -1.0, 0.5]])
     effort = model.bang_bang_inputs()[[2, 5]]
@@ -191,23 +193,23 @@ def test_model_interface_simulate_and_rk4_unchanged():
 
 
 def test_params_round_trip_and_overrides():
-    model = Puma560(payload_kg=2.0, evaluation="pinocchio")
+    model = puma_model(payload_kg=2.0, evaluation="pinocchio")
     params = model.params()
     assert "evaluation" not in params and params["payload_kg"] == 2.0
-    assert Puma560(**{k: tuple(v) if isinstance(v, list) else v for k, v in params.items()}) \
+    assert puma_model(**{k: tuple(v) if isinstance(v, list) else v for k, v in params.items()}) \
         == model.with_params(evaluation="closed_form")
     with pytest.raises(ConfigError, match="payload"):
         model.with_params(payload=1.0)
     with pytest.raises(ConfigError, match="≥ 0"):
-        Puma560(viscous_friction_nms=(-1.0, 0.0, 0.0))
+        puma_model(viscous_friction_nms=(-1.0, 0.0, 0.0))
     with pytest.raises(DimensionError, match="expected 3"):
-        Puma560(effort_limits_nm=(1.0, 2.0))
+        puma_model(effort_limits_nm=(1.0, 2.0))
     with pytest.raises(ConfigError, match="evaluation"):
-        Puma560(evaluation="fast")
+        puma_model(evaluation="fast")
 
 
 def test_pickles_without_its_caches():
-    model = Puma560(payload_kg=1.0)
+    model = puma_model(payload_kg=1.0)
     q = np.array([[0.1, 0.2, 0.3]])
     before = model.gravity_effort(q)
     copy = pickle.loads(pickle.dumps(model))
@@ -215,15 +217,8 @@ def test_pickles_without_its_caches():
     np.testing.assert_array_equal(copy.gravity_effort(q), before)
 
 
-def test_generation_refuses_a_model_outside_its_structure():
-    pin_model, _ = build_puma_pinocchio()
-    pin_model.gravity.linear = np.array([0.0, -9.81, 0.0])   # axis 1 no longer vertical
-    with pytest.raises(ClosedFormError, match="differs from Pinocchio"):
-        ClosedFormDynamics.from_pinocchio(pin_model)
-
-
 def test_generated_source_is_plain_arithmetic():
-    source = Puma560().closed_form.source
+    source = puma_model().closed_form.source
     compile(source, "<generated>", "exec")
     names = set(__import__("re").findall(r"\b(cos|sin|exp|sqrt|tan|abs)\(", source))
     assert names == {"cos", "sin"}

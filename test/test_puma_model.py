@@ -13,6 +13,8 @@ import math
 import numpy as np
 import pytest
 
+from conftest import puma_model
+
 # ----------------------------------------------------------------------------- the reference
 # (d, a, alpha) of the standard DH table, joints 1–3, without the base pedestal (d1 = 0).
 DH = [(0.0, 0.0, math.pi / 2), (0.0, 0.4318, 0.0), (0.15005, 0.0203, -math.pi / 2)]
@@ -93,8 +95,7 @@ def reference_acceleration(q, qd, tau, friction=(0.0, 0.0, 0.0)):
 # ----------------------------------------------------------------------------- the checks
 @pytest.fixture(scope="module")
 def puma():
-    from cell_tables.models import MODEL_KINDS
-    return MODEL_KINDS["puma560_arm"]()
+    return puma_model()
 
 
 def _states(n, seed=20261214):
@@ -142,9 +143,7 @@ def test_mass_matrix_and_coriolis_are_seen_separately(puma):
 
 
 def test_friction_is_viscous_at_the_joints():
-    from cell_tables.models import MODEL_KINDS
-
-    rubbed = MODEL_KINDS["puma560_arm"]().with_params(viscous_friction_nms=(1.0, 2.0, 3.0))
+    rubbed = puma_model().with_params(viscous_friction_nms=(1.0, 2.0, 3.0))
     q, qd, tau = _states(5, seed=3)
     ours = np.array([reference_acceleration(*x, friction=(1.0, 2.0, 3.0))
                      for x in zip(q, qd, tau)])

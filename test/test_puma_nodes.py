@@ -1,6 +1,6 @@
 """The PUMA 560 through the real nodes (rclpy, one process, discovery OFF), on a small swath.
 
-sim_plant runs the ``puma560_arm`` model, fine motion runs its params file's law (the
+sim_plant runs the PUMA (a ``serial_arm`` from its URDF), fine motion runs its params file's law (the
 time-optimal servo, computed torque near the target), and the task planner runs a tour
 file. Oracles: with the model exact, fine motion holds the arm where it starts against
 gravity (to integration error); a move to where the arm already rests arrives and settles at
@@ -12,7 +12,7 @@ recorded command).
 import numpy as np
 import pytest
 
-from conftest import PUMA_NEAR as NEAR
+from conftest import PUMA_NEAR as NEAR, puma_model
 from conftest import PUMA_START as START
 
 
@@ -29,7 +29,6 @@ def test_puma_through_the_nodes_holds_moves_and_stays_within_limits(ros_context,
                                                                     small_puma_tables,
                                                                     tmp_path):
     from cell_controller.offline.analysis import analyse_file, load_run
-    from cell_tables.puma import Puma560
     from sim_plant.bringup import build_nodes, run_until_done
 
     path, _ = small_puma_tables
@@ -41,7 +40,7 @@ def test_puma_through_the_nodes_holds_moves_and_stays_within_limits(ros_context,
     nodes = build_nodes(path, tasks, record=recording, context=ros_context)
     fine = nodes["fine_motion"]
     assert fine.law == "time_optimal_servo"       # config/puma560_nodes.yaml
-    assert nodes["sim_plant"].model.kind == "puma560_arm"
+    assert nodes["sim_plant"].model.params() == puma_model().params()
     assert run_until_done(nodes, 240, context=ros_context)
     results = nodes["task_planner"].results
     for node in nodes.values():
@@ -59,12 +58,12 @@ def test_puma_through_the_nodes_holds_moves_and_stays_within_limits(ros_context,
         assert (result.get("recovered") is True) == (result["arrival_time_s"] is None), result
 
     run = load_run(recording)
-    assert run.joint_names == list(Puma560().joint_names)
+    assert run.joint_names == list(puma_model().joint_names)
     # Held against gravity before the first target takes effect (planner: 0.5 s).
     before = run.time_s < 0.45
     assert before.sum() >= 40
     assert np.max(np.abs(run.position[before] - np.array(START))) < 1e-3
-    limits = Puma560().effort_limits
+    limits = puma_model().effort_limits
     assert np.all(np.isfinite(run.commands))
     assert np.all(np.abs(run.commands) <= limits + 1e-9)
     report = analyse_file(recording, tables_path=path)

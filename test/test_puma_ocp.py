@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from cell_tables.puma.dynamics import Puma560
+from conftest import puma_model
 
 casadi = pytest.importorskip("casadi")
 pytest.importorskip("pinocchio")
@@ -15,11 +15,11 @@ from cell_tables.puma.ocp import (max_rest_acceleration, min_time_lower_bound,  
 @pytest.mark.parametrize("params", [
     {}, {"payload_kg": 2.0, "viscous_friction_nms": (5.8, 9.5, 4.0)}])
 def test_ocp_dynamics_match_pinocchio(params):
-    assert ocp_dynamics_error(Puma560(**params), n_states=300, seed=4) < 1e-9
+    assert ocp_dynamics_error(puma_model(**params), n_states=300, seed=4) < 1e-9
 
 
 def test_resimulate_is_the_pinocchio_rk4_of_the_model():
-    model = Puma560()
+    model = puma_model()
     efforts = np.array([[50.0, 100.0, -40.0], [-50.0, -100.0, 40.0]])
     start = np.array([0.0, 1.0, -1.0, 0.0, 0.0, 0.0])
     states = resimulate(model, start, efforts, 0.05, 5)
@@ -30,7 +30,7 @@ def test_resimulate_is_the_pinocchio_rk4_of_the_model():
 
 
 def test_lower_bound_is_each_joint_a_double_integrator():
-    model = Puma560()
+    model = puma_model()
     a = max_rest_acceleration(model)
     assert a.shape == (3,) and np.all(a > 0)
     start, target = np.zeros(3), np.array([0.0, 0.9, 0.0])
@@ -39,7 +39,7 @@ def test_lower_bound_is_each_joint_a_double_integrator():
 
 @pytest.mark.slow
 def test_small_task_solved_reaches_target_above_lower_bound():
-    model = Puma560()
+    model = puma_model()
     start, target = np.array([-0.2, 1.0, -1.2]), np.array([0.2, 1.4, -1.6])
     solution = solve_min_time(model, start, target, n_intervals=20, substeps=2,
                               resim_substeps=8, task_name="small")
@@ -68,7 +68,7 @@ def test_small_task_solved_reaches_target_above_lower_bound():
 
 @pytest.mark.slow
 def test_multi_start_is_deterministic_and_never_worse_than_the_straight_line():
-    model = Puma560()
+    model = puma_model()
     start, target = np.array([-0.5, 1.8, -0.4]), np.array([1.5, -0.2, -1.8])
     first = solve_min_time(model, start, target, n_intervals=40)
     again = solve_min_time(model, start, target, n_intervals=40)
@@ -86,4 +86,4 @@ def test_multi_start_is_deterministic_and_never_worse_than_the_straight_line():
 def test_n_starts_must_be_positive():
     from cell_tables.errors import ConfigError
     with pytest.raises(ConfigError):
-        solve_min_time(Puma560(), np.zeros(3), np.ones(3), n_starts=0)
+        solve_min_time(puma_model(), np.zeros(3), np.ones(3), n_starts=0)

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from cell_tables.errors import ConfigError
-from cell_tables.puma import Puma560, load_puma_tasks
+from cell_tables.puma import load_puma_tasks
 from cell_tables.puma.tasks import default_tasks_file
+from conftest import puma_model
 
 GOOD = """\
 move_range_rad: [0.3, 1.5]
@@ -34,7 +35,7 @@ def test_default_task_set_is_documented_size_and_within_limits(path):
     tasks = load_puma_tasks(path)
     assert len(tasks.configurations) >= 4 and len(tasks.tasks) >= 12
     assert tasks.is_tour
-    lo, hi = Puma560().position_limits_rad
+    lo, hi = puma_model().position_limits_rad
     for _, position in tasks.configurations:
         assert np.all(np.array(lo) <= position) and np.all(np.array(position) <= hi)
     for task in tasks.tasks:
@@ -98,7 +99,7 @@ def test_loader_rejects(tmp_path, change, message):
 
 
 def test_limits_come_from_the_model(tmp_path):
-    tight = Puma560(position_hi_rad=(0.4, 3.0, 0.0))
+    tight = puma_model(position_hi_rad=(0.4, 3.0, 0.0))
     with pytest.raises(ConfigError, match="joint 1 at 0.5 rad"):
         load_puma_tasks(write(tmp_path, GOOD), position_limits_rad=tight.position_limits_rad)
 
@@ -129,7 +130,7 @@ def test_every_long_move_has_a_joint_travelling_at_least_1_5_rad():
 
 
 def test_the_long_set_stays_a_quarter_radian_inside_the_limits():
-    lo, hi = (np.array(v) for v in Puma560().position_limits_rad)
+    lo, hi = (np.array(v) for v in puma_model().position_limits_rad)
     for name, position in load_puma_tasks(LONG).configurations:
         assert np.all(np.array(position) >= lo + 0.25), name
         assert np.all(np.array(position) <= hi - 0.25), name

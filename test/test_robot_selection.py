@@ -18,15 +18,16 @@ from cell_controller.nodes.task_planner import load_tasks
 from cell_controller.offline.closed_loop import fine_motion_gains_from_nodes_config
 from cell_tables.errors import ConfigError, TableFileError
 from cell_tables.models import DoubleIntegrator, Pendulum
-from cell_tables.puma import Puma560, load_puma_tasks
-from cell_tables.resources import config_dir, nodes_params_file, tasks_file
+from cell_tables.puma import load_puma_tasks
+from cell_tables.resources import config_dir, nodes_params_file, robot_name, tasks_file
 from cell_tables.sparse.cells import SparseCellGrid
 from cell_tables.table_files import open_tables, table_format
+from conftest import puma_model
 
 
 @pytest.mark.parametrize("model, law", [(Pendulum(), "pd_gravity"),
                                         (DoubleIntegrator(), "pd_gravity"),
-                                        (Puma560(), "computed_torque")])
+                                        (puma_model(), "computed_torque")])
 def test_auto_law_is_computed_torque_for_an_arm_only(model, law):
     assert resolve_law(model, "auto") == law
     assert resolve_law(model, "pd_gravity") == "pd_gravity"        # a named law is kept
@@ -52,15 +53,15 @@ def test_the_puma_params_file_gives_the_time_optimal_servo_with_its_gains():
     from cell_controller.offline.closed_loop import (move_deviation_from_nodes_config,
                                                      on_lost_from_nodes_config)
 
-    gains = fine_motion_gains_from_nodes_config(model=Puma560())
+    gains = fine_motion_gains_from_nodes_config(model=puma_model())
     assert type(gains) is TimeOptimalServoGains and law_of(gains) == "time_optimal_servo"
     # A deviation from a compiled move is handed to fine motion, which needs on_lost: target.
-    assert move_deviation_from_nodes_config(model=Puma560()) == "fine_motion"
-    assert on_lost_from_nodes_config(model=Puma560()) == "target"
+    assert move_deviation_from_nodes_config(model=puma_model()) == "fine_motion"
+    assert on_lost_from_nodes_config(model=puma_model()) == "target"
     assert move_deviation_from_nodes_config(model=Pendulum()) == "cells"
     assert gains.kp == (6400.0,) * 3 and gains.kd == (120.0,) * 3
     assert gains.settle_position_tol_rad == 0.03 and gains.settle_velocity_tol_rads == 0.05
-    assert nodes_params_file("puma560_arm").name == "puma560_nodes.yaml"
+    assert nodes_params_file("puma560").name == "puma560_nodes.yaml"
     # The pendulum's file, for the pendulum (and for a model kind without a file of its own).
     assert isinstance(fine_motion_gains_from_nodes_config(model=Pendulum()), FineMotionGains)
     assert nodes_params_file("double_integrator").name == "nodes.yaml"
@@ -68,7 +69,7 @@ def test_the_puma_params_file_gives_the_time_optimal_servo_with_its_gains():
 
 def test_the_pumas_law_holds_it_at_rest_with_gravity_only():
     """At the target at rest the law's effort is the gravity torque (oracle: the model's)."""
-    model = Puma560()
+    model = puma_model()
     law = make_fine_motion(model, fine_motion_gains_from_nodes_config(model=model))
     q = np.array([-0.2, 1.0, -1.2])
     state = np.concatenate([q, np.zeros(3)])
@@ -76,9 +77,9 @@ def test_the_pumas_law_holds_it_at_rest_with_gravity_only():
 
 
 def test_the_puma_tour_file_is_the_task_sets_moves():
-    joints, settle, tasks = load_tasks(tasks_file("puma560_arm"))
-    task_set = load_puma_tasks(tasks_file("puma560_arm"))
-    assert joints == list(Puma560().joint_names) and settle
+    joints, settle, tasks = load_tasks(tasks_file("puma560"))
+    task_set = load_puma_tasks(tasks_file("puma560"))
+    assert joints == list(puma_model().joint_names) and settle
     assert [t["name"] for t in tasks] == [t.name for t in task_set.tasks]
     for task, move in zip(tasks, task_set.tasks):
         assert task["position"] == list(move.target_rad)
@@ -106,7 +107,7 @@ def test_open_tables_reads_either_format(default_tables, small_puma_tables):
     loaded = open_tables(sparse_path)
     assert isinstance(loaded.grid, SparseCellGrid)
     assert loaded.grid.n_cells == sparse_tables.grid.n_cells
-    assert loaded.model.kind == "puma560_arm"
+    assert robot_name(loaded.model.kind, loaded.model.params()) == "puma560"
 
 
 def test_open_tables_refuses_what_it_cannot_read(tmp_path):
@@ -126,7 +127,7 @@ def test_open_tables_refuses_what_it_cannot_read(tmp_path):
 
 
 def test_shipped_files_exist_for_every_robot():
-    for kind in ("pendulum", "puma560_arm"):
+    for kind in ("pendulum", "puma560"):
         assert nodes_params_file(kind).is_file() and tasks_file(kind).is_file()
     assert nodes_params_file("pendulum").parent == config_dir()
 

@@ -12,8 +12,8 @@ from cell_controller.core.rollout_servo import RolloutServoController, RolloutSe
 from cell_controller.offline.closed_loop import LoopSettings, run_tasks
 from cell_controller.offline.puma_benchmark import FineMotionOnly, Move
 from cell_tables.errors import CellMappingError
-from cell_tables.puma.dynamics import Puma560
 from test_time_optimal_servo import UnitMassJoints
+from conftest import puma_model
 
 BOX = dict(settle_position_tol_rad=0.03, settle_velocity_tol_rads=0.05)
 TARGET = np.array([0.0, 1.2, -1.0, 0.0, 0.0, 0.0])
@@ -21,7 +21,7 @@ TARGET = np.array([0.0, 1.2, -1.0, 0.0, 0.0, 0.0])
 
 @pytest.fixture(scope="module")
 def arm():
-    return Puma560()
+    return puma_model()
 
 
 def _settled_times(plant, law, moves, window_s=1.0):
@@ -116,7 +116,7 @@ def _equality_states(seed, n):
     """Seeded states around TARGET: a handoff's (a cell and a half, moving; half of them),
     far ones (anywhere in the travel, up to 4 rad/s; a third) and settled ones (in the box)."""
     rng = np.random.default_rng(seed)
-    lo, hi = (np.asarray(v) for v in Puma560().position_limits_rad)
+    lo, hi = (np.asarray(v) for v in puma_model().position_limits_rad)
     tolerance = np.repeat([BOX["settle_position_tol_rad"], BOX["settle_velocity_tol_rads"]], 3)
     states = []
     for k in range(n):

@@ -12,13 +12,13 @@ import pytest
 
 from cell_tables import SINK
 from cell_tables.errors import ConfigError, TableFileError
-from cell_tables.puma import Puma560
 from cell_tables.schedules import UNREACHABLE, probability_matrices
 from cell_tables.sparse.design import SwathSpec
 from cell_tables.sparse.pipeline import SparseCompileOptions, compile_sparse_tables
 from cell_tables.sparse.schedules import compile_exit_cost_schedules
 from cell_tables.sparse.tablefile import load_sparse_tables, save_sparse_tables
 from cell_tables.sparse.transitions import compute_transitions, sobol_unit_points
+from conftest import puma_model
 
 START = np.array([-0.2, 1.0, -1.2])
 TARGET = np.array([0.0, 1.2, -1.0])
@@ -42,7 +42,7 @@ def _samples():
 
 @pytest.fixture(scope="module")
 def model():
-    return Puma560()
+    return puma_model()
 
 
 @pytest.fixture(scope="module")

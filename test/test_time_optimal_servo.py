@@ -16,7 +16,7 @@ from cell_controller.offline.closed_loop import LoopSettings, run_tasks
 from cell_controller.offline.puma_benchmark import FineMotionOnly, Move
 from cell_tables.errors import ConfigError, DimensionError
 from cell_tables.models import Model, Pendulum
-from cell_tables.puma.dynamics import Puma560
+from conftest import puma_model
 
 PERIOD_S, STEP_S = 0.01, 0.001
 BOX = dict(settle_position_tol_rad=0.03, settle_velocity_tol_rads=0.05)
@@ -49,7 +49,7 @@ class UnitMassJoints(Model):
 
 @pytest.fixture(scope="module")
 def arm():
-    return Puma560()
+    return puma_model()
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
@@ -172,7 +172,7 @@ def test_registered_by_name():
     gains = make_gains("time_optimal_servo", kp=[4900, 4900, 4900], kd=[105, 105, 105])
     assert isinstance(gains, TimeOptimalServoGains) and gains.kp == (4900.0,) * 3
     assert law_of(gains) == "time_optimal_servo"
-    assert isinstance(make_fine_motion(Puma560(), gains), TimeOptimalServoController)
+    assert isinstance(make_fine_motion(puma_model(), gains), TimeOptimalServoController)
 
 
 @pytest.mark.parametrize("fields, match", [
@@ -223,7 +223,7 @@ def _seeded_states_and_targets(seed, n):
     """Seeded (state, target) pairs near (a cell and a half) and far (anywhere in the travel,
     up to 4 rad/s) from targets in the travel, and some with zero errors (sign(0))."""
     rng = np.random.default_rng(seed)
-    lo, hi = (np.asarray(v) for v in Puma560().position_limits_rad)
+    lo, hi = (np.asarray(v) for v in puma_model().position_limits_rad)
     pairs = []
     for k in range(n):
         target = np.concatenate([rng.uniform(lo + 0.5, hi - 0.5), np.zeros(3)])

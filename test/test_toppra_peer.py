@@ -16,7 +16,7 @@ from cell_controller.offline.toppra_peer import (PlanningError, ToppraLinePeer,
                                                  _batched_torque_constraint, factory,
                                                  plan_straight_line)
 from cell_tables.errors import ConfigError, DimensionError
-from cell_tables.puma import Puma560, published_friction
+from conftest import puma_model, published_friction
 
 READY_CENTRE = (-0.2, 1.0, -1.2)
 PICK_LEFT = (0.6, 0.6, -0.4)
@@ -27,7 +27,7 @@ T_STAR_S = 0.313359
 
 @pytest.fixture(scope="module")
 def arm():
-    return Puma560()
+    return puma_model()
 
 
 @pytest.fixture(scope="module")

@@ -8,10 +8,10 @@ milliseconds. Here the whole decision is one compiled call: the base servo (PTOS
 inverse dynamics: the usable-acceleration estimate, the margin, the linear zone, the clip, the
 saturation) and the RK4 steps of the forward dynamics, for every candidate.
 
-It exists for models with a closed form numba can compile: the PUMA 560
-(:class:`cell_tables.puma.dynamics.Puma560`, its generated
-:attr:`~cell_tables.puma.dynamics.ClosedFormDynamics.source`). :func:`fused_kernels` returns
-None for any other model, and the controllers keep their numpy path.
+It exists for 3-joint arms with a closed form numba can compile: a
+:class:`cell_tables.serial_arm.SerialArm` of 3 joints (the PUMA 560, the UR5's arm) and its
+generated :attr:`~cell_tables.closed_form.ClosedFormDynamics.source`. :func:`fused_kernels`
+returns None for any other model, and the controllers keep their numpy path.
 
 The kernels repeat the numpy path's arithmetic operation by operation (the same order of
 additions and products, the same generated closed-form statements that the model's numba
@@ -111,18 +111,21 @@ class FusedKernels:
 def fused_kernels(model):
     """The :class:`FusedKernels` of ``model``, or None where it has no fused evaluation.
 
-    Fused: a :class:`~cell_tables.puma.dynamics.Puma560` evaluated by its closed form
+    Fused: a 3-joint :class:`~cell_tables.serial_arm.SerialArm` evaluated by its closed form
     (``evaluation`` "closed_form" or "closed_form_numba"; Pinocchio's differs from it by
-    rounding at 1e-10, so it keeps its own path), with numba installed.
+    rounding at 1e-10, so it keeps its own path; none where no closed form was generated),
+    with numba installed.
     """
     try:
         import numba  # noqa: F401
     except ImportError:
         return None
-    from cell_tables.puma.dynamics import Puma560
-    # The exact class: a subclass may change the dynamics the kernels repeat.
-    if type(model) is not Puma560 or model.evaluation not in ("closed_form",
-                                                              "closed_form_numba"):
+    from cell_tables.serial_arm import SerialArm
+    # The exact class: a subclass may change the dynamics the kernels repeat. The kernels are
+    # written for 3 joints (state (6,)).
+    if (type(model) is not SerialArm or model.n_joints != 3
+            or model.evaluation not in ("closed_form", "closed_form_numba")
+            or model.closed_form is None):
         return None
     source = model.closed_form.source
     if source not in _KERNELS:
@@ -163,7 +166,7 @@ def pack_parameters(model, gains, kp, kd, alpha, fixed_acceleration, min_acceler
     floats[_MIN_ACCEL] = min_acceleration
     flags = np.zeros(_N_FLAGS, np.int64)
     flags[_HAS_FIXED] = fixed_acceleration is not None
-    # As Puma560.friction_effort: each term only where its parameters are non-zero.
+    # As SerialArm.friction_effort: each term only where its parameters are non-zero.
     flags[_HAS_VISCOUS] = any(model.viscous_friction_nms)
     flags[_HAS_COULOMB] = any(model.coulomb_friction_pos_nm) or any(
         model.coulomb_friction_neg_nm)
@@ -254,7 +257,7 @@ def split_closed_form(source):
         function("solve", _MASS_OUTPUTS + _BIAS_OUTPUTS + effort_args, solve_body,
                  forward_out)], type_ignores=[]))
     namespace = {"cos": math.cos, "sin": math.sin}
-    exec(compile(module, "<PUMA closed form, split>", "exec"), namespace)  # noqa: S102
+    exec(compile(module, "<closed form, split>", "exec"), namespace)  # noqa: S102
     return namespace["terms"], namespace["solve"]
 
 
@@ -289,7 +292,7 @@ def _build(terms_py, solve_py):
 
     @njit
     def friction(qd, viscous, coulomb_pos, coulomb_neg, has_viscous, has_coulomb):
-        # Puma560.friction_effort, term by term in its order (0 + b q̇ + Tc⁺ − Tc⁻).
+        # SerialArm.friction_effort, term by term in its order (0 + b q̇ + Tc⁺ − Tc⁻).
         f = 0.0
         if has_viscous:
             f += viscous * qd
@@ -360,7 +363,7 @@ def _build(terms_py, solve_py):
 
     @njit
     def derivative(x, t, u, params, switches):
-        """Puma560.derivative at ``x`` (M and bias ``t``) for the effort ``u``: the net effort
+        """SerialArm.derivative at ``x`` (M and bias ``t``) for the effort ``u``: the net effort
         (friction subtracted where the model has any) through forward's own statements."""
         if switches[3]:
             f0, f1, f2 = frictions(x, params, switches)

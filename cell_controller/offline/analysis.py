@@ -258,7 +258,7 @@ def continuous_optimum(model, start_rad, target_rad, *, with_switches: bool = Fa
             t_star = rest_to_rest_optimum(model, float(start_rad[0]),
                                           float(target_rad[0])).total_time_s
             return (t_star, np.array([1])) if with_switches else t_star
-        if model.kind == "puma560_arm":
+        if model.kind == "serial_arm":
             from cell_tables.puma.ocp import solve_min_time
             solution = solve_min_time(model, tuple(float(x) for x in start_rad),
                                       tuple(float(x) for x in target_rad))

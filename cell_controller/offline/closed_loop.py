@@ -282,13 +282,14 @@ def run_tasks(controller, plants, tasks, settings: LoopSettings = LoopSettings()
 # ------------------------------------------------------------------- this package's controller
 def _node_params(node_name, path=None, model=None) -> dict:
     """The ``ros__parameters`` of ``node_name`` in a params file (by default the file shipped
-    for ``model``'s kind, :func:`cell_tables.resources.nodes_params_file`)."""
+    for ``model``'s robot, :func:`cell_tables.resources.nodes_params_file`)."""
     import yaml
 
-    from cell_tables.resources import nodes_params_file
+    from cell_tables.resources import nodes_params_file, robot_name
 
     if path is None:
-        path = nodes_params_file(model.kind if model is not None else "pendulum")
+        path = nodes_params_file(robot_name(model.kind, model.params()) if model is not None
+                                 else "pendulum")
     return (yaml.safe_load(Path(path).read_text()) or {}).get(node_name, {}) \
         .get("ros__parameters", {})
 
@@ -305,7 +306,7 @@ def move_deviation_from_nodes_config(path=None, model=None) -> str:
 
 def fine_motion_gains_from_nodes_config(path=None, model=None):
     """The fine-motion gains and tolerances a params file gives the node (by default the
-    file shipped for ``model``'s kind, :func:`cell_tables.resources.nodes_params_file`), of the
+    file shipped for ``model``'s robot, :func:`cell_tables.resources.nodes_params_file`), of the
     law it names for ``model`` (``auto`` if none is named; without a
     model, ``auto`` is PD plus gravity, the one-joint law)."""
     from cell_controller.core.fine_motion_laws import LAWS, make_gains, resolve_law

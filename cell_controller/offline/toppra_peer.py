@@ -231,7 +231,7 @@ def plan_straight_line(model, start_q, target_q, *, torque_margin=DEFAULT_TORQUE
     ----------
     model : cell_tables.models.Model
         Needs ``inverse_dynamics(q, qd, qdd)``, ``effort_limits`` and ``n_joints`` (e.g.
-        :class:`cell_tables.puma.Puma560`); friction as :func:`_line_friction` allows.
+        :class:`cell_tables.serial_arm.SerialArm`); friction as :func:`_line_friction` allows.
     start_q, target_q : array_like, shape (n,)
         Rest positions, rad.
     torque_margin : float, optional

@@ -23,18 +23,19 @@ import yaml
 
 from ..cells import SINK
 from ..errors import ConfigError
+from ..model_base import Model
+from ..models import model_from_config
 from ..moves import compile_moves
 from ..sparse.design import SwathSpec, sample_trajectory
 from ..sparse.pipeline import SparseCompileOptions, compile_sparse_tables
 from ..sparse.tablefile import save_sparse_tables
-from .dynamics import Puma560
 from .tasks import load_puma_tasks
 
 _log = logging.getLogger(__name__)
 
 #: section → {key: type}; every key is required, no other is allowed.
 _SCHEMA = {
-    "model": {"params": dict, "evaluation": str},
+    "model": {"kind": str, "params": dict, "evaluation": str},
     "tasks_file": str,
     "optimum": {"n_intervals": int, "sample_step_s": float},
     "timing": {"dt_cell_s": float, "integration_step_s": float},
@@ -75,7 +76,7 @@ class PumaCompileConfig:
     """The parsed ``config/puma560.yaml``: the model, the task file, the swath spec, the
     compile options (without where chunks run) and the OCP settings."""
 
-    model: Puma560
+    model: Model
     tasks_file: Path
     n_intervals: int
     sample_step_s: float
@@ -130,10 +131,11 @@ def load_puma_compile_config(path) -> PumaCompileConfig:
     except (OSError, yaml.YAMLError) as exc:
         raise ConfigError(f"{path}: cannot read config: {exc}") from exc
     _check("", doc, _SCHEMA, str(path))
-    model = Puma560(**{k: tuple(v) if isinstance(v, list) else v
-                       for k, v in doc["model"]["params"].items()}) \
-        if doc["model"]["params"] else Puma560()
-    model = model.with_params(evaluation=doc["model"]["evaluation"])
+    try:
+        model = model_from_config(doc["model"]["kind"], {
+            **doc["model"]["params"], "evaluation": doc["model"]["evaluation"]})
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: model: {exc}") from None
     velocity_levels = doc["cells"]["rest_velocity_split_levels"]
     if velocity_levels is not None:
         _check("rest_velocity_split_levels", velocity_levels, list,

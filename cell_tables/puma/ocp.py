@@ -6,7 +6,7 @@ decision variable, each interval integrated by ``substeps`` classic RK4 steps, j
 within the model's joint limits at every node, rest at both ends; minimise T.
 
 The OCP's dynamics are the model's generated closed form as a CasADi expression
-(:meth:`Puma560.casadi_acceleration`), which :func:`ocp_dynamics_error` checks against
+(:meth:`cell_tables.serial_arm.SerialArm.casadi_acceleration`), which :func:`ocp_dynamics_error` checks against
 Pinocchio's ABA. The solution is then re-simulated with the Pinocchio evaluation of the same
 model under the OCP's own piecewise-constant efforts, with a finer RK4 step
 (``resim_substeps`` per interval), and the distance from the target is part of the result.

@@ -80,12 +80,12 @@ def load_puma_tasks(path=None, position_limits_rad=None) -> PumaTaskSet:
     """Read and check a task file (default: :func:`default_tasks_file`).
 
     ``position_limits_rad``: ``(lo, hi)`` per joint (rad) every configuration must lie within;
-    default the joint limits of :class:`cell_tables.puma.Puma560`.
+    default the joint limits of the PUMA's model (``config/puma560.yaml``).
     """
     path = Path(path) if path is not None else default_tasks_file()
     if position_limits_rad is None:
-        from .dynamics import Puma560
-        position_limits_rad = Puma560().position_limits_rad
+        from ..models import model_from_file
+        position_limits_rad = model_from_file("puma560.yaml").position_limits_rad
     lo_limits, hi_limits = (tuple(float(x) for x in v) for v in position_limits_rad)
     try:
         doc = yaml.safe_load(path.read_text())
