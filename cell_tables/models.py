@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-from pathlib import Path
 
 import numpy as np
 
@@ -118,21 +117,30 @@ def model_from_config(kind: str, params: dict) -> Model:
     return cls(**converted)
 
 
+def _read_yaml_mapping(path, what):
+    """(path, mapping) of a YAML file of ``what``; a relative ``path`` is relative to the
+    package's ``config/`` folder."""
+    import yaml
+
+    from .resources import config_path
+    path = config_path(path)
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f"{path}: cannot read {what}: {exc}") from None
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{path}: expected a mapping of {what} instead of {doc!r}")
+    return path, doc
+
+
 def model_from_file(path) -> Model:
     """The model of a config file's ``model`` section (``kind``, ``params`` and optionally
     ``evaluation``), e.g. a compile config: ``model_from_file("puma560.yaml")``.
 
     A relative ``path`` is relative to the package's ``config/`` folder.
     """
-    import yaml
-
-    from .resources import config_dir
-    path = Path(path)
-    path = path if path.is_absolute() else config_dir() / path
-    try:
-        section = yaml.safe_load(path.read_text())["model"]
-    except (OSError, yaml.YAMLError, KeyError, TypeError) as exc:
-        raise ConfigError(f"{path}: cannot read a model section: {exc!r}") from None
+    path, doc = _read_yaml_mapping(path, "a model section")
+    section = doc.get("model")
     if not isinstance(section, dict) or not {"kind", "params"} <= set(section) \
             or not set(section) <= {"kind", "params", "evaluation"}:
         raise ConfigError(f"{path}: model: expected the keys kind, params and optionally "
@@ -149,17 +157,7 @@ def model_from_file(path) -> Model:
 def model_overrides_from_file(path) -> dict:
     """Parameter overrides (name → value, for :meth:`Model.with_params`) from a YAML mapping,
     e.g. a robot's published friction; a relative ``path`` is relative to ``config/``."""
-    import yaml
-
-    from .resources import config_dir
-    path = Path(path)
-    path = path if path.is_absolute() else config_dir() / path
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f"{path}: cannot read model overrides: {exc}") from None
-    if not isinstance(doc, dict):
-        raise ConfigError(f"{path}: expected a mapping of model parameters instead of {doc!r}")
+    _, doc = _read_yaml_mapping(path, "model parameters")
     return {k: tuple(v) if isinstance(v, list) else v for k, v in doc.items()}
 
 

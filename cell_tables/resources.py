@@ -26,6 +26,13 @@ def config_dir() -> Path:
                       f"share/{PACKAGE}/config under {prefixes}")
 
 
+def config_path(path) -> Path:
+    """``path`` as given if absolute, else relative to :func:`config_dir` (a shipped file's
+    name, e.g. ``robots/puma560.urdf``, that must resolve on any install)."""
+    path = Path(path)
+    return path if path.is_absolute() else config_dir() / path
+
+
 #: Shipped per robot (``config/``): the node parameters file and the default tasks file.
 ROBOT_FILES = {"pendulum": ("nodes.yaml", "tasks.yaml"),
                "puma560": ("puma560_nodes.yaml", "puma560_tasks.yaml")}

@@ -24,13 +24,13 @@ import logging
 import math
 import os
 from collections.abc import Mapping
-from pathlib import Path
 
 import numpy as np
 
 from .closed_form import ClosedFormDynamics
 from .errors import ClosedFormError, ConfigError, DimensionError
 from .model_base import Model
+from .resources import config_path
 
 _log = logging.getLogger(__name__)
 
@@ -41,13 +41,6 @@ _EVALUATIONS = ("closed_form", "closed_form_numba", "pinocchio")
 _PER_JOINT = ("armature_kgm2", "viscous_friction_nms", "coulomb_friction_pos_nm",
               "coulomb_friction_neg_nm", "effort_limits_nm", "velocity_limits_rads",
               "position_lo_rad", "position_hi_rad")
-
-
-def resolve_urdf_path(urdf_file) -> Path:
-    """``urdf_file`` as a path: absolute as given, relative to the package's ``config/``."""
-    from .resources import config_dir
-    path = Path(urdf_file)
-    return path if path.is_absolute() else config_dir() / path
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,7 +100,7 @@ class SerialArm(Model):
     def __post_init__(self):
         if not self.urdf_file:
             raise ConfigError("SerialArm.urdf_file: a URDF file is required")
-        path = resolve_urdf_path(self.urdf_file)
+        path = config_path(self.urdf_file)
         try:
             text = path.read_text(encoding="utf-8")
         except OSError as exc:

@@ -213,7 +213,7 @@ def test_four_joints_take_the_ldl_solve_and_a_three_joint_series():
     closed = model.closed_form
     assert closed.series_joints == (1, 2, 3) and "dd3" in closed.source
     q, qd, tau = random_states(21, 200, model.effort_limits)
-    mass, bias, accel = pinocchio_dynamics(model.pinocchio_model[0], q, qd, tau)
+    _, bias, accel = pinocchio_dynamics(model.pinocchio_model[0], q, qd, tau)
     assert relative(model.acceleration(q, qd, tau), accel) < GENERATED
     assert relative(model.bias_effort(q, qd), bias) < GENERATED
 
