@@ -28,6 +28,7 @@ optimal-control problem (:mod:`cell_tables.puma.ocp`; the PyPI ``pin`` has no
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import logging
 import math
@@ -65,11 +66,13 @@ def _pair(a, b, n):
     return f"{a}{b}" if n <= 10 else f"{a}_{b}"
 
 
+@functools.lru_cache(maxsize=None)
 def _upper_entries(n):
     """The entries (a, b), a ≤ b, of a symmetric n × n matrix, row by row."""
     return tuple((a, b) for a in range(n) for b in range(a, n))
 
 
+@functools.lru_cache(maxsize=None)     # on every evaluation's path: built once per n
 def _functions(n):
     """The generated functions of an n-joint closed form: name → (arguments, outputs)."""
     q = ", ".join(f"q{i}" for i in range(n))
@@ -81,6 +84,14 @@ def _functions(n):
         "bias": (f"{q}, {qd}", tuple(f"b{i}" for i in range(n))),
         "forward": (f"{q}, {qd}, {tau}", tuple(f"x{i}" for i in range(n))),
     }
+
+
+@functools.lru_cache(maxsize=None)
+def _symmetric_index(n):
+    """(n, n) int: the position of entry (a, b) of M among :func:`_upper_entries`."""
+    upper = _upper_entries(n)
+    return np.array([[upper.index((min(a, b), max(a, b))) for b in range(n)]
+                     for a in range(n)])
 
 
 def _relative_error(value, reference):
@@ -506,11 +517,7 @@ class ClosedFormDynamics:
 
     def mass_matrix(self, q, numba=False) -> np.ndarray:
         """M(q) (..., n, n) kg·m² (armature included) for ``q`` (..., n) rad."""
-        n = self.n_joints
-        entries = self._batched("mass", numba, q)
-        upper = _upper_entries(n)
-        index = [[upper.index((min(a, b), max(a, b))) for b in range(n)] for a in range(n)]
-        return entries[..., np.array(index)]
+        return self._batched("mass", numba, q)[..., _symmetric_index(self.n_joints)]
 
     def gravity_effort(self, q, numba=False) -> np.ndarray:
         """g(q) (..., n) N·m: the effort that holds ``q`` at rest."""

@@ -378,16 +378,16 @@ class SerialArm(Model):
     def closed_form(self):
         """The :class:`ClosedFormDynamics` generated from (and checked against)
         :attr:`pinocchio_model`, or None where it cannot be generated (logged once)."""
-        def generate():
-            try:
-                return ClosedFormDynamics.from_pinocchio(self.pinocchio_model[0])
-            except ClosedFormError as exc:
-                _log.warning("%s: no closed form, Pinocchio evaluates it: %s",
-                             self.urdf_file, exc)
-                return None
-        return self._cached("closed_form", generate)
+        return self._cached("closed_form", self._generate_closed_form)
 
     # ------------------------------------------------------------------ internals
+    def _generate_closed_form(self):
+        try:
+            return ClosedFormDynamics.from_pinocchio(self.pinocchio_model[0])
+        except ClosedFormError as exc:
+            _log.warning("%s: no closed form, Pinocchio evaluates it: %s", self.urdf_file, exc)
+            return None
+
     @property
     def _numba(self):
         return self.evaluation == "closed_form_numba"
