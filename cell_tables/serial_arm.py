@@ -157,9 +157,9 @@ class SerialArm(Model):
         if not (math.isfinite(self.payload_kg) and self.payload_kg >= 0.0):
             raise ConfigError(f"SerialArm.payload_kg must be finite and ≥ 0, got "
                               f"{self.payload_kg!r}")
-        if self.payload_kg and not rigid.existFrame(self.payload_link):
+        if (self.payload_kg or self.payload_link) and not rigid.existFrame(self.payload_link):
             raise ConfigError(f"SerialArm.payload_link: expected a link of {self.urdf_file} "
-                              f"for the {self.payload_kg} kg payload, got "
+                              f"to carry the payload ({self.payload_kg} kg), got "
                               f"{self.payload_link!r}")
         if not math.isfinite(self.gravity_mps2):
             raise ConfigError(f"SerialArm.gravity_mps2 must be finite, got "
@@ -190,7 +190,7 @@ class SerialArm(Model):
         except (RuntimeError, ValueError) as exc:
             raise ConfigError(f"SerialArm.urdf_file {self.urdf_file!r}: Pinocchio cannot "
                               f"load it: {exc}") from None
-        movable = [name for name in list(full.names)[1:]]
+        movable = list(full.names)[1:]            # [0] is the universe
         locked = dict(self.locked_joints)
         for name in movable:
             joint = full.joints[full.getJointId(name)]

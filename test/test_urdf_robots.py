@@ -305,6 +305,8 @@ def test_an_edited_urdf_is_refused_by_its_digest(tmp_path):
      "below"),
     ({"viscous_friction_nms": (-1.0, 0.0, 0.0)}, ConfigError, "≥ 0"),
     ({"payload_kg": 1.0, "payload_link": "gripper"}, ConfigError, "payload_link"),
+    ({"payload_link": "gripper"}, ConfigError, "payload_link"),          # even without one
+    ({"payload_kg": 1.0, "payload_link": ""}, ConfigError, "payload_link"),
     ({"urdf_file": "robots/missing.urdf"}, ConfigError, "cannot read"),
     ({"evaluation": "fast"}, ConfigError, "evaluation"),
 ])
