@@ -262,6 +262,24 @@ def test_the_fused_single_state_effort_is_the_numpy_path(arm, plant_params, fiel
     assert saturated.any() and (~saturated).any()
 
 
+def test_the_fused_kernel_serves_any_three_joint_arm():
+    # The UR5 (its vendored URDF, the wrist locked): a closed form nobody here wrote, fused
+    # the same way; oracle as above, the numpy path.
+    from cell_tables.models import model_from_file
+    plant = model_from_file("robots/ur5.yaml").with_params(**FRICTION)
+    fused = TimeOptimalServoController(plant, TimeOptimalServoGains())
+    numpy_path = TimeOptimalServoController(plant, TimeOptimalServoGains(), fused=False)
+    assert fused.fused and not numpy_path.fused
+    pairs = _seeded_states_and_targets(22, 200)
+    states, targets = (np.array(a) for a in zip(*pairs))
+    expected = numpy_path.efforts((states[:, :3], states[:, 3:]),
+                                  (targets[:, :3], targets[:, 3:]))
+    efforts = np.array([fused.effort(state, target) for state, target in pairs])
+    np.testing.assert_allclose(efforts, expected, rtol=0.0, atol=1e-9)
+    saturated = np.isclose(np.abs(efforts), plant.effort_limits)
+    assert saturated.any() and (~saturated).any()
+
+
 def test_only_the_closed_form_with_coupling_none_is_fused(arm):
     assert not TimeOptimalServoController(UnitMassJoints()).fused
     assert not TimeOptimalServoController(arm.with_params(evaluation="pinocchio")).fused
