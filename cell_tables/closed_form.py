@@ -326,6 +326,48 @@ def _numba_kernel(scalar_function, n, function, parallel=True):
     return numba.njit(parallel=parallel)(namespace["kernel"])
 
 
+def _period_kernel(scalar_forward, n):
+    """A numba function ``integrate(x0 (2n,), tau (n,), friction (3, n), n_steps, h, out
+    (2n,))``: classic RK4, ``n_steps`` steps of ``h`` s, of q̈ = forward(q, q̇, τ − τ_f(q̇)) with
+    τ_f = b q̇ + Tc⁺ [q̇ > 0] − Tc⁻ [q̇ < 0] (``friction`` rows b, Tc⁺, Tc⁻), in the order of
+    operations of :func:`cell_tables.model_base.rk4_step`: one simulated period in one call."""
+    import numba
+
+    nets = "".join(f"    net{i} = tau[{i}] - (friction[0, {i}] * x[{n + i}]"
+                   f" + (friction[1, {i}] if x[{n + i}] > 0.0 else 0.0)"
+                   f" - (friction[2, {i}] if x[{n + i}] < 0.0 else 0.0))\n" for i in range(n))
+    arguments = ", ".join([f"x[{i}]" for i in range(2 * n)] + [f"net{i}" for i in range(n)])
+    stores = "".join(f"    k[{i}] = x[{n + i}]\n    k[{n + i}] = a[{i}]\n" for i in range(n))
+    source = (f"def derivative(x, tau, friction, k):\n{nets}"
+              f"    a = forward({arguments})\n{stores}")
+    namespace = {"forward": numba.njit(scalar_forward)}
+    exec(compile(source, "<period kernel derivative>", "exec"), namespace)  # noqa: S102
+    derivative = numba.njit(namespace["derivative"])
+
+    @numba.njit
+    def integrate(x0, tau, friction, n_steps, h, out):
+        x = x0.copy()
+        size = x.shape[0]
+        k1, k2, k3, k4 = (np.empty(size), np.empty(size), np.empty(size), np.empty(size))
+        stage = np.empty(size)
+        for _ in range(n_steps):
+            derivative(x, tau, friction, k1)
+            for i in range(size):
+                stage[i] = x[i] + 0.5 * h * k1[i]
+            derivative(stage, tau, friction, k2)
+            for i in range(size):
+                stage[i] = x[i] + 0.5 * h * k2[i]
+            derivative(stage, tau, friction, k3)
+            for i in range(size):
+                stage[i] = x[i] + h * k3[i]
+            derivative(stage, tau, friction, k4)
+            for i in range(size):
+                x[i] = x[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        out[:] = x
+
+    return integrate
+
+
 @dataclasses.dataclass(frozen=True, eq=False)   # arrays: compare .source instead
 class ClosedFormDynamics:
     """M(q), C(q, q̇)q̇ and g(q) of an n-joint revolute arm as generated trigonometric series.
@@ -514,6 +556,15 @@ class ClosedFormDynamics:
                 for j, value in enumerate(scalar(*columns)):
                     out[start:start + _CHUNK, j] = value
         return out.reshape(shape[:-1] + (n_out,))
+
+    def period_kernel(self):
+        """The numba one-period RK4 of these dynamics with friction (:func:`_period_kernel`),
+        compiled once per source and process (~2 s)."""
+        shared = (self.source, "period")
+        if shared not in _NUMBA_KERNELS:
+            _NUMBA_KERNELS[shared] = _period_kernel(self._compiled("math")["forward"],
+                                                    self.n_joints)
+        return _NUMBA_KERNELS[shared]
 
     def mass_matrix(self, q, numba=False) -> np.ndarray:
         """M(q) (..., n, n) kg·m² (armature included) for ``q`` (..., n) rad."""

@@ -12,7 +12,8 @@ import dataclasses
 
 import numpy as np
 
-from .errors import ConfigError
+from .errors import ConfigError, DimensionError
+from .timing import compute_n_steps
 
 
 class Model(abc.ABC):
@@ -77,6 +78,18 @@ class Model(abc.ABC):
         signs = np.where((index >> np.arange(n)[None, :]) & 1, -1.0, 1.0)
         return signs * self.effort_limits[None, :]
 
+    def period_integrator(self, duration_s: float, integration_step_s: float):
+        """``step(state, effort) -> state``: one state (2n,) float64 (rad, rad/s) integrated
+        for ``duration_s`` under ``effort`` (n,) N·m held, saturated at the limits, by RK4 at
+        ``integration_step_s`` (:func:`simulate`; the step must divide the duration, checked
+        here once, both numbers in the error). A simulated plant calls it every period; a
+        model with a compiled form returns one compiled call instead (the same RK4)."""
+        compute_n_steps(duration_s, integration_step_s, what="duration_s / integration_step_s")
+
+        def step(state, effort):
+            return simulate(self, state, effort, duration_s, integration_step_s)
+        return step
+
     def derivative(self, state: np.ndarray, effort: np.ndarray) -> np.ndarray:
         """d(state)/dt for ``state`` (..., 2n) and ``effort`` (..., n)."""
         n = self.n_joints
@@ -90,3 +103,34 @@ def _plain(value):
     if isinstance(value, (np.floating, np.integer)):
         return value.item()
     return value
+
+
+def simulate(model: Model, state: np.ndarray, effort: np.ndarray, duration_s: float,
+             integration_step_s: float) -> np.ndarray:
+    """Integrate ``state`` (..., 2n) for ``duration_s`` under constant ``effort`` (..., n).
+
+    Classic fixed-step RK4; ``integration_step_s`` must divide ``duration_s`` (checked, both
+    numbers in the error). The effort is saturated at the model's limits first.
+    """
+    n_steps = compute_n_steps(duration_s, integration_step_s,
+                              what="duration_s / integration_step_s")
+    state = np.asarray(state, dtype=float)
+    if state.shape[-1] != 2 * model.n_joints:
+        raise DimensionError(f"state: expected last axis {2 * model.n_joints} "
+                             f"instead of {state.shape[-1]}")
+    effort = model.saturate(np.asarray(effort, dtype=float))
+    batch = np.broadcast_shapes(state.shape[:-1], effort.shape[:-1])
+    state = np.broadcast_to(state, batch + state.shape[-1:])
+    h = duration_s / n_steps
+    for _ in range(n_steps):
+        state = rk4_step(model, state, effort, h)
+    return state
+
+
+def rk4_step(model: Model, state: np.ndarray, effort: np.ndarray, h: float) -> np.ndarray:
+    """One classic RK4 step of length ``h`` (s); a negative ``h`` integrates backwards."""
+    k1 = model.derivative(state, effort)
+    k2 = model.derivative(state + 0.5 * h * k1, effort)
+    k3 = model.derivative(state + 0.5 * h * k2, effort)
+    k4 = model.derivative(state + h * k3, effort)
+    return state + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)

@@ -14,10 +14,9 @@ import math
 
 import numpy as np
 
-from .errors import ConfigError, DimensionError
-from .model_base import Model
+from .errors import ConfigError
+from .model_base import Model, rk4_step, simulate  # noqa: F401  (public here)
 from .serial_arm import SerialArm
-from .timing import compute_n_steps
 
 _log = logging.getLogger(__name__)
 
@@ -159,34 +158,3 @@ def model_overrides_from_file(path) -> dict:
     e.g. a robot's published friction; a relative ``path`` is relative to ``config/``."""
     _, doc = _read_yaml_mapping(path, "model parameters")
     return {k: tuple(v) if isinstance(v, list) else v for k, v in doc.items()}
-
-
-def simulate(model: Model, state: np.ndarray, effort: np.ndarray, duration_s: float,
-             integration_step_s: float) -> np.ndarray:
-    """Integrate ``state`` (..., 2n) for ``duration_s`` under constant ``effort`` (..., n).
-
-    Classic fixed-step RK4; ``integration_step_s`` must divide ``duration_s`` (checked, both
-    numbers in the error). The effort is saturated at the model's limits first.
-    """
-    n_steps = compute_n_steps(duration_s, integration_step_s,
-                              what="duration_s / integration_step_s")
-    state = np.asarray(state, dtype=float)
-    if state.shape[-1] != 2 * model.n_joints:
-        raise DimensionError(f"state: expected last axis {2 * model.n_joints} "
-                             f"instead of {state.shape[-1]}")
-    effort = model.saturate(np.asarray(effort, dtype=float))
-    batch = np.broadcast_shapes(state.shape[:-1], effort.shape[:-1])
-    state = np.broadcast_to(state, batch + state.shape[-1:])
-    h = duration_s / n_steps
-    for _ in range(n_steps):
-        state = rk4_step(model, state, effort, h)
-    return state
-
-
-def rk4_step(model: Model, state: np.ndarray, effort: np.ndarray, h: float) -> np.ndarray:
-    """One classic RK4 step of length ``h`` (s); a negative ``h`` integrates backwards."""
-    k1 = model.derivative(state, effort)
-    k2 = model.derivative(state + 0.5 * h * k1, effort)
-    k3 = model.derivative(state + 0.5 * h * k2, effort)
-    k4 = model.derivative(state + h * k3, effort)
-    return state + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)

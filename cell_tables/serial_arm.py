@@ -31,6 +31,7 @@ from .closed_form import ClosedFormDynamics
 from .errors import ClosedFormError, ConfigError, DimensionError
 from .model_base import Model
 from .resources import config_path
+from .timing import compute_n_steps
 
 _log = logging.getLogger(__name__)
 
@@ -261,13 +262,47 @@ class SerialArm(Model):
     def small_batch_model(self) -> "SerialArm":
         """The closed form under numba (serial kernels for small batches) where numba is
         installed and the closed form exists, else this model: the same dynamics."""
-        try:
-            import numba  # noqa: F401
-        except ImportError:
+        if not self._numba_available():
             return self
         if self.evaluation != "closed_form" or self.closed_form is None:
             return self
         return dataclasses.replace(self, evaluation="closed_form_numba")
+
+    def period_integrator(self, duration_s, integration_step_s):
+        """As :meth:`Model.period_integrator`; with the closed form under numba, one compiled
+        call per period (the same RK4 to rounding; ~100× the per-stage calls for one state),
+        compiled here, not at the first period."""
+        step = super().period_integrator(duration_s, integration_step_s)
+        closed_form = self._closed_form_in_use
+        if closed_form is None or not self._numba_available():
+            return step
+        kernel = closed_form.period_kernel()
+        n_steps = compute_n_steps(duration_s, integration_step_s,
+                                  what="duration_s / integration_step_s")
+        h = duration_s / n_steps
+        friction = np.array([self.viscous_friction_nms, self.coulomb_friction_pos_nm,
+                             self.coulomb_friction_neg_nm], dtype=float)
+        size = 2 * self.n_joints
+
+        def compiled_step(state, effort):
+            state = np.asarray(state, dtype=float)
+            if state.shape != (size,):
+                raise DimensionError(f"state: expected ({size},) instead of {state.shape}")
+            out = np.empty(size)
+            kernel(state, self.saturate(np.asarray(effort, dtype=float)), friction, n_steps, h,
+                   out)
+            return out
+
+        compiled_step(np.zeros(size), np.zeros(self.n_joints))     # compile now
+        return compiled_step
+
+    @staticmethod
+    def _numba_available() -> bool:
+        try:
+            import numba  # noqa: F401
+        except ImportError:
+            return False
+        return True
 
     def acceleration(self, q, qd, effort):
         q, qd, effort = (np.asarray(a, dtype=float) for a in (q, qd, effort))

@@ -42,7 +42,7 @@ from std_msgs.msg import Float64MultiArray
 
 from cell_controller.ros import common as rc
 from cell_tables.errors import ConfigError, DimensionError
-from cell_tables.models import MODEL_KINDS, model_from_file, simulate
+from cell_tables.models import MODEL_KINDS, model_from_file
 from cell_tables.timing import compute_n_steps
 
 
@@ -86,9 +86,6 @@ class SimPlant(Node):
                                f"tables' is a model mismatch)", read_only=True)
             overrides[field.name] = tuple(value) if isinstance(default, tuple) else value
         self.model = base.with_params(**overrides)
-        # The same dynamics on the model's fastest single-state evaluation (the PUMA's closed
-        # form under numba: ~10× the numpy form for one state, which set the lockstep pace).
-        self._stepping_model = self.model.small_batch_model()
         n = self.model.n_joints
         q0 = rc.declare(self, "initial_position", [0.0] * n, "initial joint positions (rad)",
                         read_only=True)
@@ -106,10 +103,11 @@ class SimPlant(Node):
         compute_n_steps(self.publish_period_s, self.integration_step_s,
                         what="publish_period_s / integration_step_s")
         self.period_ns = int(round(self.publish_period_s * 1e9))
-        # One period integrated now, and dropped: a compiled evaluation (numba) compiles at its
-        # first call, seconds that belong to start-up, not to the first command's callback.
-        simulate(self._stepping_model, np.zeros(2 * n), np.zeros(n), self.publish_period_s,
-                 self.integration_step_s)
+        # One period per call on the model's fastest single-state evaluation (the arm's closed
+        # form: one compiled RK4 call, ~100× its per-stage calls, which set the lockstep pace),
+        # compiled here at start-up, not in the first command's callback.
+        self._integrate_period = self.model.small_batch_model().period_integrator(
+            self.publish_period_s, self.integration_step_s)
         self.lockstep = rc.declare(self, "lockstep", False,
                                    "simulated time on /clock, one step per command",
                                    read_only=True)
@@ -265,8 +263,7 @@ class SimPlant(Node):
 
     # ----------------------------------------------------------------- stepping
     def _integrate(self, effort):
-        state = simulate(self._stepping_model, self.state, effort, self.publish_period_s,
-                         self.integration_step_s)
+        state = self._integrate_period(self.state, effort)
         if np.all(np.isfinite(state)):
             self.state = state
         else:                      # never publish a non-finite state: stay where it was
