@@ -4,11 +4,14 @@ Usage::
 
     bringup --tables T.npz --tasks config/tasks.yaml [--record run.mcap] [--plots DIR]
             [--plant-mass-kg 1.15 --plant-friction-nms 0.2] [--policy nominal] [--real-time]
-            [--executor single|events]
+            [--executor events|single]
 
-The nodes are composed in one executor (as ros2/examples ``composed.py``): rclpy's
-SingleThreadedExecutor, or with ``--executor events`` rclpy.experimental's EventsExecutor; the
-plant runs in lockstep simulated time unless ``--real-time``. Prints a per-task summary and
+The nodes are composed in one executor (as ros2/examples ``composed.py``): rclpy.experimental's
+EventsExecutor (the default: its C++ event queue dispatches a callback in a fraction of the
+SingleThreadedExecutor's time, which rebuilds a wait set over every entity of the five nodes
+at each spin: the PUMA's lockstep 3.1× against 1.1× real time, 6.6 against 1.8 plant seconds
+per CPU second; a test runs both and gets the same run bit for bit), or with ``--executor
+single`` the SingleThreadedExecutor; the plant runs in lockstep simulated time unless ``--real-time``. Prints a per-task summary and
 exits 0 when every task succeeded. Start it with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (the
 repository's scripts do).
 """
@@ -209,9 +212,9 @@ def main(argv=None) -> int:
                              "moves and print them beside this run")
     parser.add_argument("--real-time", action="store_true", help="wall-clock plant, no lockstep")
     parser.add_argument("--wall-timeout-s", type=float, default=600.0)
-    parser.add_argument("--executor", choices=sorted(EXECUTORS), default="single",
-                        help="single (SingleThreadedExecutor, default) or events "
-                             "(rclpy.experimental.EventsExecutor)")
+    parser.add_argument("--executor", choices=sorted(EXECUTORS), default="events",
+                        help="events (rclpy.experimental.EventsExecutor, default) or single "
+                             "(SingleThreadedExecutor)")
     args = parser.parse_args(argv)
     try:
         model = table_meta(args.tables)["model"]
