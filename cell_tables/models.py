@@ -119,17 +119,9 @@ def model_from_config(kind: str, params: dict) -> Model:
 def _read_yaml_mapping(path, what):
     """(path, mapping) of a YAML file of ``what``; a relative ``path`` is relative to the
     package's ``config/`` folder."""
-    import yaml
-
-    from .resources import config_path
+    from .resources import config_path, read_yaml_mapping
     path = config_path(path)
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f"{path}: cannot read {what}: {exc}") from None
-    if not isinstance(doc, dict):
-        raise ConfigError(f"{path}: expected a mapping of {what} instead of {doc!r}")
-    return path, doc
+    return path, read_yaml_mapping(path, what)
 
 
 def model_from_file(path) -> Model:

@@ -38,6 +38,22 @@ ROBOT_FILES = {"pendulum": ("nodes.yaml", "tasks.yaml"),
                "puma560": ("puma560_nodes.yaml", "puma560_tasks.yaml")}
 
 
+def read_yaml_mapping(path, what: str):
+    """The mapping a YAML file holds; an unreadable file or anything but a mapping at the top
+    level raises :class:`ConfigError` naming the file and ``what`` it should hold."""
+    import yaml
+
+    from .errors import ConfigError
+    path = Path(path)
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f"{path}: cannot read {what}: {exc}") from None
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{path}: expected a mapping of {what} instead of {doc!r}")
+    return doc
+
+
 def robot_name(model_kind: str, model_params: dict | None = None) -> str:
     """The robot a model is: its URDF file's stem for a ``serial_arm`` (``puma560``), else
     its kind (``pendulum``). ``model_params``: the model's :meth:`params` (a table file's)."""

@@ -245,13 +245,16 @@ def _seeded_states_and_targets(seed, n):
     ({}, dict(usable_acceleration_rads2=(30.0, 20.0, 45.0))),
     ({}, dict(acceleration_margin=0.7, kp=(2500.0, 4900.0, 6400.0), kd=(80.0, 100.0, 120.0)))])
 def test_the_fused_single_state_effort_is_the_numpy_path(arm, plant_params, fields):
+    _assert_fused_is_the_numpy_path(arm.with_params(**plant_params),
+                                    TimeOptimalServoGains(**fields), seed=21, n_states=300)
+
+
+def _assert_fused_is_the_numpy_path(plant, gains, *, seed, n_states):
     # Oracle: the numpy path (fused=False), batched over all the states at once.
-    plant = arm.with_params(**plant_params)
-    gains = TimeOptimalServoGains(**fields)
     fused = TimeOptimalServoController(plant, gains)
     numpy_path = TimeOptimalServoController(plant, gains, fused=False)
     assert fused.fused and not numpy_path.fused
-    pairs = _seeded_states_and_targets(21, 300)
+    pairs = _seeded_states_and_targets(seed, n_states)
     states, targets = (np.array(a) for a in zip(*pairs))
     expected = numpy_path.efforts((states[:, :3], states[:, 3:]),
                                   (targets[:, :3], targets[:, 3:]))
@@ -266,18 +269,8 @@ def test_the_fused_kernel_serves_any_three_joint_arm():
     # The UR5 (its vendored URDF, the wrist locked): a closed form nobody here wrote, fused
     # the same way; oracle as above, the numpy path.
     from cell_tables.models import model_from_file
-    plant = model_from_file("robots/ur5.yaml").with_params(**FRICTION)
-    fused = TimeOptimalServoController(plant, TimeOptimalServoGains())
-    numpy_path = TimeOptimalServoController(plant, TimeOptimalServoGains(), fused=False)
-    assert fused.fused and not numpy_path.fused
-    pairs = _seeded_states_and_targets(22, 200)
-    states, targets = (np.array(a) for a in zip(*pairs))
-    expected = numpy_path.efforts((states[:, :3], states[:, 3:]),
-                                  (targets[:, :3], targets[:, 3:]))
-    efforts = np.array([fused.effort(state, target) for state, target in pairs])
-    np.testing.assert_allclose(efforts, expected, rtol=0.0, atol=1e-9)
-    saturated = np.isclose(np.abs(efforts), plant.effort_limits)
-    assert saturated.any() and (~saturated).any()
+    _assert_fused_is_the_numpy_path(model_from_file("robots/ur5.yaml").with_params(**FRICTION),
+                                    TimeOptimalServoGains(), seed=22, n_states=200)
 
 
 def test_only_the_closed_form_with_coupling_none_is_fused(arm):

@@ -12,9 +12,8 @@ import dataclasses
 import math
 from pathlib import Path
 
-import yaml
-
 from ..errors import ConfigError
+from ..resources import read_yaml_mapping
 
 #: Top-level keys of a task file.
 _KEYS = ("configurations", "move_range_rad", "moves")
@@ -87,12 +86,7 @@ def load_puma_tasks(path=None, position_limits_rad=None) -> PumaTaskSet:
         from ..models import model_from_file
         position_limits_rad = model_from_file("puma560.yaml").position_limits_rad
     lo_limits, hi_limits = (tuple(float(x) for x in v) for v in position_limits_rad)
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f"{path}: cannot read task file: {exc}") from exc
-    if not isinstance(doc, dict):
-        raise ConfigError(f"{path}: expected a mapping at the top level")
+    doc = read_yaml_mapping(path, "a task file")
     unknown = sorted(set(doc) - set(_KEYS) - set(_PLANNER_KEYS))
     if unknown:
         raise ConfigError(f"{path}: unknown key(s) {unknown}; expected {sorted(_KEYS)} and "
