@@ -27,6 +27,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, ShutdownException
 from rclpy.parameter import Parameter
 
+from cell_controller.core.period_budget import freeze_heap
 from cell_controller.nodes.fine_motion import FineMotionNode
 from cell_controller.nodes.cell_controller import CellControllerNode
 from cell_controller.nodes.task_planner import TaskPlanner
@@ -239,6 +240,7 @@ def main(argv=None) -> int:
         print(f"bringup: error: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
+    freeze_heap()              # as run_node does for a node on its own (period_budget)
     t0, cpu0 = time.monotonic(), time.process_time()
     finished = False
     try:

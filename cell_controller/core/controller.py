@@ -235,6 +235,10 @@ class CellController:
         self._slot, self.target_cell = slot, cell
         self.target_state = tuple(float(x) for x in target_state)
         self.phase = Phase.MOVING
+        # One look-up now builds the target's schedule rows (a table may build them lazily):
+        # here, not in the first period's decision, and before the node freezes its heap.
+        self._schedules.lookup(slot, cell, self._schedules.fresh_prev_slot,
+                               self._schedules.fresh_switches)
         return TargetStatus.ACCEPTED
 
     def effort_of(self, input_index: int) -> tuple:

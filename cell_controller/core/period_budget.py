@@ -4,11 +4,17 @@ A node's state callback must finish within the controller period, or the next st
 the command is late. Each node keeps a :class:`PeriodBudget`, records every state callback's
 wall time in it, logs an overrun when one happens and reports the counts in its diagnostics,
 so an overrun is never silent.
+
+:func:`freeze_heap` keeps the garbage collector out of the period: a full collection
+traverses every container alive, and the PUMA's tables hold ~10⁶ list items once a target is
+taken up (a full collection then takes ~55 ms, five periods). Frozen objects are never
+traversed again, so the nodes freeze the heap once they are built and after each target.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import gc
 import math
 
 from cell_tables.errors import ConfigError
@@ -46,4 +52,11 @@ class PeriodBudget:
                 "period_ms": f"{self.period_s * 1e3:.3f}"}
 
 
-__all__ = ["PeriodBudget"]
+def freeze_heap() -> None:
+    """Move every object alive now into the collector's permanent generation (``gc.freeze``:
+    O(1), nothing is collected or copied): called outside the period-critical callbacks, when
+    a node is built and when a target has been taken up."""
+    gc.freeze()
+
+
+__all__ = ["PeriodBudget", "freeze_heap"]

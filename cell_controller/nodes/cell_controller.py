@@ -41,7 +41,7 @@ from trajectory_msgs.msg import JointTrajectory
 from cell_controller.core.controller import CellController
 from cell_controller.core.joint_io import StateError, state_from_named
 from cell_controller.core.limits import StateLimits
-from cell_controller.core.period_budget import PeriodBudget
+from cell_controller.core.period_budget import PeriodBudget, freeze_heap
 from cell_controller.core.supervisor import (STATUS_KEYS, Command, Handoff, ReleaseRequest,
                                              Status, Supervisor)
 from cell_controller.ros import common as rc
@@ -264,6 +264,7 @@ class CellControllerNode(Node):
             target, error = None, str(exc)
         self._guarded(self.supervisor.on_target, stamp_ns, target, target_id, time.monotonic(),
                       error)
+        freeze_heap()          # the target's schedule rows, built just now (period_budget)
 
     def _on_incompatible_target_qos(self, _info):
         self.get_logger().debug("a volatile target publisher: heard on the volatile "

@@ -30,6 +30,7 @@ import time
 import numpy as np
 
 from cell_controller.core.fine_motion_laws import make_fine_motion, make_gains, with_period
+from cell_controller.core.period_budget import freeze_heap
 from cell_controller.offline.closed_loop import (SIGN_DEADBAND, LoopSettings, RatioSummary,
                                                  cell_mapping_factory, outcome_sign_changes,
                                                  ratios_to_optimum, run_tasks)
@@ -103,6 +104,7 @@ class Timed:
 
     def reset(self, target_state) -> None:
         self.controller.reset(target_state)
+        freeze_heap()          # as the nodes do once a target is taken up (period_budget)
 
     def effort(self, t_s, state):
         started = time.perf_counter_ns()

@@ -16,6 +16,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
+from cell_controller.core.period_budget import freeze_heap
 from cell_tables.errors import CellMappingError, ConfigError
 
 # Topic names, relative: a namespace (``--ros-args -r __ns:=/arm1``) or a remap puts two
@@ -262,6 +263,7 @@ def run_node(node_factory, args=None, until=None, usage: str | None = None) -> i
     try:
         node = node_factory()
         executor = make_executor(getattr(node, "executor_kind", "single_threaded"))
+        freeze_heap()          # the tables and the node, out of the collector's reach
     except CellMappingError as exc:  # start-up misconfiguration: say why, exit non-zero
         rclpy.logging.get_logger("cell_mapping_control").fatal(str(exc))
         rclpy.try_shutdown()
