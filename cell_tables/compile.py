@@ -1,12 +1,19 @@
-"""The compile command: config → cells → transitions → schedules → table file + reports.
+"""The compile command of a one-joint robot: config → swath → transitions → schedules → file.
 
 Usage::
 
     compile_tables --config config/pendulum.yaml --out-dir build/tables
 
-writes the table file, ``transitions_report.csv`` (Table-1-like), ``task_schedules.csv``
-(every start → target of the task: steps, switches, cell sequence, continuous optimum) and
-``cells.png`` (cells and swath trajectories in the (q, q̇) plane).
+The tables are compiled by the sparse, dimension-generic pipeline (:mod:`cell_tables.sparse`,
+the PUMA's too) and written in its table format (:mod:`cell_tables.sparse.tablefile`). The
+swath's samples are the one-switch time-optimal trajectories between rest positions every
+``swath.rest_spacing_rad`` over the position range; with ``schedules.rest_targets:
+every_cell`` every position cell centre of the range is a rest target, so any rest target in
+the range is served. Besides the table file the command writes ``task_schedules.csv`` (every
+task: the expected time from its start cell, and T* from :mod:`cell_tables.optimum`) and
+``cells.png`` (cells and task trajectories in the (q, q̇) plane). The transitions are not kept
+(the sparse pipeline stores none), so there is no Table-1-like transitions report; the paper's
+Table 1 is checked by ``paper_check``.
 """
 
 from __future__ import annotations
@@ -23,14 +30,15 @@ import numpy as np
 
 from .cells import SINK
 from .config import CompileConfig, load_compile_config
-from .design import design_rest_cells, design_swath_cells, rest_to_rest_trajectories
+from .design import position_centres, rest_to_rest_trajectories
 from .errors import CellMappingError, ConfigError
 from .moves import compile_moves, snap_bang_bang_to_grid
 from .optimum import OneJointDynamics, rest_to_rest_optimum
-from .schedules import (UNREACHABLE, PlanStatus, compile_expected_time_schedules,
-                        compile_generalized_schedules, compile_schedules)
-from .tablefile import CellMapTables, save_tables
-from .transitions import TransitionTable
+from .schedules import UNREACHABLE, PlanStatus
+from .sparse.design import min_position_spacing
+from .sparse.pipeline import compile_sparse_tables
+from .sparse.tablefile import save_sparse_tables
+from .tablefile import CellMapTables
 
 _log = logging.getLogger(__name__)
 
@@ -39,7 +47,7 @@ class UnreachableTaskError(CellMappingError):
     """The compiled tables leave some task of the design unreachable.
 
     ``tasks`` lists (start_rad, target_rad, policy) of every unreachable task; the message
-    names them all (e.g. a Δt too small for the cells' simple cell mapping).
+    names them all.
     """
 
     def __init__(self, tasks, hint=""):
@@ -67,27 +75,40 @@ def task_pairs(config: CompileConfig, tasks=None) -> list[tuple[float, float]]:
             else (float(t[0]), float(t[1])) for t in tasks]
 
 
-def rest_target_sets(grid, target_positions, radius_rad: float) -> list[list[int]]:
-    """Per target position: the cells of the rest velocity row (the velocity cell holding
-    q̇ = 0) whose position centres lie within ``radius_rad`` of it (at least its own cell)."""
-    q_centres = 0.5 * (grid.edges[0][1:] + grid.edges[0][:-1])
-    v_row = int(np.searchsorted(grid.edges[1], 0.0, side="right") - 1)
-    sets = []
-    for q in target_positions:
-        near = np.flatnonzero(np.abs(q_centres - q) <= radius_rad + 1e-9)
-        cells = {int(grid.box_to_cell[i * grid.strides[0] + v_row * grid.strides[1]])
-                 for i in near} | {rest_cell(grid, q)}
-        sets.append(sorted(cells - {SINK}))
-    return sets
+def swath_samples(model, position_range_rad, rest_spacing_rad: float) -> np.ndarray:
+    """(K, 2) states of the one-switch time-optimal trajectories between every two rest
+    positions ``rest_spacing_rad`` apart (at most) over ``position_range_rad``: the swath's
+    samples (:func:`cell_tables.sparse.design.design_swath`)."""
+    low, high = position_range_rad
+    rests = np.linspace(low, high, int(np.ceil((high - low) / rest_spacing_rad - 1e-9)) + 1)
+    return np.vstack([t.states for t in rest_to_rest_trajectories(model, rests, rests)])
+
+
+def rest_positions(config: CompileConfig, target_positions, position_range_rad) -> list:
+    """The rest targets' positions (rad): the task targets, and with ``rest_targets:
+    every_cell`` every position cell centre in ``position_range_rad`` (the centres the swath's
+    axis puts there, :func:`cell_tables.design.position_centres`, the task targets among
+    them)."""
+    if config.rest_targets == "task":
+        return sorted(target_positions)
+    if config.rest_targets != "every_cell":
+        raise ConfigError(f"rest_targets: expected 'every_cell' or 'task' instead of "
+                          f"{config.rest_targets!r}")
+    low, high = position_range_rad
+    centres = position_centres(np.asarray(sorted(target_positions), float), low, high,
+                               spacing_rad=config.spec.position_spacing_rad[0],
+                               min_spacing_rad=min_position_spacing(config.spec, 0),
+                               margin_rad=0.0)
+    return [float(c) for c in centres if low - 1e-9 <= c <= high + 1e-9]
 
 
 def compile_tables(config: CompileConfig, progress=None, *, tasks=None
                    ) -> tuple[CellMapTables, list]:
-    """Run the whole offline pipeline; returns the tables and the swath trajectories.
+    """Run the whole offline pipeline; returns the tables and the tasks' trajectories.
 
     ``tasks``: the rest-to-rest tasks to compile for (pairs or a tasksets.TaskSet; default:
-    the configuration's trips). With ``cells.kind: rest_to_rest`` and ``target_cells: task``
-    every task target gets a position cell centred on it and a target set of its own.
+    the configuration's trips); every task target is a rest target (a position cell centred on
+    it, a target set of its own), and the swath spans the range and the tasks' positions.
     ``progress(stage_name)`` is called as each stage begins (for a progress display).
     Raises :class:`UnreachableTaskError` if a task's start cannot reach its target.
     """
@@ -96,65 +117,38 @@ def compile_tables(config: CompileConfig, progress=None, *, tasks=None
         if progress is not None:
             progress(name)
 
+    if config.model.n_joints != 1:
+        raise ConfigError(f"{config.source}: this configuration form is for one joint; "
+                          f"{config.model.kind} has {config.model.n_joints}")
     pairs = task_pairs(config, tasks)
     if not pairs:
         raise ConfigError("no tasks to compile for")
     target_positions = sorted({b for _, b in pairs})
+    low, high = config.resolved_position_range()
+    positions = [q for pair in pairs for q in pair]
+    low, high = min(low, *positions), max(high, *positions)
     stage("time-optimal swath trajectories")
-    trajectories = rest_to_rest_trajectories(config.model, config.starts_rad, config.targets_rad)
+    samples = swath_samples(config.model, (low, high), config.rest_spacing_rad)
+    trajectories = rest_to_rest_trajectories(config.model, config.starts_rad,
+                                             config.targets_rad)
     if config.return_trips:
         trajectories += rest_to_rest_trajectories(config.model, config.targets_rad,
                                                   config.starts_rad)
-    stage("cells")
-    if config.cell_kind == "rest_to_rest":
-        low, high = config.resolved_position_range()
-        grid, _ = design_rest_cells(config.model, (low, high), target_positions,
-                                    **config.cells)
-    else:
-        rest_points = [(q, 0.0) for q in config.starts_rad + config.targets_rad]
-        grid = design_swath_cells(trajectories, rest_points=rest_points, **config.cells)
-    stage("transitions")
-    transitions = TransitionTable.compute(config.model, grid, dt_cell_s=config.dt_cell_s,
-                                          integration_step_s=config.integration_step_s,
-                                          samples_per_axis=config.samples_per_axis,
-                                          mapping=config.mapping)
-    if config.target_cells == "all":
-        target_sets = [[c] for c in range(1, grid.n_cells + 1)]
-        target_states = grid.centres()[1:]
-    else:
-        target_sets = rest_target_sets(grid, target_positions,
-                                       config.target_position_radius_rad)
-        target_states = np.array([(q, 0.0) for q in target_positions])
-    stage("schedules")
-    schedules = None
-    if config.nominal:
-        schedules = compile_schedules(transitions, target_sets,
-                                      max_switches=config.max_switches,
-                                      forbidden_cells=config.forbidden_cells)
-    stage("generalized-mapping schedules")
-    if config.generalized_objective == "expected_time":
-        generalized = compile_expected_time_schedules(transitions, target_sets,
-                                                      forbidden_cells=config.forbidden_cells)
-    else:
-        generalized = compile_generalized_schedules(transitions, target_sets,
-                                                    discount=config.generalized_discount,
-                                                    forbidden_cells=config.forbidden_cells)
+    rest = np.array([(q, 0.0) for q in rest_positions(config, target_positions, (low, high))])
+    stage("cells, transitions and schedules")
     info = {"starts_rad": list(config.starts_rad), "targets_rad": list(config.targets_rad),
-            "tasks": [list(p) for p in pairs],
-            "start_cells": [rest_cell(grid, q) for q in config.starts_rad],
-            "target_cells": [rest_cell(grid, q) for q in config.targets_rad],
-            "samples_per_axis": config.samples_per_axis, "mapping": config.mapping,
-            "cell_kind": config.cell_kind, "config": config.source,
+            "tasks": [list(p) for p in pairs], "config": config.source,
+            "rest_targets": config.rest_targets, "position_range_rad": [low, high],
             "continuous_optimum_s": {f"{a}->{b}": t_s
                                      for (a, b), t_s in continuous_optima(
                                          config.model, trajectories).items()}}
-    tables = CellMapTables(model=config.model, dt_cell_s=config.dt_cell_s,
-                           integration_step_s=config.integration_step_s, grid=grid,
-                           transitions=transitions, schedules=schedules,
-                           generalized=generalized, info=info, target_states=target_states,
-                           store_transitions=config.store_transitions)
+    tables, _ = compile_sparse_tables(config.model, samples, rest, config.spec,
+                                      config.options, info=info)
+    tables.info.update(start_cells=[rest_cell(tables, q) for q in config.starts_rad],
+                       target_cells=[rest_cell(tables, q) for q in config.targets_rad])
     check_tasks_reachable(tables, pairs)
     if config.moves:
+        stage("compiled moves")
         tables = dataclasses.replace(tables, moves=one_joint_moves(tables, pairs))
     return tables, trajectories
 
@@ -190,35 +184,16 @@ def check_tasks_reachable(tables: CellMapTables, pairs) -> None:
     for start, target in pairs:
         start_cell = rest_cell(tables, start)
         slot = tables.slot_for_target((target, 0.0))
-        for policy, table in (("generalized", tables.generalized),
-                              ("nominal", tables.schedules)):
-            if table is None:
-                continue
-            if start_cell == SINK or slot is None:
-                bad.append((start, target, policy))
-                continue
-            u, steps, _ = table.lookup(slot, start_cell, table.fresh_prev_slot,
-                                       table.fresh_switches)
-            if steps != 0 and u == UNREACHABLE:
-                bad.append((start, target, policy))
+        if start_cell == SINK or slot is None:
+            bad.append((start, target, "generalized"))
+            continue
+        u, steps, _ = tables.generalized.lookup(slot, start_cell)
+        if steps != 0 and u == UNREACHABLE:
+            bad.append((start, target, "generalized"))
     if bad:
         raise UnreachableTaskError(
-            bad, hint=f"Δt = {tables.dt_cell_s} s with {tables.grid.n_cells} cells: the simple "
-            "cell mapping needs a Δt long enough to leave a cell; use the generalized "
-            "expected-time schedules, refine the cells or change Δt")
-
-
-def write_transitions_report(tables: CellMapTables, path) -> None:
-    """Table-1-like CSV: per cell, the nominal image and its percentage under each input."""
-    inputs = tables.model.bang_bang_inputs()
-    labels = ["_".join("p" if x > 0 else "m" for x in row) for row in inputs]
-    with Path(path).open("w", newline="") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(["cell"] + [f"{lab}_{col}" for lab in labels
-                                    for col in ("image", "pct")])
-        for cell_id, per_input in tables.transitions.report_rows():
-            writer.writerow([cell_id] + [x for image, pct in per_input
-                                         for x in (image, f"{pct:.0f}")])
+            bad, hint=f"Δt = {tables.dt_cell_s} s with {tables.grid.n_cells} cells: widen the "
+            "swath's margins, make the cells finer or change Δt")
 
 
 def continuous_optima(model, trajectories) -> dict:
@@ -236,8 +211,8 @@ def continuous_optima(model, trajectories) -> dict:
 def task_schedule_rows(tables: CellMapTables, trajectories) -> list[dict]:
     """Per task: the compiled schedule against the continuous optimum of the design step.
 
-    With nominal schedules, the nominal plan (steps, switches, cells); otherwise the
-    generalized schedules' expected time from the start cell (when the compile kept it).
+    The expected-time schedules' expected time from the start cell (when the compile kept
+    it: table files do not store it).
     The tasks are ``trajectories``' start → target pairs, or the tables' ``info["tasks"]``.
     """
     optimum = continuous_optima(tables.model, trajectories)
@@ -250,11 +225,6 @@ def task_schedule_rows(tables: CellMapTables, trajectories) -> list[dict]:
                "target_cell": rest_cell(tables, target_rad), "slot": slot}
         if slot is None or start == SINK:
             row.update(status=PlanStatus.UNREACHABLE.value, steps=0, time_s=0.0)
-        elif tables.schedules is not None:
-            plan = tables.schedules.plan(slot, start)
-            row.update(status=plan.status.value, steps=plan.steps,
-                       time_s=round(plan.steps * tables.dt_cell_s, 6), switches=plan.switches,
-                       cells=" ".join(map(str, plan.cells)))
         else:
             table = tables.generalized
             reached = bool(table.lookup(slot, start)[0] >= 0 or table.lookup(slot, start)[1] == 0)
@@ -310,17 +280,17 @@ def main(argv=None, *, prog="compile_tables") -> int:
     parser.add_argument("--config", required=True, help="compile configuration YAML")
     parser.add_argument("--out-dir", default=".", help="folder for the table file and reports")
     parser.add_argument("--no-plot", action="store_true", help="skip cells.png")
-    # Accepted so that one command line serves every robot; the dense pipeline takes its
-    # tasks from the configuration's `task` section and runs in this process.
+    # Accepted so that one command line serves every robot; a one-joint configuration takes
+    # its tasks from its `task` section and compiles in this process (seconds).
     parser.add_argument("--tasks", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--scheduler", default=None, help=argparse.SUPPRESS)
     parser.add_argument("-v", "--verbose", action="store_true")
     args = parser.parse_args(argv)
     for option in ("tasks", "scheduler"):
         if getattr(args, option) is not None:
-            parser.error(f"--{option}: {args.config} compiles through the dense pendulum "
-                         f"pipeline, which takes its tasks from the configuration's `task` "
-                         f"section and runs in one process")
+            parser.error(f"--{option}: {args.config} is a one-joint configuration, which "
+                         f"takes its tasks from its `task` section and compiles in one "
+                         f"process")
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     from tqdm import tqdm
@@ -330,7 +300,7 @@ def main(argv=None, *, prog="compile_tables") -> int:
         out_dir = Path(args.out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
-        with tqdm(total=6, desc="compile", unit="stage", file=sys.stderr,
+        with tqdm(total=4, desc="compile", unit="stage", file=sys.stderr,
                   disable=None) as bar:
             def progress(name):
                 bar.set_postfix_str(name)
@@ -338,8 +308,7 @@ def main(argv=None, *, prog="compile_tables") -> int:
 
             tables, trajectories = compile_tables(config, progress)
             compile_s = time.perf_counter() - t0
-            table_path = save_tables(tables, out_dir / config.table_file)
-            write_transitions_report(tables, out_dir / "transitions_report.csv")
+            table_path = save_sparse_tables(tables, out_dir / config.table_file)
             rows = task_schedule_rows(tables, trajectories)
             with (out_dir / "task_schedules.csv").open("w", newline="") as handle:
                 fields = list(dict.fromkeys(k for r in rows for k in r))
@@ -356,11 +325,10 @@ def main(argv=None, *, prog="compile_tables") -> int:
           f"{compile_s:.2f} s → {table_path} ({table_path.stat().st_size / 1024:.0f} KiB)")
     ratios = [r["time_s"] / r["continuous_optimum_s"] for r in rows
               if r["steps"] and r.get("continuous_optimum_s")]
-    kind = "nominal" if tables.schedules is not None else "expected"
     print(f"task: {reached}/{len(rows)} start→target pairs reachable"
-          + (f"; {kind} time / design-step optimum: median {np.median(ratios):.3f}, worst "
+          + (f"; expected time / design-step optimum: median {np.median(ratios):.3f}, worst "
              f"{max(ratios):.3f}" if ratios else ""))
-    print(f"reports: {out_dir / 'transitions_report.csv'}, {out_dir / 'task_schedules.csv'}"
+    print(f"reports: {out_dir / 'task_schedules.csv'}"
           + ("" if args.no_plot else f", {out_dir / 'cells.png'}"))
     return 0
 

@@ -1,4 +1,11 @@
-"""Compile configuration from YAML; a misspelt or unknown key is an error naming key and file."""
+"""Compile configuration of a one-joint robot (``config/pendulum.yaml``) from YAML.
+
+The tables are compiled by the sparse, dimension-generic pipeline (:mod:`cell_tables.sparse`),
+so the sections name its inputs: the swath (:class:`cell_tables.sparse.design.SwathSpec`), the
+transitions and schedules (:class:`cell_tables.sparse.pipeline.SparseCompileOptions`). Per-joint
+values are lists with one entry per joint. Every key is required; a misspelt or unknown key
+is an error naming the key and the file.
+"""
 
 from __future__ import annotations
 
@@ -10,61 +17,72 @@ import yaml
 
 from .errors import ConfigError
 from .models import Model, model_from_config
+from .sparse.design import SwathSpec
+from .sparse.pipeline import SparseCompileOptions
 
-#: Cell designs (``cells.kind``) and the keys each one takes besides ``kind``.
-CELL_KINDS = {
-    # Every rest-to-rest move in the position range: a position centre on every task target,
-    # velocity finest at rest (the default, with Δt = the controller period).
-    "rest_to_rest": {"position_spacing_rad": float, "min_position_spacing_rad": float,
-                     "velocity_zero_width_rads": float, "velocity_spacing_rads": float,
-                     "position_margin_rad": float, "velocity_margin_cells": int},
-    # The first design: the task trips' trajectories, velocity centres at |q̇| quantiles.
-    "trajectory_quantiles": {"position_spacing_rad": float, "velocity_levels": int,
-                             "swath_margin_cells": int},
+#: schedules.rest_targets: which rest positions get a target set of their own.
+REST_TARGETS = (
+    "every_cell",   # every position-cell centre in the range (the task targets among them)
+    "task",         # the task targets only
+)
+
+class _PerJoint:
+    """Schema marker: a list of one number ≥ 0 per joint."""
+
+
+_PER_JOINT = _PerJoint
+_OPTIONAL_LIST = (list, type(None))
+_SCHEMA = {
+    "model": {"kind": str, "params": dict},
+    "timing": {"dt_cell_s": float, "integration_step_s": float},
+    "task": {"starts_rad": list, "targets_rad": list, "return_trips": bool,
+             "position_range_rad": _OPTIONAL_LIST},
+    "swath": {"rest_spacing_rad": float, "position_spacing_rad": _PER_JOINT,
+              "min_position_spacing_rad": _PER_JOINT, "velocity_spacing_rads": _PER_JOINT,
+              "velocity_zero_width_rads": _PER_JOINT, "position_margin_rad": _PER_JOINT,
+              "velocity_margin_rads": _PER_JOINT, "rest_position_radius_rad": _PER_JOINT,
+              "rest_velocity_radius_rads": _PER_JOINT},
+    "transitions": {"n_samples": int, "seed": int},
+    "schedules": {"rest_targets": str, "target_position_radius_rad": _PER_JOINT,
+                  "target_velocity_radius_rads": _PER_JOINT, "exit_accel_rad_s2": _PER_JOINT,
+                  "exit_penalty_steps": float, "moves": bool},
+    "output": {"table_file": str},
 }
-GENERALIZED_OBJECTIVES = ("expected_time", "discounted_arrival")
-TARGET_CELLS = ("all", "task")
-MAPPINGS = ("interpolation", "samples")
+#: Swath keys that are no SwathSpec field.
+_SWATH_ONLY = ("rest_spacing_rad",)
 
 
 @dataclasses.dataclass(frozen=True)
 class CompileConfig:
     """What the compile command needs (units in the names; see ``config/pendulum.yaml``).
 
-    ``cells`` holds the keys of ``CELL_KINDS[cell_kind]``. ``position_range_rad`` is the range
-    of rest positions the swath serves (None: the span of the starts and targets).
-    ``target_cells``: ``"task"`` makes one target set per task target, the rest-velocity cells
-    whose position centres lie within ``target_position_radius_rad`` of it; ``"all"`` makes
-    every cell a target set of its own.
+    ``position_range_rad`` is the range of rest positions the swath serves (None: the span of
+    the starts and targets). ``rest_spacing_rad``: the swath's samples are the one-switch
+    time-optimal trajectories between rest positions this far apart over the range.
+    ``rest_targets``: :data:`REST_TARGETS`. ``spec`` and ``options`` are the sparse
+    pipeline's (``options`` without where the chunks run).
     """
 
     model: Model
-    dt_cell_s: float
-    integration_step_s: float
     starts_rad: tuple
     targets_rad: tuple
-    return_trips: bool           # also design the swath for target → start trips
+    return_trips: bool           # also the target → start trips
     position_range_rad: tuple | None
-    cell_kind: str
-    cells: dict
-    mapping: str                 # generalized mapping: "interpolation" or "samples"
-    samples_per_axis: int
-    nominal: bool                # also compile the simple-cell-mapping schedules
-    max_switches: int | None
-    generalized_objective: str   # "expected_time" or "discounted_arrival"
-    generalized_discount: float | None  # γ of "discounted_arrival"
-    target_cells: str
-    target_position_radius_rad: float
-    forbidden_cells: tuple
+    rest_spacing_rad: float
+    spec: SwathSpec
+    options: SparseCompileOptions
+    rest_targets: str
     table_file: str
-    store_transitions: bool      # keep the transition table in the file (reports, analysis)
     source: str = ""
     moves: bool = False          # compile every task's law on the Δt grid (cell_tables.moves)
 
-    # Old names, read by reports and tests.
     @property
-    def position_spacing_rad(self) -> float:
-        return self.cells["position_spacing_rad"]
+    def dt_cell_s(self) -> float:
+        return self.options.dt_cell_s
+
+    @property
+    def integration_step_s(self) -> float:
+        return self.options.integration_step_s
 
     def with_task(self, starts_rad, targets_rad, *, return_trips: bool = False,
                   position_range_rad=None) -> "CompileConfig":
@@ -82,23 +100,7 @@ class CompileConfig:
         return (min(positions), max(positions))
 
 
-_OPTIONAL_FLOAT = (float, type(None))
-_SCHEMA = {
-    "model": {"kind": str, "params": dict},
-    "timing": {"dt_cell_s": float, "integration_step_s": float},
-    "task": {"starts_rad": list, "targets_rad": list, "return_trips": bool,
-             "position_range_rad": (list, type(None))},
-    "cells": None,   # per kind: CELL_KINDS
-    "transitions": {"mapping": str, "samples_per_axis": int},
-    "schedules": {"nominal": bool, "max_switches": (int, type(None)),
-                  "generalized_objective": str, "generalized_discount": _OPTIONAL_FLOAT,
-                  "target_cells": str, "target_position_radius_rad": float,
-                  "forbidden_cells": list},
-    "output": {"table_file": str, "store_transitions": bool},
-}
-
-
-def _check_items(value, allowed, name, source):
+def _check_items(value, allowed, name, source, n_joints):
     unknown = sorted(set(value) - set(allowed))
     if unknown:
         raise ConfigError(f"{source}: unknown key(s) {unknown} in section {name!r}; "
@@ -108,33 +110,21 @@ def _check_items(value, allowed, name, source):
         raise ConfigError(f"{source}: missing key(s) {missing} in section {name!r}")
     for key, kind in allowed.items():
         item = value[key]
-        if kind in (float, _OPTIONAL_FLOAT) and isinstance(item, int) \
-                and not isinstance(item, bool):
+        if kind is float and isinstance(item, int) and not isinstance(item, bool):
             item = value[key] = float(item)
+        if kind is _PER_JOINT:
+            kind = list
         if not isinstance(item, kind) or (isinstance(item, bool) and kind is not bool):
             raise ConfigError(f"{source}: {name}.{key} = {item!r} is not of type {kind}")
         if isinstance(item, float) and not math.isfinite(item):
             raise ConfigError(f"{source}: {name}.{key} must be finite, got {item!r}")
-    return value
-
-
-def _section(doc, name, source):
-    value = doc.get(name)
-    if not isinstance(value, dict):
-        raise ConfigError(f"{source}: section {name!r} is missing or not a mapping")
-    if name == "cells":
-        value = dict(value)
-        kind = value.pop("kind", None)
-        if kind not in CELL_KINDS:
-            raise ConfigError(f"{source}: cells.kind must be one of {sorted(CELL_KINDS)}, got "
-                              f"{kind!r}")
-        return kind, _check_items(value, CELL_KINDS[kind], name, source)
-    return _check_items(dict(value), _SCHEMA[name], name, source)
-
-
-def _choice(value, choices, key, source):
-    if value not in choices:
-        raise ConfigError(f"{source}: {key} must be one of {list(choices)}, got {value!r}")
+        if allowed[key] is _PER_JOINT:
+            if len(item) != n_joints or not all(
+                    isinstance(x, (int, float)) and not isinstance(x, bool)
+                    and math.isfinite(x) and x >= 0 for x in item):
+                raise ConfigError(f"{source}: {name}.{key}: expected {n_joints} finite "
+                                  f"number(s) ≥ 0 (one per joint) instead of {item!r}")
+            value[key] = tuple(float(x) for x in item)
     return value
 
 
@@ -150,24 +140,34 @@ def load_compile_config(path) -> CompileConfig:
     unknown = sorted(set(doc) - set(_SCHEMA))
     if unknown:
         raise ConfigError(f"{path}: unknown section(s) {unknown}; expected {sorted(_SCHEMA)}")
-    # schedules.moves may be left out (files written before it existed): no compiled moves.
-    moves = doc.get("schedules", {}).pop("moves", False) if isinstance(
-        doc.get("schedules"), dict) else False
-    if not isinstance(moves, bool):
-        raise ConfigError(f"{path}: schedules.moves = {moves!r} is not of type bool")
-    s = {name: _section(doc, name, path) for name in _SCHEMA}
-    cell_kind, cells = s["cells"]
-    sched = s["schedules"]
-    _choice(sched["target_cells"], TARGET_CELLS, "schedules.target_cells", path)
-    _choice(sched["generalized_objective"], GENERALIZED_OBJECTIVES,
-            "schedules.generalized_objective", path)
-    _choice(s["transitions"]["mapping"], MAPPINGS, "transitions.mapping", path)
-    if sched["generalized_objective"] == "discounted_arrival" \
-            and sched["generalized_discount"] is None:
-        raise ConfigError(f"{path}: schedules.generalized_discount is required with "
-                          f"generalized_objective 'discounted_arrival'")
-    if sched["target_position_radius_rad"] < 0:
-        raise ConfigError(f"{path}: schedules.target_position_radius_rad must be ≥ 0")
+    for name in _SCHEMA:
+        if not isinstance(doc.get(name), dict):
+            raise ConfigError(f"{path}: section {name!r} is missing or not a mapping")
+    model_doc = _check_items(dict(doc["model"]), _SCHEMA["model"], "model", path, 0)
+    try:
+        model = model_from_config(model_doc["kind"], model_doc["params"])
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from exc
+    n = model.n_joints
+    s = {name: _check_items(dict(doc[name]), _SCHEMA[name], name, path, n)
+         for name in _SCHEMA if name != "model"}
+    sched, swath = s["schedules"], s["swath"]
+    if sched["rest_targets"] not in REST_TARGETS:
+        raise ConfigError(f"{path}: schedules.rest_targets must be one of {list(REST_TARGETS)}, "
+                          f"got {sched['rest_targets']!r}")
+    for key in ("position_spacing_rad", "min_position_spacing_rad", "velocity_spacing_rads",
+                "velocity_zero_width_rads"):
+        if min(swath[key]) <= 0:
+            raise ConfigError(f"{path}: swath.{key} must be > 0, got {list(swath[key])}")
+    if swath["rest_spacing_rad"] <= 0:
+        raise ConfigError(f"{path}: swath.rest_spacing_rad must be > 0")
+    if any(m > p for m, p in zip(swath["min_position_spacing_rad"],
+                                 swath["position_spacing_rad"])):
+        raise ConfigError(f"{path}: swath.min_position_spacing_rad "
+                          f"{list(swath['min_position_spacing_rad'])} must not exceed "
+                          f"position_spacing_rad {list(swath['position_spacing_rad'])}")
+    if s["transitions"]["n_samples"] < 1:
+        raise ConfigError(f"{path}: transitions.n_samples must be ≥ 1")
     position_range = s["task"]["position_range_rad"]
     if position_range is not None:
         if len(position_range) != 2 or not all(isinstance(x, (int, float))
@@ -176,24 +176,22 @@ def load_compile_config(path) -> CompileConfig:
             raise ConfigError(f"{path}: task.position_range_rad must be [low, high] with "
                               f"low < high, got {position_range!r}")
         position_range = tuple(float(x) for x in position_range)
-    try:
-        model = model_from_config(s["model"]["kind"], s["model"]["params"])
-    except ConfigError as exc:
-        raise ConfigError(f"{path}: {exc}") from exc
+    timing = s["timing"]
+    options = SparseCompileOptions(
+        dt_cell_s=timing["dt_cell_s"], integration_step_s=timing["integration_step_s"],
+        n_samples=s["transitions"]["n_samples"], seed=s["transitions"]["seed"],
+        max_dwell_steps=1,
+        target_position_radius_rad=sched["target_position_radius_rad"],
+        target_velocity_radius_rads=sched["target_velocity_radius_rads"],
+        exit_accel_rad_s2=sched["exit_accel_rad_s2"],
+        exit_penalty_steps=sched["exit_penalty_steps"], exit_halo_cells=0.0,
+        halo_penalty_steps=0.0, refine_passes=0, growth_rounds=0, workers=0, progress=False)
+    spec = SwathSpec(**{k: v for k, v in swath.items() if k not in _SWATH_ONLY},
+                     rest_split_levels=(0,) * n)
     return CompileConfig(
-        model=model, dt_cell_s=s["timing"]["dt_cell_s"],
-        integration_step_s=s["timing"]["integration_step_s"],
-        starts_rad=tuple(float(x) for x in s["task"]["starts_rad"]),
+        model=model, starts_rad=tuple(float(x) for x in s["task"]["starts_rad"]),
         targets_rad=tuple(float(x) for x in s["task"]["targets_rad"]),
         return_trips=s["task"]["return_trips"], position_range_rad=position_range,
-        cell_kind=cell_kind, cells=cells,
-        mapping=s["transitions"]["mapping"],
-        samples_per_axis=s["transitions"]["samples_per_axis"],
-        nominal=sched["nominal"], max_switches=sched["max_switches"],
-        generalized_objective=sched["generalized_objective"],
-        generalized_discount=sched["generalized_discount"],
-        target_cells=sched["target_cells"],
-        target_position_radius_rad=sched["target_position_radius_rad"],
-        forbidden_cells=tuple(int(c) for c in sched["forbidden_cells"]),
-        table_file=s["output"]["table_file"],
-        store_transitions=s["output"]["store_transitions"], source=str(path), moves=moves)
+        rest_spacing_rad=swath["rest_spacing_rad"], spec=spec, options=options,
+        rest_targets=sched["rest_targets"], table_file=s["output"]["table_file"],
+        source=str(path), moves=sched["moves"])

@@ -26,6 +26,7 @@ import hashlib
 import io
 import json
 import logging
+import math
 import zipfile
 from pathlib import Path
 
@@ -116,17 +117,39 @@ class CellMapTables:
     def n_targets(self) -> int:
         return self.target_members.shape[0]
 
-    def slot_for_target(self, target_state):
-        """The target set serving ``target_state``: among the sets holding its cell, the one
-        whose compiled target state is nearest (None if no set holds the cell)."""
+    def slot_for_target(self, target_state, approach_from=None, tolerance_rad: float = 0.0):
+        """The target set serving ``target_state`` (None if no set holds its cell).
+
+        Among the sets holding its cell: without ``approach_from``, the one whose compiled
+        target state is nearest. With ``approach_from`` (the state the move starts from, q
+        then q̇), the directional rule: the nearest of those whose compiled target lies at or
+        beyond the target in the direction of approach on every joint (short of it by at most
+        ``tolerance_rad``), else the nearest. A set's near side is then within about half a
+        set of the target, so the arm arrives short of the target by less than the set's
+        half-width and fine motion finishes forward (on the pendulum's every-cell tables,
+        worst settled/T* on 100 random targets 1.33 → 1.11). Where one set holds the cell
+        (compiled targets far apart, as on the PUMA) that set serves, whatever the rule.
+        """
         slots = self._slots_of_cell.get(self.grid.cell_of(target_state))
         if not slots:
             return None
         if len(slots) == 1:
             return slots[0]
         targets = self._target_list
-        return min(slots, key=lambda s: sum((a - b) ** 2 for a, b in
-                                            zip(targets[s], target_state)))
+        if approach_from is None:
+            return min(slots, key=lambda s: sum((a - b) ** 2 for a, b in
+                                                zip(targets[s], target_state)))
+        n = len(target_state) // 2
+        direction = [math.copysign(1.0, t - a) if t != a else 0.0
+                     for t, a in zip(target_state[:n], approach_from[:n])]
+
+        def key(slot):
+            beyond = [(c - t) * d for c, t, d in zip(targets[slot][:n], target_state[:n],
+                                                     direction)]
+            short = any(x < -tolerance_rad - 1e-9 for x in beyond)
+            return (short, sum((a - b) ** 2 for a, b in zip(targets[slot], target_state)))
+
+        return min(slots, key=key)
 
     @property
     def joint_names(self):

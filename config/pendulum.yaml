@@ -1,5 +1,6 @@
-# Compile configuration of the default pendulum tables (compile_tables --config ...).
-# Units are in the key names. Unknown or missing keys are errors.
+# Compile configuration of the default pendulum tables (compile_tables --config ...), through
+# the sparse, dimension-generic pipeline (cell_tables/sparse/, the PUMA's too).
+# Units are in the key names; lists hold one value per joint. Unknown or missing keys are errors.
 model:
   kind: pendulum
   params:
@@ -16,29 +17,33 @@ task:
   targets_rad: [0.3, 0.6, 0.9, 1.2]
   return_trips: true             # target → start too (the demo goes back): starts are targets
   position_range_rad: null       # rest positions the swath serves; null: span of starts/targets
-cells:
-  kind: rest_to_rest             # every rest-to-rest move in the range; or trajectory_quantiles
-  position_spacing_rad: 0.02     # largest gap between position cell centres (one on each target)
-  min_position_spacing_rad: 0.012  # targets closer than this share one position centre
-  velocity_zero_width_rads: 0.25 # the rest velocity cell: > one Δt of full effort's Δq̇ (0.25)
-  velocity_spacing_rads: 0.1     # the other velocity cells
-  position_margin_rad: 0.1       # swath beyond the position range (overshoot, mismatch)
-  velocity_margin_cells: 3       # swath beyond the time-optimal trajectories' speeds
+swath:
+  # The samples: one-switch time-optimal trajectories between rest positions this far apart
+  # over the position range (every rest-to-rest move of the range lies between them).
+  rest_spacing_rad: 0.05
+  position_spacing_rad: [0.02]   # largest gap between position cell centres (one on each rest target)
+  min_position_spacing_rad: [0.012]  # rest targets closer than this share one position centre
+  velocity_spacing_rads: [0.1]   # the velocity cells
+  velocity_zero_width_rads: [0.25]  # the rest velocity cell: > one Δt of full effort's Δq̇ (0.25)
+  position_margin_rad: [0.1]     # swath beyond the samples' positions (overshoot, mismatch)
+  velocity_margin_rads: [0.3]    # swath beyond the samples' speeds
+  rest_position_radius_rad: [0.04]   # a box around every rest target is in the swath
+  rest_velocity_radius_rads: [0.2]
 transitions:
-  mapping: interpolation         # generalized mapping: interpolation (Kushner–Dupuis) or samples
-  samples_per_axis: 5            # samples mapping only: 5 × 5 sample points per cell
+  n_samples: 16                  # Sobol points per cell, integrated one Δt under every input
+  seed: 0
 schedules:
-  nominal: false                 # simple-cell-mapping schedules (the paper's; need Δt ≫ cell crossing)
-  max_switches: null             # nominal only: null true minimum time; 1: one-switch schedules
-  generalized_objective: expected_time  # minimise E[time to target]; or discounted_arrival
-  generalized_discount: null     # discounted_arrival only: maximise E[γ^T · arrival]
-  target_cells: task             # task: a target set per task target; all: every cell a target
-  target_position_radius_rad: 0.02  # task target set: rest cells with centres this close
-  forbidden_cells: []            # travel limits, as cell ids
+  # every_cell: every position cell centre in the range is a rest target (any rest target in
+  # the range is served: the controller picks the target set at or just beyond it in the
+  # direction of approach); task: the task targets only.
+  rest_targets: every_cell
+  target_position_radius_rad: [0.02]  # a target set: rest cells with centres this close
+  target_velocity_radius_rads: [0.0]
+  exit_accel_rad_s2: [5.0]       # the swath's boundary cost: a double-integrator bound at this
+  exit_penalty_steps: 100.0      # acceleration, plus this many Δt steps
   # Every task's law on the Δt grid (cell_tables/moves.py): the closed-form one-switch
   # optimum snapped onto the grid, followed while the measured cell is the anticipated one;
   # a deviation replans through the cells. false: the cell schedules alone.
   moves: true
 output:
   table_file: pendulum_tables.npz
-  store_transitions: false       # keep the transition table in the file (Table-1 analysis)

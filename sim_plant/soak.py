@@ -667,10 +667,10 @@ def main(argv=None) -> int:
         from cell_tables.compile import compile_tables
         from cell_tables.config import load_compile_config
         from cell_tables.resources import config_dir
-        from cell_tables.tablefile import save_tables
+        from cell_tables.sparse.tablefile import save_sparse_tables
         args.out_dir.mkdir(parents=True, exist_ok=True)
         compiled, _ = compile_tables(load_compile_config(config_dir() / "pendulum.yaml"))
-        tables = save_tables(compiled, args.out_dir / "pendulum_tables.npz")
+        tables = save_sparse_tables(compiled, args.out_dir / "pendulum_tables.npz")
     report = run_soak(tables, plant_hours=args.plant_hours, out_dir=args.out_dir,
                       seed=args.seed, fuzz_fraction=args.fuzz_fraction,
                       restart_every_s=args.restart_every_s, record=not args.no_record,

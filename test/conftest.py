@@ -23,12 +23,12 @@ def default_tables(tmp_path_factory):
     """The default pendulum tables, compiled once per session into a temporary folder."""
     from cell_tables.compile import compile_tables
     from cell_tables.config import load_compile_config
-    from cell_tables.tablefile import load_tables, save_tables
+    from cell_tables.sparse.tablefile import load_sparse_tables, save_sparse_tables
 
     config = load_compile_config(DEFAULT_CONFIG)
     tables, trajectories = compile_tables(config)
-    path = save_tables(tables, tmp_path_factory.mktemp("tables") / "pendulum_tables.npz")
-    return load_tables(path), path, trajectories
+    path = save_sparse_tables(tables, tmp_path_factory.mktemp("tables") / "pendulum_tables.npz")
+    return load_sparse_tables(path), path, trajectories
 
 
 #: The small PUMA swath's two rest configurations (rad).

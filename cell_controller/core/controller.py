@@ -104,9 +104,12 @@ class CellController:
         and the cell schedules from there switch on the cells' sides (chatter) and hand over
         moving fast, which fine motion then takes longer to settle than from the deviation.
 
-    A target state is served by the compiled target set that holds its cell (the nearest
-    compiled target if several do): arrival is entering that set, then fine motion takes the
-    state to the exact target.
+    A target state is served by a compiled target set that holds its cell: at the first
+    decision for it, among the sets holding it, the nearest whose compiled target lies at or
+    beyond the target in the direction of approach from the measured state (per joint, short
+    by at most :attr:`APPROACH_TOLERANCE_RAD`; :meth:`CellMapTables.slot_for_target`), so the
+    arm does not stop short of it by a set's width. Arrival is entering that set, then fine
+    motion takes the state to the exact target.
     """
 
     POLICIES = ("generalized", "nominal")
@@ -118,6 +121,10 @@ class CellController:
     #: joint) takes that move even from the next cell: a rest configuration may lie on a
     #: cell's side, and a settled arm a few µrad across it.
     MOVE_START_TOLERANCE = (0.01, 0.05)
+    #: How far (rad, per joint) a compiled target may lie short of the target, in the
+    #: direction of approach, and still serve it first (the pendulum's every-cell tables:
+    #: 0.006 rad, under a third of a 0.02 rad cell).
+    APPROACH_TOLERANCE_RAD = 0.006
 
     def __init__(self, tables: CellMapTables, policy: str = "generalized", *,
                  move_deviation: str = "cells"):
@@ -196,6 +203,7 @@ class CellController:
     # ----------------------------------------------------------------- target
     def clear_target(self) -> None:
         self._slot = None
+        self._approach_chosen = False
         self.target_state = None
         self.target_cell = SINK
         self._reset_plan()
@@ -259,6 +267,12 @@ class CellController:
                 _log.debug("state outside the swath, decided in its nearest cell %d", cell)
         if self._slot is None:
             return self._decision(Event.NONE, None, cell, SINK, 0)
+        if not self._approach_chosen:
+            # The set serving the target, now that the state it is approached from is known.
+            self._approach_chosen = True
+            self._slot = self.tables.slot_for_target(
+                self.target_state, approach_from=state,
+                tolerance_rad=self.APPROACH_TOLERANCE_RAD)
         if cell == SINK:
             self.phase = Phase.OUTSIDE_SWATH
             self._reset_plan()

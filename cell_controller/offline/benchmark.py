@@ -59,7 +59,7 @@ def _best_of(fn, repeats):
 def bench_core(config_path) -> list[tuple[str, str, str]]:
     from cell_tables.compile import compile_tables
     from cell_tables.config import load_compile_config
-    from cell_tables.tablefile import load_tables, save_tables
+    from cell_tables.sparse.tablefile import load_sparse_tables, save_sparse_tables
 
     config = load_compile_config(config_path)
     compile_best, compile_median = _best_of(lambda: compile_tables(config), 3)
@@ -69,11 +69,11 @@ def bench_core(config_path) -> list[tuple[str, str, str]]:
     # Whichever schedules the tables hold (the nominal ones are optional).
     schedules = next(s for s in (tables.generalized, tables.schedules) if s is not None)
     with tempfile.TemporaryDirectory() as tmp:
-        path = save_tables(tables, Path(tmp) / "tables.npz")
+        path = save_sparse_tables(tables, Path(tmp) / "tables.npz")
         rows.append(("table file size", f"{path.stat().st_size / 1024:.1f} KiB "
                      f"({tables.grid.n_cells} cells, {schedules.n_targets} targets)",
                      "≤ 64 KiB"))
-        load_best, load_median = _best_of(lambda: load_tables(path), 20)
+        load_best, load_median = _best_of(lambda: load_sparse_tables(path), 20)
         rows.append(("load table file (validated, checksum)",
                      f"{load_best * 1e3:.2f} ms (median {load_median * 1e3:.2f} ms)", "< 10 ms"))
     grid = tables.grid

@@ -3,13 +3,16 @@
 ``compile_tables --config FILE [--tasks FILE] [--scheduler ADDRESS] [--out-dir DIR]
 [--nice N]`` (default: niceness +10, the compile's batch priority; ``--nice 0`` keeps it)
 
-The configuration says which pipeline compiles it:
+Every robot compiles through the one sparse, dimension-generic pipeline
+(:mod:`cell_tables.sparse`) into the one table format; the configuration says how its swath
+is sampled:
 
 - an arm's (``config/puma560.yaml``: it names a ``tasks_file`` of rest configurations and
-  moves) goes through the sparse, dimension-generic pipeline (:mod:`cell_tables.puma.compile`),
-  on a process pool or, with ``--scheduler``, a Dask cluster;
-- the pendulum's (``config/pendulum.yaml``: a ``task`` section of starts and targets) through
-  the dense one (:mod:`cell_tables.compile`), in this process.
+  moves) from its tasks' OCP trajectories (:mod:`cell_tables.puma.compile`), on a process
+  pool or, with ``--scheduler``, a Dask cluster;
+- a one-joint robot's (``config/pendulum.yaml``: a ``task`` section of starts and targets)
+  from the one-switch trajectories over its position range (:mod:`cell_tables.compile`), in
+  this process.
 
 The hand-over cost of the sparse schedules is the online fine-motion law's closed loop
 (:mod:`cell_tables.sparse.handover`), so the law comes from here, the online package, and is
@@ -31,7 +34,7 @@ import yaml
 
 from cell_controller.core.fine_motion_laws import law_of, make_fine_motion, with_period
 from cell_controller.offline.closed_loop import fine_motion_gains_from_nodes_config
-from cell_tables import compile as dense_compile
+from cell_tables import compile as one_joint_compile
 from cell_tables.puma import compile as sparse_compile
 
 PROG = "compile_tables"
@@ -93,7 +96,7 @@ def main(argv=None) -> int:
         os.nice(known.nice)
     if known.config is not None and is_sparse_config(known.config):
         return sparse_compile.main(argv, handover_law=fine_motion_handover, prog=PROG)
-    return dense_compile.main(argv, prog=PROG)
+    return one_joint_compile.main(argv, prog=PROG)
 
 
 if __name__ == "__main__":

@@ -34,10 +34,10 @@ REPO = Path(__file__).resolve().parents[2]
 def _default_tables(config_path, tmp):
     from cell_tables.compile import compile_tables
     from cell_tables.config import load_compile_config
-    from cell_tables.tablefile import load_tables, save_tables
+    from cell_tables.sparse.tablefile import load_sparse_tables, save_sparse_tables
     tables, _ = compile_tables(load_compile_config(config_path))
-    path = save_tables(tables, Path(tmp) / "tables.npz")
-    return load_tables(path), path
+    path = save_sparse_tables(tables, Path(tmp) / "tables.npz")
+    return load_sparse_tables(path), path
 
 
 def _percentile(values, q):
@@ -180,7 +180,7 @@ def _compile_ours(config, task_set):
     import inspect
 
     from cell_tables.compile import compile_tables
-    from cell_tables.tablefile import load_tables, save_tables
+    from cell_tables.sparse.tablefile import load_sparse_tables, save_sparse_tables
 
     params = inspect.signature(compile_tables).parameters
     kwargs, how = {}, "the default tables (the configuration's trips)"
@@ -195,9 +195,9 @@ def _compile_ours(config, task_set):
     compile_s = time.perf_counter() - t0
     tables = result[0] if isinstance(result, tuple) else result
     with tempfile.TemporaryDirectory() as tmp:
-        path = save_tables(tables, Path(tmp) / "tables.npz")
+        path = save_sparse_tables(tables, Path(tmp) / "tables.npz")
         size = path.stat().st_size
-        tables = load_tables(path)
+        tables = load_sparse_tables(path)
     return tables, size, compile_s, how
 
 
@@ -447,14 +447,10 @@ def bench_optimality(config_path, *, seed=None, n_random=100, plots_dir=None,
 
 # ------------------------------------------------------------------------------- the sweep
 def _design_variant(base, dt_cell_s, spacing_scale):
-    """``base`` with another Δt and every cell spacing (keys ``*spacing_rad(s)``) scaled."""
-    cells = getattr(base, "cells", None)
-    if isinstance(cells, dict):
-        scaled = {k: v * spacing_scale if k.endswith(("spacing_rad", "spacing_rads")) else v
-                  for k, v in cells.items()}
-        return dataclasses.replace(base, dt_cell_s=dt_cell_s, cells=scaled)
-    return dataclasses.replace(base, dt_cell_s=dt_cell_s,
-                               position_spacing_rad=base.position_spacing_rad * spacing_scale)
+    """``base`` with another Δt and every cell side (the swath spec's spacings and widths,
+    :meth:`SwathSpec.scaled`) scaled."""
+    return dataclasses.replace(base, spec=base.spec.scaled(spacing_scale),
+                               options=dataclasses.replace(base.options, dt_cell_s=dt_cell_s))
 
 
 def sweep(config_path, *, dt_cell_values_s=(0.01, 0.02, 0.03, 0.05),

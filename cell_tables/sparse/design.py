@@ -45,6 +45,10 @@ class SwathSpec:
     happens nearer rest. The split intervals nest, so the cells further out stay coarse.
     rest_velocity_split_levels: the same for the velocity axes alone (None: as
     rest_split_levels); rest_split_levels then counts for the position axes only.
+    min_position_spacing_rad: per joint, rest targets closer than this share one position
+    centre (:func:`cell_tables.design.position_centres`); None: the position spacing. Below
+    the spacing, targets one spacing apart keep a centre each (with min = spacing, float
+    rounding of the gaps merges some: the pendulum's 123 cells over its range became 145).
     """
 
     position_spacing_rad: tuple
@@ -56,6 +60,7 @@ class SwathSpec:
     rest_velocity_radius_rads: tuple
     rest_split_levels: tuple = (0, 0, 0)
     rest_velocity_split_levels: tuple | None = None
+    min_position_spacing_rad: tuple | None = None
 
     def scaled(self, factor: float) -> "SwathSpec":
         """The same design with every cell side (not the margins) times ``factor``."""
@@ -63,7 +68,10 @@ class SwathSpec:
         return dataclasses.replace(self, position_spacing_rad=scale(self.position_spacing_rad),
                                    velocity_spacing_rads=scale(self.velocity_spacing_rads),
                                    velocity_zero_width_rads=scale(
-                                       self.velocity_zero_width_rads))
+                                       self.velocity_zero_width_rads),
+                                   min_position_spacing_rad=None
+                                   if self.min_position_spacing_rad is None
+                                   else scale(self.min_position_spacing_rad))
 
 
 def sample_trajectory(model, initial_state, efforts, interval_s, step_s) -> np.ndarray:
@@ -99,7 +107,8 @@ def axis_edges(samples, rest_positions, spec: SwathSpec) -> tuple:
         high = max(samples[:, j].max(), rest[:, j].max())
         spacing = spec.position_spacing_rad[j]
         centres = position_centres(rest[:, j], low, high, spacing_rad=spacing,
-                                   min_spacing_rad=spacing, margin_rad=spec.position_margin_rad[j])
+                                   min_spacing_rad=min_position_spacing(spec, j),
+                                   margin_rad=spec.position_margin_rad[j])
         edges.append(split_towards(_centre_on(_edges_from_centres(centres), rest[:, j]),
                                    rest[:, j], _levels(spec, j)))
     for j in range(n):
@@ -110,6 +119,13 @@ def axis_edges(samples, rest_positions, spec: SwathSpec) -> tuple:
                            spacing_rads=spec.velocity_spacing_rads[j]), [0.0],
             _levels(spec, j, velocity=True)))
     return tuple(edges)
+
+
+def min_position_spacing(spec: SwathSpec, joint: int) -> float:
+    """Joint ``joint``'s smallest gap between position centres (rad)."""
+    if spec.min_position_spacing_rad is None:
+        return float(spec.position_spacing_rad[joint])
+    return float(spec.min_position_spacing_rad[joint])
 
 
 def _levels(spec: SwathSpec, joint: int, velocity: bool = False) -> int:
