@@ -57,14 +57,54 @@ def test_trip_settles_under_mismatch(default_tables):
     assert arrived is not None and settled <= 1.3 * _rest_to_rest_optimum(-1.2, 0.9)
 
 
-def test_targets_are_served_by_the_set_holding_their_cell(default_tables):
+def test_any_rest_target_in_the_range_is_served(default_tables):
+    """Every position cell of the range is a rest target: a target between the configured
+    ones (0.6411 rad, refused ``no_schedule`` by the tables of 8 targets) is accepted and
+    reached, settled within the settle box near T*; beyond the swath it is refused."""
     tables, _, _ = default_tables
     controller = CellController(tables)
-    # Inside the target set of 0.6 rad (±0.03): accepted; between targets: no schedule.
-    assert controller.set_target((0.61, 0.0)) is TargetStatus.ACCEPTED
-    assert tables.target_states[controller._slot][0] == pytest.approx(0.6)
-    assert controller.check_target((0.75, 0.0)) is TargetStatus.NO_SCHEDULE
+    for q in np.linspace(-1.2, 1.2, 97):
+        assert controller.check_target((float(q), 0.0)) is TargetStatus.ACCEPTED, q
     assert controller.check_target((5.0, 0.0)) is TargetStatus.OUTSIDE_SWATH
+    arrived, settled = _run(tables, -0.6, 0.6411, tables.model)
+    assert arrived is not None and settled <= 1.10 * _rest_to_rest_optimum(-0.6, 0.6411)
+
+
+def _directional_oracle(tables, target, start, tolerance):
+    """Brute force over every target set holding the target's cell: the nearest compiled
+    target among those at or beyond the target from ``start`` (short by ≤ tolerance),
+    else the nearest."""
+    holding = [s for s in range(tables.n_targets)
+               if tables.grid.cell_of(target) in tables.target_members[s]]
+    distance = {s: float(np.sum((tables.target_states[s] - target) ** 2)) for s in holding}
+    n = len(target) // 2
+    d = np.sign(np.asarray(target[:n]) - np.asarray(start[:n]))
+    beyond = [s for s in holding
+              if np.all((tables.target_states[s][:n] - target[:n]) * d >= -tolerance - 1e-9)]
+    return min(beyond or holding, key=distance.get)
+
+
+def test_the_target_set_is_chosen_in_the_direction_of_approach(default_tables):
+    """At the first decision the controller serves the target with the set whose compiled
+    target lies at or beyond it from where the arm comes (the oracle: brute force over the
+    sets), so it does not stop short by a set's width; approached from the other side the
+    choice mirrors."""
+    tables, _, _ = default_tables
+    tolerance = CellController.APPROACH_TOLERANCE_RAD
+    rng = np.random.default_rng(5)
+    differs = 0
+    for q in rng.uniform(-1.1, 1.1, 40):
+        target = (float(q), 0.0)
+        for start in ((-1.2, 0.0), (1.2, 0.0)):
+            controller = CellController(tables)
+            assert controller.set_target(target) is TargetStatus.ACCEPTED
+            controller.decide(start)
+            expected = _directional_oracle(tables, np.array(target), start, tolerance)
+            assert controller._slot == expected
+            offset = (tables.target_states[controller._slot][0] - q) * np.sign(q - start[0])
+            assert offset >= -tolerance - 1e-9
+            differs += controller._slot != tables.slot_for_target(target)
+    assert differs > 0                      # the rule is not the nearest set's in disguise
 
 
 def test_nominal_policy_needs_nominal_schedules(default_tables):

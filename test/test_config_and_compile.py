@@ -26,8 +26,8 @@ def _edited(tmp_path, edit):
 
 
 def test_unknown_key_names_key_and_file(tmp_path):
-    path = _edited(tmp_path, lambda d: d["cells"].update(velocity_level=3))
-    with pytest.raises(ConfigError, match=r"velocity_level.*cells") as err:
+    path = _edited(tmp_path, lambda d: d["swath"].update(velocity_level=3))
+    with pytest.raises(ConfigError, match=r"velocity_level.*swath") as err:
         load_compile_config(path)
     assert str(path) in str(err.value)
 
@@ -36,8 +36,15 @@ def test_unknown_key_names_key_and_file(tmp_path):
     (lambda d: d.pop("timing"), "timing"),
     (lambda d: d["timing"].update(dt_cell_s="fast"), "dt_cell_s"),
     (lambda d: d["model"]["params"].update(mass=1.0), "mass"),
-    (lambda d: d["schedules"].update(target_cells="some"), "target_cells"),
+    (lambda d: d["schedules"].update(rest_targets="some"), "rest_targets"),
+    (lambda d: d["schedules"].pop("moves"), "moves"),
+    (lambda d: d["swath"].update(position_spacing_rad=[0.02, 0.02]),
+     r"position_spacing_rad.*1 finite"),
+    (lambda d: d["swath"].update(min_position_spacing_rad=[0.03]), "must not exceed"),
+    (lambda d: d["swath"].update(velocity_spacing_rads=[0]), "velocity_spacing_rads"),
     (lambda d: d.update(extra={}), "extra"),
+    # A key of the dense pipeline's configuration (removed): an unknown section.
+    (lambda d: d.update(cells={"kind": "rest_to_rest"}), "cells"),
 ])
 def test_bad_config_is_refused(tmp_path, edit, match):
     with pytest.raises(ConfigError, match=match):
@@ -66,19 +73,26 @@ def test_swath_cells_cover_trajectories(default_tables):
 
 
 def test_compile_command_writes_table_reports_and_picture(tmp_path, capsys):
+    from cell_tables.sparse.tablefile import FORMAT_NAME
+    from cell_tables.table_files import open_tables, table_format
+
     config = tmp_path / "pendulum.yaml"
     shutil.copy(DEFAULT_CONFIG, config)
     assert compile_main(["--config", str(config), "--out-dir", str(tmp_path / "out")]) == 0
     out = tmp_path / "out"
-    assert (out / "pendulum_tables.npz").stat().st_size > 0
+    table = out / "pendulum_tables.npz"
+    assert table_format(table) == FORMAT_NAME          # the one (sparse) table format
+    assert 0 < table.stat().st_size <= 64 * 1024
+    assert open_tables(table).n_targets > 100           # every position cell of the range
     assert (out / "cells.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    with (out / "transitions_report.csv").open() as handle:
-        rows = list(csv.reader(handle))
-    assert rows[0] == ["cell", "p_image", "p_pct", "m_image", "m_pct"]
+    with (out / "task_schedules.csv").open() as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == 32 and all(r["status"] == "ok" for r in rows)
+    assert not (out / "transitions_report.csv").exists()   # no transitions are kept
     assert "32/32 start→target pairs reachable" in capsys.readouterr().out
 
 
-def test_the_dense_pipeline_refuses_the_arm_options_naming_why(tmp_path, capsys):
+def test_the_one_joint_compile_refuses_the_arm_options_naming_why(tmp_path, capsys):
     for option in ("--tasks", "--scheduler"):
         with pytest.raises(SystemExit) as exit_info:
             compile_main(["--config", str(DEFAULT_CONFIG), "--out-dir", str(tmp_path),
@@ -96,81 +110,63 @@ def test_compile_command_reports_config_errors(tmp_path, capsys):
     assert "0.01" in err and "0.003" in err
 
 
-def _old_cells(d, dt_cell_s):
-    """The first design (coarse quantile cells, nominal + discounted schedules) at Δt."""
-    d["timing"].update(dt_cell_s=dt_cell_s, integration_step_s=0.005)
-    d["cells"] = {"kind": "trajectory_quantiles", "position_spacing_rad": 0.08,
-                  "velocity_levels": 5, "swath_margin_cells": 2}
-    d["transitions"].update(mapping="samples")
-    d["schedules"].update(nominal=True, generalized_objective="discounted_arrival",
-                          generalized_discount=0.8)
+def test_unreachable_tasks_are_named_every_one(default_tables):
+    """A policy that reaches nothing (every cell outside the sets unreachable): the check
+    names every task, as the compile raises it (exit status 2 from the command)."""
+    import dataclasses
 
-
-def test_old_cells_still_compile_at_their_dt(tmp_path):
-    from cell_tables.compile import compile_tables
-    tables, _ = compile_tables(load_compile_config(_edited(tmp_path,
-                                                           lambda d: _old_cells(d, 0.05))))
-    assert tables.schedules is not None and tables.generalized.discount == 0.8
-
-
-def test_unreachable_design_fails_naming_the_tasks(tmp_path, capsys):
-    from cell_tables.compile import UnreachableTaskError, compile_tables
+    from cell_tables.compile import UnreachableTaskError, check_tasks_reachable, task_pairs
     from cell_tables.errors import CellMappingError
-    # Δt = 0.02 s is too short for the old cells' simple cell mapping: centres map into
-    # their own cells, so no nominal schedule leaves the start (this crashed before).
-    path = _edited(tmp_path, lambda d: _old_cells(d, 0.02))
+    from cell_tables.schedules import UNREACHABLE
+
+    tables, _, _ = default_tables
+    table = tables.generalized
+    nowhere = dataclasses.replace(table, best_input=np.full_like(table.best_input,
+                                                                 UNREACHABLE))
+    pairs = task_pairs(load_compile_config(DEFAULT_CONFIG))
     with pytest.raises(UnreachableTaskError) as err:
-        compile_tables(load_compile_config(path))
+        check_tasks_reachable(dataclasses.replace(tables, generalized=nowhere), pairs)
     assert isinstance(err.value, CellMappingError)
     assert len(err.value.tasks) == 32
-    assert "-1.2 → +0.3 rad (nominal)" in str(err.value) and "Δt = 0.02 s" in str(err.value)
-    assert compile_main(["--config", str(path), "--out-dir", str(tmp_path / "o")]) == 2
-    assert "unreachable" in capsys.readouterr().err
+    assert "-1.2 → +0.3 rad (generalized)" in str(err.value)
+    check_tasks_reachable(tables, pairs)                  # the compiled ones: all reachable
 
 
-def test_forbidden_cells_that_cut_a_task_off_fail_the_compile(tmp_path):
-    from cell_tables.compile import UnreachableTaskError, compile_tables, rest_cell
-    from cell_tables.design import design_rest_cells
-    config = load_compile_config(DEFAULT_CONFIG)
-    grid, _ = design_rest_cells(config.model, config.resolved_position_range(),
-                                sorted(set(config.targets_rad + config.starts_rad)),
-                                **config.cells)
-    blocked = rest_cell(grid, -1.2)
-    path = _edited(tmp_path, lambda d: d["schedules"].update(forbidden_cells=[blocked]))
-    with pytest.raises(UnreachableTaskError, match=r"-1\.2 →"):
-        compile_tables(load_compile_config(path))
-
-
-@pytest.mark.parametrize("spacing", [0.04, 0.02, 0.015])
+@pytest.mark.parametrize("spacing", [0.04, 0.015])
 def test_refinement_keeps_every_task_reachable(tmp_path, spacing):
-    """Finer position cells (and random targets between the configured ones): every task of
-    the design stays reachable (compile_tables checks and raises otherwise)."""
+    """Finer or coarser position cells (and random targets between the configured ones):
+    every task of the design stays reachable (compile_tables checks and raises otherwise),
+    and a position centre lies on every target."""
     from cell_tables.compile import compile_tables, task_pairs
     from cell_tables.tasksets import random_tasks
-    config = load_compile_config(_edited(tmp_path, lambda d: d["cells"].update(
-        position_spacing_rad=spacing, min_position_spacing_rad=min(spacing, 0.012))))
+
+    def edit(d):
+        d["swath"].update(position_spacing_rad=[spacing],
+                          min_position_spacing_rad=[min(spacing, 0.012)])
+        d["schedules"].update(rest_targets="task", moves=False)
+    config = load_compile_config(_edited(tmp_path, edit))
     tasks = task_pairs(config) + [(t.start_rad, t.target_rad) for t in random_tasks(12, 3)]
     tables, _ = compile_tables(config, tasks=tasks)
     for start, target in tasks:
         slot = tables.slot_for_target((target, 0.0))
         assert slot is not None
         assert tables.generalized.reachable(slot)[tables.grid.cell_of((start, 0.0))]
-        # A position centre on every target: the target set is centred on it.
         centre = tables.grid.centres()[tables.grid.cell_of((target, 0.0))][0]
         assert abs(centre - target) <= 0.012
 
 
-def test_every_cell_as_a_target_and_the_samples_mapping_stay_available(tmp_path):
-    from cell_tables.compile import compile_tables
-    from cell_tables.tablefile import load_tables, save_tables
+def test_min_position_spacing_keeps_a_centre_per_spacing():
+    """With min = spacing, float rounding of the gaps merged neighbouring anchors (145 cells
+    where 123 fit); below it every position centre of the range is its own cell, one
+    spacing apart, and the swath's axis holds them all."""
+    from cell_tables.compile import rest_positions
+    from cell_tables.sparse.design import axis_edges
 
-    def edit(d):
-        _old_cells(d, 0.05)
-        d["schedules"].update(nominal=False, generalized_objective="expected_time",
-                              target_cells="all")
-    tables, _ = compile_tables(load_compile_config(_edited(tmp_path, edit)))
-    assert tables.n_targets == tables.grid.n_cells
-    again = load_tables(save_tables(tables, tmp_path / "all.npz"))
-    cell = again.grid.cell_of((0.3, 0.0))
-    assert again.slot_for_target(again.grid.centres()[cell]) == cell - 1
-    assert np.array_equal(again.generalized.best_input, tables.generalized.best_input)
+    config = load_compile_config(DEFAULT_CONFIG)
+    rest = rest_positions(config, sorted(set(config.targets_rad + config.starts_rad)),
+                          config.resolved_position_range())
+    assert len(rest) == 121 and np.allclose(np.diff(rest), 0.02)
+    edges = axis_edges(np.array([[q, 0.0] for q in rest]), np.array(rest)[:, None],
+                       config.spec)[0]
+    mids = 0.5 * (edges[1:] + edges[:-1])
+    assert all(np.min(np.abs(mids - q)) < 1e-9 for q in rest)   # a cell centred on each
