@@ -45,7 +45,7 @@ _SCHEMA = {
     "transitions": {"n_samples": int, "seed": int},
     "schedules": {"rest_targets": str, "target_position_radius_rad": _PER_JOINT,
                   "target_velocity_radius_rads": _PER_JOINT, "exit_accel_rad_s2": _PER_JOINT,
-                  "exit_penalty_steps": float, "moves": bool},
+                  "exit_penalty_steps": float},
     "output": {"table_file": str},
 }
 #: Swath keys that are no SwathSpec field.
@@ -149,6 +149,10 @@ def load_compile_config(path) -> CompileConfig:
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from exc
     n = model.n_joints
+    # schedules.moves may be left out (files written before it existed): no compiled moves.
+    moves = doc["schedules"].pop("moves", False)
+    if not isinstance(moves, bool):
+        raise ConfigError(f"{path}: schedules.moves = {moves!r} is not of type bool")
     s = {name: _check_items(dict(doc[name]), _SCHEMA[name], name, path, n)
          for name in _SCHEMA if name != "model"}
     sched, swath = s["schedules"], s["swath"]
@@ -194,4 +198,4 @@ def load_compile_config(path) -> CompileConfig:
         return_trips=s["task"]["return_trips"], position_range_rad=position_range,
         rest_spacing_rad=swath["rest_spacing_rad"], spec=spec, options=options,
         rest_targets=sched["rest_targets"], table_file=s["output"]["table_file"],
-        source=str(path), moves=sched["moves"])
+        source=str(path), moves=moves)

@@ -1,11 +1,12 @@
-"""Cell design for a task swath: time-optimal bang-bang trajectories → nonuniform cells.
+"""Swath design helpers: one-joint time-optimal trajectories, position centres, velocity edges.
 
 The paper designs its pendulum cells by hand around the time-optimal trajectories from rest
 starts (left of the axis of symmetry) to rest targets (right of it). Here the same is done by
-computation for one-joint models: every start–target pair gets its one-switch bang-bang
+computation: every start–target pair of a one-joint model gets its one-switch bang-bang
 trajectory (full effort towards the target, then full effort against, meeting the target at
-rest); the cell boundaries are placed around the states those trajectories visit, and only the
-cells near them form the swath.
+rest), whose states are the swath's samples (:func:`cell_tables.compile.swath_samples`); the
+per-axis edges are placed by :func:`position_centres` and :func:`velocity_edges`, and the
+swath is cut by :mod:`cell_tables.sparse.design`, for any number of joints.
 """
 
 from __future__ import annotations
@@ -14,9 +15,7 @@ import dataclasses
 import logging
 
 import numpy as np
-from scipy import ndimage
 
-from .cells import CellGrid
 from .errors import ConfigError, DimensionError
 from .models import Model, rk4_step
 
@@ -119,48 +118,6 @@ def _edges_from_centres(centres):
     return np.concatenate([[first], mid, [last]])
 
 
-def design_swath_cells(trajectories, *, position_spacing_rad: float, velocity_levels: int,
-                       swath_margin_cells: int = 1, rest_points=()) -> CellGrid:
-    """Nonuniform cells around ``trajectories`` (1-joint: axes q, q̇).
-
-    Position cell centres lie on every start and target and fill the gaps no wider than
-    ``position_spacing_rad``; velocity cell centres lie at 0 and at ± the quantiles of the
-    trajectories' |q̇| (finer where the trajectories spend their time). The swath is every cell
-    within ``swath_margin_cells`` (Chebyshev) of a trajectory sample or a rest point.
-    """
-    if position_spacing_rad <= 0 or velocity_levels < 1 or swath_margin_cells < 0:
-        raise ConfigError("position_spacing_rad > 0, velocity_levels ≥ 1 and "
-                          "swath_margin_cells ≥ 0 are required")
-    samples = np.vstack([t.states for t in trajectories] + [np.asarray(rest_points, float)
-                                                            .reshape(-1, 2)])
-    anchors = np.unique(np.concatenate([[t.start for t in trajectories],
-                                        [t.target for t in trajectories]]))
-    pos_centres = [anchors[0]]
-    for nxt in anchors[1:]:
-        gaps = int(np.ceil((nxt - pos_centres[-1]) / position_spacing_rad - 1e-9))
-        pos_centres.extend(np.linspace(pos_centres[-1], nxt, gaps + 1)[1:])
-    # Extend past the anchors so the overshoot of a coarse cell still lands inside the swath.
-    q_lo, q_hi = samples[:, 0].min(), samples[:, 0].max()
-    while pos_centres[0] > q_lo - position_spacing_rad:
-        pos_centres.insert(0, pos_centres[0] - position_spacing_rad)
-    while pos_centres[-1] < q_hi + position_spacing_rad:
-        pos_centres.append(pos_centres[-1] + position_spacing_rad)
-    speed = np.abs(samples[:, 1])
-    levels = np.quantile(speed[speed > 0], (np.arange(velocity_levels) + 1) / velocity_levels)
-    vel_centres = np.concatenate([-levels[::-1], [0.0], levels])
-    edges = (_edges_from_centres(pos_centres), _edges_from_centres(vel_centres))
-    full = CellGrid.from_edges(edges)
-    cells = full.cells_of(samples)
-    idx = full.box_indices(cells[cells != 0])
-    hit = np.zeros(full.counts, dtype=bool)
-    hit[idx[:, 0], idx[:, 1]] = True
-    size = 2 * swath_margin_cells + 1
-    swath = ndimage.binary_dilation(hit, structure=np.ones((size, size), dtype=bool))
-    _log.info("designed %d swath cells of a %s box", int(swath.sum()), full.counts)
-    return CellGrid.from_edges(edges, swath_mask=swath)
-
-
-
 def position_centres(anchors, low, high, *, spacing_rad: float, min_spacing_rad: float,
                      margin_rad: float) -> np.ndarray:
     """Position cell centres: one on every anchor, gaps filled no wider than ``spacing_rad``.
@@ -203,51 +160,3 @@ def velocity_edges(max_speed_rads: float, *, zero_width_rads: float,
     n = int(np.ceil((max_speed_rads - 0.5 * zero_width_rads) / spacing_rads - 1e-9))
     upper = 0.5 * zero_width_rads + spacing_rads * np.arange(max(n, 0) + 1)
     return np.concatenate([-upper[::-1], upper])
-
-
-def design_rest_cells(model: Model, position_range_rad, anchors_rad, *,
-                      position_spacing_rad: float, min_position_spacing_rad: float,
-                      velocity_zero_width_rads: float, velocity_spacing_rads: float,
-                      position_margin_rad: float, velocity_margin_cells: int,
-                      swath_anchor_spacing_rad: float = 0.1):
-    """Cells for every rest-to-rest move inside ``position_range_rad`` (1-joint models).
-
-    The swath is every cell that a one-switch time-optimal trajectory between two rest
-    positions of the range passes (rest positions every ``swath_anchor_spacing_rad``), with the holes between those trajectories filled, dilated by one position cell
-    and ``velocity_margin_cells`` velocity cells. Position centres lie on every anchor (the
-    task targets: a target set centred on its target), velocity cells are finest at rest.
-
-    Returns (grid, trajectories): the CellGrid and the trajectories of the anchors' envelope.
-    """
-    low, high = (float(x) for x in position_range_rad)
-    if not high > low:
-        raise ConfigError(f"position range: expected low < high instead of {low}, {high}")
-    anchors = np.asarray(anchors_rad, float)
-    outside = anchors[(anchors < low - 1e-12) | (anchors > high + 1e-12)]
-    if outside.size:
-        raise ConfigError(f"task positions {outside.tolist()} lie outside the position range "
-                          f"[{low}, {high}]")
-    # Rest positions every swath_anchor_spacing_rad: the moves between the range's ends bound
-    # every other one (A > g/l: a full-effort arc from further away is faster everywhere).
-    rests = np.linspace(low, high, int(np.ceil((high - low) / swath_anchor_spacing_rad)) + 1)
-    trajectories = rest_to_rest_trajectories(model, rests, rests)
-    samples = np.vstack([t.states for t in trajectories])
-    max_speed = float(np.max(np.abs(samples[:, 1])))
-    q_centres = position_centres(anchors, low, high, spacing_rad=position_spacing_rad,
-                                 min_spacing_rad=min_position_spacing_rad,
-                                 margin_rad=position_margin_rad)
-    v_edges = velocity_edges(max_speed + velocity_margin_cells * velocity_spacing_rads,
-                             zero_width_rads=velocity_zero_width_rads,
-                             spacing_rads=velocity_spacing_rads)
-    edges = (_edges_from_centres(q_centres), v_edges)
-    full = CellGrid.from_edges(edges)
-    rest_states = np.stack([q_centres, np.zeros_like(q_centres)], axis=-1)
-    cells = full.cells_of(np.vstack([samples, rest_states]))
-    idx = full.box_indices(cells[cells != 0])
-    hit = np.zeros(full.counts, dtype=bool)
-    hit[idx[:, 0], idx[:, 1]] = True
-    hit = ndimage.binary_fill_holes(hit)
-    structure = np.ones((3, 2 * velocity_margin_cells + 1), dtype=bool)
-    swath = ndimage.binary_dilation(hit, structure=structure)
-    _log.info("designed %d rest-to-rest cells of a %s box", int(swath.sum()), full.counts)
-    return CellGrid.from_edges(edges, swath_mask=swath), trajectories

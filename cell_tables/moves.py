@@ -221,20 +221,29 @@ def compile_moves(model, cell_of, moves, integration_step_s: float,
     ``integration_step_s``, held ``dt_cell_s``) from its start, and the cell of every step
     taken by ``cell_of(state) → cell id`` (the online rule). A move some step of which lands
     in no cell is left out (logged): the cell schedules serve it. None if none is left."""
+    moves = list(moves)
+    if not moves:
+        return None
+    ticks = [quantise_efforts(efforts, model.effort_limits) for _, _, _, efforts in moves]
+    # Every move integrated at once, one batched step per Δt (rows are independent: each is
+    # the state the move alone reaches; past its end a move coasts, and is read no further).
+    n_max = max(len(t) for t in ticks)
+    applied = np.zeros((n_max, len(moves), model.n_joints))
+    for m, t in enumerate(ticks):
+        applied[:len(t), m] = t * (model.effort_limits / EFFORT_TICKS)
+    state = np.stack([np.asarray(start, float) for _, start, _, _ in moves])
+    trajectory = [state]
+    for k in range(n_max):
+        state = simulate(model, state, applied[k], dt_cell_s, integration_step_s)
+        trajectory.append(state)
     kept = []
-    for name, start, slot, efforts in moves:
-        ticks = quantise_efforts(efforts, model.effort_limits)
-        applied = ticks * (model.effort_limits / EFFORT_TICKS)
-        state = np.asarray(start, float)
-        cells = [cell_of(state)]
-        for effort in applied:
-            state = simulate(model, state, effort, dt_cell_s, integration_step_s)
-            cells.append(cell_of(state))
+    for m, (name, start, slot, _) in enumerate(moves):
+        cells = [cell_of(trajectory[k][m]) for k in range(len(ticks[m]) + 1)]
         if SINK in cells:
             _log.warning("compiled move %s: step %d of %d lands in no cell; left out (the cell "
-                         "schedules serve it)", name, cells.index(SINK), len(applied))
+                         "schedules serve it)", name, cells.index(SINK), len(ticks[m]))
             continue
-        kept.append((name, cells, slot, ticks, np.asarray(start, float)))
+        kept.append((name, cells, slot, ticks[m], np.asarray(start, float)))
     if not kept:
         return None
     return CompiledMoves(start_cells=[k[1][0] for k in kept], target_slots=[k[2] for k in kept],

@@ -247,20 +247,23 @@ def test_the_one_switch_optimum_snapped_to_the_grid_ends_at_rest_on_the_target(
 
 def test_pendulum_tables_carry_their_moves_through_the_file(pendulum, tmp_path):
     from cell_tables.compile import compile_tables, one_joint_moves
-    from cell_tables.tablefile import load_tables, save_tables
+    from cell_tables.sparse.tablefile import FORMAT_NAME, FORMAT_VERSION as SPARSE_VERSION
+    from cell_tables.table_files import open_tables
 
-    config = dataclasses.replace(pendulum.with_task((-0.6,), (0.6,)), moves=True)
+    config = dataclasses.replace(pendulum.with_task((-0.6,), (0.6,)), moves=True,
+                                 rest_targets="task")
     tables, _ = compile_tables(config)
     assert tables.moves.n_moves == 1
     assert one_joint_moves(tables, [(-0.6, 0.6)]).names == ("-0.6->+0.6",)
-    path = save_tables(tables, tmp_path / "p.npz")
-    loaded = load_tables(path)
+    path = save_sparse_tables(tables, tmp_path / "p.npz")
+    loaded = open_tables(path)
     np.testing.assert_array_equal(loaded.moves.effort_ticks, tables.moves.effort_ticks)
-    meta, contents = read_checked_archive(path, "cell_mapping_tables", 3)
+    meta, contents = read_checked_archive(path, FORMAT_NAME, SPARSE_VERSION)
     old = tmp_path / "old.npz"
-    write_checked_archive(old, {**meta, "version": 2}, contents)
-    with pytest.raises(TableFileError, match=r"version 3 instead of 2.*compile_tables"):
-        load_tables(old)
+    write_checked_archive(old, {**meta, "version": SPARSE_VERSION - 1}, contents)
+    with pytest.raises(TableFileError, match=rf"version {SPARSE_VERSION} instead of "
+                                             rf"{SPARSE_VERSION - 1}.*compile_tables"):
+        open_tables(old)
 
 
 @pytest.mark.parametrize("value, moves", [(None, False), (True, True), (False, False)])

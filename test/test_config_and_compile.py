@@ -37,7 +37,6 @@ def test_unknown_key_names_key_and_file(tmp_path):
     (lambda d: d["timing"].update(dt_cell_s="fast"), "dt_cell_s"),
     (lambda d: d["model"]["params"].update(mass=1.0), "mass"),
     (lambda d: d["schedules"].update(rest_targets="some"), "rest_targets"),
-    (lambda d: d["schedules"].pop("moves"), "moves"),
     (lambda d: d["swath"].update(position_spacing_rad=[0.02, 0.02]),
      r"position_spacing_rad.*1 finite"),
     (lambda d: d["swath"].update(min_position_spacing_rad=[0.03]), "must not exceed"),
