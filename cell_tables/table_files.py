@@ -1,10 +1,14 @@
 """One entry point for every table file: :func:`open_tables` reads the format a file names.
 
-The dense format (:mod:`cell_tables.tablefile`, the pendulum's) and the sparse one
-(:mod:`cell_tables.sparse.tablefile`, the PUMA's) both load into a
+Every robot's tables are compiled into the one format, the sparse one
+(:mod:`cell_tables.sparse.tablefile`), which loads into a
 :class:`cell_tables.tablefile.CellMapTables` that the online controller takes as it is, so the
-nodes and tools open a file without knowing which robot or format it holds. This module sits
-above both formats (each knows nothing of the other).
+nodes and tools open a file without knowing which robot it holds.
+
+The dense format (:mod:`cell_tables.tablefile`) is the retired pipeline's. It is still read
+for what only it can hold, the paper's simple-cell-mapping (``nominal``) schedules (the
+double-integrator lattice of the tests); any other dense file holds tables the one pipeline
+now compiles, and is refused naming its version and the command that rebuilds it.
 """
 
 from __future__ import annotations
@@ -48,7 +52,13 @@ def table_meta(path) -> dict:
 def open_tables(path) -> dense.CellMapTables:
     """Load a dense or sparse table file, checked (format, version, checksum, consistency);
     anything else raises :class:`TableFileError` saying why."""
-    name = table_format(path)
+    meta = table_meta(path)
+    name = meta.get("format")
+    if name == dense.FORMAT_NAME and not meta.get("nominal"):
+        raise TableFileError(f"{path}: format {name!r} version {meta.get('version')!r} is the "
+                             f"retired dense pipeline's; rebuild it in format "
+                             f"{sparse.FORMAT_NAME!r} version {sparse.FORMAT_VERSION} with "
+                             f"{dense.REBUILD_COMMAND}")
     loader = LOADERS.get(name)
     if loader is None:
         raise TableFileError(f"{path}: expected a format in {sorted(LOADERS)} instead of "

@@ -5,8 +5,10 @@ import zipfile
 import numpy as np
 import pytest
 
-from cell_tables import TableFileError, TimingError, load_tables, save_tables
-from cell_tables.tablefile import FORMAT_VERSION
+from cell_tables import TableFileError, TimingError
+from cell_tables.sparse.tablefile import FORMAT_VERSION
+from cell_tables.sparse.tablefile import load_sparse_tables as load_tables
+from cell_tables.sparse.tablefile import save_sparse_tables as save_tables
 
 
 def test_save_load_round_trip_is_equal(default_tables, tmp_path):
@@ -14,9 +16,15 @@ def test_save_load_round_trip_is_equal(default_tables, tmp_path):
     again = load_tables(save_tables(tables, tmp_path / "t.npz"))
     assert again.grid.same_as(tables.grid)
     assert tables.transitions is None and tables.schedules is None    # not stored by default
-    for name in ("best_input", "image", "target_members", "at_target"):
+    for name in ("best_input", "target_members", "at_target"):
         assert np.array_equal(getattr(again.generalized, name),
                               getattr(tables.generalized, name))
+    # The anticipated cell is kept where a schedule applies its input (format v3).
+    best = tables.generalized.best_input
+    for slot in range(best.shape[0]):
+        cells = np.flatnonzero(best[slot] >= 0)
+        assert np.array_equal(again.generalized.image[cells, best[slot, cells]],
+                              tables.generalized.image[cells, best[slot, cells]])
     assert np.array_equal(again.target_states, tables.target_states)
     assert again.model == tables.model and again.dt_cell_s == tables.dt_cell_s
     assert again.info == tables.info
@@ -28,7 +36,7 @@ def test_online_tables_are_integers(default_tables):
     tables, _, _ = default_tables
     assert tables.generalized.best_input.dtype == np.int8
     assert tables.generalized.image.dtype == np.int32
-    assert tables.grid.box_to_cell.dtype == np.int32
+    assert tables.grid.keys.dtype == np.int64
 
 
 def test_default_tables_are_small_and_policy_bits_round_trip(default_tables, tmp_path):
@@ -40,7 +48,9 @@ def test_default_tables_are_small_and_policy_bits_round_trip(default_tables, tmp
 
 
 def test_tables_with_every_part_round_trip(tmp_path):
-    # Nominal + discounted generalized schedules and stored transitions (the other layout).
+    # Nominal + discounted generalized schedules and stored transitions: the dense format,
+    # still read for the nominal schedules only it holds (the lattice oracle's).
+    from cell_tables.tablefile import load_tables, save_tables
     from conftest import make_lattice_tables
     path = make_lattice_tables(tmp_path / "lattice.npz")
     tables = load_tables(path)
@@ -117,3 +127,25 @@ def test_load_is_fast_enough_for_start_up(default_tables):
     t0 = time.perf_counter()
     load_tables(path)
     assert time.perf_counter() - t0 < 1.0
+
+
+def test_a_dense_file_of_the_retired_pipeline_is_refused_naming_version_and_command(tmp_path):
+    """open_tables (the nodes' loader) reads the dense format only for the nominal schedules
+    only it holds; a dense file without them (the old pendulum tables) is refused, naming
+    its version and the command that rebuilds it in the one format."""
+    import dataclasses
+
+    from cell_tables.table_files import open_tables
+    from cell_tables.tablefile import FORMAT_VERSION as DENSE_VERSION
+    from cell_tables.tablefile import load_tables as load_dense
+    from cell_tables.tablefile import save_tables as save_dense
+    from conftest import make_lattice_tables
+
+    lattice = make_lattice_tables(tmp_path / "lattice.npz")
+    assert open_tables(lattice).schedules is not None
+    old = save_dense(dataclasses.replace(load_dense(lattice), schedules=None,
+                                         transitions=None, store_transitions=False),
+                     tmp_path / "old.npz")
+    with pytest.raises(TableFileError, match=rf"version {DENSE_VERSION}.*retired.*"
+                                             rf"compile_tables --config"):
+        open_tables(old)

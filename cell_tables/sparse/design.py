@@ -109,9 +109,11 @@ def axis_edges(samples, rest_positions, spec: SwathSpec) -> tuple:
         centres = position_centres(rest[:, j], low, high, spacing_rad=spacing,
                                    min_spacing_rad=min_position_spacing(spec, j),
                                    margin_rad=spec.position_margin_rad[j])
-        # Each rest target's centre (its own, or the mean of the targets merged with it
-        # closer than the min spacing) is made its cell's centre.
-        own = np.unique(centres[np.abs(centres[:, None] - rest[None, :, j]).argmin(axis=0)])
+        # With a min spacing, each rest target's centre (its own, or the mean of the targets
+        # merged with it) is made its cell's centre; without one, every target itself (the
+        # PUMA's cells, whose rest targets a spacing apart may share a centre).
+        own = rest[:, j] if spec.min_position_spacing_rad is None else np.unique(
+            centres[np.abs(centres[:, None] - rest[None, :, j]).argmin(axis=0)])
         edges.append(split_towards(_centre_on(_edges_from_centres(centres), own),
                                    rest[:, j], _levels(spec, j)))
     for j in range(n):

@@ -47,7 +47,8 @@ FORMAT_VERSION = 3
 #: ``image_steps`` of an entry not stored (the sink, or an input no schedule applies there).
 NOT_STORED = np.iinfo(np.int32).min
 #: What rebuilds a file of another version (named in the refusal).
-REBUILD_COMMAND = "compile_tables --config config/puma560.yaml --out-dir DIR"
+REBUILD_COMMAND = ("compile_tables --config CONFIG --out-dir DIR (CONFIG: the robot's, e.g. "
+                   "config/pendulum.yaml or config/puma560.yaml)")
 
 
 def _arrays(tables: CellMapTables) -> dict:
