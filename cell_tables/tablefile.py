@@ -183,11 +183,15 @@ def _pack_policy(table: ExpectedTimeScheduleTable) -> np.ndarray:
 
 
 def _unpack_policy(bits: np.ndarray, n_rows: int) -> np.ndarray:
-    planes = np.unpackbits(bits, axis=-1, count=n_rows).astype(np.int16)
-    best = np.zeros((bits.shape[0], n_rows), np.int16)
-    for b in range(planes.shape[1] - 1):
-        best |= planes[:, b + 1] << b
-    return np.where(planes[:, 0] > 0, best, -1).astype(np.int8)
+    """(n_targets, rows) int8 best inputs (−1 unreachable) of :func:`_pack_policy`'s planes,
+    in uint8 throughout (the int16 round trip took half of a 121-target table's load)."""
+    planes = np.unpackbits(bits, axis=-1, count=n_rows)          # (T, planes, rows) uint8
+    best = planes[:, 1].copy()
+    for b in range(2, planes.shape[1]):
+        best |= planes[:, b] << np.uint8(b - 1)
+    best = best.view(np.int8)
+    best[planes[:, 0] == 0] = -1
+    return best
 
 
 #: ``image_box_delta`` marks an image in the sink with this value on axis 0.

@@ -96,11 +96,13 @@ def test_a_tour_that_jumps_is_refused(tmp_path):
         load_tasks(path)
 
 
-def test_open_tables_reads_either_format(default_tables, small_puma_tables):
+def test_open_tables_reads_every_robots_tables_in_the_one_format(default_tables,
+                                                                 small_puma_tables):
     tables, path, _ = default_tables
-    assert table_format(path) == "cell_mapping_tables"
-    dense = open_tables(path)
-    assert dense.grid.n_cells == tables.grid.n_cells and dense.model == tables.model
+    assert table_format(path) == "cell_mapping_sparse_tables"
+    pendulum = open_tables(path)
+    assert isinstance(pendulum.grid, SparseCellGrid)
+    assert pendulum.grid.n_cells == tables.grid.n_cells and pendulum.model == tables.model
     sparse_path, sparse_tables = small_puma_tables
     assert table_format(sparse_path) == "cell_mapping_sparse_tables"
     loaded = open_tables(sparse_path)
