@@ -167,17 +167,19 @@ def test_generalized_discount_trades_certainty_for_speed(gamma, expected_input):
     assert result.arrival_value[0, 1] == pytest.approx(max(0.7 * gamma, gamma ** 3))
 
 
-def _default_transitions(tables, mapping="samples"):
-    # The default tables do not store their transitions: recompute them on the same cells.
-    return TransitionTable.compute(tables.model, tables.grid, dt_cell_s=tables.dt_cell_s,
-                                   integration_step_s=tables.integration_step_s,
-                                   samples_per_axis=3, mapping=mapping)
+def _pendulum_transitions(tables, mapping="samples"):
+    """The dense mappings (samples, interpolation) of the default model on a small box of
+    pendulum cells (the default tables are sparse and keep no transitions)."""
+    grid = CellGrid.uniform([-1.5, -6.0], [1.5, 6.0], [31, 25])
+    return grid, TransitionTable.compute(tables.model, grid, dt_cell_s=tables.dt_cell_s,
+                                         integration_step_s=tables.integration_step_s,
+                                         samples_per_axis=3, mapping=mapping)
 
 
 def test_generalized_values_are_bounded_and_forbidden_cells_lose(default_tables):
     tables, _, _ = default_tables
-    transitions = _default_transitions(tables)
-    targets = [int(c) for c in tables.target_members[:2, 0]]
+    grid, transitions = _pendulum_transitions(tables)
+    targets = [grid.cell_of((0.3, 0.0)), grid.cell_of((0.6, 0.0))]
     value = compile_generalized_schedules(transitions, targets, discount=0.8).arrival_value
     assert np.all((value >= 0) & (value <= 1))
     assert np.all(value[:, SINK] == 0)
@@ -189,7 +191,7 @@ def test_generalized_values_are_bounded_and_forbidden_cells_lose(default_tables)
 @pytest.mark.parametrize("mapping", ["samples", "interpolation"])
 def test_generalized_mapping_rows_are_distributions(default_tables, mapping):
     tables, _, _ = default_tables
-    transitions = _default_transitions(tables, mapping)
+    _, transitions = _pendulum_transitions(tables, mapping)
     probs = transitions.gen_probs
     assert np.allclose(probs.sum(axis=-1), 1.0, atol=1e-6)
     share = transitions.nominal_share[1:]

@@ -87,7 +87,9 @@ def main(argv=None) -> int:
     peek.add_argument("--nice", type=int, default=DEFAULT_NICENESS)
     known, argv = peek.parse_known_args(argv)
     if known.config is None and {"-h", "--help"} & set(argv):
-        print(__doc__.split("The hand-over cost")[0].strip()
+        print(f"usage: {PROG} --config FILE [--tasks FILE] [--scheduler ADDRESS] "
+              f"[--out-dir DIR] [--nice N]\n\n"
+              + __doc__.split("The hand-over cost")[0].strip()
               + "\n\n(with --config FILE, --help lists that pipeline's options)")
         return 0
     if known.config is not None:
