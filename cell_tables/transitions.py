@@ -152,11 +152,6 @@ class TransitionTable:
         return cls(image=image, nominal_share=share, gen_images=image[:, :, None],
                    gen_probs=share[:, :, None])
 
-    def report_rows(self):
-        """Table-1-like rows: (cell_id, [(image, percent) per input])."""
-        return [(c, [(int(self.image[c, u]), float(100.0 * self.nominal_share[c, u]))
-                     for u in range(self.n_inputs)]) for c in range(1, self.n_cells + 1)]
-
 
 MAPPINGS = ("samples", "interpolation")
 

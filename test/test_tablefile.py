@@ -68,7 +68,7 @@ def test_flipped_byte_is_refused(default_tables, tmp_path):
     data = bytearray(path.read_bytes())
     # Flip a byte inside the policy member's data (not the zip directory).
     with zipfile.ZipFile(path) as z:
-        info = z.getinfo("policy_bits.npy")
+        info = z.getinfo("policy_delta_bits.npy")
     data[info.header_offset + len(info.FileHeader()) + info.compress_size // 2] ^= 0x01
     bad = tmp_path / "flipped.npz"
     bad.write_bytes(bytes(data))

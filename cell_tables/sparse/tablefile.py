@@ -1,14 +1,17 @@
 """The sparse table file: cells by box key, the expected-time policy and the anticipated cells.
 
-Format ``cell_mapping_sparse_tables`` version 3: a deflate-compressed NumPy ``.npz`` (readable
+Format ``cell_mapping_sparse_tables`` version 4: a deflate-compressed NumPy ``.npz`` (readable
 without this package) with the member ``meta`` (UTF-8 JSON: format, version, model kind and
 parameters, joint names, Δt, integration step, inputs, counts, compile facts, and a SHA-256
 checksum over the metadata and every array, computed as in :mod:`cell_tables.tablefile`).
 
 Members: ``edges_<axis>``; ``key_steps`` (int64: the first swath box key, then the steps
 between sorted keys, which compress to ~1 byte a cell); ``target_members``, ``target_states``;
-``policy_bits`` (bit planes per target: reachable, then the input index bits, as the dense
-format packs them); ``image_steps`` (int32: anticipated cell id − own id, :data:`NOT_STORED` for the
+``policy_delta_bits`` (bit planes per target: reachable, then the input index bits, as the
+dense format packs them, each target's XOR the previous target's: neighbouring rest targets'
+policies differ in few cells, so the pendulum's 121 targets' planes compress 26 → 17 KB;
+version 4 on, ``policy_bits`` before); ``image_steps`` (int32: anticipated cell id − own
+id, :data:`NOT_STORED` for the
 sink and for every input no target's schedule applies in that cell; version 3 on);
 with compiled moves (:mod:`cell_tables.moves`, version 2 on) ``move_start_cells``,
 ``move_target_slots``, ``move_n_steps``, ``move_effort_ticks``, ``move_anticipated_cells``.
@@ -43,7 +46,7 @@ from .cells import SparseCellGrid
 _log = logging.getLogger(__name__)
 
 FORMAT_NAME = "cell_mapping_sparse_tables"
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4
 #: ``image_steps`` of an entry not stored (the sink, or an input no schedule applies there).
 NOT_STORED = np.iinfo(np.int32).min
 #: What rebuilds a file of another version (named in the refusal).
@@ -72,11 +75,19 @@ def _arrays(tables: CellMapTables) -> dict:
     arrays.update(key_steps=key_steps.astype(np.int64),
                   target_members=tables.target_members,
                   target_states=tables.target_states,
-                  policy_bits=_pack_policy(tables.generalized),
+                  policy_delta_bits=_xor_delta(_pack_policy(tables.generalized)),
                   image_steps=steps.astype(np.int32))
     if tables.moves is not None:
         arrays.update(moves_arrays(tables.moves))
     return arrays
+
+
+def _xor_delta(bits: np.ndarray) -> np.ndarray:
+    """(T, planes, bytes) uint8: target 0's planes, then each target's XOR the previous one's
+    (undone by ``np.bitwise_xor.accumulate`` along axis 0)."""
+    delta = bits.copy()
+    delta[1:] ^= bits[:-1]
+    return delta
 
 
 def save_sparse_tables(tables: CellMapTables, path) -> Path:
@@ -117,7 +128,9 @@ def load_sparse_tables(path) -> CellMapTables:
         image = steps + np.arange(n_rows, dtype=np.int32)[:, None]
         image[steps == NOT_STORED] = SINK
         generalized = ExpectedTimeScheduleTable(
-            best_input=_unpack_policy(contents["policy_bits"], n_rows), image=image,
+            best_input=_unpack_policy(
+                np.bitwise_xor.accumulate(contents["policy_delta_bits"], axis=0), n_rows),
+            image=image,
             target_members=contents["target_members"])
         tables = CellMapTables(model=model, dt_cell_s=meta["dt_cell_s"],
                                integration_step_s=meta["integration_step_s"], grid=grid,
