@@ -13,10 +13,9 @@ import dataclasses
 import math
 from pathlib import Path
 
-import yaml
-
 from .errors import ConfigError
 from .models import Model, model_from_config
+from .resources import read_yaml_mapping
 from .sparse.design import SwathSpec
 from .sparse.pipeline import SparseCompileOptions
 
@@ -131,12 +130,7 @@ def _check_items(value, allowed, name, source, n_joints):
 def load_compile_config(path) -> CompileConfig:
     """Read and check a compile configuration file."""
     path = Path(path)
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f"{path}: cannot read configuration: {exc}") from exc
-    if not isinstance(doc, dict):
-        raise ConfigError(f"{path}: expected a mapping at the top level")
+    doc = read_yaml_mapping(path, "a compile configuration")
     unknown = sorted(set(doc) - set(_SCHEMA))
     if unknown:
         raise ConfigError(f"{path}: unknown section(s) {unknown}; expected {sorted(_SCHEMA)}")
