@@ -98,10 +98,19 @@ def handover_mismatch(tables_info, law: str) -> str | None:
             f"{law}, so the cells may hand over where it finishes slower")
 
 
+def reset_law(law) -> None:
+    """Tell a fine-motion law with a history (the time-optimal servo's disturbance observer)
+    that the chain of periods it commanded broke (a hand-over to it, a missed state, a period
+    it did not command); a law without ``reset`` has none."""
+    reset = getattr(law, "reset", None)
+    if callable(reset):
+        reset()
+
+
 def make_fine_motion(model, gains) -> FineMotionController:
     """The controller of the law ``gains`` belong to, on ``model``."""
     return LAWS[law_of(gains)][0](model, gains)
 
 
 __all__ = ["LAWS", "LAW_CHOICES", "default_gains", "handover_mismatch", "law_of",
-           "make_fine_motion", "make_gains", "resolve_law", "with_period"]
+           "make_fine_motion", "make_gains", "reset_law", "resolve_law", "with_period"]

@@ -71,6 +71,9 @@ class RolloutServoController(TimeOptimalServoController):
 
     def __init__(self, model, gains: RolloutServoGains = RolloutServoGains(), *,
                  fused: bool | None = None):
+        if gains.observer_time_constant_s >= 0.0:
+            raise ConfigError("rollout servo: observer_time_constant_s: the rollouts have no "
+                              "disturbance input; use the time-optimal servo's observer")
         super().__init__(model, gains, fused=fused)
         if gains.coupling_bound != "none":
             raise ConfigError(f"rollout servo: coupling_bound: expected 'none' (the rollouts "

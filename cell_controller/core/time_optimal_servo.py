@@ -48,6 +48,8 @@ import dataclasses
 
 import numpy as np
 
+from cell_controller.core.disturbance_observer import (DisturbanceObserver,
+                                                       DisturbanceObserverSettings)
 from cell_controller.core.fine_motion import FineMotionController
 from cell_controller.core.servo_kernels import fused_kernels, pack_parameters
 from cell_tables.errors import ConfigError
@@ -77,6 +79,14 @@ class TimeOptimalServoGains:
     directions): fixed usable accelerations instead of the per-state estimate (empty: estimate).
     ``coupling_bound``: ``"none"`` or ``"worst_case"`` (see the module docstring).
     ``settle_position_tol_rad`` (rad), ``settle_velocity_tol_rads`` (rad/s): settled.
+    ``observer_time_constant_s`` (s): the low-pass of a disturbance observer
+    (:mod:`cell_controller.core.disturbance_observer`) whose estimate d̂ of the unmodelled
+    torque the law compensates (h − d̂ in place of h, in the effort and in the usable
+    accelerations); negative (the default): no observer, the law as above.
+    ``observer_zone_rad`` (rad): d̂ is compensated only on the joints within this error of
+    the target (inf: everywhere; the estimate is updated everywhere). ``period_s`` (s):
+    the controller period, the observer's Δt (set from the tables' Δt by
+    :func:`~cell_controller.core.fine_motion_laws.with_period`).
     """
 
     kp: tuple = (6400.0,)
@@ -86,6 +96,9 @@ class TimeOptimalServoGains:
     coupling_bound: str = "none"
     settle_position_tol_rad: float = 0.02
     settle_velocity_tol_rads: float = 0.05
+    observer_time_constant_s: float = -1.0
+    observer_zone_rad: float = float("inf")
+    period_s: float = 0.01
 
 
 class TimeOptimalServoController(FineMotionController):
@@ -135,6 +148,17 @@ class TimeOptimalServoController(FineMotionController):
         self._split_dynamics = all(callable(getattr(model, name, None)) for name in
                                    ("mass_matrix", "bias_effort", "friction_effort"))
         self._fused_request = fused
+        self._observer = None
+        if gains.observer_time_constant_s >= 0.0:
+            self._observer = DisturbanceObserver(n, DisturbanceObserverSettings(
+                period_s=gains.period_s, time_constant_s=gains.observer_time_constant_s,
+                limit_nm=tuple(float(x) for x in model.effort_limits)))
+            # The observed law runs on numpy (the fused kernel has no disturbance input),
+            # its M and h from the model's fastest single-state evaluation where it has one.
+            small = getattr(model, "small_batch_model", None)
+            small = small() if callable(small) else model
+            self._observed_terms = self if small is model else TimeOptimalServoController(
+                small, dataclasses.replace(gains, observer_time_constant_s=-1.0), fused=False)
         self._attach_kernels()
 
     # ----------------------------------------------------------------- the fused kernel
@@ -261,14 +285,43 @@ class TimeOptimalServoController(FineMotionController):
         return np.clip(k2 * (target_velocity - velocity), -accel_down, accel_up)
 
     # ----------------------------------------------------------------- the law
+    @property
+    def observer(self):
+        """The :class:`DisturbanceObserver` (None without one)."""
+        return self._observer
+
+    def reset(self) -> None:
+        """A break in the chain of periods this law commanded (a hand-over to it, a period
+        commanded by someone else): the observer forgets its history. No-op without one."""
+        if self._observer is not None:
+            self._observer.reset()
+
     def effort(self, state, target) -> np.ndarray:
-        """(n_joints,) effort in N·m, within the limits, for ``state`` and ``target``."""
+        """(n_joints,) effort in N·m, within the limits, for ``state`` and ``target``.
+
+        With an observer, each call is one controller period after the previous one (since
+        the last :meth:`reset`), its effort held in between."""
+        if self._observer is not None:
+            return self._observed_effort(state, target)
         if self._kernels is None:
             return self.efforts(self._split(state), self._split(target))
         out = np.empty(self.n_joints)
         self._kernels.servo(self._kernel_vector(state), self._kernel_vector(target),
                             self._kernel_floats, self._kernel_flags, out)
         return out
+
+    def _observed_effort(self, state, target) -> np.ndarray:
+        """The law with h − d̂ in place of h, d̂ the observer's estimate after ``state``."""
+        (q, qd), (q_ref, qd_ref) = self._split(state), self._split(target)
+        mass, bias = self._observed_terms.dynamics_at(q, qd)
+        disturbance = self._observer.update(qd, mass, bias)
+        error = q_ref - q
+        bias = bias - np.where(np.abs(error) <= self.gains.observer_zone_rad, disturbance, 0.0)
+        accel_up, accel_down = self.usable_accelerations(mass, bias)
+        qdd = self.desired_acceleration(q_ref - q, qd - qd_ref, accel_up, accel_down)
+        effort = np.asarray(self.model.saturate(mass @ qdd + bias), float)
+        self._observer.commanded(effort)
+        return effort
 
     def efforts(self, state, target) -> np.ndarray:
         """(..., n_joints) efforts in N·m, within the limits, for (q, q̇) = ``state`` and

@@ -35,6 +35,7 @@ and ``effort``.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -50,7 +51,8 @@ from std_msgs.msg import Float64MultiArray, Header, String
 from cell_controller.core.fine_motion import FineMotionController
 from cell_controller.core.fine_motion_laws import (LAW_CHOICES, default_gains,
                                                     handover_mismatch, make_fine_motion,
-                                                    make_gains, resolve_law, with_period)
+                                                    make_gains, reset_law, resolve_law,
+                                                    with_period)
 from cell_controller.core.handoff import Arrival, OwnershipGate
 from cell_controller.core.joint_io import StateError, state_from_named
 from cell_controller.core.limits import StateLimits
@@ -108,6 +110,11 @@ class FineMotionNode(Node):
             "settle_velocity_tol_rads": rc.declare(self, "settle_velocity_tol_rads", 0.05,
                                                    "and this velocity error (rad/s)",
                                                    range_=(0.0, 100.0))}
+        if any(f.name == "observer_time_constant_s" for f in dataclasses.fields(defaults)):
+            values["observer_time_constant_s"] = rc.declare(
+                self, "observer_time_constant_s", float(defaults.observer_time_constant_s),
+                "disturbance observer's low-pass time constant (s); negative: no observer "
+                "(start-up only)", range_=(-1.0, 10.0), read_only=True)
         self.controller = self._make_controller(values)      # raises on bad start-up values
         hold = rc.declare(self, "hold_on_start", True,
                           "hold the first measured position until a target comes (start-up "
@@ -136,6 +143,8 @@ class FineMotionNode(Node):
                        "state_lost": 0, "unsafe_effort": 0}
         self.received = {"state": 0, "handoff": 0, "release": 0}
         self.budget = PeriodBudget(self.dt_cell_s)
+        self._period_ns = int(round(self.dt_cell_s * 1e9))
+        self._law_stamp_ns = -(1 << 62)      # the last state the law commanded (none yet)
 
         # STREAM_QOS with a deep history: a listener in another process that missed a
         # command (a recorder) can still get it again.
@@ -171,7 +180,8 @@ class FineMotionNode(Node):
         gains = make_gains(
             self.law, kp=kp, kd=kd,
             settle_position_tol_rad=float(values["settle_position_tol_rad"]),
-            settle_velocity_tol_rads=float(values["settle_velocity_tol_rads"]))
+            settle_velocity_tol_rads=float(values["settle_velocity_tol_rads"]),
+            **{k: float(v) for k, v in values.items() if k == "observer_time_constant_s"})
         # The controller period is the tables' Δt (the timing contract cell_controller checks).
         return make_fine_motion(self.model, with_period(gains, self.dt_cell_s))
 
@@ -181,6 +191,9 @@ class FineMotionNode(Node):
     def _on_set_parameters(self, params) -> SetParametersResult:
         # Validated first, applied all together: a refused set changes nothing.
         values = {name: self.get_parameter(name).value for name in _GAIN_PARAMETERS}
+        if self.has_parameter("observer_time_constant_s"):      # read-only: kept as it is
+            values["observer_time_constant_s"] = self.get_parameter(
+                "observer_time_constant_s").value
         timeout = self.state_timeout_s
         for param in params:
             if param.name in _GAIN_PARAMETERS:
@@ -323,6 +336,7 @@ class FineMotionNode(Node):
                                    else f"holding {list(self.target)}"))
         self.yield_at_ns = None
         self._owner_since_ns = (info or {}).get("source_timestamp", time.time_ns())
+        reset_law(self.controller)              # the last period was another controller's
         pending = self.gate.take(rc.stamp_to_ns(msg.header.stamp))
         if pending is not None:
             self._control(*pending)
@@ -423,6 +437,7 @@ class FineMotionNode(Node):
 
     def _control(self, stamp_ns, state):
         if isinstance(state, StateError):
+            reset_law(self.controller)          # a period the law does not command
             self._command(self._zero, stamp_ns)
             self.counts["bad_state"] += 1
             self._publish_event("bad_state", "error", f"joint state rejected ({state}): zero "
@@ -430,6 +445,9 @@ class FineMotionNode(Node):
             return
         if self.hold_pending or self.target is None:
             self._hold_here(state)
+        if stamp_ns - self._law_stamp_ns != self._period_ns:
+            reset_law(self.controller)          # a missed state: not one period apart
+        self._law_stamp_ns = stamp_ns
         effort = self.controller.effort(state, self.target)
         self._command(effort.tolist(), stamp_ns)
         self._publish_status(state, effort=self.effort)

@@ -318,6 +318,12 @@ def fine_motion_gains_from_nodes_config(path=None, model=None):
     return make_gains(law, **{k: v for k, v in params.items() if k in fields})
 
 
+def _reset_law(law) -> None:
+    from cell_controller.core.fine_motion_laws import reset_law
+
+    reset_law(law)
+
+
 class FineMotionSide:
     """fine_motion's side of the handoff protocol, without rclpy (one robot, in process).
 
@@ -350,9 +356,12 @@ class FineMotionSide:
         self.target = None
         self.yield_at_ns = None
         self.effort = np.zeros(self.n_joints)
+        self.period_ns = int(round(tables.dt_cell_s * 1e9))
+        self.law_stamp_ns = -(1 << 62)     # the last state the law commanded (none yet)
 
     def on_handoff(self, after_ns: int, target) -> list:
         self.started = True
+        _reset_law(self.controller)             # the last period was another controller's
         safe = self._safe_target(target)
         if safe is not None:
             self.target, self.hold_pending = safe, False
@@ -404,11 +413,15 @@ class FineMotionSide:
         bad = self.limits.implausible(state) is not None
         if bad:
             effort = np.zeros(self.n_joints)         # never commanded towards a bad state
+            _reset_law(self.controller)              # a period the law did not command
         else:
             if self.hold_pending or self.target is None:
                 self.target = tuple(self.limits.hold_position(state[:self.n_joints])) \
                     + (0.0,) * self.n_joints
                 self.hold_pending = False
+            if stamp_ns - self.law_stamp_ns != self.period_ns:
+                _reset_law(self.controller)          # a missed state: not one period apart
+            self.law_stamp_ns = stamp_ns
             effort = np.asarray(self.controller.effort(state, self.target), float)
             if not (np.all(np.isfinite(effort))
                     and np.all(np.abs(effort) <= self.effort_limits)):
