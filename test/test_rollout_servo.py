@@ -100,8 +100,10 @@ def test_bad_gains_are_refused(arm, bad, match):
 
 
 def test_the_period_comes_from_the_tables(arm):
-    servo = make_gains("time_optimal_servo")
-    assert with_period(servo, 0.02) is servo                  # no period: unchanged
+    plain = make_gains("computed_torque")
+    assert with_period(plain, 0.02) is plain                  # no period: unchanged
+    # The time-optimal servo takes it too: its disturbance observer's Δt.
+    assert with_period(make_gains("time_optimal_servo"), 0.02).period_s == 0.02
     gains = with_period(make_gains("rollout_servo"), 0.02)
     assert gains.period_s == 0.02 and gains.rollout_step_s == 0.01
     assert make_fine_motion(arm, gains).gains.period_s == 0.02   # built (and warmed up)
