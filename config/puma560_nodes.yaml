@@ -33,6 +33,12 @@ fine_motion:
     # from a deviation under a mismatched plant (2 kg payload + friction) it settles sooner
     # than the rollout servo (settled/T* median 1.38 against 1.45, benchmark --only puma
     # runs both alone too).
+    # observer_time_constant_s: the servo's disturbance observer
+    # (cell_controller.core.disturbance_observer; negative or absent: off). Off here: under
+    # the mismatch it settled later (shipped set, median 1.750 everywhere / 1.391 on joints
+    # within 0.03 rad of the target, against 1.380 off), because the unknown payload's
+    # inertia enters the estimate as −ΔM q̈ and flips at the switch to braking; with
+    # friction alone it helps (1.299 → 1.248).
     law: time_optimal_servo
     kp: [6400.0, 6400.0, 6400.0]   # 1/s²
     kd: [120.0, 120.0, 120.0]      # 1/s

@@ -206,3 +206,30 @@ def test_reset_law_forgets_and_the_rollout_servo_refuses_an_observer(arm):
     reset_law(make_fine_motion(arm, make_gains("computed_torque")))     # no history: no-op
     with pytest.raises(ConfigError, match="observer"):
         make_fine_motion(arm, make_gains("rollout_servo", observer_time_constant_s=0.02))
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_the_node_takes_the_observer_from_its_parameters(harness, ros_context,
+                                                         small_puma_tables):
+    from rclpy.parameter import Parameter
+
+    from cell_controller.nodes.fine_motion import FineMotionNode
+
+    path, _ = small_puma_tables
+    node = harness.add(FineMotionNode(context=ros_context, parameter_overrides=[
+        Parameter("tables_file", value=str(path)),
+        Parameter("law", value="time_optimal_servo"),
+        Parameter("observer_time_constant_s", value=0.02),
+        Parameter("observer_zone_rad", value=0.05)]))
+    assert node.controller.observer is not None
+    assert node.controller.observer.settings.period_s == pytest.approx(0.01)  # the tables' Δt
+    assert node.controller.gains.observer_zone_rad == 0.05
+    # A live gain change keeps the observer (read-only, start-up only); it cannot be changed.
+    assert node.set_parameters([Parameter("kp", value=[4900.0] * 3)])[0].successful
+    assert node.controller.observer is not None
+    result = node.set_parameters([Parameter("observer_time_constant_s", value=-1.0)])[0]
+    assert not result.successful and "read-only" in result.reason
+    default = harness.add(FineMotionNode(context=ros_context, parameter_overrides=[
+        Parameter("tables_file", value=str(path)), Parameter("law", value="time_optimal_servo")]))
+    assert default.controller.observer is None

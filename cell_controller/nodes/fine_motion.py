@@ -64,6 +64,8 @@ from cell_tables.table_files import open_tables
 
 #: Parameters that are honoured when set at run time (the others are read-only).
 _GAIN_PARAMETERS = ("kp", "kd", "settle_position_tol_rad", "settle_velocity_tol_rads")
+#: The time-optimal servo's disturbance observer (read-only, declared for that law only).
+_OBSERVER_PARAMETERS = ("observer_time_constant_s", "observer_zone_rad")
 
 
 class FineMotionNode(Node):
@@ -115,6 +117,10 @@ class FineMotionNode(Node):
                 self, "observer_time_constant_s", float(defaults.observer_time_constant_s),
                 "disturbance observer's low-pass time constant (s); negative: no observer "
                 "(start-up only)", range_=(-1.0, 10.0), read_only=True)
+            values["observer_zone_rad"] = rc.declare(
+                self, "observer_zone_rad", float(defaults.observer_zone_rad),
+                "the observer's estimate is compensated on joints within this error of the "
+                "target (rad; inf: all; start-up only)", read_only=True)
         self.controller = self._make_controller(values)      # raises on bad start-up values
         hold = rc.declare(self, "hold_on_start", True,
                           "hold the first measured position until a target comes (start-up "
@@ -181,7 +187,7 @@ class FineMotionNode(Node):
             self.law, kp=kp, kd=kd,
             settle_position_tol_rad=float(values["settle_position_tol_rad"]),
             settle_velocity_tol_rads=float(values["settle_velocity_tol_rads"]),
-            **{k: float(v) for k, v in values.items() if k == "observer_time_constant_s"})
+            **{k: float(v) for k, v in values.items() if k in _OBSERVER_PARAMETERS})
         # The controller period is the tables' Δt (the timing contract cell_controller checks).
         return make_fine_motion(self.model, with_period(gains, self.dt_cell_s))
 
@@ -191,9 +197,9 @@ class FineMotionNode(Node):
     def _on_set_parameters(self, params) -> SetParametersResult:
         # Validated first, applied all together: a refused set changes nothing.
         values = {name: self.get_parameter(name).value for name in _GAIN_PARAMETERS}
-        if self.has_parameter("observer_time_constant_s"):      # read-only: kept as it is
-            values["observer_time_constant_s"] = self.get_parameter(
-                "observer_time_constant_s").value
+        for name in _OBSERVER_PARAMETERS:                       # read-only: kept as they are
+            if self.has_parameter(name):
+                values[name] = self.get_parameter(name).value
         timeout = self.state_timeout_s
         for param in params:
             if param.name in _GAIN_PARAMETERS:
