@@ -272,6 +272,7 @@ def test_every_event_of_the_closed_set_is_emitted(lattice, tmp_path):
     assert loop.run_until(lambda: "arrived" in loop.events("b"))
     loop.target(0.0, "c")
     loop.step(state=(0.3, 0.0))                                      # outside the swath: lost
+    loop.target(0.0, "d")                     # the arm still outside: the target waits
     loop.feed(loop.sup.fault("boom", loop.now_s))
     loop.feed(loop.sup.shutdown())
     seen = set(loop.events())
@@ -467,10 +468,13 @@ def test_on_lost_target_hands_fine_motion_the_target(l_shaped_puma_tables):
     assert not sup.gate.owner and StatusPhase.RECOVERING in TERMINAL_PHASES
 
 
-def test_a_target_received_while_the_arm_is_outside_waits_for_it_to_be_back(lattice):
+def test_a_target_received_while_the_arm_is_outside_is_deferred_until_it_is_back(lattice):
     """Found in the soak: targets that came while fine motion was still bringing the arm
-    back into the swath were taken up outside and lost at once. Now control is asked for
-    when a state is back inside, or after return_wait_s (then lost, with the reason)."""
+    back into the swath were taken up outside and lost at once (issue 19: 9 of 23 failures).
+    Now such a target is deferred (status ``deferred``, reason ``outside_swath``), asks for
+    control at the first state back inside, and is reached from there; only after
+    ``return_wait_s`` of plant time is it taken up where the arm is (then lost, with the
+    reason). A target that can never start is still refused at once."""
     loop = Loop(lattice)
     limits = loop.sup.limits
     loop.target(12 * LATTICE_H_X, "t")
@@ -481,24 +485,61 @@ def test_a_target_received_while_the_arm_is_outside_waits_for_it_to_be_back(latt
     # Still outside (fine motion is on its way back): the new target waits, says why.
     received = loop.target(0.0, "n")
     assert not any(type(a) is ReleaseRequest for a in received)
-    assert "once the arm is back inside the swath" in loop.statuses("n")[-1]["message"]
-    assert not any(type(a) is ReleaseRequest for a in loop.step(state=outside))
-    # Back inside: control is asked for, and the target is reached from there.
+    deferred = loop.statuses("n")[-1]
+    assert loop.events("n") == ["target_received", "deferred"]
+    assert deferred["phase"] == "pending" and deferred["reason"] == "outside_swath"
+    assert deferred["level"] == "warn" and "outside the swath" in deferred["message"]
+    for _ in range(5):                                    # half of return_wait_s: still waits
+        assert not any(type(a) is ReleaseRequest for a in loop.step(state=outside))
+    assert loop.events("n") == ["target_received", "deferred"]     # reported once
+    # Back inside: control is asked for at that state, and the target is reached from there.
     loop.state = hold
     assert any(type(a) is ReleaseRequest for a in loop.step(state=hold))
     assert loop.run_until(lambda: "arrived" in loop.events("n"))
-    assert "lost" not in loop.events("n")
-    # Never back: after return_wait_s the target is taken up where the arm is, and lost.
+    assert "lost" not in loop.events("n") and loop.sup.deferrals == 1
+    # A target that can never start (in no cell): refused at once, not deferred.
+    loop.target(outside[0], "never")
+    assert loop.events("never") == ["rejected"]
+    assert loop.statuses("never")[-1]["reason"] == "outside_swath"
+    # Never back: after return_wait_s of plant time it is taken up where the arm is, and
+    # lost there (reported with the reason); the wall clock alone does not end the wait.
     loop.target(12 * LATTICE_H_X, "far")
     assert loop.run_until(lambda: len(loop.events("far")) >= 3)
     loop.step(state=outside)
     loop.target(0.0, "stuck")
-    assert not any(type(a) is ReleaseRequest for a in loop.step(state=outside))
-    waited = loop.feed(loop.sup.tick(loop.now_s + loop.sup.return_wait_s))
-    assert any(type(a) is ReleaseRequest for a in waited)
+    assert loop.statuses("stuck")[-1]["reason"] == "outside_swath"
+    assert not any(type(a) is ReleaseRequest
+                   for a in loop.feed(loop.sup.tick(loop.now_s + 100.0)))
+    waited = []
+    for _ in range(int(round(loop.sup.return_wait_s / LATTICE_DT_S))):
+        waited += loop.step(state=outside)
+    assert [type(a) for a in waited].count(ReleaseRequest) == 1
+    assert any(type(a) is ReleaseRequest for a in waited[-3:])      # at return_wait_s, not before
     loop.step(state=outside)
     loop.step(state=outside)
     assert loop.statuses("stuck")[-1]["phase"] == "outside_swath"
+    _assert_invariants(loop)
+
+
+def test_a_target_is_deferred_from_a_cell_with_no_schedule_to_it(tmp_path):
+    """Recovering towards an earlier target, the arm can be in a cell from which the new
+    target has no schedule: deferred (reason ``unreachable``), and started once it can."""
+    target = (12 * LATTICE_H_X, 0.0)
+    tables = load_tables(make_lattice_tables(tmp_path / "walled.npz",
+                                             unreachable_target=target))
+    loop = Loop(tables)
+    walled_in = -12 * LATTICE_H_X                      # a start cell walled off from target
+    assert loop.sup.core.start_status((walled_in, 0.0), target).value == "unreachable"
+    loop.step(state=(walled_in, 0.0))
+    loop.target(target[0], "w")
+    assert loop.events("w") == ["target_received", "deferred"]
+    assert loop.statuses("w")[-1]["reason"] == "unreachable"
+    assert not loop.of(ReleaseRequest)
+    # The arm is the target's own cell now (fine motion brought it): it starts, and arrives.
+    assert loop.sup.core.start_status(target, target).value == "startable"
+    loop.state = target
+    assert any(type(a) is ReleaseRequest for a in loop.step(state=target))
+    assert loop.run_until(lambda: "arrived" in loop.events("w"))
     _assert_invariants(loop)
 
 

@@ -57,6 +57,15 @@ class TargetStatus(enum.Enum):
     INVALID = "invalid"              # wrong length or non-finite values
 
 
+class StartStatus(enum.Enum):
+    """Can a move to an accepted target start from the arm's state now?
+    (:meth:`CellController.start_status`; a target that is not accepted is refused instead.)"""
+
+    STARTABLE = "startable"
+    OUTSIDE_SWATH = "outside_swath"  # the state is in no cell, nor within the halo
+    UNREACHABLE = "unreachable"      # the state's cell has no schedule to the target
+
+
 #: ``Decision.input_index`` of a compiled move's step (its effort is not a bang-bang input).
 MOVE_STEP = -1
 
@@ -147,6 +156,10 @@ class CellController:
         #: Compiled moves followed, and those left on a deviation (for status and benchmarks).
         self.moves_started = 0
         self.move_deviations = 0
+        #: The step of the compiled move at the last loss (the step expected when the
+        #: measured cell was none of the anticipated ones), None if the last loss was not a
+        #: deviation from a move (for the loss's status).
+        self.lost_move_step = None
         self._moves = tables.moves if policy == "generalized" else None
         # Each move's efforts as floats once, here: a step is then one comparison and a list
         # index, no arithmetic.
@@ -226,6 +239,31 @@ class CellController:
         """Would :meth:`set_target` accept ``target_state``? (Changes nothing.)"""
         return self._target_slot(target_state)[0]
 
+    def start_status(self, state, target_state) -> StartStatus:
+        """Could a move to ``target_state`` (accepted by :meth:`check_target`) start from the
+        measured ``state``? Changes nothing: a compiled move from the state's cell or within
+        :attr:`MOVE_START_TOLERANCE` of its start, or a schedule from the state's cell, makes
+        it startable. Raises DimensionError for a state of the wrong length and ConfigError
+        for a target the tables refuse."""
+        if len(state) != self._n_dims:
+            raise DimensionError(f"state: expected {self._n_dims} values instead of "
+                                 f"{len(state)}")
+        status, slot, _ = self._target_slot(target_state)
+        if status is not TargetStatus.ACCEPTED:
+            raise ConfigError(f"start_status: target {list(target_state)} is not accepted "
+                              f"({status.value})")
+        cell = self.cell_of(state)
+        if cell == SINK:
+            return StartStatus.OUTSIDE_SWATH
+        if self._moves is not None and (
+                self._moves.find(cell, slot) is not None
+                or self._moves.near(state, slot, self._start_tolerance) is not None):
+            return StartStatus.STARTABLE
+        u, steps, _ = self._schedules.lookup(slot, cell, self._schedules.fresh_prev_slot,
+                                             self._schedules.fresh_switches)
+        return (StartStatus.UNREACHABLE if u == UNREACHABLE and steps != 0
+                else StartStatus.STARTABLE)
+
     def set_target(self, target_state) -> TargetStatus:
         """Take a target state (q then q̇) from the planner; a new target pre-empts the old."""
         status, slot, cell = self._target_slot(target_state)
@@ -259,8 +297,10 @@ class CellController:
                 _log.debug("state outside the swath, decided in its nearest cell %d", cell)
         if self._slot is None:
             return self._decision(Event.NONE, None, cell, SINK, 0)
+        self.lost_move_step = None
         if cell == SINK:
             self.phase = Phase.OUTSIDE_SWATH
+            self.lost_move_step = self._move_step if self._move is not None else None
             self._reset_plan()
             return self._decision(Event.LOST, None, cell, SINK, UNREACHABLE)
         if not self._planned and self._moves is not None:
@@ -278,6 +318,7 @@ class CellController:
                     self._move_step = step
                     return self._move_decision(cell, Event.ON_PLAN)
             self.move_deviations += 1
+            self.lost_move_step = self._move_step
             _log.debug("compiled move %d left at step %d in cell %d", self._move,
                        self._move_step, cell)
             self._reset_plan()

@@ -30,7 +30,8 @@ import typing
 
 import numpy as np
 
-from cell_controller.core.controller import CellController, Event, Phase, TargetStatus
+from cell_controller.core.controller import (CellController, Event, Phase, StartStatus,
+                                             TargetStatus)
 from cell_controller.core.handoff import Arrival, OwnershipGate
 from cell_controller.core.limits import StateLimits
 from cell_tables.cells import SINK
@@ -43,6 +44,8 @@ class StatusEvent(enum.Enum):
 
     NONE = "none"                        # started: waiting for a target
     TARGET_RECEIVED = "target_received"  # accepted; takes effect at its stamp (phase pending)
+    DEFERRED = "deferred"                # accepted, but the arm is where no move to it can
+    #                                      start (``reason``): asked for once it is back
     REJECTED = "rejected"                # refused, the current target stays; ``reason`` says why
     SUPERSEDED = "superseded"            # an accepted target replaced before it took effect
     PREEMPTED = "preempted"              # the target in effect replaced by a newer one
@@ -91,13 +94,16 @@ TERMINAL_PHASES = frozenset({StatusPhase.ARRIVED, StatusPhase.UNREACHABLE,
 #: Status levels (diagnostic_msgs: OK, WARN, ERROR).
 LEVELS = ("ok", "warn", "error")
 
-#: Every key a status can have, in order. The first eleven are always there; the decision
-#: keys only on a Δt decision, ``hold`` when fine motion was handed a hold, ``nominal_cells``
-#: on a target's first plan.
+#: Every key a status can have, in order. The first twelve are always there; the decision
+#: keys only on a Δt decision, ``hold`` and ``hold_cell`` (the swath cell of the hold's
+#: state, 0 = SINK: in none) when fine motion was handed a hold, ``nominal_cells`` on a
+#: target's first plan; on a loss (event ``lost``) also the measured ``state`` (q then q̇),
+#: the Δt ``step`` of the target it came at (0: its first decision) and ``move_step``, the
+#: step of the compiled move it left (None: it was not following one).
 STATUS_KEYS = ("stamp_ns", "phase", "event", "level", "message", "target_id", "reason",
                "owner", "target", "target_cell", "replans", "target_started_ns",
                "current_cell", "anticipated_cell", "steps_to_go", "input_index", "effort",
-               "hold", "nominal_cells")
+               "hold", "nominal_cells", "hold_cell", "state", "step", "move_step")
 
 
 class Command(typing.NamedTuple):
@@ -172,10 +178,14 @@ class Supervisor:
     on_lost : {"hold", "target"}
         What fine motion is handed on a loss (:data:`ON_LOST`).
     return_wait_s : float
-        A target received while fine motion holds the arm outside the swath (bringing it
-        back after a loss, or a start outside) asks for control once a state is back inside,
-        or after this long (wall), whichever comes first: taken up outside, it would only be
-        lost at its first decision.
+        A target received while fine motion has the arm where no move to it can start
+        (outside the swath, or in a cell without a schedule to it: bringing it back after a
+        loss, recovering towards an earlier target, a start outside) is deferred (status
+        ``deferred``, with the reason) and asks for control at the first state from which it
+        can start. Deferred for longer than this (plant time, from the later of its
+        activation and its deferral) it is taken up where the arm is, and its first decision
+        reports the loss: fine motion then holds, or (``on_lost: target``) takes the arm to
+        it. Plant time, so that a plant that is down (restarted) does not use it up.
     move_deviation : {"cells", "fine_motion"}
         What the core does on a deviation from a compiled move
         (:attr:`CellController.MOVE_DEVIATIONS`), set on ``core``. ``"fine_motion"`` needs
@@ -212,7 +222,11 @@ class Supervisor:
         self.awaiting_release = False
         self._release_sent_s = None
         self.return_wait_s = float(return_wait_s)
-        self._deferred_since_s = None              # a release waits for the arm (wall, s)
+        self._deferred_reason = None               # why the pending target waits (or None)
+        self._deferred_since_ns = None             # plant time from which it has waited
+        #: Losses (event ``lost``) since start, and deferrals: counts for diagnostics.
+        self.losses = 0
+        self.deferrals = 0
         self.pending: _Pending | None = None
         self.target_id = ""
         self.target_started_ns = None
@@ -316,9 +330,8 @@ class Supervisor:
                          "joint states are back")
         if self.gate.owns(stamp_ns):
             self._control(out, stamp_ns, payload)
-        elif self._deferred_since_s is not None and error is None and not self._outside_swath():
-            self._deferred_since_s = None         # back inside: now ask for control
-            self._release(out, now_s)
+        elif self._deferred_reason is not None and error is None:
+            self._follow_deferral(out, stamp_ns, now_s)
         elif error is not None and error != self._reported_bad:
             # Not in charge: nothing to command, but say so once per kind of fault (tables
             # for another robot would otherwise start silently).
@@ -352,19 +365,20 @@ class Supervisor:
                          f"target {old.target_id} replaced by {target_id} before it took "
                          f"effect", target_id=old.target_id, target=old.target)
         self.pending = _Pending(int(activation_ns), target, target_id)
-        defer = not self.gate.owner and self._outside_swath()
         self._status(out, StatusEvent.TARGET_RECEIVED, StatusPhase.PENDING, "ok",
                      f"target {target_id} {list(target)} takes effect at "
-                     f"{activation_ns * 1e-9:.3f} s"
-                     + (f", once the arm is back inside the swath (at most "
-                        f"{self.return_wait_s:g} s)" if defer else ""),
-                     target_id=target_id, target=target)
+                     f"{activation_ns * 1e-9:.3f} s", target_id=target_id, target=target)
+        self._deferred_reason = self._deferred_since_ns = None
         if not self.gate.owner:
             # Every new target asks again, with its own activation time: fine motion takes the
-            # latest request, so an earlier target is never held up by a later one.
-            self._deferred_since_s = now_s if defer else None   # then asked for in on_state
-            if not defer:
+            # latest request, so an earlier target is never held up by a later one. Unless
+            # the arm is where no move to it can start (and no request is in flight, which
+            # fine motion may already act on): then it waits for the arm (on_state).
+            blocked = None if self.awaiting_release else self._start_blocked(target)
+            if blocked is None:
                 self._release(out, now_s)
+            else:
+                self._defer(out, blocked)
         # As owner, the target takes effect at the first state from activation_ns (_control).
         return out
 
@@ -376,7 +390,7 @@ class Supervisor:
             return out
         self.awaiting_release = False
         self._release_sent_s = None
-        self._deferred_since_s = None
+        self._deferred_reason = self._deferred_since_ns = None
         if self._last_state_s is None:
             self._last_state_s = now_s          # the state watchdog runs from now
         latest = self.gate.take(int(after_ns))
@@ -396,12 +410,6 @@ class Supervisor:
         if (self.awaiting_release and self.pending is not None
                 and self._release_sent_s is not None
                 and now_s - self._release_sent_s >= self.release_retry_s):
-            self._release(out, now_s)
-        if (self._deferred_since_s is not None and self.pending is not None
-                and now_s - self._deferred_since_s >= self.return_wait_s):
-            # Not back within return_wait_s: take the target up where the arm is (its first
-            # decision reports the loss, with the reason).
-            self._deferred_since_s = None
             self._release(out, now_s)
         return out
 
@@ -455,36 +463,61 @@ class Supervisor:
                          f"in target cell {decision.current_cell}: handed to fine motion",
                          decision=decision, stamp_ns=stamp_ns, hold=hold)
             return
-        if decision.input_index is None and self.on_lost == "target":
-            # Lost, and fine motion's law reaches the target from here: hand it the target.
-            target = self.core.target_state
-            hold = self._hand_to_fine_motion(out, target[:self.n_joints],
-                                             target[self.n_joints:], goal=True)
-            self._status(out, StatusEvent.LOST, StatusPhase.RECOVERING, "warn",
-                         f"{decision.phase.value} from cell {decision.current_cell}: fine "
-                         f"motion takes the arm to the target (on_lost: target)",
-                         decision=decision, stamp_ns=stamp_ns, hold=hold)
-            return
         if decision.input_index is None:
-            # Unreachable, or outside the swath: fine motion holds the position clamped into
-            # the swath, which brings an arm that left it back to where targets are accepted.
-            hold = self._hand_to_fine_motion(out, state[:self.n_joints])
-            if not self.holds_in_a_cell(hold):
-                where = "outside the swath: it has no rest cell to hold in"
-            elif decision.phase is Phase.OUTSIDE_SWATH:
-                where = "back inside the swath"
-            else:
-                where = "here"
-            self._status(out, StatusEvent.LOST, StatusPhase(decision.phase.value), "error",
-                         f"{decision.phase.value} from cell {decision.current_cell}: fine "
-                         f"motion holds {[round(q, 4) for q in hold[:self.n_joints]]} ({where})",
-                         decision=decision, stamp_ns=stamp_ns, hold=hold)
+            self._lost(out, stamp_ns, state, decision)
             return
         self._command(out, decision.effort, stamp_ns)
         self._status(out, StatusEvent(decision.event.value), StatusPhase.MOVING, "ok",
                      f"cell {decision.current_cell} → {decision.anticipated_cell}"
                      + (f", {decision.steps_to_go} Δt to go" if decision.steps_to_go >= 0
                         else ""), decision=decision, stamp_ns=stamp_ns)
+
+    def _lost(self, out, stamp_ns, state, decision):
+        """A loss (unreachable, outside the swath, or a deviation from a compiled move): fine
+        motion is handed the target (``on_lost: target``) or a hold inside the swath; the
+        status carries the state, the cell, the step and the hold's cell."""
+        self.losses += 1
+        loss = {"state": [float(x) for x in state],
+                "step": (stamp_ns - self.target_started_ns) // self.dt_cell_ns,
+                "move_step": self.core.lost_move_step}
+        what = ("left the compiled move" if decision.phase is Phase.DEVIATED
+                else decision.phase.value)
+        where_lost = (f"{what} from cell {decision.current_cell} at step {loss['step']}"
+                      + (f" (move step {loss['move_step']})" if loss["move_step"] is not None
+                         else ""))
+        if self.on_lost == "target":
+            # Lost, and fine motion's law reaches the target from here: hand it the target
+            # (an accepted target: its state is in a swath cell).
+            target = self.core.target_state
+            hold = self._hand_to_fine_motion(out, target[:self.n_joints],
+                                             target[self.n_joints:], goal=True)
+            cell = self._cell_of_hold(hold)
+            self._status(out, StatusEvent.LOST, StatusPhase.RECOVERING, "warn",
+                         f"{where_lost}: fine motion takes the arm to the target "
+                         + (f"(in swath cell {cell}; on_lost: target)" if cell != SINK else
+                            "(in no swath cell; on_lost: target)"),
+                         decision=decision, stamp_ns=stamp_ns, hold=hold, loss=loss)
+            return
+        # Unreachable, or outside the swath: fine motion holds the position clamped into the
+        # swath, which brings an arm that left it back to where targets are accepted.
+        hold = self._hand_to_fine_motion(out, state[:self.n_joints])
+        cell = self._cell_of_hold(hold)
+        if cell == SINK:
+            where = "outside the swath: it has no rest cell to hold in"
+        elif decision.phase is Phase.OUTSIDE_SWATH:
+            where = f"back inside the swath, in cell {cell}"
+        else:
+            where = f"here, in cell {cell}"
+        phase = (StatusPhase.UNREACHABLE if decision.phase is Phase.DEVIATED
+                 else StatusPhase(decision.phase.value))
+        self._status(out, StatusEvent.LOST, phase, "error",
+                     f"{where_lost}: fine motion holds "
+                     f"{[round(q, 4) for q in hold[:self.n_joints]]} ({where})",
+                     decision=decision, stamp_ns=stamp_ns, hold=hold, loss=loss)
+
+    def _cell_of_hold(self, hold) -> int:
+        """The swath cell of the state fine motion is to hold (SINK: none)."""
+        return int(self.core.tables.grid.cell_of(tuple(hold)))
 
     def _activate_pending(self, out, stamp_ns):
         pending, self.pending = self.pending, None
@@ -513,7 +546,7 @@ class Supervisor:
             elif self.gate.owner:
                 self._command(out, self.zero, self.gate.last_stamp_ns)
         self.awaiting_release = False
-        self._deferred_since_s = None
+        self._deferred_reason = self._deferred_since_ns = None
         moving = self.core.phase is Phase.MOVING
         self.core.clear_target()
         self.last_decision_ns = None
@@ -568,14 +601,48 @@ class Supervisor:
         distance = np.max(np.abs(positions - np.asarray(q, float)) / self._rest_scale, axis=1)
         return tuple(float(x) for x in positions[int(np.argmin(distance))])
 
-    def _outside_swath(self) -> bool:
-        """Is the newest plausible state in no swath cell, nor within the tables' halo (None:
-        no state yet, not outside)?"""
-        return (self._last_good is not None
-                and self.core.cell_of(self._last_good) == SINK)
+    def _start_blocked(self, target) -> str | None:
+        """Why no move to the accepted ``target`` can start from the newest plausible state
+        (a :class:`StartStatus` value: ``outside_swath``, ``unreachable``), or None: it can,
+        or there is no state yet (the first decision will tell)."""
+        if self._last_good is None:
+            return None
+        status = self.core.start_status(self._last_good, target)
+        return None if status is StartStatus.STARTABLE else status.value
+
+    def _defer(self, out, reason):
+        """The pending target waits for the arm: a ``deferred`` status with the reason."""
+        first = self._deferred_reason is None
+        self._deferred_reason = reason
+        if first:
+            self.deferrals += 1
+            self._deferred_since_ns = max(self.pending.activation_ns,
+                                          self.gate.last_stamp_ns or 0)
+        where = ("outside the swath" if reason == StartStatus.OUTSIDE_SWATH.value
+                 else "in a cell with no schedule to it")
+        self._status(out, StatusEvent.DEFERRED, StatusPhase.PENDING, "warn",
+                     f"target {self.pending.target_id} deferred: the arm is {where} (fine "
+                     f"motion has it); it starts once the arm is where it can (at most "
+                     f"{self.return_wait_s:g} s of plant time)",
+                     target_id=self.pending.target_id, target=self.pending.target,
+                     reason=reason)
+
+    def _follow_deferral(self, out, stamp_ns, now_s):
+        """A plausible state while the pending target waits for the arm: ask for control if
+        it can start from here, or once it has waited ``return_wait_s`` (plant time)."""
+        reason = self._start_blocked(self.pending.target)
+        waited_s = (stamp_ns - self._deferred_since_ns) * 1e-9
+        if reason is not None and waited_s < self.return_wait_s:
+            if reason != self._deferred_reason:
+                self._defer(out, reason)            # a new reason is reported, once
+            return
+        # It can start (or has waited long enough: its first decision reports the loss).
+        self._deferred_reason = self._deferred_since_ns = None
+        self._release(out, now_s)
 
     def holds_in_a_cell(self, hold) -> bool:
-        """Is the rest state at ``hold`` (positions) in a swath cell?"""
+        """Is the rest state at ``hold`` (positions) in a swath cell? (The velocities of
+        ``hold``, if any, are not used: at rest.)"""
         return self.core.tables.grid.cell_of(tuple(hold[:self.n_joints])
                                               + (0.0,) * self.n_joints) != SINK
 
@@ -611,7 +678,7 @@ class Supervisor:
         return StatusPhase.IDLE if phase is Phase.IDLE else StatusPhase(phase.value)
 
     def _status(self, out, event, phase, level, message, *, decision=None, stamp_ns=None,
-                target_id=None, target=None, reason=None, hold=None):
+                target_id=None, target=None, reason=None, hold=None, loss=None):
         # Fields about the target in effect only when the status names it.
         active = target_id is None or (target_id == self.target_id and self.pending is None)
         core = self.core
@@ -632,6 +699,9 @@ class Supervisor:
                   "target_started_ns": self.target_started_ns if active else None}
         if hold is not None:
             status["hold"] = list(hold)
+            status["hold_cell"] = self._cell_of_hold(hold)
+        if loss is not None:
+            status.update(loss)
         if decision is not None:
             status.update(current_cell=decision.current_cell,
                           anticipated_cell=decision.anticipated_cell,

@@ -95,9 +95,11 @@ class CellControllerNode(Node):
                              "arm to the target (target: for a law that reaches it, such as "
                              "computed torque on an arm)")
         return_wait_s = rc.declare(self, "return_wait_s", 1.0,
-                                   "a target received while fine motion holds the arm outside "
-                                   "the swath asks for control once a state is back inside, "
-                                   "or after this long (wall, s)", range_=(0.0, 60.0))
+                                   "a target received while fine motion has the arm where no "
+                                   "move to it can start (outside the swath, or in a cell "
+                                   "with no schedule to it) is deferred: it asks for control "
+                                   "once the arm is where it can start, or after this long "
+                                   "(plant time, s)", range_=(0.0, 60.0))
         move_deviation = rc.declare(self, "move_deviation", "cells",
                                     "a deviation from a compiled move (the measured cell not "
                                     "the anticipated one): replan through the cell schedules "

@@ -9,7 +9,9 @@ succeeds when the controller reports arrival and (``settle: true``) fine motion 
 state settled at the target; it fails when the target is rejected or lost, or when
 ``timeout_s`` of plant time passes. A lost move that the controller hands to fine motion
 towards the target (its ``on_lost: target``, phase ``recovering``) succeeds when fine motion
-settles there, with ``recovered: true`` and no arrival time in its result. Results go to
+settles there, with ``recovered: true`` and no arrival time in its result. A target the
+controller defers (the arm is where no move to it can start yet) is waited for, and its
+result lists the reasons (``deferred``). Results go to
 ``/task_planner/result`` (JSON) and the log.
 
 A tasks file lists ``tasks`` (each a ``position``, optionally ``name``, ``velocity``,
@@ -43,6 +45,9 @@ _NEVER_IN_EFFECT = {"rejected", "superseded"}
 _FAILED = {"unreachable", "outside_swath", "preempted", "stopped"}
 #: Lost, and fine motion takes the arm to the target: the task ends at its settling.
 _RECOVERING = "recovering"
+#: Accepted, but waiting for the arm to be where a move to it can start (event, phase
+#: pending): the task goes on; its result lists the reasons (``deferred``).
+_DEFERRED = "deferred"
 
 
 def load_tasks(path):
@@ -176,6 +181,8 @@ class TaskPlanner(Node):
         current = self._current
         result = {"index": self.index, "name": current["task"]["name"], "status": status,
                   "reason": reason, "target": current["task"]["position"], **extra}
+        if current.get("deferred"):
+            result["deferred"] = current["deferred"]
         self.results.append(result)
         self.result_pub.publish(rc.json_message(result))
         # One call site per severity: rclpy refuses a severity change at one call site.
@@ -226,6 +233,9 @@ class TaskPlanner(Node):
             self._finish("failed", status["message"], replans=status.get("replans"))
         elif phase == _RECOVERING:
             current["arrived"], current["recovered"] = status, True
+        elif status["event"] == _DEFERRED:
+            # Accepted, waiting for the arm (not a failure): the result says it waited.
+            current.setdefault("deferred", []).append(status.get("reason"))
         elif status["event"] == "arrived":
             current["arrived"] = status
             if not self.settle:
