@@ -2,13 +2,19 @@
 
 Usage::
 
-    soak [--plant-hours 1.0] [--tables T.npz] [--out-dir build/soak] [--seed 1]
-         [--fuzz-fraction 0.1] [--restart-every-s 120] [--no-record] [--json report.json]
+    soak [--robot pendulum|puma560] [--plant-hours 1.0] [--tables T.npz] [--out-dir build/soak]
+         [--seed 1] [--fuzz-fraction 0.1] [--restart-every-s 120] [--mismatch-share 0.5]
+         [--no-record] [--json report.json]
 
-sim_plant (lockstep, faster than real time), cell_controller, fine_motion, the recorder and an
-independent message counter run as separate processes on a domain of their own (loopback-only
-discovery). This process runs the task planner (random rest-to-rest tasks across the swath)
-and a monitor that
+sim_plant (lockstep, faster than real time), cell_controller, fine_motion, the recorder, the
+task planner and an independent message counter run as separate processes on a domain of their
+own (loopback-only discovery), each with the node parameters shipped for the tables' robot
+(``config/nodes.yaml``, ``config/puma560_nodes.yaml``). The tasks are random rest-to-rest
+moves: the pendulum's across the swath, an arm's drawn (seeded) from the tables' compiled rest
+targets, each to another one. With ``--mismatch-share`` (the PUMA's default 0.5), the last
+share of the plant time runs on a plant the tables do not model: the PUMA with a 2 kg payload
+and the published friction (``cell_tables.puma.published_friction``), switched on by a plant
+restart. This process runs a monitor that
 
 - fuzzes about ``--fuzz-fraction`` of all incoming messages: corrupted copies of the states
   (NaN, inf, 1e308, implausible values, wrong lengths and names; older stamps), commands of
@@ -24,8 +30,11 @@ and a monitor that
 
 It reports node exits (must be 0), non-finite or over-limit efforts (must be 0), tasks
 succeeded of those not hit by a restart (must be ≥ 99 %; the others are listed as failed or
-succeeded, never dropped), the largest excursion outside the swath, and the messages recorded
-against those the independent counter received. Exit status 0 when every target holds.
+succeeded, never dropped), the largest excursion outside the swath, every loss the controller
+reported (event ``lost``: a move that left the tube, with its state, cell, step and the hold's
+cell), the targets deferred while the arm was where no move could start, and the messages
+recorded against those the independent counter received. Exit status 0 when every target
+holds.
 """
 
 from __future__ import annotations
@@ -46,6 +55,19 @@ REPO = Path(__file__).resolve().parents[1]
 FUZZ_MARK = "fuzz"                    # frame_id of fuzzed states; dim label of fuzzed commands
 #: The rest positions of the default task set: tasks alternate between the two sides.
 LEFT, RIGHT = (-1.2, -0.9, -0.6, -0.3), (0.3, 0.6, 0.9, 1.2)
+#: ``--robot`` → the tables' model kind, and the compile config used without ``--tables``.
+ROBOTS = {"pendulum": ("pendulum", "pendulum.yaml"), "puma560": ("puma560_arm", "puma560.yaml")}
+
+
+def mismatch_params(model_kind: str) -> dict:
+    """The plant's ``model.<field>`` overrides of the soak's mismatch for ``model_kind``
+    (empty: none defined): the PUMA with a 2 kg payload and the published friction, as the
+    benchmark's mismatched plant."""
+    if model_kind != "puma560_arm":
+        return {}
+    from cell_tables.puma import published_friction
+    friction = {f"model.{k}": [float(x) for x in v] for k, v in published_friction().items()}
+    return {"model.payload_kg": 2.0, **friction}
 
 
 # ----------------------------------------------------------------------------- processes
@@ -75,9 +97,10 @@ def _ros_value(value) -> str:
 class NodeProcess:
     """One node executable in a child process (``python -m module --ros-args -p ...``)."""
 
-    def __init__(self, name, module, params, env, log_dir, args=()):
+    def __init__(self, name, module, params, env, log_dir, args=(), params_file=None):
         self.name, self.module, self.params, self.env = name, module, dict(params), env
         self.args = list(args)
+        self.params_file = params_file          # the robot's node parameters; -p wins
         self.log_dir = Path(log_dir)
         self.proc = None
         self.lives = 0
@@ -86,6 +109,8 @@ class NodeProcess:
     def start(self, **extra_params):
         params = {**self.params, **extra_params}
         cmd = [sys.executable, "-m", self.module, *self.args, "--ros-args"]
+        if self.params_file is not None:
+            cmd += ["--params-file", str(self.params_file)]
         for key, value in params.items():
             cmd += ["-p", f"{key}:={_ros_value(value)}"]
         log = (self.log_dir / f"{self.name}_{self.lives}.log").open("w")
@@ -212,9 +237,14 @@ class Monitor:
         self.max_velocity_excursion = 0.0    # … and rad/s (velocity)
         self.fuzzed = {"state": 0, "command": 0, "target": 0, "handoff": 0}
         self.results, self.result_wall, self.planner_done = [], [], False
+        self.result_plant_s = []             # plant time at each result
+        self.losses, self.deferrals = [], []  # the controller's lost / deferred statuses
+        self._seen_events = set()
         deep = _deep_qos(rc.STREAM_QOS)         # checks every message, even when behind
         node.create_subscription(JointState, rc.JOINT_STATES, self._on_state, deep)
         node.create_subscription(String, rc.TASK_RESULT, self._on_result, rc.EVENT_QOS)
+        node.create_subscription(String, rc.CONTROLLER_STATUS, self._on_controller_status,
+                                 _deep_qos(rc.EVENT_QOS))
         node.create_subscription(Float64MultiArray, rc.EFFORT_COMMANDS, self._on_command, deep)
         self.pubs = {
             "state": node.create_publisher(JointState, rc.JOINT_STATES, rc.STREAM_QOS),
@@ -253,6 +283,24 @@ class Monitor:
         elif "index" in result:
             self.results.append(result)
             self.result_wall.append(time.monotonic())
+            self.result_plant_s.append(self.plant_time_s)
+
+    def _on_controller_status(self, msg):
+        # One status per Δt decision: parsed only when it can be a loss or a deferral.
+        if '"lost"' not in msg.data and '"deferred"' not in msg.data:
+            return
+        status = json.loads(msg.data)
+        key = (status.get("event"), status.get("target_id"), status.get("stamp_ns"))
+        if status.get("event") not in ("lost", "deferred") or key in self._seen_events:
+            return
+        self._seen_events.add(key)
+        if status["event"] == "lost":
+            self.losses.append({k: status.get(k) for k in (
+                "target_id", "phase", "stamp_ns", "current_cell", "step", "move_step", "state",
+                "hold", "hold_cell", "message")})
+        else:
+            self.deferrals.append({k: status.get(k) for k in ("target_id", "stamp_ns",
+                                                              "reason")})
 
     def _on_command(self, msg):
         if any(d.label == FUZZ_MARK for d in msg.layout.dim):
@@ -343,12 +391,36 @@ class Monitor:
 
 
 # ----------------------------------------------------------------------------- the soak
-def _tasks_file(path, n_tasks, rng, timeout_s):
-    lines = ["joints: [pendulum_joint]", f"timeout_s: {timeout_s}", "settle: true", "tasks:"]
-    for k in range(n_tasks):
-        side = RIGHT if k % 2 == 0 else LEFT
-        lines.append(f"  - {{name: t{k}, position: [{rng.choice(side)}]}}")
+def _tasks_file(path, n_tasks, rng, timeout_s, tables, model_kind) -> list:
+    """Write the soak's task list; returns the plant's initial position (rad per joint).
+
+    The pendulum alternates between rest positions on either side of the swath. Any other
+    robot goes from one compiled rest target (``tables.target_states``) to another, drawn
+    with ``rng``, starting at rest at a drawn one: every task is then a move the tables
+    compiled a target for."""
+    joints = list(tables.joint_names)
+    lines = [f"joints: [{', '.join(joints)}]", f"timeout_s: {timeout_s}", "settle: true",
+             "tasks:"]
+    if model_kind == "pendulum":
+        start = [-1.2]
+        for k in range(n_tasks):
+            side = RIGHT if k % 2 == 0 else LEFT
+            lines.append(f"  - {{name: t{k}, position: [{rng.choice(side)}]}}")
+    else:
+        n = len(joints)
+        targets = [[float(x) for x in row[:n]] for row in getattr(tables, "target_states", ())
+                   if all(abs(float(v)) == 0.0 for v in row[n:])]
+        if len(targets) < 2:
+            raise ValueError(f"soak: the tables hold {len(targets)} compiled rest targets; "
+                             f"a task list needs 2 or more")
+        at = rng.randrange(len(targets))
+        start = targets[at]
+        for k in range(n_tasks):
+            at = rng.choice([i for i in range(len(targets)) if i != at])
+            position = ", ".join(repr(x) for x in targets[at])
+            lines.append(f"  - {{name: t{k}_to_{at}, position: [{position}]}}")
     Path(path).write_text("\n".join(lines) + "\n")
+    return start
 
 
 def _mcap_count(path):
@@ -379,44 +451,65 @@ def _mcap_count(path):
 def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1,
              restart_every_s=120.0, record=True, domain_id=None, wall_limit_s=None,
              progress=None, restart_plan=None, counter_times=False,
-             fuzz_kinds=Monitor.KINDS) -> dict:
+             fuzz_kinds=Monitor.KINDS, mismatch_share=None) -> dict:
     """Run the soak; returns the report (a dict, see the module docstring).
 
     ``restart_plan``: [(plant time s, node name, signal)] instead of the round robin every
     ``restart_every_s``. ``counter_times``: the counter also writes each arrival time.
+    ``mismatch_share``: the last share of the plant time on the robot's mismatched plant
+    (:func:`mismatch_params`; None: 0.5 where the robot has one, else 0), switched on by a
+    plant restart (SIGINT) at its start unless a scheduled plant restart falls there.
     """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from cell_tables.table_files import open_tables
+    from cell_tables.resources import nodes_params_file
+    from cell_tables.table_files import open_tables, table_meta
 
     out_dir = Path(out_dir).resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
     tables_path = Path(tables_path).resolve()
     rng = random.Random(seed)
     tables = open_tables(tables_path)
+    model_kind = table_meta(tables_path)["model"]["kind"]
+    params_file = nodes_params_file(model_kind)
+    mismatch = mismatch_params(model_kind)
+    if mismatch_share is None:
+        mismatch_share = 0.5 if mismatch else 0.0
+    if not 0.0 <= mismatch_share <= 1.0 or (mismatch_share > 0 and not mismatch):
+        raise ValueError(f"mismatch_share: expected 0 … 1 (and a robot with a mismatch: "
+                         f"{model_kind!r} has {'one' if mismatch else 'none'}) instead of "
+                         f"{mismatch_share}")
     domain_id = domain_id if domain_id is not None else 100 + os.getpid() % 100
     env = network_env(domain_id)
     os.environ.pop("ROS_LOCALHOST_ONLY", None)
     os.environ.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain_id))
     plant_s = plant_hours * 3600.0
+    mismatch_from_s = plant_s * (1.0 - mismatch_share) if mismatch_share > 0 else math.inf
     tasks_path = out_dir / "soak_tasks.yaml"
     # More tasks than the plant time can use (a move and settle takes ~0.4–0.9 s): the run
     # ends on plant time, not on a task list that ran out first.
-    _tasks_file(tasks_path, int(plant_s / 0.25) + 10, rng, timeout_s=5.0)
+    start = _tasks_file(tasks_path, int(plant_s / 0.25) + 10, rng, timeout_s=5.0,
+                        tables=tables, model_kind=model_kind)
 
     # The plant starts once every state listener is there: both controllers, the counter,
     # this monitor and the recorder.
     plant_params = {"lockstep": True, "wait_for_subscribers": 4 + bool(record),
                     "start_delay_s": 2.0,       # the other nodes' discovery settles too
-                    "initial_position": [-1.2], "lockstep_timeout_s": 0.5,
+                    "initial_position": start,
+                    "initial_velocity": [0.0] * len(start), "lockstep_timeout_s": 0.5,
                     "ack_timeout_s": 0.2}
+    if mismatch_from_s <= 0.0:
+        plant_params.update(mismatch)
     nodes = {
-        "sim_plant": NodeProcess("sim_plant", "sim_plant.plant", plant_params, env, out_dir),
+        "sim_plant": NodeProcess("sim_plant", "sim_plant.plant", plant_params, env, out_dir,
+                                 params_file=params_file),
         "cell_controller": NodeProcess("cell_controller", "cell_controller.nodes.cell_controller",
-                                       {"tables_file": str(tables_path)}, env, out_dir),
+                                       {"tables_file": str(tables_path)}, env, out_dir,
+                                       params_file=params_file),
         "fine_motion": NodeProcess("fine_motion", "cell_controller.nodes.fine_motion",
-                                   {"tables_file": str(tables_path)}, env, out_dir),
+                                   {"tables_file": str(tables_path)}, env, out_dir,
+                                   params_file=params_file),
     }
     if record:
         nodes["recorder"] = NodeProcess("recorder", "cell_controller.recording.recorder",
@@ -438,13 +531,15 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
     executor.add_node(driver)
     planner = NodeProcess("task_planner", "cell_controller.nodes.task_planner",
                           {"tasks_file": str(tasks_path), "wall_timeout_s": 60.0,
-                           "exit_when_done": True}, env, out_dir)
+                           "exit_when_done": True}, env, out_dir, params_file=params_file)
     planner.start()
     nodes["sim_plant"].start()
 
     order = [n for n in ("fine_motion", "cell_controller", "sim_plant", "recorder")
              if n in nodes]
     restarts, exits = [], []
+    mismatch_on = mismatch_from_s <= 0.0
+    mismatch_started_s = 0.0 if mismatch_on else None
     plan = sorted(restart_plan or [], key=lambda item: item[0])
     next_restart_s = (plan[0][0] if plan else
                       restart_every_s if restart_every_s > 0 and restart_plan is None
@@ -479,6 +574,18 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
             if wall_limit_s is not None and time.monotonic() - t0 > wall_limit_s:
                 stop_reason = f"wall limit {wall_limit_s} s"
                 break
+            if not mismatch_on and monitor.plant_time_s >= mismatch_from_s:
+                # The plant restarts on the mismatched model (at a scheduled plant restart if
+                # one is due now, else one of its own, counted and listed as the others).
+                mismatch_on, mismatch_started_s = True, monitor.plant_time_s
+                nodes["sim_plant"].params.update(mismatch)
+                scheduled = (monitor.plant_time_s >= next_restart_s and not plan
+                             and order[len(restarts) % len(order)] == "sim_plant")
+                if not scheduled:
+                    restarts.append(_restart(nodes["sim_plant"], "sim_plant", signal.SIGINT,
+                                             monitor, executor, out_dir, len(restarts) + 1,
+                                             why="mismatch on"))
+                    continue
             if monitor.plant_time_s >= next_restart_s:
                 if plan:
                     _, name, sig = plan.pop(0)
@@ -540,6 +647,18 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
         for found in re.finditer(r"published (\d+) states in", log.read_text(errors="replace")):
             plant_states += int(found.group(1))
     succeeded = sum(r["status"] == "succeeded" for r in clean)
+    on_mismatch = [mismatch_started_s is not None and t >= mismatch_started_s
+                   for t in monitor.result_plant_s]
+    halves = {}
+    for label, flag in (("plant = model", False), ("mismatch", True)):
+        part = [r for r, h, m in zip(results, hit, on_mismatch) if not h and m == flag]
+        halves[label] = {"tasks_not_hit": len(part), "succeeded": sum(
+            r["status"] == "succeeded" for r in part), "recovered": sum(
+            bool(r.get("recovered")) for r in part)}
+    for loss in monitor.losses:
+        loss["mismatch"] = (mismatch_started_s is not None
+                            and loss["stamp_ns"] * 1e-9 >= mismatch_started_s)
+    deferred_tasks = [r for r in results if r.get("deferred")]
     report = {
         "plant_time_s": plant_time_s, "wall_s": wall_s,
         "speed_x_real_time": plant_time_s / max(wall_s, 1e-9), "stop_reason": stop_reason,
@@ -562,6 +681,13 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
                            for r in clean if r["status"] != "succeeded"],
         "published_counted": published, "recorded": recorded, "recordings": recordings,
         "plant_states_published": plant_states,
+        "robot": model_kind, "mismatch": mismatch if mismatch_started_s is not None else {},
+        "mismatch_from_plant_s": mismatch_started_s, "by_plant": halves,
+        "moves_started": sum(1 for r in results if r["status"] != "rejected"),
+        "lost_moves": monitor.losses,
+        "deferrals": monitor.deferrals,
+        "deferred_tasks": [{"index": r["index"], "status": r["status"],
+                            "deferred": r["deferred"]} for r in deferred_tasks],
     }
     report["ok"] = (not exits and report["bad_efforts"] == 0
                     and report["non_finite_states"] == 0
@@ -585,7 +711,7 @@ def _spin(executor, seconds):
         executor.spin_once(timeout_sec=0.02)
 
 
-def _restart(proc, name, sig, monitor, executor, out_dir, k):
+def _restart(proc, name, sig, monitor, executor, out_dir, k, why="round robin"):
     """Stop ``proc`` with ``sig`` and start it again; a plant goes on from its last state."""
     start_wall, start_plant = time.monotonic(), monitor.plant_time_s
     code = proc.stop(sig)
@@ -603,7 +729,7 @@ def _restart(proc, name, sig, monitor, executor, out_dir, k):
     proc.start(**extra)
     return {"node": name, "signal": signal.Signals(sig).name, "exit_code": code,
             "plant_time_s": start_plant, "wall_start": start_wall,
-            "wall_end": time.monotonic()}
+            "wall_end": time.monotonic(), "why": why}
 
 
 def format_report(report) -> str:
@@ -626,8 +752,24 @@ def format_report(report) -> str:
         f"max excursion outside the swath {report['max_excursion_outside_swath_rad']:.4f} rad "
         f"(velocity {report['max_velocity_excursion_rads']:.3f} rad/s)",
     ]
+    if report.get("by_plant"):
+        lines.append("not hit by a restart, by plant: " + "; ".join(
+            f"{label}: {v['succeeded']}/{v['tasks_not_hit']} succeeded ({v['recovered']} "
+            f"recovered by fine motion)" for label, v in report["by_plant"].items()
+            if v["tasks_not_hit"]))
     if report["failed_not_hit"]:
-        lines.append(f"failed, not hit by a restart: {report['failed_not_hit'][:10]}")
+        lines.append(f"failed, not hit by a restart: {report['failed_not_hit']}")
+    losses = report.get("lost_moves", [])
+    lines.append(f"lost moves (event lost) {len(losses)} of {report.get('moves_started', 0)} "
+                 f"tasks; holds in a swath cell: {sum(bool(x['hold_cell']) for x in losses)}")
+    for loss in losses[:40]:
+        state = [round(x, 3) for x in loss["state"] or []]
+        lines.append(f"  {loss['target_id']} {loss['phase']} cell {loss['current_cell']} step "
+                     f"{loss['step']} move step {loss['move_step']} state {state} hold cell "
+                     f"{loss['hold_cell']}{' (mismatch)' if loss.get('mismatch') else ''}")
+    deferred = report.get("deferred_tasks", [])
+    lines.append(f"targets deferred {len(report.get('deferrals', []))}; tasks deferred "
+                 f"{len(deferred)}, succeeded {sum(t['status'] == 'succeeded' for t in deferred)}")
     if report["recorded"] or report["recordings"]:
         published, recorded = report["published_counted"], report["recorded"]
         lines.append("messages recorded / counted by an independent subscriber:")
@@ -647,8 +789,12 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="soak", description=__doc__.split("\n\n")[0])
     parser.add_argument("--plant-hours", type=float, default=1.0,
                         help="plant time to run (hours; default 1)")
+    parser.add_argument("--robot", choices=sorted(ROBOTS), default=None,
+                        help="the robot (default: the tables', else pendulum); without "
+                             "--tables its shipped compile config is compiled into --out-dir")
     parser.add_argument("--tables", type=Path, default=None,
-                        help="table file (default: compile config/pendulum.yaml)")
+                        help="table file (default: compile the robot's config, "
+                             "config/pendulum.yaml or config/puma560.yaml)")
     parser.add_argument("--out-dir", type=Path, default=Path("build/soak"),
                         help="recordings, logs and the task file go here")
     parser.add_argument("--seed", type=int, default=1)
@@ -660,9 +806,26 @@ def main(argv=None) -> int:
     parser.add_argument("--no-record", action="store_true")
     parser.add_argument("--domain-id", type=int, default=None)
     parser.add_argument("--wall-limit-s", type=float, default=None)
+    parser.add_argument("--mismatch-share", type=float, default=None,
+                        help="the last share of the plant time on a mismatched plant (the "
+                             "PUMA: 2 kg payload + published friction; default 0.5 for the "
+                             "PUMA, 0 for the pendulum, which has none)")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
     tables = args.tables
+    if tables is not None and args.robot is not None:
+        from cell_tables.table_files import table_meta
+        kind = table_meta(tables)["model"]["kind"]
+        if kind != ROBOTS[args.robot][0]:
+            parser.error(f"--robot {args.robot}: expected tables of model kind "
+                         f"{ROBOTS[args.robot][0]!r}; {tables} holds {kind!r}")
+    if tables is None and args.robot == "puma560":
+        from cell_tables.resources import config_dir
+        args.out_dir.mkdir(parents=True, exist_ok=True)
+        subprocess.run([str(Path(sys.executable).parent / "compile_puma_tables"), "--config",
+                        str(config_dir() / ROBOTS["puma560"][1]), "--out-dir",
+                        str(args.out_dir)], check=True)
+        tables = args.out_dir / "puma560_tables.npz"
     if tables is None:
         from cell_tables.compile import compile_tables
         from cell_tables.config import load_compile_config
@@ -676,7 +839,7 @@ def main(argv=None) -> int:
                       restart_every_s=args.restart_every_s, record=not args.no_record,
                       domain_id=args.domain_id, wall_limit_s=args.wall_limit_s,
                       progress=lambda line: print(line, flush=True),
-                      fuzz_kinds=tuple(args.fuzz_kinds))
+                      fuzz_kinds=tuple(args.fuzz_kinds), mismatch_share=args.mismatch_share)
     print(format_report(report))
     if args.json is not None:
         args.json.write_text(json.dumps(report, indent=1, default=str))

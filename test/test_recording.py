@@ -318,15 +318,23 @@ def test_split_by_time(tmp_path):
 
 
 # ----------------------------------------------------------------------------- multi-process
-def _soak(out_dir, default_tables, **options):
+@pytest.fixture(params=["pendulum", "puma560"])
+def soak_tables(request):
+    """The table file of a multi-process run: the default pendulum tables, or the small PUMA
+    swath (about a thousand 6-D cells; the PUMA's own node parameters, its 3-joint states)."""
+    if request.param == "pendulum":
+        return request.getfixturevalue("default_tables")[1]
+    return request.getfixturevalue("small_puma_tables")[0]
+
+
+def _soak(out_dir, tables, **options):
     """A short lockstep run of the nodes as separate processes (sim_plant.soak), with an
     independent counting subscriber; returns the soak's report."""
     from conftest import unique_domain_id
     from sim_plant.soak import run_soak
 
-    _, tables, _ = default_tables
     return run_soak(tables, out_dir=out_dir, domain_id=int(unique_domain_id()),
-                    fuzz_fraction=0.0, restart_every_s=0.0, **options)
+                    fuzz_fraction=0.0, restart_every_s=0.0, mismatch_share=0.0, **options)
 
 
 def _run_counts(recording, times_file):
@@ -355,14 +363,14 @@ def _run_counts(recording, times_file):
 
 
 @pytest.mark.slow
-def test_multi_process_runs_lose_no_message(default_tables, tmp_path):
+def test_multi_process_runs_lose_no_message(soak_tables, tmp_path):
     """Issue 10.9: with the recorder in its own process a normal run lost ~5 % of messages
     (the lockstep plant did not wait for listeners in other processes). Three runs; every
     topic's count in the file equals an independent subscriber's, and the states equal what
-    the plant says it published."""
+    the plant says it published. The same on the PUMA (issue 19)."""
     for run in range(3):
         out = tmp_path / f"run{run}"
-        report = _soak(out, default_tables, plant_hours=6 / 3600, seed=run + 1,
+        report = _soak(out, soak_tables, plant_hours=6 / 3600, seed=run + 1,
                        counter_times=True)
         assert report["node_exits"] == [], report["node_exits"]
         assert report["recordings"][0]["complete"]
@@ -374,18 +382,18 @@ def test_multi_process_runs_lose_no_message(default_tables, tmp_path):
 
 
 @pytest.mark.slow
-def test_sigkill_recovers_99_percent_from_the_first_state_on(default_tables, tmp_path):
+def test_sigkill_recovers_99_percent_from_the_first_state_on(soak_tables, tmp_path):
     """Issue 10.9: after a SIGKILL of the recorder 12 s in, 194 messages were lost in the
     first 2–3 s. Now the recorder is subscribed before the run starts and a killed file gives
     back ≥ 99 % of what was published before its last flush, the first state included; an
-    independent reader (rosbags) opens the recovered file."""
+    independent reader (rosbags) opens the recovered file. The same on the PUMA (issue 19)."""
     import json
     import signal
 
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    report = _soak(tmp_path, default_tables, plant_hours=8 / 3600, counter_times=True,
+    report = _soak(tmp_path, soak_tables, plant_hours=8 / 3600, counter_times=True,
                    restart_plan=[(5.0, "recorder", signal.SIGKILL)])
     assert report["node_exits"] == [], report["node_exits"]
     killed = next(r for r in report["recordings"] if r["file"] == "soak_0.mcap")
