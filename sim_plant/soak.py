@@ -451,7 +451,7 @@ def _mcap_count(path):
 def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1,
              restart_every_s=120.0, record=True, domain_id=None, wall_limit_s=None,
              progress=None, restart_plan=None, counter_times=False,
-             fuzz_kinds=Monitor.KINDS, mismatch_share=None) -> dict:
+             fuzz_kinds=Monitor.KINDS, mismatch_share=None, watchdog_s=0.5) -> dict:
     """Run the soak; returns the report (a dict, see the module docstring).
 
     ``restart_plan``: [(plant time s, node name, signal)] instead of the round robin every
@@ -459,6 +459,12 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
     ``mismatch_share``: the last share of the plant time on the robot's mismatched plant
     (:func:`mismatch_params`; None: 0.5 where the robot has one, else 0), switched on by a
     plant restart (SIGINT) at its start unless a scheduled plant restart falls there.
+    ``watchdog_s``: the wall-clock time-outs of the lockstep loop (the plant's
+    ``lockstep_timeout_s``, the controllers' ``state_timeout_s``, cell_controller's
+    ``release_retry_s``). On a loaded machine a node starved for longer than these fires
+    them, and each firing is an extra, unstamped command that the lockstep plant takes as the
+    next state's: from then on every command lands a period late (the PUMA's servo, with
+    kd = 120/s, does not hold with that delay). Raise it on a loaded machine.
     """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -497,19 +503,21 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
     plant_params = {"lockstep": True, "wait_for_subscribers": 4 + bool(record),
                     "start_delay_s": 2.0,       # the other nodes' discovery settles too
                     "initial_position": start,
-                    "initial_velocity": [0.0] * len(start), "lockstep_timeout_s": 0.5,
+                    "initial_velocity": [0.0] * len(start), "lockstep_timeout_s": watchdog_s,
                     "ack_timeout_s": 0.2}
+    watchdogs = {"state_timeout_s": watchdog_s}
     if mismatch_from_s <= 0.0:
         plant_params.update(mismatch)
     nodes = {
         "sim_plant": NodeProcess("sim_plant", "sim_plant.plant", plant_params, env, out_dir,
                                  params_file=params_file),
         "cell_controller": NodeProcess("cell_controller", "cell_controller.nodes.cell_controller",
-                                       {"tables_file": str(tables_path)}, env, out_dir,
+                                       {"tables_file": str(tables_path), **watchdogs,
+                                        "release_retry_s": watchdog_s}, env, out_dir,
                                        params_file=params_file),
         "fine_motion": NodeProcess("fine_motion", "cell_controller.nodes.fine_motion",
-                                   {"tables_file": str(tables_path)}, env, out_dir,
-                                   params_file=params_file),
+                                   {"tables_file": str(tables_path), **watchdogs}, env,
+                                   out_dir, params_file=params_file),
     }
     if record:
         nodes["recorder"] = NodeProcess("recorder", "cell_controller.recording.recorder",
@@ -532,7 +540,10 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
     planner = NodeProcess("task_planner", "cell_controller.nodes.task_planner",
                           {"tasks_file": str(tasks_path), "wall_timeout_s": 60.0,
                            "exit_when_done": True}, env, out_dir, params_file=params_file)
-    planner.start()
+    # The planner starts at the plant's first state: a target sent while the nodes still
+    # start up (the PUMA's fine motion compiles its kernels first) would time out on the
+    # wall clock before the run has begun.
+    planner_started = False
     nodes["sim_plant"].start()
 
     order = [n for n in ("fine_motion", "cell_controller", "sim_plant", "recorder")
@@ -550,6 +561,9 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
     try:
         while monitor.plant_time_s < plant_s:
             executor.spin_once(timeout_sec=0.05)
+            if not planner_started and monitor.latest is not None:
+                planner.start()
+                planner_started = True
             for name, proc in list(nodes.items()) + [("counter", counter),
                                                      ("task_planner", planner)]:
                 if proc.proc is not None and proc.proc.poll() is not None:
@@ -567,7 +581,8 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
             if monitor.planner_done:
                 stop_reason = "task list done"
                 break
-            if len(exits) > 5 or counter.proc is None or planner.proc is None:
+            if len(exits) > 5 or counter.proc is None or (planner_started
+                                                           and planner.proc is None):
                 stop_reason = "nodes keep exiting, or the counter or planner exited (see " \
                               "node_exits and the logs)"
                 break
@@ -806,6 +821,10 @@ def main(argv=None) -> int:
     parser.add_argument("--no-record", action="store_true")
     parser.add_argument("--domain-id", type=int, default=None)
     parser.add_argument("--wall-limit-s", type=float, default=None)
+    parser.add_argument("--watchdog-s", type=float, default=0.5,
+                        help="wall-clock time-outs of the lockstep loop (s; raise it on a "
+                             "loaded machine: a starved node fires them, and each firing "
+                             "shifts the loop by a period)")
     parser.add_argument("--mismatch-share", type=float, default=None,
                         help="the last share of the plant time on a mismatched plant (the "
                              "PUMA: 2 kg payload + published friction; default 0.5 for the "
@@ -839,7 +858,8 @@ def main(argv=None) -> int:
                       restart_every_s=args.restart_every_s, record=not args.no_record,
                       domain_id=args.domain_id, wall_limit_s=args.wall_limit_s,
                       progress=lambda line: print(line, flush=True),
-                      fuzz_kinds=tuple(args.fuzz_kinds), mismatch_share=args.mismatch_share)
+                      fuzz_kinds=tuple(args.fuzz_kinds), mismatch_share=args.mismatch_share,
+                      watchdog_s=args.watchdog_s)
     print(format_report(report))
     if args.json is not None:
         args.json.write_text(json.dumps(report, indent=1, default=str))
