@@ -128,6 +128,12 @@ class SimPlant(Node):
         if not np.all(np.isfinite(self.state)):
             raise ConfigError(f"initial_position/initial_velocity: expected finite values "
                               f"instead of {self.state.tolist()}")
+        # One step on a copy now, at start-up: the first integration compiles the model's
+        # kernels (seconds for the PUMA under numba on a loaded machine). Paid in the first
+        # lockstep step instead, it stalled the loop past the controllers' wall-clock state
+        # watchdogs, whose zero command then shifted every later command by a period.
+        simulate(self._stepping_model, self.state.copy(), np.zeros(n), self.publish_period_s,
+                 self.integration_step_s)
         initial_time_s = rc.declare(self, "initial_time_s", 0.0,
                                     "lockstep: plant time of the first state (s); a plant "
                                     "restarted mid-run goes on from where it was",

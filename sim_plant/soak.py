@@ -549,6 +549,7 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
     order = [n for n in ("fine_motion", "cell_controller", "sim_plant", "recorder")
              if n in nodes]
     restarts, exits = [], []
+    scheduled = 0                        # round-robin restarts so far (not the mismatch's)
     mismatch_on = mismatch_from_s <= 0.0
     mismatch_started_s = 0.0 if mismatch_on else None
     plan = sorted(restart_plan or [], key=lambda item: item[0])
@@ -594,9 +595,9 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
                 # one is due now, else one of its own, counted and listed as the others).
                 mismatch_on, mismatch_started_s = True, monitor.plant_time_s
                 nodes["sim_plant"].params.update(mismatch)
-                scheduled = (monitor.plant_time_s >= next_restart_s and not plan
-                             and order[len(restarts) % len(order)] == "sim_plant")
-                if not scheduled:
+                plant_due = (monitor.plant_time_s >= next_restart_s and not plan
+                             and order[scheduled % len(order)] == "sim_plant")
+                if not plant_due:
                     restarts.append(_restart(nodes["sim_plant"], "sim_plant", signal.SIGINT,
                                              monitor, executor, out_dir, len(restarts) + 1,
                                              why="mismatch on"))
@@ -608,7 +609,7 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
                 else:
                     # Each node in turn, SIGINT and SIGKILL alternately: within two rounds
                     # every node has had both.
-                    k = len(restarts)
+                    k, scheduled = scheduled, scheduled + 1
                     name = order[k % len(order)]
                     sig = signal.SIGINT if (k + k // len(order)) % 2 == 0 else signal.SIGKILL
                     next_restart_s = monitor.plant_time_s + restart_every_s

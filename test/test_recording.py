@@ -333,8 +333,11 @@ def _soak(out_dir, tables, **options):
     from conftest import unique_domain_id
     from sim_plant.soak import run_soak
 
+    # The wall-clock watchdogs well above a loaded machine's starvation: a misfire adds an
+    # unstamped command and shifts the lockstep loop (not what these tests check).
     return run_soak(tables, out_dir=out_dir, domain_id=int(unique_domain_id()),
-                    fuzz_fraction=0.0, restart_every_s=0.0, mismatch_share=0.0, **options)
+                    fuzz_fraction=0.0, restart_every_s=0.0, mismatch_share=0.0,
+                    watchdog_s=5.0, **options)
 
 
 def _run_counts(recording, times_file):
@@ -363,6 +366,7 @@ def _run_counts(recording, times_file):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1200)      # the PUMA's three runs take minutes on a loaded machine
 def test_multi_process_runs_lose_no_message(soak_tables, tmp_path):
     """Issue 10.9: with the recorder in its own process a normal run lost ~5 % of messages
     (the lockstep plant did not wait for listeners in other processes). Three runs; every
@@ -382,6 +386,7 @@ def test_multi_process_runs_lose_no_message(soak_tables, tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)
 def test_sigkill_recovers_99_percent_from_the_first_state_on(soak_tables, tmp_path):
     """Issue 10.9: after a SIGKILL of the recorder 12 s in, 194 messages were lost in the
     first 2–3 s. Now the recorder is subscribed before the run starts and a killed file gives
