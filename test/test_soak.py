@@ -17,6 +17,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 VENV_BIN = Path(sys.executable).parent
 
 
+@pytest.mark.timeout(900)       # its subprocess may take 600 s on a loaded machine
 def test_short_soak_with_fuzz_and_restarts(default_tables, tmp_path):
     _, tables, _ = default_tables
     report_path = tmp_path / "soak.json"
