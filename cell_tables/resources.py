@@ -38,6 +38,22 @@ ROBOT_FILES = {"pendulum": ("nodes.yaml", "tasks.yaml"),
                "puma560": ("puma560_nodes.yaml", "puma560_tasks.yaml")}
 
 
+#: robot → its benchmarks' and soak's mismatched plant: a payload (kg) and a friction file
+#: (config/), both unmodelled by every controller.
+ROBOT_MISMATCH = {"puma560": (2.0, "robots/puma560_published_friction.yaml")}
+
+
+def benchmark_mismatch(robot: str) -> dict:
+    """The model overrides (:meth:`Model.with_params`) of ``robot``'s mismatched plant, or {}
+    for a robot without one: for the PUMA a 2 kg payload and the published friction."""
+    if robot not in ROBOT_MISMATCH:
+        return {}
+    payload_kg, friction_file = ROBOT_MISMATCH[robot]
+    friction = read_yaml_mapping(config_path(friction_file), "model parameters")
+    return {"payload_kg": payload_kg,
+            **{k: tuple(v) if isinstance(v, list) else v for k, v in friction.items()}}
+
+
 def read_yaml_mapping(path, what: str):
     """The mapping a YAML file holds; an unreadable file or anything but a mapping at the top
     level raises :class:`ConfigError` naming the file and ``what`` it should hold."""

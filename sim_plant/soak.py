@@ -13,7 +13,7 @@ own (loopback-only discovery), each with the node parameters shipped for the tab
 moves: the pendulum's across the swath, an arm's drawn (seeded) from the tables' compiled rest
 targets, each to another one. With ``--mismatch-share`` (the PUMA's default 0.5), the last
 share of the plant time runs on a plant the tables do not model: the PUMA with a 2 kg payload
-and the published friction (``cell_tables.puma.published_friction``), switched on by a plant
+and the published friction (``cell_tables.resources.benchmark_mismatch``), switched on by a plant
 restart. This process runs a monitor that
 
 - fuzzes about ``--fuzz-fraction`` of all incoming messages: corrupted copies of the states
@@ -55,19 +55,19 @@ REPO = Path(__file__).resolve().parents[1]
 FUZZ_MARK = "fuzz"                    # frame_id of fuzzed states; dim label of fuzzed commands
 #: The rest positions of the default task set: tasks alternate between the two sides.
 LEFT, RIGHT = (-1.2, -0.9, -0.6, -0.3), (0.3, 0.6, 0.9, 1.2)
-#: ``--robot`` → the tables' model kind, and the compile config used without ``--tables``.
-ROBOTS = {"pendulum": ("pendulum", "pendulum.yaml"), "puma560": ("puma560_arm", "puma560.yaml")}
+#: ``--robot`` (a robot name, :func:`cell_tables.resources.robot_name`) → the compile config
+#: used without ``--tables``.
+ROBOTS = {"pendulum": "pendulum.yaml", "puma560": "puma560.yaml"}
 
 
-def mismatch_params(model_kind: str) -> dict:
-    """The plant's ``model.<field>`` overrides of the soak's mismatch for ``model_kind``
-    (empty: none defined): the PUMA with a 2 kg payload and the published friction, as the
-    benchmark's mismatched plant."""
-    if model_kind != "puma560_arm":
-        return {}
-    from cell_tables.puma import published_friction
-    friction = {f"model.{k}": [float(x) for x in v] for k, v in published_friction().items()}
-    return {"model.payload_kg": 2.0, **friction}
+def mismatch_params(robot: str) -> dict:
+    """The plant's ``model.<field>`` overrides of the soak's mismatch for ``robot`` (empty:
+    none defined): the benchmark's mismatched plant
+    (:func:`cell_tables.resources.benchmark_mismatch`; the PUMA with a 2 kg payload and the
+    published friction)."""
+    from cell_tables.resources import benchmark_mismatch
+    return {f"model.{k}": [float(x) for x in v] if isinstance(v, tuple) else float(v)
+            for k, v in benchmark_mismatch(robot).items()}
 
 
 # ----------------------------------------------------------------------------- processes
@@ -391,7 +391,7 @@ class Monitor:
 
 
 # ----------------------------------------------------------------------------- the soak
-def _tasks_file(path, n_tasks, rng, timeout_s, tables, model_kind) -> list:
+def _tasks_file(path, n_tasks, rng, timeout_s, tables, robot) -> list:
     """Write the soak's task list; returns the plant's initial position (rad per joint).
 
     The pendulum alternates between rest positions on either side of the swath. Any other
@@ -401,7 +401,7 @@ def _tasks_file(path, n_tasks, rng, timeout_s, tables, model_kind) -> list:
     joints = list(tables.joint_names)
     lines = [f"joints: [{', '.join(joints)}]", f"timeout_s: {timeout_s}", "settle: true",
              "tasks:"]
-    if model_kind == "pendulum":
+    if robot == "pendulum":
         start = [-1.2]
         for k in range(n_tasks):
             side = RIGHT if k % 2 == 0 else LEFT
@@ -469,7 +469,7 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from cell_tables.resources import nodes_params_file
+    from cell_tables.resources import nodes_params_file, robot_name
     from cell_tables.table_files import open_tables, table_meta
 
     out_dir = Path(out_dir).resolve()
@@ -477,14 +477,15 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
     tables_path = Path(tables_path).resolve()
     rng = random.Random(seed)
     tables = open_tables(tables_path)
-    model_kind = table_meta(tables_path)["model"]["kind"]
-    params_file = nodes_params_file(model_kind)
-    mismatch = mismatch_params(model_kind)
+    meta = table_meta(tables_path)["model"]
+    robot = robot_name(meta["kind"], meta["params"])
+    params_file = nodes_params_file(robot)
+    mismatch = mismatch_params(robot)
     if mismatch_share is None:
         mismatch_share = 0.5 if mismatch else 0.0
     if not 0.0 <= mismatch_share <= 1.0 or (mismatch_share > 0 and not mismatch):
         raise ValueError(f"mismatch_share: expected 0 … 1 (and a robot with a mismatch: "
-                         f"{model_kind!r} has {'one' if mismatch else 'none'}) instead of "
+                         f"{robot!r} has {'one' if mismatch else 'none'}) instead of "
                          f"{mismatch_share}")
     domain_id = domain_id if domain_id is not None else 100 + os.getpid() % 100
     env = network_env(domain_id)
@@ -496,7 +497,7 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
     # More tasks than the plant time can use (a move and settle takes ~0.4–0.9 s): the run
     # ends on plant time, not on a task list that ran out first.
     start = _tasks_file(tasks_path, int(plant_s / 0.25) + 10, rng, timeout_s=5.0,
-                        tables=tables, model_kind=model_kind)
+                        tables=tables, robot=robot)
 
     # The plant starts once every state listener is there: both controllers, the counter,
     # this monitor and the recorder.
@@ -697,7 +698,7 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
                            for r in clean if r["status"] != "succeeded"],
         "published_counted": published, "recorded": recorded, "recordings": recordings,
         "plant_states_published": plant_states,
-        "robot": model_kind, "mismatch": mismatch if mismatch_started_s is not None else {},
+        "robot": robot, "mismatch": mismatch if mismatch_started_s is not None else {},
         "mismatch_from_plant_s": mismatch_started_s, "by_plant": halves,
         "moves_started": sum(1 for r in results if r["status"] != "rejected"),
         "lost_moves": monitor.losses,
@@ -834,16 +835,18 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     tables = args.tables
     if tables is not None and args.robot is not None:
+        from cell_tables.resources import robot_name
         from cell_tables.table_files import table_meta
-        kind = table_meta(tables)["model"]["kind"]
-        if kind != ROBOTS[args.robot][0]:
-            parser.error(f"--robot {args.robot}: expected tables of model kind "
-                         f"{ROBOTS[args.robot][0]!r}; {tables} holds {kind!r}")
+        meta = table_meta(tables)["model"]
+        held = robot_name(meta["kind"], meta["params"])
+        if held != args.robot:
+            parser.error(f"--robot {args.robot}: expected tables of that robot; {tables} "
+                         f"holds {held!r}")
     if tables is None and args.robot == "puma560":
         from cell_tables.resources import config_dir
         args.out_dir.mkdir(parents=True, exist_ok=True)
-        subprocess.run([str(Path(sys.executable).parent / "compile_puma_tables"), "--config",
-                        str(config_dir() / ROBOTS["puma560"][1]), "--out-dir",
+        subprocess.run([str(Path(sys.executable).parent / "compile_tables"), "--config",
+                        str(config_dir() / ROBOTS["puma560"]), "--out-dir",
                         str(args.out_dir)], check=True)
         tables = args.out_dir / "puma560_tables.npz"
     if tables is None:

@@ -313,3 +313,15 @@ def test_an_edited_urdf_is_refused_by_its_digest(tmp_path):
 def test_bad_parameters_are_refused(overrides, error, match):
     with pytest.raises(error, match=match):
         ur5(**overrides)
+
+
+def test_the_benchmark_mismatch_is_a_payload_and_the_published_friction():
+    # Oracle: the published motor-side values of config/robots/puma560_published_friction.yaml
+    # (joint 1: |G|²·B = 62.6111² · 1.48e-3, |G|·Tc⁺ = 62.6111 · 0.395), and no mismatch for a
+    # robot without one.
+    from cell_tables.resources import benchmark_mismatch
+    mismatch = benchmark_mismatch("puma560")
+    assert mismatch["payload_kg"] == 2.0
+    assert mismatch["viscous_friction_nms"][0] == pytest.approx(62.6111 ** 2 * 1.48e-3)
+    assert mismatch["coulomb_friction_pos_nm"][0] == pytest.approx(62.6111 * 0.395)
+    assert benchmark_mismatch("pendulum") == {}

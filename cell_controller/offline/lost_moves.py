@@ -33,7 +33,8 @@ def lost_moves(tables_path, tasks_files=(None,), *, window_s: float = 2.0) -> di
     from cell_controller.offline.closed_loop import (CellMappingLoop, LoopSettings,
                                                      run_tasks)
     from cell_controller.offline.puma_benchmark import moves_of
-    from cell_tables.puma import load_puma_tasks, published_friction
+    from cell_tables.puma import load_puma_tasks
+    from cell_tables.resources import benchmark_mismatch
     from cell_tables.table_files import open_tables
 
     tables = open_tables(tables_path)
@@ -41,7 +42,7 @@ def lost_moves(tables_path, tasks_files=(None,), *, window_s: float = 2.0) -> di
     compiled = np.asarray(tables.target_states, float)
     plants = {"plant = model": model,
               "2 kg payload + published friction": model.with_params(
-                  payload_kg=2.0, **published_friction())}
+                  **benchmark_mismatch("puma560"))}
     report = {}
     for tasks_file in tasks_files:
         label = str(tasks_file) if tasks_file is not None else "shipped"
@@ -50,7 +51,7 @@ def lost_moves(tables_path, tasks_files=(None,), *, window_s: float = 2.0) -> di
             np.all(np.isclose(compiled, m.target_state, atol=1e-9), axis=1))]
         if foreign:
             report[label] = {"skipped": f"no compiled target for {foreign}: compile the "
-                                        f"tables for it (compile_puma_tables --tasks)"}
+                                        f"tables for it (compile_tables --config config/puma560.yaml --tasks)"}
             continue
         report[label] = {}
         for plant_label, plant in plants.items():

@@ -38,8 +38,6 @@ from cell_tables.errors import ConfigError
 
 #: ω (rad/s) tried for the computed-torque peer (Kp = ω², Kd = 2ω).
 PEER_OMEGAS = (10.0, 15.0, 20.0, 25.0, 35.0, 50.0)
-#: The mismatched plant's friction (with a 2 kg payload): the PUMA's published values.
-PUBLISHED_FRICTION = "robots/puma560_published_friction.yaml"
 #: The peers :func:`puma_peer_runs` knows.
 PEERS = ("toppra", "rollout_servo", "time_optimal_servo", "computed_torque")
 
@@ -338,8 +336,8 @@ def bench_puma(tables_path, *, tasks_file=None, window_s=2.0, json_out=None, pee
     unknown = sorted(set(peers) - set(PEERS))
     if unknown:
         raise ConfigError(f"peers: unknown {unknown}; expected some of {list(PEERS)}")
-    from cell_tables.models import model_overrides_from_file
     from cell_tables.puma import load_puma_tasks
+    from cell_tables.resources import benchmark_mismatch
     from cell_tables.table_files import open_tables
 
     tables = open_tables(tables_path)
@@ -361,7 +359,7 @@ def bench_puma(tables_path, *, tasks_file=None, window_s=2.0, json_out=None, pee
     plants = {"plant = model": model}
     if mismatch:
         plants["2 kg payload + published friction, unmodelled"] = model.with_params(
-            payload_kg=2.0, **model_overrides_from_file(PUBLISHED_FRICTION))
+            **benchmark_mismatch("puma560"))
     rows, details = [], {"tasks": [m.name for m in moves], "t_star_s": optimum,
                          "optimum_switches": [w.tolist() for w in switches]}
     timings = table_timings(tables_path, tables)
