@@ -1,6 +1,5 @@
 """benchmark --beside: a load command runs for the sections' duration and is stopped after."""
 
-import os
 import sys
 import time
 
