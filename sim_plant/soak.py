@@ -240,12 +240,17 @@ class Monitor:
         self.result_plant_s = []             # plant time at each result
         self.losses, self.deferrals = [], []  # the controller's lost / deferred statuses
         self._seen_events = set()
+        #: Restarted nodes not heard from since (name → its restart record, which gets the
+        #: wall and plant time of the node's first message: ``back_wall``, ``back_plant_s``).
+        self.awaiting_back = {}
         deep = _deep_qos(rc.STREAM_QOS)         # checks every message, even when behind
         node.create_subscription(JointState, rc.JOINT_STATES, self._on_state, deep)
         node.create_subscription(String, rc.TASK_RESULT, self._on_result, rc.EVENT_QOS)
         node.create_subscription(String, rc.CONTROLLER_STATUS, self._on_controller_status,
                                  _deep_qos(rc.EVENT_QOS))
         node.create_subscription(Float64MultiArray, rc.EFFORT_COMMANDS, self._on_command, deep)
+        node.create_subscription(String, rc.FINE_STATUS,
+                                 lambda _msg: self._heard("fine_motion"), rc.EVENT_QOS)
         self.pubs = {
             "state": node.create_publisher(JointState, rc.JOINT_STATES, rc.STREAM_QOS),
             "command": node.create_publisher(Float64MultiArray, rc.EFFORT_COMMANDS,
@@ -256,6 +261,11 @@ class Monitor:
     @property
     def plant_time_s(self) -> float:
         return 0.0 if self.latest is None else self.latest[0] * 1e-9
+
+    def _heard(self, name):
+        record = self.awaiting_back.pop(name, None)
+        if record is not None:
+            record["back_wall"], record["back_plant_s"] = time.monotonic(), self.plant_time_s
 
     def _on_state(self, msg):
         if msg.header.frame_id == FUZZ_MARK:
@@ -268,6 +278,7 @@ class Monitor:
         n = len(self.joints)
         q, qd = list(msg.position[:n]), list(msg.velocity[:n])
         self.latest = (self.rc.stamp_to_ns(msg.header.stamp), q, qd)
+        self._heard("sim_plant")
         for j in range(n):
             lo, hi = self.limits.position_lo[j], self.limits.position_hi[j]
             self.max_excursion = max(self.max_excursion, lo - q[j], q[j] - hi)
@@ -286,6 +297,7 @@ class Monitor:
             self.result_plant_s.append(self.plant_time_s)
 
     def _on_controller_status(self, msg):
+        self._heard("cell_controller")
         # One status per Δt decision: parsed only when it can be a loss or a deferral.
         if '"lost"' not in msg.data and '"deferred"' not in msg.data:
             return
@@ -538,9 +550,13 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
     monitor = Monitor(driver, tables, fuzz_fraction=fuzz_fraction, rng=rng, kinds=fuzz_kinds)
     executor = SingleThreadedExecutor()
     executor.add_node(driver)
+    # The planner's first target waits for every target listener in another process (the
+    # controller's two subscriptions, the counter, the recorder): it starts late, and a
+    # latched topic gives a listener matched late only the last target.
     planner = NodeProcess("task_planner", "cell_controller.nodes.task_planner",
                           {"tasks_file": str(tasks_path), "wall_timeout_s": 60.0,
-                           "exit_when_done": True}, env, out_dir, params_file=params_file)
+                           "exit_when_done": True, "wait_for_subscribers": 3 + bool(record)},
+                          env, out_dir, params_file=params_file)
     # The planner starts at the plant's first state: a target sent while the nodes still
     # start up (the PUMA's fine motion compiles its kernels first) would time out on the
     # wall clock before the run has begun.
@@ -641,11 +657,8 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
     # ------------------------------------------------------------------ the report
     hit, results, finish_wall = [], monitor.results, monitor.result_wall
     for index, result in enumerate(results):
-        start = finish_wall[index - 1] if index else t0
-        end = finish_wall[index]
-        # Hit: in flight during a restart, or finished within its recovery (5 s wall).
-        hit.append(any(start <= r["wall_end"] + 5.0 and end >= r["wall_start"]
-                       for r in restarts))
+        hit.append(_hit_by_restart(restarts, finish_wall[index - 1] if index else t0,
+                                   finish_wall[index], monitor.result_plant_s[index]))
     clean = [r for r, h in zip(results, hit) if not h]
     hit_results = [r for r, h in zip(results, hit) if h]
     published = json.loads(counts_path.read_text()) if counts_path.exists() else {}
@@ -744,9 +757,36 @@ def _restart(proc, name, sig, monitor, executor, out_dir, k, why="round robin"):
     else:
         _spin(executor, 0.5)                  # down for a moment: the others notice
     proc.start(**extra)
-    return {"node": name, "signal": signal.Signals(sig).name, "exit_code": code,
-            "plant_time_s": start_plant, "wall_start": start_wall,
-            "wall_end": time.monotonic(), "why": why}
+    record = {"node": name, "signal": signal.Signals(sig).name, "exit_code": code,
+              "plant_time_s": start_plant, "wall_start": start_wall,
+              "wall_end": time.monotonic(), "why": why}
+    if name in _HEARD_FROM:
+        monitor.awaiting_back[name] = record
+    return record
+
+
+#: Nodes whose return the monitor hears (a state, a controller or fine-motion status). The
+#: recorder's restart takes nothing from the control loop: only the task in flight is hit.
+_HEARD_FROM = ("sim_plant", "cell_controller", "fine_motion")
+#: Plant time after a restarted node is heard again in which its recovery (fine motion
+#: bringing the arm back, a deferred target) still counts as the restart's doing.
+RECOVERY_PLANT_S = 1.0
+
+
+def _hit_by_restart(restarts, start_wall, end_wall, end_plant_s) -> bool:
+    """A task is hit when a restart's outage (from the stop until the node is heard again)
+    overlaps it, or when it ended within RECOVERY_PLANT_S of plant time after the node was
+    back. Measured from the node's return, not on a fixed wall allowance, so the count does
+    not depend on how fast the machine runs the plant."""
+    for r in restarts:
+        back_wall = r.get("back_wall", math.inf if r["node"] in _HEARD_FROM else r["wall_end"])
+        back_plant_s = r.get("back_plant_s", math.inf if r["node"] in _HEARD_FROM
+                             else r["plant_time_s"])
+        if start_wall <= back_wall and end_wall >= r["wall_start"]:
+            return True
+        if r["plant_time_s"] <= end_plant_s <= back_plant_s + RECOVERY_PLANT_S:
+            return True
+    return False
 
 
 def format_report(report) -> str:

@@ -417,3 +417,31 @@ def test_ros2_param_set_through_the_parameter_service(harness, ros_context, defa
     honoured, refused = future.result().results
     assert honoured.successful and controller.supervisor.state_timeout_s == 0.3
     assert not refused.successful and "read-only" in refused.reason
+
+
+def test_planner_first_target_waits_for_its_listeners(harness, ros_context, tmp_path):
+    """A planner started after its listeners' processes (the soak's) sent targets that a
+    recorder matched late never saw: with wait_for_subscribers = N the first target goes out
+    only once N subscriptions listen on the target topic."""
+    from std_msgs.msg import String
+    from trajectory_msgs.msg import JointTrajectory
+
+    rc = harness.rc
+    tasks = tmp_path / "tasks.yaml"
+    tasks.write_text("joints: [pendulum_joint]\ntasks:\n  - {name: a, position: [0.9]}\n")
+    planner = harness.add(_node(TaskPlanner, ros_context, tasks_file=str(tasks),
+                                wait_for_subscribers=2))
+    status_pub = harness.probe.create_publisher(String, rc.CONTROLLER_STATUS, rc.EVENT_QOS)
+    harness.spin_for(0.2)
+    status_pub.publish(rc.json_message({"event": "idle", "phase": "idle", "stamp_ns": 0}))
+    received = []
+    # One listener: the controller is ready, but the planner holds its first target.
+    harness.probe.create_subscription(JointTrajectory, rc.TARGET, received.append,
+                                      rc.LATCHED_QOS)
+    harness.spin_for(0.5)
+    assert planner._controller_ready and planner.index == -1 and received == []
+    harness.probe.create_subscription(JointTrajectory, rc.TARGET, received.append,
+                                      rc.TARGET_VOLATILE_QOS)
+    assert harness.spin_until(lambda: len(received) == 2)
+    assert planner.index == 0 and received[0].header.frame_id == "0:a"
+    assert planner.describe_parameter("wait_for_subscribers").read_only

@@ -128,6 +128,10 @@ class TaskPlanner(Node):
         self.first_activation_s = rc.declare(self, "first_activation_s", 0.5,
                                              "plant time at which the first target takes "
                                              "effect (s)", range_=(0.0, 3600.0))
+        self.wait_for_subscribers = rc.declare(
+            self, "wait_for_subscribers", 0, "the first target waits until this many "
+            "subscribers listen on the target topic (a recorder or monitor in another process "
+            "would miss targets sent before it is matched)", range_=(0, 100), read_only=True)
         self.executor_kind = rc.declare_executor(self)
         rc.honour_parameters(self, {
             "wall_timeout_s": lambda v: lambda: setattr(self, "wall_timeout_s", float(v)),
@@ -197,7 +201,11 @@ class TaskPlanner(Node):
         if self.done:
             return
         if self._current is None:
-            if self._controller_ready:
+            # Only the first target waits for listeners: the latched topic keeps one message,
+            # so a listener matched late would miss every target sent before it but the last.
+            if self._controller_ready and (
+                    self.index >= 0 or
+                    self.target_pub.get_subscription_count() >= self.wait_for_subscribers):
                 self._send_next()
             return
         if time.monotonic() - self._current["wall"] > self.wall_timeout_s:
