@@ -21,7 +21,7 @@ inertia), and g drops q₁ only where the first axis is parallel to gravity. So 
 
 That one text is compiled three ways: under numpy for batches, under numba as a parallel
 kernel (optional, ~5× faster), and under CasADi as the symbolic dynamics of the minimum-time
-optimal-control problem (:mod:`cell_tables.puma.ocp`; the PyPI ``pin`` has no
+optimal-control problem (:mod:`cell_tables.arm.ocp`; the PyPI ``pin`` has no
 ``pinocchio.casadi``, so this is the OCP's only symbolic form of a URDF's dynamics).
 """
 

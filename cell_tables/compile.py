@@ -4,8 +4,8 @@ Usage::
 
     compile_tables --config config/pendulum.yaml --out-dir build/tables
 
-The tables are compiled by the sparse, dimension-generic pipeline (:mod:`cell_tables.sparse`,
-the PUMA's too) and written in its table format (:mod:`cell_tables.sparse.tablefile`). The
+The tables are compiled by the sparse, dimension-generic pipeline (:mod:`cell_tables.pipeline`,
+the PUMA's too) and written in its table format (:mod:`cell_tables.pipeline.tablefile`). The
 swath's samples are the one-switch time-optimal trajectories between rest positions every
 ``swath.rest_spacing_rad`` over the position range; with ``schedules.rest_targets:
 every_cell`` every position cell centre of the range is a rest target, so any rest target in
@@ -35,9 +35,9 @@ from .errors import CellMappingError, ConfigError
 from .moves import compile_moves, snap_bang_bang_to_grid
 from .optimum import OneJointDynamics, rest_to_rest_optimum
 from .schedules import UNREACHABLE, PlanStatus
-from .sparse.design import min_position_spacing
-from .sparse.pipeline import compile_sparse_tables
-from .sparse.tablefile import save_sparse_tables
+from .pipeline.design import min_position_spacing
+from .pipeline.pipeline import compile_sparse_tables
+from .pipeline.tablefile import save_sparse_tables
 from .tablefile import CellMapTables
 
 _log = logging.getLogger(__name__)
@@ -78,7 +78,7 @@ def task_pairs(config: CompileConfig, tasks=None) -> list[tuple[float, float]]:
 def swath_samples(model, position_range_rad, rest_spacing_rad: float) -> np.ndarray:
     """(K, 2) states of the one-switch time-optimal trajectories between every two rest
     positions ``rest_spacing_rad`` apart (at most) over ``position_range_rad``: the swath's
-    samples (:func:`cell_tables.sparse.design.design_swath`)."""
+    samples (:func:`cell_tables.pipeline.design.design_swath`)."""
     low, high = position_range_rad
     rests = np.linspace(low, high, int(np.ceil((high - low) / rest_spacing_rad - 1e-9)) + 1)
     return np.vstack([t.states for t in rest_to_rest_trajectories(model, rests, rests)])

@@ -1,8 +1,8 @@
 """Compile configuration of a one-joint robot (``config/pendulum.yaml``) from YAML.
 
-The tables are compiled by the sparse, dimension-generic pipeline (:mod:`cell_tables.sparse`),
-so the sections name its inputs: the swath (:class:`cell_tables.sparse.design.SwathSpec`), the
-transitions and schedules (:class:`cell_tables.sparse.pipeline.SparseCompileOptions`). Per-joint
+The tables are compiled by the sparse, dimension-generic pipeline (:mod:`cell_tables.pipeline`),
+so the sections name its inputs: the swath (:class:`cell_tables.pipeline.design.SwathSpec`), the
+transitions and schedules (:class:`cell_tables.pipeline.pipeline.SparseCompileOptions`). Per-joint
 values are lists with one entry per joint. Every key is required; a misspelt or unknown key
 is an error naming the key and the file.
 """
@@ -16,8 +16,8 @@ from pathlib import Path
 from .errors import ConfigError
 from .models import Model, model_from_config
 from .resources import read_yaml_mapping
-from .sparse.design import SwathSpec
-from .sparse.pipeline import SparseCompileOptions
+from .pipeline.design import SwathSpec
+from .pipeline.pipeline import SparseCompileOptions
 
 #: schedules.rest_targets: which rest positions get a target set of their own.
 REST_TARGETS = (

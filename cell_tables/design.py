@@ -6,7 +6,7 @@ computation: every start–target pair of a one-joint model gets its one-switch 
 trajectory (full effort towards the target, then full effort against, meeting the target at
 rest), whose states are the swath's samples (:func:`cell_tables.compile.swath_samples`); the
 per-axis edges are placed by :func:`position_centres` and :func:`velocity_edges`, and the
-swath is cut by :mod:`cell_tables.sparse.design`, for any number of joints.
+swath is cut by :mod:`cell_tables.pipeline.design`, for any number of joints.
 """
 
 from __future__ import annotations

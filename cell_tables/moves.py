@@ -6,7 +6,7 @@ the cell it is in on a deviation. The cell schedules alone switch where the cell
 fall, not where the optimum does (on the PUMA they chattered: 5 sign changes per joint and
 move, against the optimum's 1–3). So for every compiled task (a start at rest, a compiled
 target) the table also stores the move's law on the grid: the minimum-time optimum redone
-with efforts held per Δt (:func:`cell_tables.puma.ocp.solve_bang_bang_seed` with
+with efforts held per Δt (:func:`cell_tables.arm.ocp.solve_bang_bang_seed` with
 ``objective="track_optimum"``), quantised to integer ticks, and the cell each step starts in
 (the cells' own :meth:`cell_of`, the compile's halo included), found by integrating the
 quantised efforts on the compile's model. Online
@@ -161,7 +161,7 @@ def snap_bang_bang_to_grid(model, start_state, target_state, reference_sign, t_s
     (rad, rad/s) after a few Newton steps: for the one-switch optimum of a one-joint plant
     (:mod:`cell_tables.optimum`) the two unknowns meet the two end conditions; a multi-joint
     optimum with interior arcs needs the OCP
-    (:func:`cell_tables.puma.ocp.solve_bang_bang_seed`).
+    (:func:`cell_tables.arm.ocp.solve_bang_bang_seed`).
     """
     limits = np.asarray(model.effort_limits, float)
     n_steps = int(np.ceil(t_star_s / dt_cell_s - 1e-9))

@@ -1,7 +1,7 @@
 """One entry point for every table file: :func:`open_tables` reads the format a file names.
 
 Every robot's tables are compiled into the one format, the sparse one
-(:mod:`cell_tables.sparse.tablefile`), which loads into a
+(:mod:`cell_tables.pipeline.tablefile`), which loads into a
 :class:`cell_tables.tablefile.CellMapTables` that the online controller takes as it is, so the
 nodes and tools open a file without knowing which robot it holds.
 
@@ -21,7 +21,7 @@ import numpy as np
 
 from . import tablefile as dense
 from .errors import TableFileError
-from .sparse import tablefile as sparse
+from .pipeline import tablefile as sparse
 
 #: format name (the ``meta`` member's ``format``) → its loader.
 LOADERS = {dense.FORMAT_NAME: dense.load_tables, sparse.FORMAT_NAME: sparse.load_sparse_tables}

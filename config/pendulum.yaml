@@ -1,5 +1,5 @@
 # Compile configuration of the default pendulum tables (compile_tables --config ...), through
-# the sparse, dimension-generic pipeline (cell_tables/sparse/, the PUMA's too).
+# the sparse, dimension-generic pipeline (cell_tables/pipeline/, the PUMA's too).
 # Units are in the key names; lists hold one value per joint. Unknown or missing keys are errors.
 model:
   kind: pendulum

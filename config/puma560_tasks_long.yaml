@@ -10,7 +10,7 @@
 # 2.6–3.8 rad, mostly the waist together with the shoulder or elbow. The straight line is far
 # from the minimum-time path on these moves, so a path-constrained planner is slow. TOPP-RA on
 # the straight line (JointTorqueConstraint on the model's inverse dynamics, 400 grid intervals,
-# no margin) over T* of the project's minimum-time OCP (cell_tables.puma.ocp, N = 40, all 12
+# no margin) over T* of the project's minimum-time OCP (cell_tables.arm.ocp, N = 40, all 12
 # converged): 1.104–1.264, median 1.160; T* 0.52–0.67 s.
 #   right_bent_low ↔ left_stretched 1.190, ↔ right_over_back 1.104, ↔ far_left_over_back 1.161;
 #   left_stretched ↔ right_over_back 1.160, ↔ far_left_over_back 1.129;

@@ -893,7 +893,7 @@ def main(argv=None) -> int:
         from cell_tables.compile import compile_tables
         from cell_tables.config import load_compile_config
         from cell_tables.resources import config_dir
-        from cell_tables.sparse.tablefile import save_sparse_tables
+        from cell_tables.pipeline.tablefile import save_sparse_tables
         args.out_dir.mkdir(parents=True, exist_ok=True)
         compiled, _ = compile_tables(load_compile_config(config_dir() / "pendulum.yaml"))
         tables = save_sparse_tables(compiled, args.out_dir / "pendulum_tables.npz")

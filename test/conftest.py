@@ -23,7 +23,7 @@ def default_tables(tmp_path_factory):
     """The default pendulum tables, compiled once per session into a temporary folder."""
     from cell_tables.compile import compile_tables
     from cell_tables.config import load_compile_config
-    from cell_tables.sparse.tablefile import load_sparse_tables, save_sparse_tables
+    from cell_tables.pipeline.tablefile import load_sparse_tables, save_sparse_tables
 
     config = load_compile_config(DEFAULT_CONFIG)
     tables, trajectories = compile_tables(config)
@@ -55,8 +55,8 @@ def compile_small_puma_swath(samples, rest_states, **options):
     """Sparse PUMA tables around ``samples`` (K, 6) with rest targets ``rest_states`` (R, 6):
     0.1 rad / 2 rad/s cells, a one-cell tube, 4 Sobol samples, no refinement (about a
     thousand cells, seconds; no OCP). ``options``: other :class:`SparseCompileOptions`."""
-    from cell_tables.sparse.design import SwathSpec
-    from cell_tables.sparse.pipeline import SparseCompileOptions, compile_sparse_tables
+    from cell_tables.pipeline.design import SwathSpec
+    from cell_tables.pipeline.pipeline import SparseCompileOptions, compile_sparse_tables
 
     spec = SwathSpec((0.1,) * 3, (2.0,) * 3, (1.0,) * 3, (0.1,) * 3, (1.0,) * 3,
                      (0.1,) * 3, (1.0,) * 3)
@@ -72,7 +72,7 @@ def write_puma_compile_config(tmp_path, cells=None, *, without_optional=False, *
     keys existed."""
     import yaml
 
-    from cell_tables.puma.compile import _OPTIONAL
+    from cell_tables.arm.compile import _OPTIONAL
 
     doc = yaml.safe_load((Path(__file__).parents[1] / "config" / "puma560.yaml").read_text())
     if without_optional:          # as a file written before the optional keys existed
@@ -95,7 +95,7 @@ def write_puma_compile_config(tmp_path, cells=None, *, without_optional=False, *
 def small_puma_tables(tmp_path_factory):
     """(path, tables): sparse PUMA tables of about a thousand 6-D cells around the straight
     line PUMA_START → PUMA_NEAR, both rest targets (:func:`compile_small_puma_swath`)."""
-    from cell_tables.sparse.tablefile import save_sparse_tables
+    from cell_tables.pipeline.tablefile import save_sparse_tables
 
     start, near = np.array(PUMA_START), np.array(PUMA_NEAR)
     line = np.hstack([start + np.linspace(0, 1, 11)[:, None] * (near - start),

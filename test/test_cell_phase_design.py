@@ -7,7 +7,7 @@ import yaml
 
 from cell_tables.cells import SINK
 from cell_tables.errors import ConfigError
-from cell_tables.sparse.design import _margins_in_cells, axis_edges, design_swath, split_towards
+from cell_tables.pipeline.design import _margins_in_cells, axis_edges, design_swath, split_towards
 from conftest import puma_model, write_puma_compile_config
 from test_sparse_cells import _spec  # the same small 2-D design
 
@@ -68,7 +68,7 @@ def _with_key(tmp_path, section, key, value):
 
 
 def test_optional_config_keys_default_to_the_old_behaviour(tmp_path):
-    from cell_tables.puma.compile import load_puma_compile_config
+    from cell_tables.arm.compile import load_puma_compile_config
 
     config = load_puma_compile_config(write_puma_compile_config(tmp_path, without_optional=True))
     assert config.seeds == "min_time"
@@ -111,7 +111,7 @@ def test_optional_config_keys_default_to_the_old_behaviour(tmp_path):
 @pytest.mark.slow
 def test_bang_bang_seed_is_near_full_effort_and_rest_to_rest():
     pytest.importorskip("casadi")
-    from cell_tables.puma.ocp import resimulate, solve_bang_bang_seed, solve_min_time
+    from cell_tables.arm.ocp import resimulate, solve_bang_bang_seed, solve_min_time
 
     model = puma_model()
     start, target = np.array([-0.2, 1.0, -1.2]), np.array([0.2, 1.4, -1.6])

@@ -16,8 +16,8 @@ from cell_tables.cells import SINK
 from cell_tables.errors import DimensionError, TableFileError
 from cell_tables.models import simulate
 from cell_tables.moves import EFFORT_TICKS, CompiledMoves, compile_moves, quantise_efforts
-from cell_tables.sparse.design import sample_trajectory
-from cell_tables.sparse.tablefile import FORMAT_VERSION, load_sparse_tables, save_sparse_tables
+from cell_tables.pipeline.design import sample_trajectory
+from cell_tables.pipeline.tablefile import FORMAT_VERSION, load_sparse_tables, save_sparse_tables
 from cell_tables.tablefile import read_checked_archive, write_checked_archive
 from conftest import compile_small_puma_swath, puma_model
 
@@ -246,7 +246,7 @@ def test_the_one_switch_optimum_snapped_to_the_grid_ends_at_rest_on_the_target(
 
 def test_pendulum_tables_carry_their_moves_through_the_file(pendulum, tmp_path):
     from cell_tables.compile import compile_tables, one_joint_moves
-    from cell_tables.sparse.tablefile import FORMAT_NAME, FORMAT_VERSION as SPARSE_VERSION
+    from cell_tables.pipeline.tablefile import FORMAT_NAME, FORMAT_VERSION as SPARSE_VERSION
     from cell_tables.table_files import open_tables
 
     config = dataclasses.replace(pendulum.with_task((-0.6,), (0.6,)), moves=True,

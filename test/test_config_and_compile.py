@@ -72,7 +72,7 @@ def test_swath_cells_cover_trajectories(default_tables):
 
 
 def test_compile_command_writes_table_reports_and_picture(tmp_path, capsys):
-    from cell_tables.sparse.tablefile import FORMAT_NAME
+    from cell_tables.pipeline.tablefile import FORMAT_NAME
     from cell_tables.table_files import open_tables, table_format
 
     config = tmp_path / "pendulum.yaml"
@@ -159,7 +159,7 @@ def test_min_position_spacing_keeps_a_centre_per_spacing():
     where 123 fit); below it every position centre of the range is its own cell, one
     spacing apart, and the swath's axis holds them all."""
     from cell_tables.compile import rest_positions
-    from cell_tables.sparse.design import axis_edges
+    from cell_tables.pipeline.design import axis_edges
 
     config = load_compile_config(DEFAULT_CONFIG)
     rest = rest_positions(config, sorted(set(config.targets_rad + config.starts_rad)),

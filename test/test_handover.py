@@ -1,5 +1,5 @@
 """The hand-over cost: fine motion's closed-loop settle time from each target cell, as the
-target cells' value in the schedules (cell_tables.sparse.handover, the compile's wiring).
+target cells' value in the schedules (cell_tables.pipeline.handover, the compile's wiring).
 
 Oracles: a plain per-state loop of the law's own single-state ``effort`` for the batched
 settle times; the settle times of the target cells' centres for the compiled values.
@@ -18,7 +18,7 @@ from cell_controller.core.fine_motion_laws import LAWS
 from cell_controller.offline.compile import fine_motion_handover
 from cell_tables.errors import ConfigError, DimensionError, TimingError
 from cell_tables.models import simulate
-from cell_tables.sparse.handover import settle_steps
+from cell_tables.pipeline.handover import settle_steps
 
 CONFIG = Path(__file__).parents[1] / "config"
 TARGET = np.array([0.0, 1.0, -0.8, 0.0, 0.0, 0.0])
@@ -151,7 +151,7 @@ def test_fine_motion_is_told_when_it_is_not_the_law_the_tables_assumed():
 
 
 def test_a_hand_over_config_needs_the_law(tmp_path):
-    from cell_tables.puma.compile import compile_puma_tables, load_puma_compile_config
+    from cell_tables.arm.compile import compile_puma_tables, load_puma_compile_config
 
     config = load_puma_compile_config(write_puma_compile_config(tmp_path))
     assert config.handover_nodes_file is not None          # the shipped config has one

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from cell_tables.errors import ConfigError
-from cell_tables.puma import load_puma_tasks
-from cell_tables.puma.tasks import default_tasks_file
+from cell_tables.arm import load_puma_tasks
+from cell_tables.arm.tasks import default_tasks_file
 from conftest import puma_model
 
 GOOD = """\

@@ -18,9 +18,9 @@ from cell_controller.nodes.task_planner import load_tasks
 from cell_controller.offline.closed_loop import fine_motion_gains_from_nodes_config
 from cell_tables.errors import ConfigError, TableFileError
 from cell_tables.models import DoubleIntegrator, Pendulum
-from cell_tables.puma import load_puma_tasks
+from cell_tables.arm import load_puma_tasks
 from cell_tables.resources import config_dir, nodes_params_file, robot_name, tasks_file
-from cell_tables.sparse.cells import SparseCellGrid
+from cell_tables.pipeline.cells import SparseCellGrid
 from cell_tables.table_files import open_tables, table_format
 from conftest import puma_model
 

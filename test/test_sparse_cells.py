@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from cell_tables import SINK, CellGrid, DimensionError
-from cell_tables.sparse import SparseCellGrid
-from cell_tables.sparse.design import (SwathSpec, design_swath, flag_cells, refine_edges,
+from cell_tables.pipeline import SparseCellGrid
+from cell_tables.pipeline.design import (SwathSpec, design_swath, flag_cells, refine_edges,
                                        swath_grid)
 
 

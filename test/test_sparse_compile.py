@@ -13,11 +13,11 @@ import pytest
 from cell_tables import SINK
 from cell_tables.errors import ConfigError, TableFileError
 from cell_tables.schedules import UNREACHABLE, probability_matrices
-from cell_tables.sparse.design import SwathSpec
-from cell_tables.sparse.pipeline import SparseCompileOptions, compile_sparse_tables
-from cell_tables.sparse.schedules import compile_exit_cost_schedules
-from cell_tables.sparse.tablefile import load_sparse_tables, save_sparse_tables
-from cell_tables.sparse.transitions import compute_transitions, sobol_unit_points
+from cell_tables.pipeline.design import SwathSpec
+from cell_tables.pipeline.pipeline import SparseCompileOptions, compile_sparse_tables
+from cell_tables.pipeline.schedules import compile_exit_cost_schedules
+from cell_tables.pipeline.tablefile import load_sparse_tables, save_sparse_tables
+from cell_tables.pipeline.transitions import compute_transitions, sobol_unit_points
 from conftest import puma_model
 
 START = np.array([-0.2, 1.0, -1.2])
@@ -267,7 +267,7 @@ def test_halo_maps_leaving_samples_to_the_nearest_cell(model, compiled):
 
 
 def test_perturbed_starts_are_seeded_and_stay_near_the_start(compiled):
-    from cell_tables.sparse.growth import perturbed_starts
+    from cell_tables.pipeline.growth import perturbed_starts
     grid = compiled[0].grid
     starts, slots = perturbed_starts(REST[:1], [1], grid, 4, 0.5, seed=7)
     again, _ = perturbed_starts(REST[:1], [1], grid, 4, 0.5, seed=7)
@@ -284,7 +284,7 @@ def test_rollouts_follow_the_policy_and_growth_only_adds_cells(model, compiled):
     compiled input of the cell it is in at every step. Growth keeps the edges and every cell,
     and adds the cells around the visited states."""
     from cell_tables.models import simulate
-    from cell_tables.sparse.growth import rollout_policy
+    from cell_tables.pipeline.growth import rollout_policy
     tables, _ = compiled
     grid, schedules = tables.grid, tables.generalized
     kw = dict(dt_cell_s=OPTIONS.dt_cell_s, integration_step_s=OPTIONS.integration_step_s)
@@ -319,7 +319,7 @@ def test_braking_target_sets_add_the_cells_braking_stops_at_the_target(compiled,
     """The target set along each joint's braking curve, against a per-cell, per-joint loop:
     within the position radius, a centre moving towards the target up to sqrt(2 a |e|) joins
     it; one moving away never does beyond the velocity radius."""
-    from cell_tables.sparse.pipeline import target_sets
+    from cell_tables.pipeline.pipeline import target_sets
 
     grid = compiled[0].grid
     position_radius, velocity_radius = (0.1,) * 3, (0.5,) * 3

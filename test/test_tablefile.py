@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from cell_tables import TableFileError, TimingError
-from cell_tables.sparse.tablefile import FORMAT_VERSION
-from cell_tables.sparse.tablefile import load_sparse_tables as load_tables
-from cell_tables.sparse.tablefile import save_sparse_tables as save_tables
+from cell_tables.pipeline.tablefile import FORMAT_VERSION
+from cell_tables.pipeline.tablefile import load_sparse_tables as load_tables
+from cell_tables.pipeline.tablefile import save_sparse_tables as save_tables
 
 
 def test_save_load_round_trip_is_equal(default_tables, tmp_path):

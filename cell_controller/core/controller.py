@@ -200,7 +200,7 @@ class CellController:
         nearest cell within the compile's halo, else ``SINK``.
 
         The compile maps a sample that leaves the swath within ``halo_cells`` median cell
-        sides of a centre to that cell (:func:`cell_tables.sparse.transitions.map_chunk`), so
+        sides of a centre to that cell (:func:`cell_tables.pipeline.transitions.map_chunk`), so
         its schedules assume the policy goes on from there; online the same rule keeps a
         state that grazes the tube's surface on its schedule instead of losing it."""
         cell = self._grid.cell_of(state)

@@ -89,7 +89,7 @@ def with_period(gains, period_s: float):
 
 def handover_mismatch(tables_info, law: str) -> str | None:
     """Why ``law`` does not fit tables whose hand-over cost another law's settle times gave
-    (``tables_info["handover"]["law"]``, :mod:`cell_tables.sparse.handover`), or None if it
+    (``tables_info["handover"]["law"]``, :mod:`cell_tables.pipeline.handover`), or None if it
     fits or the tables have no hand-over cost."""
     compiled_for = ((tables_info or {}).get("handover") or {}).get("law")
     if compiled_for in (None, law):

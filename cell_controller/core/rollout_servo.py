@@ -118,7 +118,7 @@ class RolloutServoController(TimeOptimalServoController):
     def efforts_many(self, states, target) -> np.ndarray:
         """(P, n_joints) efforts in N·m, within the limits: the law at each of ``states``
         (P, 2n) for one ``target`` (2n,) (for the compile's hand-over cost,
-        :func:`cell_tables.sparse.handover.settle_steps`). Row p is ``effort(states[p])``, to
+        :func:`cell_tables.pipeline.handover.settle_steps`). Row p is ``effort(states[p])``, to
         rounding (tested to 1e-9)."""
         return self.decisions(states, target)[0]
 

@@ -9,7 +9,7 @@ Per task (target id): time to arrival (handoff to fine motion) and to settling w
 stated tolerance (and staying there until the next target), both also over the continuous
 rest-to-rest minimum time T* (from the position when the target took effect to the target:
 :mod:`cell_tables.optimum` for one joint, the CasADi minimum-time OCP of
-:mod:`cell_tables.puma.ocp` for the PUMA), the measured cell sequence against
+:mod:`cell_tables.arm.ocp` for the PUMA), the measured cell sequence against
 the nominal one planned first, replans, peak commanded and applied effort, and limit
 violations; the medians of the ratios. Plots: the trajectory over the cell boundaries in
 each joint's (q, q̇) plane with the anticipated cells marked; q, q̇ and τ against plant time
@@ -241,7 +241,7 @@ def _optimum_at_start(model, run, start_s, q_ref):
 def continuous_optimum(model, start_rad, target_rad, *, with_switches: bool = False):
     """Rest-to-rest minimum time (s) from ``start_rad`` to ``target_rad``: for one joint by
     quadrature (:mod:`cell_tables.optimum`), for the PUMA by the CasADi minimum-time OCP
-    (:mod:`cell_tables.puma.ocp`, torque and joint limits). None where neither applies or the
+    (:mod:`cell_tables.arm.ocp`, torque and joint limits). None where neither applies or the
     solver fails (the report then shows no ratio rather than a wrong one).
 
     ``with_switches``: (T*, switches) instead, ``switches`` (n,) int the optimum's sign
@@ -259,7 +259,7 @@ def continuous_optimum(model, start_rad, target_rad, *, with_switches: bool = Fa
                                           float(target_rad[0])).total_time_s
             return (t_star, np.array([1])) if with_switches else t_star
         if model.kind == "serial_arm":
-            from cell_tables.puma.ocp import solve_min_time
+            from cell_tables.arm.ocp import solve_min_time
             solution = solve_min_time(model, tuple(float(x) for x in start_rad),
                                       tuple(float(x) for x in target_rad))
             if not solution.success:

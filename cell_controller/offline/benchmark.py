@@ -59,7 +59,7 @@ def _best_of(fn, repeats):
 def bench_core(config_path) -> list[tuple[str, str, str]]:
     from cell_tables.compile import compile_tables
     from cell_tables.config import load_compile_config
-    from cell_tables.sparse.tablefile import load_sparse_tables, save_sparse_tables
+    from cell_tables.pipeline.tablefile import load_sparse_tables, save_sparse_tables
 
     config = load_compile_config(config_path)
     compile_best, compile_median = _best_of(lambda: compile_tables(config), 3)

@@ -4,18 +4,18 @@
 [--nice N]`` (default: niceness +10, the compile's batch priority; ``--nice 0`` keeps it)
 
 Every robot compiles through the one sparse, dimension-generic pipeline
-(:mod:`cell_tables.sparse`) into the one table format; the configuration says how its swath
+(:mod:`cell_tables.pipeline`) into the one table format; the configuration says how its swath
 is sampled:
 
 - an arm's (``config/puma560.yaml``: it names a ``tasks_file`` of rest configurations and
-  moves) from its tasks' OCP trajectories (:mod:`cell_tables.puma.compile`), on a process
+  moves) from its tasks' OCP trajectories (:mod:`cell_tables.arm.compile`), on a process
   pool or, with ``--scheduler``, a Dask cluster;
 - a one-joint robot's (``config/pendulum.yaml``: a ``task`` section of starts and targets)
   from the one-switch trajectories over its position range (:mod:`cell_tables.compile`), in
   this process.
 
 The hand-over cost of the sparse schedules is the online fine-motion law's closed loop
-(:mod:`cell_tables.sparse.handover`), so the law comes from here, the online package, and is
+(:mod:`cell_tables.pipeline.handover`), so the law comes from here, the online package, and is
 handed to the offline compiler, which does not import it: ``schedules.handover_fine_motion``
 in the compile configuration names the node-parameters file whose ``fine_motion`` section
 (law, gains, settle box) the nodes run.
@@ -35,7 +35,7 @@ import yaml
 from cell_controller.core.fine_motion_laws import law_of, make_fine_motion, with_period
 from cell_controller.offline.closed_loop import fine_motion_gains_from_nodes_config
 from cell_tables import compile as one_joint_compile
-from cell_tables.puma import compile as sparse_compile
+from cell_tables.arm import compile as sparse_compile
 
 PROG = "compile_tables"
 

@@ -34,7 +34,7 @@ REPO = Path(__file__).resolve().parents[2]
 def _default_tables(config_path, tmp):
     from cell_tables.compile import compile_tables
     from cell_tables.config import load_compile_config
-    from cell_tables.sparse.tablefile import load_sparse_tables, save_sparse_tables
+    from cell_tables.pipeline.tablefile import load_sparse_tables, save_sparse_tables
     tables, _ = compile_tables(load_compile_config(config_path))
     path = save_sparse_tables(tables, Path(tmp) / "tables.npz")
     return load_sparse_tables(path), path
@@ -180,7 +180,7 @@ def _compile_ours(config, task_set):
     import inspect
 
     from cell_tables.compile import compile_tables
-    from cell_tables.sparse.tablefile import load_sparse_tables, save_sparse_tables
+    from cell_tables.pipeline.tablefile import load_sparse_tables, save_sparse_tables
 
     params = inspect.signature(compile_tables).parameters
     kwargs, how = {}, "the default tables (the configuration's trips)"

@@ -16,7 +16,7 @@ hold) on the task set of ``config/puma560_tasks.yaml``, every move from rest at 
 
 plant = model, and a mismatch (2 kg payload on link 3 and the joints' published viscous and
 Coulomb friction, unmodelled). Settled/T* and arrival/T*, T* per move from the CasADi
-minimum-time OCP (:mod:`cell_tables.puma.ocp`, the same torque and joint limits), solved here,
+minimum-time OCP (:mod:`cell_tables.arm.ocp`, the same torque and joint limits), solved here,
 independently of the tables. For each: the sign changes of the effort per joint and move
 (from the start to settling; for the cells also to the hand-over), against the optimum's
 own, and the wall time of each controller period (everything the controller does in it).
@@ -52,7 +52,7 @@ class Move:
 
 
 def moves_of(task_set) -> list:
-    """The moves of a :class:`cell_tables.puma.tasks.PumaTaskSet`, each from rest to rest."""
+    """The moves of a :class:`cell_tables.arm.tasks.PumaTaskSet`, each from rest to rest."""
     rest = (0.0,) * 3
     return [Move(t.name, tuple(t.start_rad) + rest, tuple(t.target_rad) + rest)
             for t in task_set.tasks]
@@ -336,7 +336,7 @@ def bench_puma(tables_path, *, tasks_file=None, window_s=2.0, json_out=None, pee
     unknown = sorted(set(peers) - set(PEERS))
     if unknown:
         raise ConfigError(f"peers: unknown {unknown}; expected some of {list(PEERS)}")
-    from cell_tables.puma import load_puma_tasks
+    from cell_tables.arm import load_puma_tasks
     from cell_tables.resources import benchmark_mismatch
     from cell_tables.table_files import open_tables
 

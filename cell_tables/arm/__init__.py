@@ -1,4 +1,4 @@
-"""The PUMA 560's task set and continuous optimum (no rclpy).
+"""A serial arm's task set, compile and continuous optimum (no rclpy).
 
 The PUMA itself is data: ``config/robots/puma560.urdf`` and the model section of
 ``config/puma560.yaml``, a :class:`cell_tables.serial_arm.SerialArm`

@@ -354,7 +354,7 @@ def resimulate(model, initial_state, efforts, interval_s, substeps) -> np.ndarra
 
 
 def solve_task(model, task, **options) -> MinTimeSolution:
-    """:func:`solve_min_time` for a :class:`cell_tables.puma.tasks.PumaTask`."""
+    """:func:`solve_min_time` for a :class:`cell_tables.arm.tasks.PumaTask`."""
     return solve_min_time(model, task.start_rad, task.target_rad, task_name=task.name,
                           **options)
 

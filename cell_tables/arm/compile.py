@@ -3,7 +3,7 @@
 ``compile_tables --config config/puma560.yaml --out-dir build/puma``
 (``--scheduler tcp://host:8786`` runs the chunks on a Dask cluster). That command is
 :mod:`cell_controller.offline.compile`, which hands this module the fine-motion law for
-the hand-over cost; ``python -m cell_tables.puma.compile`` compiles configurations without one. The configuration is
+the hand-over cost; ``python -m cell_tables.arm.compile`` compiles configurations without one. The configuration is
 documented in ``config/puma560.yaml``; unknown or missing keys are errors naming the key.
 """
 
@@ -26,9 +26,9 @@ from ..errors import ConfigError
 from ..model_base import Model
 from ..models import model_from_config
 from ..moves import compile_moves
-from ..sparse.design import SwathSpec, sample_trajectory
-from ..sparse.pipeline import SparseCompileOptions, compile_sparse_tables
-from ..sparse.tablefile import save_sparse_tables
+from ..pipeline.design import SwathSpec, sample_trajectory
+from ..pipeline.pipeline import SparseCompileOptions, compile_sparse_tables
+from ..pipeline.tablefile import save_sparse_tables
 from .tasks import load_puma_tasks
 
 _log = logging.getLogger(__name__)
@@ -313,7 +313,7 @@ def compile_puma_tables(config: PumaCompileConfig, *, scheduler=None, workers=No
     ``handover_law``: with ``schedules.handover_fine_motion`` set, a callable
     ``(model, nodes_file, dt_cell_s) → (law, (position_tol_rad, velocity_tol_rads), info)``
     that builds the fine-motion law of that node-parameters file
-    (:class:`cell_tables.sparse.handover.BatchedLaw`; ``compile_tables`` passes
+    (:class:`cell_tables.pipeline.handover.BatchedLaw`; ``compile_tables`` passes
     :func:`cell_controller.offline.compile.fine_motion_handover`). The law lives with
     the online code, so it is handed in rather than imported here.
     """
@@ -380,7 +380,7 @@ def _compiled_moves(tables, tasks, laws, options):
     return moves
 
 
-def main(argv=None, *, handover_law=None, prog="python -m cell_tables.puma.compile") -> int:
+def main(argv=None, *, handover_law=None, prog="python -m cell_tables.arm.compile") -> int:
     """The command line; ``handover_law`` as :func:`compile_puma_tables` takes it."""
     parser = argparse.ArgumentParser(
         prog=prog, description="Compile an arm's sparse cell-mapping tables.")
