@@ -28,17 +28,17 @@ from pathlib import Path
 
 import numpy as np
 
-from .cells import SINK
+from .pipeline.cells import SINK
 from .config import CompileConfig, load_compile_config
 from .design import position_centres, rest_to_rest_trajectories
 from .errors import CellMappingError, ConfigError
-from .moves import compile_moves, snap_bang_bang_to_grid
+from .pipeline.moves import compile_moves, snap_bang_bang_to_grid
 from .optimum import OneJointDynamics, rest_to_rest_optimum
-from .schedules import UNREACHABLE, PlanStatus
+from .pipeline.schedules import UNREACHABLE, PlanStatus
 from .pipeline.design import min_position_spacing
 from .pipeline.pipeline import compile_sparse_tables
 from .pipeline.tablefile import save_sparse_tables
-from .tablefile import CellMapTables
+from .pipeline.tables import CellMapTables
 
 _log = logging.getLogger(__name__)
 
@@ -154,7 +154,7 @@ def compile_tables(config: CompileConfig, progress=None, *, tasks=None
 
 
 def one_joint_moves(tables: CellMapTables, pairs):
-    """The compiled moves (:mod:`cell_tables.moves`) of every rest-to-rest task ``pairs``:
+    """The compiled moves (:mod:`cell_tables.pipeline.moves`) of every rest-to-rest task ``pairs``:
     the closed-form one-switch optimum snapped onto the Δt grid."""
     model = tables.model
     dynamics = OneJointDynamics.from_model(model)

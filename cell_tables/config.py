@@ -73,7 +73,7 @@ class CompileConfig:
     rest_targets: str
     table_file: str
     source: str = ""
-    moves: bool = False          # compile every task's law on the Δt grid (cell_tables.moves)
+    moves: bool = False          # every task's law on the Δt grid (cell_tables.pipeline.moves)
 
     @property
     def dt_cell_s(self) -> float:

@@ -2,7 +2,7 @@
 
 Misuse (wrong shapes, mismatched tables, bad configuration) raises one of these; expected
 outcomes (a target that cannot be reached, a state outside the swath) are values, never
-exceptions (see :class:`cell_tables.schedules.PlanStatus`).
+exceptions (see :class:`cell_tables.pipeline.schedules.PlanStatus`).
 """
 
 

@@ -19,8 +19,8 @@ import sys
 from pathlib import Path
 
 from .resources import config_dir
-from .schedules import PlanStatus, compile_schedules
-from .transitions import TransitionTable
+from .pipeline.schedules import PlanStatus, compile_schedules
+from .pipeline.transitions import TransitionTable
 
 PLUS = 0  # input index of +τ (bang-bang convention, see Model.bang_bang_inputs)
 

@@ -34,7 +34,7 @@ from cell_controller.nodes.task_planner import TaskPlanner
 from cell_controller.ros import common as rc
 from cell_tables.errors import CellMappingError, ConfigError
 from cell_tables.resources import config_dir, nodes_params_file, robot_name, tasks_file
-from cell_tables.table_files import table_meta
+from cell_tables.pipeline.tablefile import table_meta
 from sim_plant.plant import SimPlant
 
 def default_config_dir() -> Path:
@@ -270,7 +270,7 @@ def main(argv=None) -> int:
             print("plots: " + ", ".join(report.plots))
             if args.peers:
                 from cell_controller.offline.puma_benchmark import peers_beside_run
-                from cell_tables.table_files import open_tables
+                from cell_tables.pipeline.tablefile import open_tables
                 print(peers_beside_run(report, open_tables(args.tables)))
     ok = finished and all(r["status"] == "succeeded" for r in planner.results)
     return 0 if ok else 1

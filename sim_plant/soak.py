@@ -482,7 +482,7 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
     from rclpy.executors import SingleThreadedExecutor
 
     from cell_tables.resources import nodes_params_file, robot_name
-    from cell_tables.table_files import open_tables, table_meta
+    from cell_tables.pipeline.tablefile import open_tables, table_meta
 
     out_dir = Path(out_dir).resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -876,7 +876,7 @@ def main(argv=None) -> int:
     tables = args.tables
     if tables is not None and args.robot is not None:
         from cell_tables.resources import robot_name
-        from cell_tables.table_files import table_meta
+        from cell_tables.pipeline.tablefile import table_meta
         meta = table_meta(tables)["model"]
         held = robot_name(meta["kind"], meta["params"])
         if held != args.robot:

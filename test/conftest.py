@@ -254,14 +254,16 @@ def make_lattice_tables(path, *, unreachable_target=None):
     is exactly the nominal one. ``unreachable_target``: forbid every cell that can map into
     that cell (nominal or generalized image), so that no schedule reaches it.
     """
-    from cell_tables import (CellGrid, CellMapTables, DoubleIntegrator, TransitionTable,
-                             compile_generalized_schedules, compile_schedules, save_tables)
+    from cell_tables import (CellMapTables, DoubleIntegrator, SparseCellGrid,
+                             compile_expected_time_schedules, compile_schedules,
+                             compute_transitions, save_sparse_tables)
 
     model = DoubleIntegrator(effort_limit_nm=1.0, joint_name="slider")
-    grid = CellGrid.uniform([-30.5 * LATTICE_H_X, -10.5 * LATTICE_H_V],
-                            [30.5 * LATTICE_H_X, 10.5 * LATTICE_H_V], [61, 21])
-    transitions = TransitionTable.compute(model, grid, dt_cell_s=LATTICE_DT_S,
-                                          integration_step_s=0.01, samples_per_axis=3)
+    grid = SparseCellGrid.uniform([-30.5 * LATTICE_H_X, -10.5 * LATTICE_H_V],
+                                  [30.5 * LATTICE_H_X, 10.5 * LATTICE_H_V], [61, 21])
+    transitions, _, _ = compute_transitions(model, grid, dt_cell_s=LATTICE_DT_S,
+                                            integration_step_s=0.01, n_samples=8,
+                                            progress=False, workers=0)
     forbidden = []
     if unreachable_target is not None:
         target = grid.cell_of(unreachable_target)
@@ -274,10 +276,10 @@ def make_lattice_tables(path, *, unreachable_target=None):
         model=model, dt_cell_s=LATTICE_DT_S, integration_step_s=0.01, grid=grid,
         transitions=transitions,
         schedules=compile_schedules(transitions, targets, forbidden_cells=forbidden),
-        generalized=compile_generalized_schedules(transitions, targets, discount=0.8,
-                                                  forbidden_cells=forbidden),
+        generalized=compile_expected_time_schedules(transitions, targets,
+                                                    forbidden_cells=forbidden),
         info={"lattice": True})
-    return save_tables(tables, path)
+    return save_sparse_tables(tables, path)
 
 
 @pytest.fixture(scope="session")

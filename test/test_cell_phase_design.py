@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import yaml
 
-from cell_tables.cells import SINK
+from cell_tables.pipeline.cells import SINK
 from cell_tables.errors import ConfigError
 from cell_tables.pipeline.design import _margins_in_cells, axis_edges, design_swath, split_towards
 from conftest import puma_model, write_puma_compile_config

@@ -1,9 +1,12 @@
+"""The cells: look-up against centres, edges, outside and NaN; read-only; bad input."""
+
 import math
 
 import numpy as np
 import pytest
 
-from cell_tables import SINK, CellGrid, DimensionError
+from cell_tables import SINK, DimensionError, SparseCellGrid
+from cell_tables.pipeline.transitions import sobol_unit_points
 
 
 def _random_grid(rng, n_dims, swath_fraction):
@@ -11,7 +14,7 @@ def _random_grid(rng, n_dims, swath_fraction):
     edges = [np.unique(e) for e in edges]
     counts = tuple(len(e) - 1 for e in edges)
     mask = rng.random(counts) < swath_fraction
-    return CellGrid.from_edges(edges, swath_mask=mask)
+    return SparseCellGrid.from_edges(edges, swath_mask=mask)
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -42,7 +45,7 @@ def test_batched_equals_single_including_edges_outside_and_nan(seed):
 
 def test_outside_box_and_outside_swath_are_sink():
     mask = np.array([[True, False], [True, True]])
-    grid = CellGrid.from_edges([[0.0, 1.0, 2.0], [0.0, 1.0, 2.0]], swath_mask=mask)
+    grid = SparseCellGrid.from_edges([[0.0, 1.0, 2.0], [0.0, 1.0, 2.0]], swath_mask=mask)
     assert grid.n_cells == 3
     assert grid.cell_of((0.5, 1.5)) == SINK                    # box cell not in the swath
     assert grid.cell_of((-0.1, 0.5)) == SINK                   # below the box
@@ -51,18 +54,19 @@ def test_outside_box_and_outside_swath_are_sink():
     assert grid.cell_of((0.0, 0.0)) == 1                       # lower edge is closed
 
 
-def test_lower_upper_contain_sample_points():
-    grid = CellGrid.uniform([-1, -2], [1, 2], [4, 5])
-    samples = grid.sample_points(3)
-    assert samples.shape == (20, 9, 2)
-    ids = np.repeat(np.arange(1, 21)[:, None], 9, axis=1)
+def test_lower_upper_contain_the_generalized_mappings_sample_points():
+    grid = SparseCellGrid.uniform([-1, -2], [1, 2], [4, 5])
+    lower, upper = grid.lower_upper(np.arange(1, 21))
+    unit = sobol_unit_points(16, 2, seed=0)                         # (16, 2) in [0, 1)
+    samples = lower[:, None, :] + unit[None, :, :] * (upper - lower)[:, None, :]
+    ids = np.repeat(np.arange(1, 21)[:, None], 16, axis=1)
     assert np.array_equal(grid.cells_of(samples), ids)
 
 
 def test_arrays_are_read_only():
-    grid = CellGrid.uniform([0], [1], [3])
+    grid = SparseCellGrid.uniform([0], [1], [3])
     with pytest.raises(ValueError):
-        grid.box_to_cell[0] = 5
+        grid.keys[0] = 5
     with pytest.raises(ValueError):
         grid.edges[0][0] = 5.0
 
@@ -70,11 +74,11 @@ def test_arrays_are_read_only():
 @pytest.mark.parametrize("bad_edges", [[[0.0, 0.0, 1.0]], [[1.0, 0.0]], [[0.0, np.nan]], [[0.0]]])
 def test_bad_edges_raise(bad_edges):
     with pytest.raises(DimensionError):
-        CellGrid.from_edges(bad_edges)
+        SparseCellGrid.from_edges(bad_edges)
 
 
 def test_wrong_state_length_raises():
-    grid = CellGrid.uniform([0, 0], [1, 1], [2, 2])
+    grid = SparseCellGrid.uniform([0, 0], [1, 1], [2, 2])
     with pytest.raises(DimensionError, match="expected 2 values instead of 3"):
         grid.cell_of((0.1, 0.2, 0.3))
     with pytest.raises(DimensionError):

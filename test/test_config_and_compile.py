@@ -73,7 +73,7 @@ def test_swath_cells_cover_trajectories(default_tables):
 
 def test_compile_command_writes_table_reports_and_picture(tmp_path, capsys):
     from cell_tables.pipeline.tablefile import FORMAT_NAME
-    from cell_tables.table_files import open_tables, table_format
+    from cell_tables.pipeline.tablefile import open_tables, table_format
 
     config = tmp_path / "pendulum.yaml"
     shutil.copy(DEFAULT_CONFIG, config)
@@ -116,7 +116,7 @@ def test_unreachable_tasks_are_named_every_one(default_tables):
 
     from cell_tables.compile import UnreachableTaskError, check_tasks_reachable, task_pairs
     from cell_tables.errors import CellMappingError
-    from cell_tables.schedules import UNREACHABLE
+    from cell_tables.pipeline.schedules import UNREACHABLE
 
     tables, _, _ = default_tables
     table = tables.generalized

@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from cell_tables import UNREACHABLE, CellGrid, DoubleIntegrator, TransitionTable
+from cell_tables import (UNREACHABLE, DoubleIntegrator, SparseCellGrid, TransitionTable,
+                         compute_transitions)
 from cell_tables.models import double_integrator_min_time
-from cell_tables.schedules import (STEPS_NOT_STORED, compile_expected_time_schedules,
+from cell_tables.pipeline.schedules import (STEPS_NOT_STORED, compile_expected_time_schedules,
                                    probability_matrices)
 
 
@@ -58,10 +59,11 @@ def test_forbidden_and_stuck_cells_are_unreachable():
 @pytest.fixture(scope="module")
 def double_integrator():
     accel, dt_cell_s, n = 1.0, 0.1, 41
-    grid = CellGrid.uniform([-2, -2], [2, 2], [n, n])
-    table = TransitionTable.compute(DoubleIntegrator(effort_limit_nm=accel), grid,
-                                    dt_cell_s=dt_cell_s, integration_step_s=0.01,
-                                    mapping="interpolation")
+    grid = SparseCellGrid.uniform([-2, -2], [2, 2], [n, n])
+    table, _, _ = compute_transitions(DoubleIntegrator(effort_limit_nm=accel), grid,
+                                      dt_cell_s=dt_cell_s, integration_step_s=0.01,
+                                      n_samples=16, progress=False, workers=0,
+                                      max_dwell_steps=1)
     centres = grid.centres()[1:]
     h = 4.0 / n
     target = [i + 1 for i, c in enumerate(centres) if np.all(np.abs(c) <= h + 1e-9)]
@@ -72,8 +74,9 @@ def test_double_integrator_expected_time_against_closed_form(double_integrator):
     """Expected time from each cell centre against the closed-form minimum time to the origin.
 
     Tolerance: the target set is 3 × 3 cells (0.29 wide: up to ~0.3 s earlier than the
-    origin), Δt = 0.1 s, and the chain's numerical diffusion. Measured on this grid: mean
-    |error| 0.11 s; bound 0.2 s mean, 0.5 s at the 90th percentile.
+    origin), Δt = 0.1 s, and the chain's numerical diffusion. Measured on this grid (the
+    one-Δt mapping, 16 Sobol points a cell): mean |error| 0.11 s, 0.26 s at the 90th
+    percentile; bound 0.2 s mean, 0.5 s at the 90th percentile.
     """
     grid, table, result, dt_cell_s, accel = double_integrator
     centres = grid.centres()[1:]

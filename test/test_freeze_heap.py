@@ -10,7 +10,7 @@ import numpy as np
 
 from cell_controller.core.controller import CellController
 from cell_controller.core.period_budget import freeze_heap
-from cell_tables.table_files import open_tables
+from cell_tables.pipeline.tablefile import open_tables
 
 
 def _traversed_ids():

@@ -25,7 +25,7 @@ from cell_controller.core.supervisor import (
 )
 from cell_tables.errors import ConfigError
 from cell_tables.models import simulate
-from cell_tables.moves import EFFORT_TICKS, compile_moves, quantise_efforts
+from cell_tables.pipeline.moves import EFFORT_TICKS, compile_moves, quantise_efforts
 from cell_tables.pipeline.design import sample_trajectory
 
 DT_S, STEP_S = 0.01, 0.001

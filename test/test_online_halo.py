@@ -12,7 +12,7 @@ import pytest
 
 from cell_controller.core.controller import CellController, Phase
 from cell_controller.core.supervisor import ReleaseRequest, Status, Supervisor
-from cell_tables.cells import SINK
+from cell_tables.pipeline.cells import SINK
 from cell_tables.errors import ConfigError
 from cell_tables.pipeline.tablefile import load_sparse_tables, save_sparse_tables
 from conftest import compile_small_puma_swath

@@ -130,7 +130,7 @@ def test_cell_mapping_loop_is_the_nodes_handoff(default_tables):
     k = int(round(outcome.arrival_time_s / 0.01))
     assert loop.events[-1] == "arrived" and "arrived" not in loop.events[:-1]
     assert len(loop.events) == k + 1                   # Δt = the period: one decision each
-    # Up to the arrival: the compiled move's law, step by step (cell_tables.moves).
+    # Up to the arrival: the compiled move's law, step by step (cell_tables.pipeline.moves).
     move = tables.moves.find(tables.grid.cell_of(TASKS[0].start_state),
                              tables.slot_for_target(TASKS[0].target_state))
     np.testing.assert_array_equal(outcome.efforts[:k],

@@ -21,7 +21,7 @@ from cell_tables.models import DoubleIntegrator, Pendulum
 from cell_tables.arm import load_puma_tasks
 from cell_tables.resources import config_dir, nodes_params_file, robot_name, tasks_file
 from cell_tables.pipeline.cells import SparseCellGrid
-from cell_tables.table_files import open_tables, table_format
+from cell_tables.pipeline.tablefile import open_tables, table_format
 from conftest import puma_model
 
 
@@ -123,7 +123,8 @@ def test_open_tables_refuses_what_it_cannot_read(tmp_path):
     other = tmp_path / "other.npz"
     np.savez(other, meta=np.frombuffer(json.dumps({"format": "someone_else"}).encode(),
                                        np.uint8))
-    with pytest.raises(TableFileError, match="expected a format in"):
+    with pytest.raises(TableFileError, match="expected format 'cell_mapping_sparse_tables' "
+                                             "instead of 'someone_else'"):
         open_tables(other)
     assert zipfile.is_zipfile(other)
 

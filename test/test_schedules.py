@@ -3,8 +3,8 @@ import itertools
 import numpy as np
 import pytest
 
-from cell_tables import (SINK, UNREACHABLE, CellGrid, DimensionError, DoubleIntegrator,
-                         PlanStatus, TransitionTable, compile_generalized_schedules,
+from cell_tables import (SINK, UNREACHABLE, DimensionError, DoubleIntegrator, PlanStatus,
+                         SparseCellGrid, TransitionTable, compute_transitions,
                          compile_schedules)
 from cell_tables.models import double_integrator_min_time
 
@@ -108,10 +108,10 @@ def test_bad_targets_raise():
 def test_double_integrator_oracle():
     """Compiled minimum time against the closed form, within a bound set by Δt and cell size."""
     accel, dt_cell_s, n = 1.0, 0.2, 21
-    grid = CellGrid.uniform([-2, -2], [2, 2], [n, n])
-    table = TransitionTable.compute(DoubleIntegrator(effort_limit_nm=accel), grid,
-                                    dt_cell_s=dt_cell_s, integration_step_s=0.05,
-                                    samples_per_axis=3)
+    grid = SparseCellGrid.uniform([-2, -2], [2, 2], [n, n])
+    table, _, _ = compute_transitions(DoubleIntegrator(effort_limit_nm=accel), grid,
+                                      dt_cell_s=dt_cell_s, integration_step_s=0.05,
+                                      n_samples=8, progress=False, workers=0)
     schedules = compile_schedules(table, [grid.cell_of((0.0, 0.0))])
     centres = grid.centres()[1:]
     steps = schedules.steps_to_go[0, 1:, schedules.fresh_prev_slot, 0]
@@ -142,56 +142,21 @@ def _gen_table(rows):
                            gen_images=gen_images, gen_probs=gen_probs)
 
 
-@pytest.mark.parametrize("gamma", [0.5, 0.8, 1.0])
-def test_generalized_value_of_a_sure_chain_is_gamma_to_the_steps(gamma):
-    table = _gen_table({(1, 0): [(2, 1.0)], (2, 0): [(3, 1.0)], (3, 0): [(4, 1.0)]})
-    result = compile_generalized_schedules(table, [4], discount=gamma)
-    for cell, steps in ((1, 3), (2, 2), (3, 1)):
-        assert result.arrival_value[0, cell] == pytest.approx(gamma ** steps)
-        assert result.best_input[0, cell] == 0
-    assert result.arrival_value[0, 4] == 1.0 and result.best_input[0, 4] == UNREACHABLE
-    assert result.plan(0, 1).cells == (2, 3, 4)
-    if gamma < 1:
-        assert result.lookup(0, 1)[:2] == (0, 3)
+def _pendulum_transitions(tables, max_dwell_steps=1):
+    """The mappings (one-Δt, cell-exit) of the default model on a small full box of pendulum
+    cells (the default tables keep no transitions)."""
+    grid = SparseCellGrid.uniform([-1.5, -6.0], [1.5, 6.0], [31, 25])
+    transitions, _, _ = compute_transitions(
+        tables.model, grid, dt_cell_s=tables.dt_cell_s,
+        integration_step_s=tables.integration_step_s, n_samples=8, progress=False, workers=0,
+        max_dwell_steps=max_dwell_steps)
+    return grid, transitions
 
 
-@pytest.mark.parametrize("gamma, expected_input", [(0.8, 0), (1.0, 1)])
-def test_generalized_discount_trades_certainty_for_speed(gamma, expected_input):
-    # Input 0: straight to the target with p = 0.7 (value 0.7 γ); input 1: a sure 3-step
-    # detour (value γ³). γ = 0.8: 0.56 > 0.512, take the gamble; γ = 1: certainty wins.
-    table = _gen_table({(1, 0): [(5, 0.7), (0, 0.3)], (1, 1): [(2, 1.0)],
-                        (2, 0): [(3, 1.0)], (3, 0): [(5, 1.0)], (5, 0): [(5, 1.0)],
-                        (5, 1): [(5, 1.0)]})
-    result = compile_generalized_schedules(table, [5], discount=gamma)
-    assert result.best_input[0, 1] == expected_input
-    assert result.arrival_value[0, 1] == pytest.approx(max(0.7 * gamma, gamma ** 3))
-
-
-def _pendulum_transitions(tables, mapping="samples"):
-    """The dense mappings (samples, interpolation) of the default model on a small box of
-    pendulum cells (the default tables are sparse and keep no transitions)."""
-    grid = CellGrid.uniform([-1.5, -6.0], [1.5, 6.0], [31, 25])
-    return grid, TransitionTable.compute(tables.model, grid, dt_cell_s=tables.dt_cell_s,
-                                         integration_step_s=tables.integration_step_s,
-                                         samples_per_axis=3, mapping=mapping)
-
-
-def test_generalized_values_are_bounded_and_forbidden_cells_lose(default_tables):
+@pytest.mark.parametrize("max_dwell_steps", [1, 6])
+def test_generalized_mapping_rows_are_distributions(default_tables, max_dwell_steps):
     tables, _, _ = default_tables
-    grid, transitions = _pendulum_transitions(tables)
-    targets = [grid.cell_of((0.3, 0.0)), grid.cell_of((0.6, 0.0))]
-    value = compile_generalized_schedules(transitions, targets, discount=0.8).arrival_value
-    assert np.all((value >= 0) & (value <= 1))
-    assert np.all(value[:, SINK] == 0)
-    table = _gen_table({(1, 0): [(2, 1.0)], (2, 0): [(3, 1.0)]})
-    blocked = compile_generalized_schedules(table, [3], discount=0.9, forbidden_cells=[2])
-    assert blocked.arrival_value[0, 1] == 0 and blocked.best_input[0, 1] == UNREACHABLE
-
-
-@pytest.mark.parametrize("mapping", ["samples", "interpolation"])
-def test_generalized_mapping_rows_are_distributions(default_tables, mapping):
-    tables, _, _ = default_tables
-    _, transitions = _pendulum_transitions(tables, mapping)
+    _, transitions = _pendulum_transitions(tables, max_dwell_steps)
     probs = transitions.gen_probs
     assert np.allclose(probs.sum(axis=-1), 1.0, atol=1e-6)
     share = transitions.nominal_share[1:]

@@ -1,19 +1,37 @@
-"""Sparse cells against the dense CellGrid, swath design and refinement (oracles, no timings)."""
+"""Sparse cells against a brute-force box look-up, swath design and refinement (oracles)."""
 
 import numpy as np
 import pytest
 
-from cell_tables import SINK, CellGrid, DimensionError
+from cell_tables import SINK, DimensionError
 from cell_tables.pipeline import SparseCellGrid
 from cell_tables.pipeline.design import (SwathSpec, design_swath, flag_cells, refine_edges,
                                        swath_grid)
 
 
-def _random_dense(rng, n_dims, swath_fraction):
+def _random_box(rng, n_dims, swath_fraction):
     edges = [np.unique(np.sort(rng.uniform(-3, 3, size=rng.integers(3, 10))))
              for _ in range(n_dims)]
     counts = tuple(len(e) - 1 for e in edges)
-    return CellGrid.from_edges(edges, swath_mask=rng.random(counts) < swath_fraction)
+    return edges, rng.random(counts) < swath_fraction
+
+
+def _brute_force_cells(edges, mask, states):
+    """The oracle: per axis the interval [e_k, e_k+1) holding x (searchsorted), the box cell
+    of those indices, its rank among the mask's cells in C order + 1; SINK elsewhere."""
+    ids = np.zeros(mask.size, np.int64)
+    ids[mask.ravel()] = np.arange(1, int(mask.sum()) + 1)
+    out = np.zeros(len(states), np.int64)
+    for n, state in enumerate(states):
+        index = []
+        for e, x in zip(edges, state):
+            k = int(np.searchsorted(e, x, side="right")) - 1
+            if not np.isfinite(x) or k < 0 or k >= e.size - 1:
+                break
+            index.append(k)
+        else:
+            out[n] = ids[np.ravel_multi_index(index, mask.shape)]
+    return out
 
 
 def _states(rng, grid, n=4000):
@@ -29,20 +47,23 @@ def _states(rng, grid, n=4000):
 
 @pytest.mark.parametrize("seed", range(4))
 @pytest.mark.parametrize("n_dims", [2, 4])
-def test_sparse_look_ups_equal_dense(seed, n_dims):
+def test_look_ups_equal_a_brute_force_box_look_up(seed, n_dims):
     rng = np.random.default_rng(seed)
-    dense = _random_dense(rng, n_dims, 0.5)
-    sparse = SparseCellGrid.from_dense(dense)
-    assert sparse.n_cells == dense.n_cells
-    states = _states(rng, dense)
-    expected = dense.cells_of(states)
-    assert np.array_equal(sparse.cells_of(states), expected)
-    assert [sparse.cell_of(s) for s in states] == expected.tolist()
-    np.testing.assert_array_equal(sparse.centres()[1:], dense.centres()[1:])
-    ids = np.arange(1, dense.n_cells + 1)
-    np.testing.assert_array_equal(sparse.box_indices(ids), dense.box_indices(ids))
-    for a, b in zip(sparse.lower_upper(ids), dense.lower_upper(ids)):
-        np.testing.assert_array_equal(a, b)
+    edges, mask = _random_box(rng, n_dims, 0.5)
+    grid = SparseCellGrid.from_edges(edges, swath_mask=mask)
+    assert grid.n_cells == int(mask.sum())
+    states = _states(rng, grid)
+    expected = _brute_force_cells(edges, mask, states)
+    assert np.array_equal(grid.cells_of(states), expected)
+    assert [grid.cell_of(s) for s in states] == expected.tolist()
+    ids = np.arange(1, grid.n_cells + 1)
+    box = np.argwhere(mask)                                  # C order: the cells' order
+    np.testing.assert_array_equal(grid.box_indices(ids), box)
+    lower, upper = grid.lower_upper(ids)
+    for a in range(n_dims):
+        np.testing.assert_array_equal(lower[:, a], edges[a][box[:, a]])
+        np.testing.assert_array_equal(upper[:, a], edges[a][box[:, a] + 1])
+    np.testing.assert_array_equal(grid.centres()[1:], 0.5 * (lower + upper))
 
 
 def test_from_box_indices_numbers_in_key_order_and_drops_duplicates():
@@ -111,7 +132,7 @@ def test_refinement_splits_only_flagged_intervals():
 
 
 def test_flag_cells_marks_spread_images():
-    from cell_tables.transitions import TransitionTable
+    from cell_tables.pipeline.transitions import TransitionTable
     image = np.array([[0, 0], [1, 2], [2, 2]], np.int32)
     gen_images = np.array([[[0, 0], [0, 0]], [[1, 0], [2, 1]], [[2, 0], [2, 0]]], np.int32)
     gen_probs = np.array([[[1, 0], [1, 0]], [[1, 0], [0.5, 0.5]], [[1, 0], [1, 0]]], np.float32)
@@ -129,7 +150,7 @@ def test_nearest_cells_equal_a_brute_force_search(seed):
     """Nearest centre in the max norm over axes scaled by the swath cells' median side;
     SINK beyond the bound."""
     rng = np.random.default_rng(seed)
-    grid = SparseCellGrid.from_dense(_random_dense(rng, 4, 0.3))
+    grid = SparseCellGrid.from_edges(*_random_box(rng, 4, 0.3))
     scale = np.median(grid.widths()[1:], axis=0)
     centres = grid.centres()[1:] / scale
     states = rng.uniform(-4, 4, size=(300, 4))

@@ -12,7 +12,7 @@ import pytest
 
 from cell_tables import SINK
 from cell_tables.errors import ConfigError, TableFileError
-from cell_tables.schedules import UNREACHABLE, probability_matrices
+from cell_tables.pipeline.schedules import UNREACHABLE, probability_matrices
 from cell_tables.pipeline.design import SwathSpec
 from cell_tables.pipeline.pipeline import SparseCompileOptions, compile_sparse_tables
 from cell_tables.pipeline.schedules import compile_exit_cost_schedules
@@ -222,7 +222,7 @@ def test_corrupted_truncated_or_edited_files_are_refused(compiled, tmp_path):
 
 def test_unreachable_marks_cells_that_never_leave(model):
     # A cell whose every sample stays put under every input is unreachable, never a loop.
-    from cell_tables.transitions import TransitionTable
+    from cell_tables.pipeline.transitions import TransitionTable
     image = np.array([[0] * 8, [1] * 8, [2] * 8], np.int32)
     gen = np.zeros((3, 8, 1), np.int32)
     gen[1], gen[2] = 1, 2

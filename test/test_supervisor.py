@@ -19,7 +19,7 @@ from cell_controller.core.supervisor import (TERMINAL_PHASES, Command, Handoff,
                                              Supervisor)
 from cell_tables.errors import ConfigError
 from cell_tables.models import simulate
-from cell_tables.tablefile import load_tables
+from cell_tables.pipeline.tablefile import open_tables as load_tables
 from conftest import (LATTICE_DT_S, LATTICE_H_X, compile_small_puma_swath,
                       make_lattice_tables)
 

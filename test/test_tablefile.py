@@ -40,7 +40,7 @@ def test_online_tables_are_integers(default_tables):
 
 
 def test_default_tables_are_small_and_policy_bits_round_trip(default_tables, tmp_path):
-    from cell_tables.tablefile import _pack_policy, _unpack_policy
+    from cell_tables.pipeline.tablefile import _pack_policy, _unpack_policy
     tables, path, _ = default_tables
     assert path.stat().st_size <= 64 * 1024
     best = tables.generalized.best_input
@@ -48,19 +48,19 @@ def test_default_tables_are_small_and_policy_bits_round_trip(default_tables, tmp
 
 
 def test_tables_with_every_part_round_trip(tmp_path):
-    # Nominal + discounted generalized schedules and stored transitions: the dense format,
-    # still read for the nominal schedules only it holds (the lattice oracle's).
-    from cell_tables.tablefile import load_tables, save_tables
+    """The simple cell mapping's schedules (the paper's nominal ones, the lattice oracle's)
+    and the expected-time ones round-trip through the one format; the transitions are not
+    stored, only each decision's anticipated cell."""
     from conftest import make_lattice_tables
     path = make_lattice_tables(tmp_path / "lattice.npz")
     tables = load_tables(path)
     again = load_tables(save_tables(tables, tmp_path / "again.npz"))
-    for name in ("image", "nominal_share", "gen_images", "gen_probs"):
-        assert np.array_equal(getattr(again.transitions, name), getattr(tables.transitions, name))
-    for name in ("steps_to_go", "best_input", "target_members", "forbidden"):
+    assert tables.transitions is None and again.schedules is not None
+    for name in ("image", "steps_to_go", "best_input", "target_members", "forbidden"):
         assert np.array_equal(getattr(again.schedules, name), getattr(tables.schedules, name))
-    assert np.array_equal(again.generalized.arrival_value, tables.generalized.arrival_value)
+    assert again.schedules.max_switches == tables.schedules.max_switches
     assert np.array_equal(again.generalized.best_input, tables.generalized.best_input)
+    assert (tmp_path / "again.npz").read_bytes() == path.read_bytes()
 
 
 def test_flipped_byte_is_refused(default_tables, tmp_path):
@@ -130,22 +130,15 @@ def test_load_is_fast_enough_for_start_up(default_tables):
 
 
 def test_a_dense_file_of_the_retired_pipeline_is_refused_naming_version_and_command(tmp_path):
-    """open_tables (the nodes' loader) reads the dense format only for the nominal schedules
-    only it holds; a dense file without them (the old pendulum tables) is refused, naming
-    its version and the command that rebuilds it in the one format."""
-    import dataclasses
-
-    from cell_tables.table_files import open_tables
-    from cell_tables.tablefile import FORMAT_VERSION as DENSE_VERSION
-    from cell_tables.tablefile import load_tables as load_dense
-    from cell_tables.tablefile import save_tables as save_dense
-    from conftest import make_lattice_tables
-
-    lattice = make_lattice_tables(tmp_path / "lattice.npz")
-    assert open_tables(lattice).schedules is not None
-    old = save_dense(dataclasses.replace(load_dense(lattice), schedules=None,
-                                         transitions=None, store_transitions=False),
-                     tmp_path / "old.npz")
+    """open_tables (the nodes' loader) refuses a file of the retired dense pipeline (format
+    ``cell_mapping_tables``; its last version was 3), naming its version and the command that
+    rebuilds it in the one format."""
+    from cell_tables.pipeline.tablefile import (RETIRED_FORMAT_NAME, open_tables,
+                                                write_checked_archive)
+    DENSE_VERSION = 3
+    old = write_checked_archive(tmp_path / "old.npz",
+                                {"format": RETIRED_FORMAT_NAME, "version": DENSE_VERSION},
+                                {"swath_mask": np.zeros(4, np.uint8)})
     with pytest.raises(TableFileError, match=rf"version {DENSE_VERSION}.*retired.*"
                                              rf"compile_tables --config"):
         open_tables(old)

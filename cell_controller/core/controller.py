@@ -4,7 +4,7 @@ Once per Δt (:meth:`CellController.decide`): find the current cell; in the targ
 off to fine motion; in the anticipated cell → go on with the schedule; elsewhere → replan from
 the cell it is in. Every decision is a handful of integer look-ups into the compiled tables.
 
-Where the tables hold a compiled move (:mod:`cell_tables.moves`) from the cell a target is
+Where the tables hold a compiled move (:mod:`cell_tables.pipeline.moves`) from the cell a target is
 first planned in, the schedule is that move's open-loop law on the Δt grid: step k's effort
 while the measured cell is the k-th anticipated one, the target handed over at its last step;
 a deviation replans from the cell schedules, which take over for the rest of the move, or
@@ -20,10 +20,10 @@ import typing
 
 import numpy as np
 
-from cell_tables.cells import SINK
+from cell_tables.pipeline.cells import SINK
 from cell_tables.errors import ConfigError, DimensionError
-from cell_tables.schedules import UNREACHABLE, PlanStatus
-from cell_tables.tablefile import CellMapTables
+from cell_tables.pipeline.schedules import UNREACHABLE, PlanStatus
+from cell_tables.pipeline.tables import CellMapTables
 
 _log = logging.getLogger(__name__)
 

@@ -34,7 +34,7 @@ from cell_controller.core.controller import (CellController, Event, Phase, Start
                                              TargetStatus)
 from cell_controller.core.handoff import Arrival, OwnershipGate
 from cell_controller.core.limits import StateLimits
-from cell_tables.cells import SINK
+from cell_tables.pipeline.cells import SINK
 from cell_tables.errors import ConfigError
 
 

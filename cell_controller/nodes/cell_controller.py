@@ -46,7 +46,7 @@ from cell_controller.core.supervisor import (STATUS_KEYS, Command, Handoff, Rele
                                              Status, Supervisor)
 from cell_controller.ros import common as rc
 from cell_tables.errors import CellMappingError, ConfigError, TableFileError
-from cell_tables.table_files import open_tables
+from cell_tables.pipeline.tablefile import open_tables
 
 _LEVEL = {"ok": DiagnosticStatus.OK, "warn": DiagnosticStatus.WARN,
           "error": DiagnosticStatus.ERROR}

@@ -60,7 +60,7 @@ from cell_controller.core.period_budget import PeriodBudget
 from cell_controller.core.supervisor import CLOCK_RESTART_STATES
 from cell_controller.ros import common as rc
 from cell_tables.errors import DimensionError, TableFileError
-from cell_tables.table_files import open_tables
+from cell_tables.pipeline.tablefile import open_tables
 
 #: Parameters that are honoured when set at run time (the others are read-only).
 _GAIN_PARAMETERS = ("kp", "kd", "settle_position_tol_rad", "settle_velocity_tol_rads")

@@ -469,7 +469,7 @@ def plot_run(run: RunData, tables, out_dir) -> list:
 
 def analyse_file(path, *, tables_path=None, plots_dir=None, settle_position_tol_rad=0.03,
                  settle_velocity_tol_rads=0.05):
-    from cell_tables.table_files import open_tables
+    from cell_tables.pipeline.tablefile import open_tables
 
     tables = open_tables(tables_path) if tables_path else None
     run = load_run(path)

@@ -35,7 +35,7 @@ def lost_moves(tables_path, tasks_files=(None,), *, window_s: float = 2.0) -> di
     from cell_controller.offline.puma_benchmark import moves_of
     from cell_tables.arm import load_puma_tasks
     from cell_tables.resources import benchmark_mismatch
-    from cell_tables.table_files import open_tables
+    from cell_tables.pipeline.tablefile import open_tables
 
     tables = open_tables(tables_path)
     model = tables.model

@@ -207,7 +207,7 @@ def table_timings(tables_path, tables, *, n_loads=10, n_states=20000, seed=0) ->
     import time
 
     from cell_controller.core.controller import CellController, Phase
-    from cell_tables.table_files import open_tables
+    from cell_tables.pipeline.tablefile import open_tables
 
     loads = []
     for _ in range(n_loads):
@@ -338,7 +338,7 @@ def bench_puma(tables_path, *, tasks_file=None, window_s=2.0, json_out=None, pee
         raise ConfigError(f"peers: unknown {unknown}; expected some of {list(PEERS)}")
     from cell_tables.arm import load_puma_tasks
     from cell_tables.resources import benchmark_mismatch
-    from cell_tables.table_files import open_tables
+    from cell_tables.pipeline.tablefile import open_tables
 
     tables = open_tables(tables_path)
     model = tables.model

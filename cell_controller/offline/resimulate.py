@@ -112,7 +112,7 @@ def resimulate(recording, tables, policy="generalized", controller_period_s=0.01
 
 
 def main(argv=None) -> int:
-    from cell_tables.table_files import open_tables
+    from cell_tables.pipeline.tablefile import open_tables
 
     parser = argparse.ArgumentParser(prog="resimulate", description=__doc__.split("\n\n")[0])
     parser.add_argument("recording")

@@ -21,11 +21,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ..cells import SINK
+from ..pipeline.cells import SINK
 from ..errors import ConfigError
 from ..model_base import Model
 from ..models import model_from_config
-from ..moves import compile_moves
+from ..pipeline.moves import compile_moves
 from ..pipeline.design import SwathSpec, sample_trajectory
 from ..pipeline.pipeline import SparseCompileOptions, compile_sparse_tables
 from ..pipeline.tablefile import save_sparse_tables
@@ -225,7 +225,7 @@ _MOVE_RETRIES = 3
 
 
 def _move_law(model, solution, config):
-    """The move's open-loop law on the Δt grid (:mod:`cell_tables.moves`): the optimum's
+    """The move's open-loop law on the Δt grid (:mod:`cell_tables.pipeline.moves`): the optimum's
     efforts tracked in ceil((1 + moves_slack)·T*/Δt) steps, or one step more per failure."""
     from .ocp import solve_bang_bang_seed
 
@@ -354,7 +354,7 @@ def compile_puma_tables(config: PumaCompileConfig, *, scheduler=None, workers=No
 
 
 def _compiled_moves(tables, tasks, laws, options):
-    """The tasks' move laws as :class:`~cell_tables.moves.CompiledMoves` of ``tables``: the
+    """The tasks' move laws as :class:`~cell_tables.pipeline.moves.CompiledMoves` of ``tables``: the
     cells of their steps by the online rule (the grid's cell, else the nearest within the
     compile's halo, as :meth:`CellController.cell_of`)."""
     grid, halo = tables.grid, options.exit_halo_cells

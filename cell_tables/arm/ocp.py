@@ -401,7 +401,7 @@ def solve_bang_bang_seed(model, solution: MinTimeSolution, interval_s: float, *,
     grid allows: minimises Σ ((τ − τ*(t))/τmax)² with τ*(t) the optimum's effort at the same
     share of the move. It switches where the optimum does (once per switch of τ*, a step at
     an interior torque standing in for a switch between grid times), so it is the move's
-    open-loop law on the grid (:mod:`cell_tables.moves`); use a small slack.
+    open-loop law on the grid (:mod:`cell_tables.pipeline.moves`); use a small slack.
 
     Both are subject to the same dynamics, limits and rest ends as :func:`solve_min_time`,
     warm started from ``solution`` interpolated onto the Δt grid.

@@ -1,11 +1,17 @@
-"""Sparse rectangular cells in any dimension: per-axis edges and the swath's box keys only.
+"""Nonuniform rectangular cells in any dimension, integer-numbered, with an explicit sink.
+
+Sink-cell convention (Hsu's): cell id ``SINK = 0`` stands for every state outside the swath
+(and for non-finite states); the regular cells are numbered ``1 … n_cells``. Arrays indexed by
+cell id therefore have ``n_cells + 1`` rows, row 0 being the sink. The sink is absorbing.
+
+Only the swath's box keys are stored: per-axis edges and a sorted key array.
 
 A box cell is addressed by its per-axis indices ``(k_1, …, k_d)`` or by its linear box key
 ``Σ k_i · stride_i`` (C order). Only the swath's keys are stored, sorted, so that the cell id
-of a key is its rank + 1 (``SINK = 0`` outside, the convention of :mod:`cell_tables.cells`).
+of a key is its rank + 1 (``SINK = 0`` outside).
 Look-up is a per-axis bisection then a bisection in the sorted keys: O(d log n_i + log N)
-memory O(N + Σ n_i), nothing over the box (the dense :class:`cell_tables.cells.CellGrid`
-holds an array of Π n_i box cells, 10¹⁰ in 6-D).
+memory O(N + Σ n_i), nothing over the box (an array over the box would hold Π n_i cells,
+10¹⁰ in 6-D).
 """
 
 from __future__ import annotations
@@ -15,8 +21,10 @@ import dataclasses
 
 import numpy as np
 
-from ..cells import SINK
 from ..errors import DimensionError, expect_shape, readonly
+
+#: The cell id of every state outside the swath (and of non-finite states).
+SINK = 0
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -76,9 +84,25 @@ class SparseCellGrid:
         return cls(edges=edges, keys=np.unique(idx @ strides))
 
     @classmethod
-    def from_dense(cls, grid) -> "SparseCellGrid":
-        """The same cells (same ids) as a dense :class:`cell_tables.cells.CellGrid`."""
-        return cls(edges=grid.edges, keys=grid.cell_box[1:])
+    def from_edges(cls, edges, swath_mask=None) -> "SparseCellGrid":
+        """Cells from per-axis boundaries: every box cell, or those of ``swath_mask``
+        ((n_1, …, n_d) bool), numbered in C order over the box."""
+        edges = tuple(np.asarray(e, float) for e in edges)
+        counts = tuple(e.size - 1 for e in edges)
+        if swath_mask is None:
+            return cls(edges=edges, keys=np.arange(int(np.prod(counts)), dtype=np.int64))
+        mask = np.asarray(swath_mask, dtype=bool)
+        expect_shape("swath_mask", mask, counts)
+        return cls(edges=edges, keys=np.flatnonzero(mask.ravel()))
+
+    @classmethod
+    def uniform(cls, lows, highs, counts) -> "SparseCellGrid":
+        """A full box of equal cells: ``counts[i]`` cells from ``lows[i]`` to ``highs[i]``."""
+        if not (len(lows) == len(highs) == len(counts)):
+            raise DimensionError(f"lows, highs, counts: expected equal lengths instead of "
+                                 f"{len(lows)}, {len(highs)}, {len(counts)}")
+        return cls.from_edges([np.linspace(lo, hi, n + 1)
+                               for lo, hi, n in zip(lows, highs, counts)])
 
     # ----------------------------------------------------------------- properties
     @property

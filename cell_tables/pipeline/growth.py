@@ -18,7 +18,7 @@ import logging
 
 import numpy as np
 
-from ..cells import SINK
+from .cells import SINK
 from ..errors import ConfigError, DimensionError
 from ..models import simulate
 from .cells import SparseCellGrid

@@ -3,7 +3,7 @@
 Dimension-generic: any model whose state is [q, q̇], any number of rest targets. Each pass
 computes the transitions on a process pool or a Dask cluster (:mod:`.executor`), compiles
 minimum expected-time schedules per rest target on the sparse graph
-(:func:`cell_tables.schedules.compile_expected_time_schedules`: one scipy.sparse product per
+(:func:`cell_tables.pipeline.schedules.compile_expected_time_schedules`: one scipy.sparse product per
 input and sweep, vectorised over the targets), and, but for the last pass, splits the axis
 intervals where images are not unique or the optimal input changes (:mod:`.design`). Then,
 with rollout starts and ``growth_rounds`` > 0, each round rolls the compiled policy out on the
@@ -21,7 +21,7 @@ import time
 import numpy as np
 
 from ..errors import ConfigError
-from ..tablefile import CellMapTables
+from .tables import CellMapTables
 from .cells import SparseCellGrid
 from .design import SwathSpec, design_swath, flag_cells, refine_edges, swath_grid
 from .growth import perturbed_starts, rollout_policy
@@ -238,5 +238,5 @@ def compile_sparse_tables(model, samples, rest_states, spec: SwathSpec,
                                  "passes": [{k: v for k, v in p.items()
                                              if not k.endswith(("_s", "_mib"))}
                                             for p in passes]},
-                           target_states=rest_states, store_transitions=False)
+                           target_states=rest_states)
     return tables, {"passes": passes}

@@ -1,11 +1,12 @@
-"""One-Δt transitions of sparse cells under every bang-bang input, computed in chunks.
+"""Cell-to-cell transitions under every bang-bang input: Hsu's simple cell mapping and the
+generalized (probabilistic) one, computed in chunks.
 
 The simple (nominal) mapping integrates each cell's centre; the generalized mapping integrates a
 fixed scrambled Sobol set of ``n_samples`` points per cell (the same unit points, scaled into
 each cell), so the sample count per cell is a choice, not ``samples_per_axis ** d``: 16 points
 in 6-D where a 5-per-axis sub-grid would be 15 625. The probabilities are the shares of the
-points landing in each image cell, as :class:`cell_tables.transitions.TransitionTable` holds
-them (reused here, with its sink-row conventions).
+points landing in each image cell (the percentages of the paper's Table 1), held by
+:class:`TransitionTable`.
 
 Chunks of cells are independent (:func:`map_chunk`), so they run on a process pool or a Dask
 cluster (:mod:`.executor`) and give the same result anywhere.
@@ -13,20 +14,127 @@ cluster (:mod:`.executor`) and give the same result anywhere.
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import logging
+from pathlib import Path
 
 import numpy as np
 
-from ..cells import SINK
-from ..errors import ConfigError, DimensionError
+from ..errors import ConfigError, DimensionError, expect_shape, readonly
 from ..models import Model, simulate
 from ..timing import compute_n_steps
-from ..transitions import TransitionTable, _distribution
-from .cells import SparseCellGrid
+from .cells import SINK, SparseCellGrid
 from .executor import chunk_ranges, run_chunks
 
 _log = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class TransitionTable:
+    """One-Δt transitions of every cell under every input.
+
+    Attributes
+    ----------
+    image : ndarray
+        (n_cells + 1, n_inputs) int32: nominal image cell (centre mapped). Row ``SINK`` is all
+        ``SINK`` (absorbing).
+    nominal_share : ndarray
+        (n_cells + 1, n_inputs) float32 in [0, 1]: share of the cell that maps into
+        ``image`` (the paper's Table 1 percentage / 100).
+    gen_images : ndarray
+        (n_cells + 1, n_inputs, k_max) int32: image cells of the generalized mapping, most
+        probable first, padded with ``SINK``.
+    gen_probs : ndarray
+        (n_cells + 1, n_inputs, k_max) float32: their probabilities (padding 0); a row sums to
+        1 where computed; a row read from the paper sums to the share it prints, the rest
+        unknown (treated as lost, i.e. the sink).
+    """
+
+    image: np.ndarray
+    nominal_share: np.ndarray
+    gen_images: np.ndarray
+    gen_probs: np.ndarray
+
+    def __post_init__(self):
+        image = readonly(self.image, np.int32)
+        if image.ndim != 2:
+            raise DimensionError(f"image: expected 2 dimensions instead of {image.ndim}")
+        n_rows, n_inputs = image.shape
+        if np.any(image < 0) or np.any(image >= n_rows):
+            raise DimensionError(f"image: cell ids must lie in 0 … {n_rows - 1}")
+        if np.any(image[SINK] != SINK):
+            raise DimensionError("image: the sink row must map to the sink")
+        share = readonly(self.nominal_share, np.float32)
+        expect_shape("nominal_share", share, (n_rows, n_inputs))
+        gen_images = readonly(self.gen_images, np.int32)
+        expect_shape("gen_images", gen_images, (n_rows, n_inputs, None))
+        gen_probs = readonly(self.gen_probs, np.float32)
+        expect_shape("gen_probs", gen_probs, gen_images.shape)
+        for name, value in (("image", image), ("nominal_share", share),
+                            ("gen_images", gen_images), ("gen_probs", gen_probs)):
+            object.__setattr__(self, name, value)
+
+    @property
+    def n_cells(self) -> int:
+        return self.image.shape[0] - 1
+
+    @property
+    def n_inputs(self) -> int:
+        return self.image.shape[1]
+
+    # ----------------------------------------------------------------- constructors
+    @classmethod
+    def from_paper_csv(cls, path) -> "TransitionTable":
+        """Read a table laid out as ``cell,plus_image,plus_pct,minus_image,minus_pct``.
+
+        Inputs: index 0 = +τ, index 1 = −τ (the package's bang-bang convention). An empty
+        field (no transition listed) maps to the sink with share 0; the unlisted rest of a
+        cell's share is likewise taken as lost.
+        """
+        path = Path(path)
+        with path.open(newline="") as handle:
+            reader = csv.DictReader(handle)
+            expected = ["cell", "plus_image", "plus_pct", "minus_image", "minus_pct"]
+            if reader.fieldnames != expected:
+                raise ConfigError(f"{path}: expected columns {expected} instead of "
+                                  f"{reader.fieldnames}")
+            rows = list(reader)
+        cell_ids = [int(r["cell"]) for r in rows]
+        if cell_ids != list(range(1, len(rows) + 1)):
+            raise ConfigError(f"{path}: cells must be numbered 1 … {len(rows)} in order")
+        n_rows = len(rows) + 1
+        image = np.zeros((n_rows, 2), np.int32)
+        share = np.zeros((n_rows, 2), np.float32)
+        share[SINK] = 1.0
+        for r in rows:
+            for u, key in enumerate(("plus", "minus")):
+                if r[f"{key}_image"].strip():
+                    image[int(r["cell"]), u] = int(r[f"{key}_image"])
+                    share[int(r["cell"]), u] = float(r[f"{key}_pct"]) / 100.0
+        return cls(image=image, nominal_share=share, gen_images=image[:, :, None],
+                   gen_probs=share[:, :, None])
+
+
+
+def _distribution(sample_cells, n_rows):
+    """Per (cell, input) row: distinct image cells by falling count, and their shares."""
+    n_cells, n_inputs, n_samples = sample_cells.shape
+    flat = sample_cells.reshape(-1, n_samples).astype(np.int64)
+    row = np.repeat(np.arange(flat.shape[0]), n_samples)
+    keys, counts = np.unique(row * n_rows + flat.ravel(), return_counts=True)
+    key_row, key_cell = keys // n_rows, keys % n_rows
+    # Order inside each row: most samples first, then lower cell id (deterministic).
+    order = np.lexsort((key_cell, -counts, key_row))
+    key_row, key_cell, counts = key_row[order], key_cell[order], counts[order]
+    starts = np.searchsorted(key_row, np.arange(flat.shape[0]))
+    rank = np.arange(key_row.size) - starts[key_row]
+    k_max = int(rank.max()) + 1
+    images = np.zeros((flat.shape[0], k_max), np.int32)
+    probs = np.zeros((flat.shape[0], k_max), np.float32)
+    images[key_row, rank] = key_cell
+    probs[key_row, rank] = counts / n_samples
+    return (images.reshape(n_cells, n_inputs, k_max), probs.reshape(n_cells, n_inputs, k_max))
 
 
 def sobol_unit_points(n_samples: int, n_dims: int, seed: int) -> np.ndarray:

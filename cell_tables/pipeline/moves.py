@@ -26,9 +26,9 @@ import logging
 
 import numpy as np
 
+from ..errors import DimensionError, TableFileError, expect_shape, readonly
+from ..models import simulate
 from .cells import SINK
-from .errors import DimensionError, TableFileError, expect_shape, readonly
-from .models import simulate
 
 _log = logging.getLogger(__name__)
 
