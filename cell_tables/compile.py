@@ -28,17 +28,17 @@ from pathlib import Path
 
 import numpy as np
 
-from .pipeline.cells import SINK
 from .config import CompileConfig, load_compile_config
-from .design import position_centres, rest_to_rest_trajectories
 from .errors import CellMappingError, ConfigError
-from .pipeline.moves import compile_moves, snap_bang_bang_to_grid
 from .optimum import OneJointDynamics, rest_to_rest_optimum
-from .pipeline.schedules import UNREACHABLE, PlanStatus
-from .pipeline.design import min_position_spacing
+from .pipeline.cells import SINK
+from .pipeline.design import min_position_spacing, position_centres
+from .pipeline.moves import compile_moves, snap_bang_bang_to_grid
 from .pipeline.pipeline import compile_sparse_tables
+from .pipeline.schedules import UNREACHABLE, PlanStatus
 from .pipeline.tablefile import save_sparse_tables
 from .pipeline.tables import CellMapTables
+from .swath_samples import rest_to_rest_trajectories
 
 _log = logging.getLogger(__name__)
 
@@ -87,7 +87,7 @@ def swath_samples(model, position_range_rad, rest_spacing_rad: float) -> np.ndar
 def rest_positions(config: CompileConfig, target_positions, position_range_rad) -> list:
     """The rest targets' positions (rad): the task targets, and with ``rest_targets:
     every_cell`` every position cell centre in ``position_range_rad`` (the centres the swath's
-    axis puts there, :func:`cell_tables.design.position_centres`, the task targets among
+    axis puts there, :func:`cell_tables.pipeline.design.position_centres`, the task targets among
     them)."""
     if config.rest_targets == "task":
         return sorted(target_positions)

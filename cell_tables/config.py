@@ -15,9 +15,9 @@ from pathlib import Path
 
 from .errors import ConfigError
 from .models import Model, model_from_config
-from .resources import read_yaml_mapping
 from .pipeline.design import SwathSpec
 from .pipeline.pipeline import SparseCompileOptions
+from .resources import read_yaml_mapping
 
 #: schedules.rest_targets: which rest positions get a target set of their own.
 REST_TARGETS = (

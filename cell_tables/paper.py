@@ -18,9 +18,9 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from .resources import config_dir
 from .pipeline.schedules import PlanStatus, compile_schedules
 from .pipeline.transitions import TransitionTable
+from .resources import config_dir
 
 PLUS = 0  # input index of +τ (bang-bang convention, see Model.bang_bang_inputs)
 

@@ -28,14 +28,15 @@ from rclpy.executors import ExternalShutdownException, ShutdownException
 from rclpy.parameter import Parameter
 
 from cell_controller.core.period_budget import freeze_heap
-from cell_controller.nodes.fine_motion import FineMotionNode
 from cell_controller.nodes.cell_controller import CellControllerNode
+from cell_controller.nodes.fine_motion import FineMotionNode
 from cell_controller.nodes.task_planner import TaskPlanner
 from cell_controller.ros import common as rc
 from cell_tables.errors import CellMappingError, ConfigError
-from cell_tables.resources import config_dir, nodes_params_file, robot_name, tasks_file
 from cell_tables.pipeline.tablefile import table_meta
+from cell_tables.resources import config_dir, nodes_params_file, robot_name, tasks_file
 from sim_plant.plant import SimPlant
+
 
 def default_config_dir() -> Path:
     return config_dir()
@@ -88,6 +89,7 @@ def build_nodes(tables, tasks, *, params_file=None, plant_overrides=(), policy=N
     nodes = {}
     if record is not None:
         from cell_controller.recording.recorder import Recorder
+
         # First, so that it is listening before anything is published.
         nodes["recorder"] = make(Recorder, {"output": str(record), **(recorder_options or {})})
     plant = {"lockstep": lockstep, **dict(plant_overrides)}

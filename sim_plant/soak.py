@@ -142,6 +142,7 @@ class NodeProcess:
 # ----------------------------------------------------------------------------- the counter
 def _deep_qos(qos):
     from rclpy.qos import HistoryPolicy, QoSProfile
+
     # As the recorder: a reader history far deeper than any burst.
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=qos.reliability,
                       durability=qos.durability)
@@ -481,8 +482,8 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from cell_tables.resources import nodes_params_file, robot_name
     from cell_tables.pipeline.tablefile import open_tables, table_meta
+    from cell_tables.resources import nodes_params_file, robot_name
 
     out_dir = Path(out_dir).resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -875,8 +876,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     tables = args.tables
     if tables is not None and args.robot is not None:
-        from cell_tables.resources import robot_name
         from cell_tables.pipeline.tablefile import table_meta
+        from cell_tables.resources import robot_name
         meta = table_meta(tables)["model"]
         held = robot_name(meta["kind"], meta["params"])
         if held != args.robot:
@@ -892,8 +893,8 @@ def main(argv=None) -> int:
     if tables is None:
         from cell_tables.compile import compile_tables
         from cell_tables.config import load_compile_config
-        from cell_tables.resources import config_dir
         from cell_tables.pipeline.tablefile import save_sparse_tables
+        from cell_tables.resources import config_dir
         args.out_dir.mkdir(parents=True, exist_ok=True)
         compiled, _ = compile_tables(load_compile_config(config_dir() / "pendulum.yaml"))
         tables = save_sparse_tables(compiled, args.out_dir / "pendulum_tables.npz")

@@ -4,12 +4,12 @@ config's optional keys, and the bang-bang swath seeds on the cells' Δt grid."""
 import numpy as np
 import pytest
 import yaml
-
-from cell_tables.pipeline.cells import SINK
-from cell_tables.errors import ConfigError
-from cell_tables.pipeline.design import _margins_in_cells, axis_edges, design_swath, split_towards
 from conftest import puma_model, write_puma_compile_config
 from test_sparse_cells import _spec  # the same small 2-D design
+
+from cell_tables.errors import ConfigError
+from cell_tables.pipeline.cells import SINK
+from cell_tables.pipeline.design import _margins_in_cells, axis_edges, design_swath, split_towards
 
 
 def test_split_towards_nests_cells_on_the_anchor():

@@ -7,19 +7,20 @@ import dataclasses
 
 import numpy as np
 import pytest
+from conftest import compile_small_puma_swath, puma_model
 
 from cell_controller.core.controller import MOVE_STEP, CellController, Event
 from cell_controller.offline.closed_loop import (LoopSettings, cell_mapping_factory, run_tasks,
                                                  sign_changes)
 from cell_controller.offline.puma_benchmark import Move
-from cell_tables.pipeline.cells import SINK
 from cell_tables.errors import DimensionError, TableFileError
 from cell_tables.models import simulate
-from cell_tables.pipeline.moves import EFFORT_TICKS, CompiledMoves, compile_moves, quantise_efforts
+from cell_tables.pipeline.cells import SINK
 from cell_tables.pipeline.design import sample_trajectory
-from cell_tables.pipeline.tablefile import FORMAT_VERSION, load_sparse_tables, save_sparse_tables
-from cell_tables.pipeline.tablefile import read_checked_archive, write_checked_archive
-from conftest import compile_small_puma_swath, puma_model
+from cell_tables.pipeline.moves import EFFORT_TICKS, CompiledMoves, compile_moves, quantise_efforts
+from cell_tables.pipeline.tablefile import (FORMAT_VERSION, load_sparse_tables,
+                                            read_checked_archive, save_sparse_tables,
+                                            write_checked_archive)
 
 DT_S = 0.01
 STEP_S = 0.005
@@ -222,8 +223,8 @@ def test_the_one_switch_optimum_snapped_to_the_grid_ends_at_rest_on_the_target(
     ceil(T*/Δt) steps, switches once, in the step holding the optimum's switch, at an
     interior effort, and integrated independently (RK4 at 0.1 ms) ends at rest on the
     target."""
-    from cell_tables.pipeline.moves import snap_bang_bang_to_grid
     from cell_tables.optimum import OneJointDynamics, rest_to_rest_optimum
+    from cell_tables.pipeline.moves import snap_bang_bang_to_grid
 
     model = pendulum.model
     optimum = rest_to_rest_optimum(OneJointDynamics.from_model(model), start_rad, target_rad)
@@ -246,7 +247,8 @@ def test_the_one_switch_optimum_snapped_to_the_grid_ends_at_rest_on_the_target(
 
 def test_pendulum_tables_carry_their_moves_through_the_file(pendulum, tmp_path):
     from cell_tables.compile import compile_tables, one_joint_moves
-    from cell_tables.pipeline.tablefile import FORMAT_NAME, FORMAT_VERSION as SPARSE_VERSION
+    from cell_tables.pipeline.tablefile import FORMAT_NAME
+    from cell_tables.pipeline.tablefile import FORMAT_VERSION as SPARSE_VERSION
     from cell_tables.pipeline.tablefile import open_tables
 
     config = dataclasses.replace(pendulum.with_task((-0.6,), (0.6,)), moves=True,

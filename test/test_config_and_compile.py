@@ -2,14 +2,13 @@ import csv
 import shutil
 
 import numpy as np
-
 import pytest
 import yaml
+from conftest import DEFAULT_CONFIG
 
 from cell_controller.offline.compile import main as one_command
 from cell_tables import ConfigError, PlanStatus
 from cell_tables.config import load_compile_config
-from conftest import DEFAULT_CONFIG
 
 
 def compile_main(argv):
@@ -72,8 +71,7 @@ def test_swath_cells_cover_trajectories(default_tables):
 
 
 def test_compile_command_writes_table_reports_and_picture(tmp_path, capsys):
-    from cell_tables.pipeline.tablefile import FORMAT_NAME
-    from cell_tables.pipeline.tablefile import open_tables, table_format
+    from cell_tables.pipeline.tablefile import FORMAT_NAME, open_tables, table_format
 
     config = tmp_path / "pendulum.yaml"
     shutil.copy(DEFAULT_CONFIG, config)

@@ -7,6 +7,7 @@ a test needs exact control of the messages. No sleeps: every wait is a predicate
 import math
 
 import pytest
+from conftest import Harness
 from rclpy.parameter import Parameter
 
 from cell_controller.core.limits import StateLimits
@@ -14,7 +15,6 @@ from cell_controller.core.supervisor import StatusEvent
 from cell_controller.nodes.cell_controller import CellControllerNode
 from cell_controller.nodes.fine_motion import FineMotionNode
 from cell_controller.nodes.task_planner import TaskPlanner
-from conftest import Harness
 from sim_plant.plant import SimPlant
 
 pytestmark = pytest.mark.ros

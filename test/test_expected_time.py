@@ -7,7 +7,7 @@ from cell_tables import (UNREACHABLE, DoubleIntegrator, SparseCellGrid, Transiti
                          compute_transitions)
 from cell_tables.models import double_integrator_min_time
 from cell_tables.pipeline.schedules import (STEPS_NOT_STORED, compile_expected_time_schedules,
-                                   probability_matrices)
+                                            probability_matrices)
 
 
 def _gen_table(rows):

@@ -13,8 +13,8 @@ import yaml
 from conftest import (PUMA_NEAR, PUMA_START, compile_small_puma_swath, puma_model,
                       write_puma_compile_config)
 
-from cell_controller.core.rollout_servo import RolloutServoController, RolloutServoGains
 from cell_controller.core.fine_motion_laws import LAWS
+from cell_controller.core.rollout_servo import RolloutServoController, RolloutServoGains
 from cell_controller.offline.compile import fine_motion_handover
 from cell_tables.errors import ConfigError, DimensionError, TimingError
 from cell_tables.models import simulate

@@ -16,17 +16,11 @@ from conftest import compile_small_puma_swath, puma_model
 
 from cell_controller.core.controller import MOVE_STEP, CellController, Event, Phase
 from cell_controller.core.limits import StateLimits
-from cell_controller.core.supervisor import (
-    Command,
-    Handoff,
-    StatusEvent,
-    StatusPhase,
-    Supervisor,
-)
+from cell_controller.core.supervisor import Command, Handoff, StatusEvent, StatusPhase, Supervisor
 from cell_tables.errors import ConfigError
 from cell_tables.models import simulate
-from cell_tables.pipeline.moves import EFFORT_TICKS, compile_moves, quantise_efforts
 from cell_tables.pipeline.design import sample_trajectory
+from cell_tables.pipeline.moves import EFFORT_TICKS, compile_moves, quantise_efforts
 
 DT_S, STEP_S = 0.01, 0.001
 

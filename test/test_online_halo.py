@@ -9,13 +9,13 @@ import dataclasses
 
 import numpy as np
 import pytest
+from conftest import compile_small_puma_swath
 
 from cell_controller.core.controller import CellController, Phase
 from cell_controller.core.supervisor import ReleaseRequest, Status, Supervisor
-from cell_tables.pipeline.cells import SINK
 from cell_tables.errors import ConfigError
+from cell_tables.pipeline.cells import SINK
 from cell_tables.pipeline.tablefile import load_sparse_tables, save_sparse_tables
-from conftest import compile_small_puma_swath
 
 HALO_CELLS = 1.5
 REST = (0.0, 0.0, 0.0)

@@ -4,8 +4,7 @@ grid DP reaching every target. Deterministic; no timing is asserted."""
 import numpy as np
 import pytest
 
-from cell_controller.offline.closed_loop import (LoopSettings, RatioSummary, run_tasks,
-                                                 settle_times)
+from cell_controller.offline.closed_loop import LoopSettings, RatioSummary, run_tasks, settle_times
 from cell_controller.offline.peers import (GridDPController, SaturatedPD, compile_grid_dp,
                                            dp_box_for, grid_counts_for_budget)
 from cell_tables.models import Pendulum
@@ -185,6 +184,7 @@ def test_side_by_side_smoke():
     """The benchmark's side-by-side run on a tiny random set: every controller reported on
     both task sets and plants, nothing beyond the limit, the Markdown table complete."""
     from conftest import DEFAULT_CONFIG
+
     from cell_controller.offline.node_benchmarks import side_by_side, side_by_side_markdown
 
     out = side_by_side(DEFAULT_CONFIG, seed=5, n_random=4, log=lambda _: None)

@@ -2,14 +2,13 @@
 
 import numpy as np
 import pytest
-
 from conftest import puma_model
 
 casadi = pytest.importorskip("casadi")
 pytest.importorskip("pinocchio")
 
 from cell_tables.arm.ocp import (max_rest_acceleration, min_time_lower_bound,  # noqa: E402
-                                  ocp_dynamics_error, resimulate, solve_min_time)
+                                 ocp_dynamics_error, resimulate, solve_min_time)
 
 
 @pytest.mark.parametrize("params", [

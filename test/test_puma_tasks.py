@@ -4,11 +4,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import puma_model
 
-from cell_tables.errors import ConfigError
 from cell_tables.arm import load_puma_tasks
 from cell_tables.arm.tasks import default_tasks_file
-from conftest import puma_model
+from cell_tables.errors import ConfigError
 
 GOOD = """\
 move_range_rad: [0.3, 1.5]

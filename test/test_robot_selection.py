@@ -9,20 +9,19 @@ import zipfile
 
 import numpy as np
 import pytest
+from conftest import puma_model
 
 from cell_controller.core.computed_torque import ComputedTorqueController, ComputedTorqueGains
 from cell_controller.core.fine_motion import FineMotionController, FineMotionGains
-from cell_controller.core.fine_motion_laws import (law_of, make_fine_motion, make_gains,
-                                                   resolve_law)
+from cell_controller.core.fine_motion_laws import law_of, make_fine_motion, make_gains, resolve_law
 from cell_controller.nodes.task_planner import load_tasks
 from cell_controller.offline.closed_loop import fine_motion_gains_from_nodes_config
+from cell_tables.arm import load_puma_tasks
 from cell_tables.errors import ConfigError, TableFileError
 from cell_tables.models import DoubleIntegrator, Pendulum
-from cell_tables.arm import load_puma_tasks
-from cell_tables.resources import config_dir, nodes_params_file, robot_name, tasks_file
 from cell_tables.pipeline.cells import SparseCellGrid
 from cell_tables.pipeline.tablefile import open_tables, table_format
-from conftest import puma_model
+from cell_tables.resources import config_dir, nodes_params_file, robot_name, tasks_file
 
 
 @pytest.mark.parametrize("model, law", [(Pendulum(), "pd_gravity"),

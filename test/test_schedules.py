@@ -4,8 +4,7 @@ import numpy as np
 import pytest
 
 from cell_tables import (SINK, UNREACHABLE, DimensionError, DoubleIntegrator, PlanStatus,
-                         SparseCellGrid, TransitionTable, compute_transitions,
-                         compile_schedules)
+                         SparseCellGrid, TransitionTable, compile_schedules, compute_transitions)
 from cell_tables.models import double_integrator_min_time
 
 

@@ -6,7 +6,7 @@ import pytest
 from cell_tables import SINK, DimensionError
 from cell_tables.pipeline import SparseCellGrid
 from cell_tables.pipeline.design import (SwathSpec, design_swath, flag_cells, refine_edges,
-                                       swath_grid)
+                                         swath_grid)
 
 
 def _random_box(rng, n_dims, swath_fraction):

@@ -9,16 +9,16 @@ import zipfile
 
 import numpy as np
 import pytest
+from conftest import puma_model
 
 from cell_tables import SINK
 from cell_tables.errors import ConfigError, TableFileError
-from cell_tables.pipeline.schedules import UNREACHABLE, probability_matrices
 from cell_tables.pipeline.design import SwathSpec
 from cell_tables.pipeline.pipeline import SparseCompileOptions, compile_sparse_tables
-from cell_tables.pipeline.schedules import compile_exit_cost_schedules
+from cell_tables.pipeline.schedules import (UNREACHABLE, compile_exit_cost_schedules,
+                                            probability_matrices)
 from cell_tables.pipeline.tablefile import load_sparse_tables, save_sparse_tables
 from cell_tables.pipeline.transitions import compute_transitions, sobol_unit_points
-from conftest import puma_model
 
 START = np.array([-0.2, 1.0, -1.2])
 TARGET = np.array([0.0, 1.2, -1.0])

@@ -8,20 +8,18 @@ import math
 
 import numpy as np
 import pytest
+from conftest import LATTICE_DT_S, LATTICE_H_X, compile_small_puma_swath, make_lattice_tables
 from hypothesis import HealthCheck, given, seed, settings
 from hypothesis import strategies as st
 
 from cell_controller.core.handoff import Arrival, OwnershipGate
 from cell_controller.core.joint_io import StateError, state_from_named
 from cell_controller.core.limits import StateLimits
-from cell_controller.core.supervisor import (TERMINAL_PHASES, Command, Handoff,
-                                             ReleaseRequest, Status, StatusEvent, StatusPhase,
-                                             Supervisor)
+from cell_controller.core.supervisor import (TERMINAL_PHASES, Command, Handoff, ReleaseRequest,
+                                             Status, StatusEvent, StatusPhase, Supervisor)
 from cell_tables.errors import ConfigError
 from cell_tables.models import simulate
 from cell_tables.pipeline.tablefile import open_tables as load_tables
-from conftest import (LATTICE_DT_S, LATTICE_H_X, compile_small_puma_swath,
-                      make_lattice_tables)
 
 PERIOD_NS = int(LATTICE_DT_S * 1e9)
 

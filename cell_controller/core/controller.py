@@ -20,8 +20,8 @@ import typing
 
 import numpy as np
 
-from cell_tables.pipeline.cells import SINK
 from cell_tables.errors import ConfigError, DimensionError
+from cell_tables.pipeline.cells import SINK
 from cell_tables.pipeline.schedules import UNREACHABLE, PlanStatus
 from cell_tables.pipeline.tables import CellMapTables
 

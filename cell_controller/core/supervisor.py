@@ -30,12 +30,11 @@ import typing
 
 import numpy as np
 
-from cell_controller.core.controller import (CellController, Event, Phase, StartStatus,
-                                             TargetStatus)
+from cell_controller.core.controller import CellController, Event, Phase, StartStatus, TargetStatus
 from cell_controller.core.handoff import Arrival, OwnershipGate
 from cell_controller.core.limits import StateLimits
-from cell_tables.pipeline.cells import SINK
 from cell_tables.errors import ConfigError
+from cell_tables.pipeline.cells import SINK
 
 
 class StatusEvent(enum.Enum):

@@ -42,8 +42,8 @@ from cell_controller.core.controller import CellController
 from cell_controller.core.joint_io import StateError, state_from_named
 from cell_controller.core.limits import StateLimits
 from cell_controller.core.period_budget import PeriodBudget, freeze_heap
-from cell_controller.core.supervisor import (STATUS_KEYS, Command, Handoff, ReleaseRequest,
-                                             Status, Supervisor)
+from cell_controller.core.supervisor import (STATUS_KEYS, Command, Handoff, ReleaseRequest, Status,
+                                             Supervisor)
 from cell_controller.ros import common as rc
 from cell_tables.errors import CellMappingError, ConfigError, TableFileError
 from cell_tables.pipeline.tablefile import open_tables

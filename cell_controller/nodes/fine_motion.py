@@ -49,10 +49,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, Header, String
 
 from cell_controller.core.fine_motion import FineMotionController
-from cell_controller.core.fine_motion_laws import (LAW_CHOICES, default_gains,
-                                                    handover_mismatch, make_fine_motion,
-                                                    make_gains, reset_law, resolve_law,
-                                                    with_period)
+from cell_controller.core.fine_motion_laws import (LAW_CHOICES, default_gains, handover_mismatch,
+                                                   make_fine_motion, make_gains, reset_law,
+                                                   resolve_law, with_period)
 from cell_controller.core.handoff import Arrival, OwnershipGate
 from cell_controller.core.joint_io import StateError, state_from_named
 from cell_controller.core.limits import StateLimits

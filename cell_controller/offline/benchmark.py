@@ -45,8 +45,6 @@ from cell_tables.errors import CellMappingError
 from cell_tables.resources import config_dir
 
 
-
-
 def _best_of(fn, repeats):
     times = []
     for _ in range(repeats):

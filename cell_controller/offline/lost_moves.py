@@ -30,12 +30,11 @@ LOSS_FIELDS = ("phase", "stamp_ns", "current_cell", "step", "move_step", "state"
 
 def lost_moves(tables_path, tasks_files=(None,), *, window_s: float = 2.0) -> dict:
     """``{task set: {plant: {"moves", "lost", "settled", "losses": [...]}} or {"skipped"}}``."""
-    from cell_controller.offline.closed_loop import (CellMappingLoop, LoopSettings,
-                                                     run_tasks)
+    from cell_controller.offline.closed_loop import CellMappingLoop, LoopSettings, run_tasks
     from cell_controller.offline.puma_benchmark import moves_of
     from cell_tables.arm import load_puma_tasks
-    from cell_tables.resources import benchmark_mismatch
     from cell_tables.pipeline.tablefile import open_tables
+    from cell_tables.resources import benchmark_mismatch
 
     tables = open_tables(tables_path)
     model = tables.model

@@ -262,11 +262,10 @@ def side_by_side(config_path, *, seed=None, n_random=100, mismatch=True, plots_d
     per-task ratios), ``notes`` and the facts of the run.
     """
     from cell_controller.core.controller import CellController
+    from cell_controller.core.fine_motion import FineMotionGains
     from cell_tables.optimum import rest_to_rest_optimum
     from cell_tables.tasksets import (DEFAULT_SEED, default_position_range, default_trips,
                                       random_tasks)
-
-    from cell_controller.core.fine_motion import FineMotionGains
 
     from . import peers
     from .closed_loop import (CellMappingLoop, LoopSettings, RatioSummary, ratios_to_optimum,

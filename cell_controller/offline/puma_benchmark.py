@@ -337,8 +337,8 @@ def bench_puma(tables_path, *, tasks_file=None, window_s=2.0, json_out=None, pee
     if unknown:
         raise ConfigError(f"peers: unknown {unknown}; expected some of {list(PEERS)}")
     from cell_tables.arm import load_puma_tasks
-    from cell_tables.resources import benchmark_mismatch
     from cell_tables.pipeline.tablefile import open_tables
+    from cell_tables.resources import benchmark_mismatch
 
     tables = open_tables(tables_path)
     model = tables.model

@@ -21,12 +21,12 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ..pipeline.cells import SINK
 from ..errors import ConfigError
 from ..model_base import Model
 from ..models import model_from_config
-from ..pipeline.moves import compile_moves
+from ..pipeline.cells import SINK
 from ..pipeline.design import SwathSpec, sample_trajectory
+from ..pipeline.moves import compile_moves
 from ..pipeline.pipeline import SparseCompileOptions, compile_sparse_tables
 from ..pipeline.tablefile import save_sparse_tables
 from .tasks import load_puma_tasks

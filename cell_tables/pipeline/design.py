@@ -1,8 +1,8 @@
 """Swath cells in any dimension from sampled time-optimal trajectories, and their refinement.
 
 Per-axis edges are nonuniform: on each position axis a cell is centred on every rest target
-(:func:`cell_tables.design.position_centres`), on each velocity axis a rest cell is centred on
-zero (:func:`cell_tables.design.velocity_edges`), per joint spacings. Only the box cells that a
+(:func:`position_centres`), on each velocity axis a rest cell is centred on
+zero (:func:`velocity_edges`), per joint spacings. Only the box cells that a
 trajectory sample falls in, dilated by a per-axis margin in cells, and a small box around
 every rest target are numbered (:class:`SparseCellGrid`); the dilation runs over the unique
 occupied keys, so the cost is (occupied cells) × Π(2 m_a + 1), never the box.
@@ -20,12 +20,64 @@ import logging
 
 import numpy as np
 
-from ..design import _edges_from_centres, position_centres, velocity_edges
 from ..errors import ConfigError, DimensionError
 from ..models import rk4_step
 from .cells import SparseCellGrid
 
 _log = logging.getLogger(__name__)
+
+
+# ----------------------------------------------------------------- axis edges
+def _edges_from_centres(centres):
+    centres = np.unique(np.asarray(centres, float))
+    mid = 0.5 * (centres[1:] + centres[:-1])
+    first = centres[0] - (mid[0] - centres[0]) if mid.size else centres[0] - 0.5
+    last = centres[-1] + (centres[-1] - mid[-1]) if mid.size else centres[0] + 0.5
+    return np.concatenate([[first], mid, [last]])
+
+
+def position_centres(anchors, low, high, *, spacing_rad: float, min_spacing_rad: float,
+                     margin_rad: float) -> np.ndarray:
+    """Position cell centres: one on every anchor, gaps filled no wider than ``spacing_rad``.
+
+    Anchors closer than ``min_spacing_rad`` share one centre at their mean (a target cell
+    narrower than that could not be landed in); the centres run ``margin_rad`` beyond
+    [low, high] (overshoot and mismatch stay inside the swath).
+    """
+    if not 0 < min_spacing_rad <= spacing_rad:
+        raise ConfigError(f"expected 0 < min_position_spacing_rad ≤ position_spacing_rad "
+                          f"instead of {min_spacing_rad} and {spacing_rad}")
+    points = np.unique(np.concatenate([np.asarray(anchors, float), [low, high]]))
+    merged = [[points[0]]]
+    for x in points[1:]:
+        if x - np.mean(merged[-1]) < min_spacing_rad:
+            merged[-1].append(x)
+        else:
+            merged.append([x])
+    centres = [float(np.mean(group)) for group in merged]
+    filled = [centres[0]]
+    for nxt in centres[1:]:
+        gaps = int(np.ceil((nxt - filled[-1]) / spacing_rad - 1e-9))
+        filled.extend(np.linspace(filled[-1], nxt, gaps + 1)[1:])
+    n_extra = int(np.ceil(margin_rad / spacing_rad - 1e-9))
+    before = filled[0] - spacing_rad * np.arange(n_extra, 0, -1)
+    after = filled[-1] + spacing_rad * np.arange(1, n_extra + 1)
+    return np.concatenate([before, filled, after])
+
+
+def velocity_edges(max_speed_rads: float, *, zero_width_rads: float,
+                   spacing_rads: float) -> np.ndarray:
+    """Symmetric velocity edges: a cell of ``zero_width_rads`` centred on rest, then cells of
+    ``spacing_rads`` out to beyond ``max_speed_rads``.
+
+    The rest cell is the velocity band of the target sets: wide enough that a Δt step of full
+    effort (a velocity change of up to (τmax + m g l)/(m l²)·Δt) cannot jump over it.
+    """
+    if zero_width_rads <= 0 or spacing_rads <= 0 or max_speed_rads <= 0:
+        raise ConfigError("velocity widths and the speed range must be > 0")
+    n = int(np.ceil((max_speed_rads - 0.5 * zero_width_rads) / spacing_rads - 1e-9))
+    upper = 0.5 * zero_width_rads + spacing_rads * np.arange(max(n, 0) + 1)
+    return np.concatenate([-upper[::-1], upper])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,7 +98,7 @@ class SwathSpec:
     rest_velocity_split_levels: the same for the velocity axes alone (None: as
     rest_split_levels); rest_split_levels then counts for the position axes only.
     min_position_spacing_rad: per joint, rest targets closer than this share one position
-    centre (:func:`cell_tables.design.position_centres`); None: the position spacing. Below
+    centre (:func:`position_centres`); None: the position spacing. Below
     the spacing, targets one spacing apart keep a centre each (with min = spacing, float
     rounding of the gaps merges some: the pendulum's 123 cells over its range became 145).
     """

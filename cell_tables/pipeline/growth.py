@@ -18,10 +18,9 @@ import logging
 
 import numpy as np
 
-from .cells import SINK
 from ..errors import ConfigError, DimensionError
 from ..models import simulate
-from .cells import SparseCellGrid
+from .cells import SINK, SparseCellGrid
 
 _log = logging.getLogger(__name__)
 

@@ -21,12 +21,12 @@ import time
 import numpy as np
 
 from ..errors import ConfigError
-from .tables import CellMapTables
 from .cells import SparseCellGrid
 from .design import SwathSpec, design_swath, flag_cells, refine_edges, swath_grid
 from .growth import perturbed_starts, rollout_policy
 from .handover import settle_steps
 from .schedules import compile_exit_cost_schedules
+from .tables import CellMapTables
 from .transitions import compute_transitions, unique_image_share
 
 _log = logging.getLogger(__name__)

@@ -42,8 +42,8 @@ import numpy as np
 
 from ..errors import CellMappingError, TableFileError
 from ..models import model_from_config
-from .moves import moves_arrays, moves_from_arrays
 from .cells import SINK, SparseCellGrid
+from .moves import moves_arrays, moves_from_arrays
 from .schedules import ExpectedTimeScheduleTable, ScheduleTable
 from .tables import CellMapTables
 

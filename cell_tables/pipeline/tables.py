@@ -9,9 +9,9 @@ import numpy as np
 
 from ..errors import DimensionError, TableFileError, expect_shape, readonly
 from ..model_base import Model
-from .moves import CompiledMoves
 from ..timing import compute_n_steps
 from .cells import SparseCellGrid
+from .moves import CompiledMoves
 from .schedules import ExpectedTimeScheduleTable, ScheduleTable
 from .transitions import TransitionTable
 

@@ -1,12 +1,12 @@
-"""Swath design helpers: one-joint time-optimal trajectories, position centres, velocity edges.
+"""A one-joint robot's swath samples: its time-optimal rest-to-rest trajectories.
 
 The paper designs its pendulum cells by hand around the time-optimal trajectories from rest
 starts (left of the axis of symmetry) to rest targets (right of it). Here the same is done by
 computation: every start–target pair of a one-joint model gets its one-switch bang-bang
 trajectory (full effort towards the target, then full effort against, meeting the target at
-rest), whose states are the swath's samples (:func:`cell_tables.compile.swath_samples`); the
-per-axis edges are placed by :func:`position_centres` and :func:`velocity_edges`, and the
-swath is cut by :mod:`cell_tables.pipeline.design`, for any number of joints.
+rest), whose states are the swath's samples (:func:`cell_tables.compile.swath_samples`), as an
+arm's are its OCP trajectories (:mod:`cell_tables.arm.ocp`); the pipeline's design stage
+(:mod:`cell_tables.pipeline.design`) cuts the swath from them.
 """
 
 from __future__ import annotations
@@ -108,55 +108,3 @@ def _join(start, target, direction, fwd, bwd, step_s):
     return SwathTrajectory(start=float(start), target=float(target),
                            switch_time_s=float(switch_time_s),
                            total_time_s=float(switch_time_s + j * step_s), states=states)
-
-
-def _edges_from_centres(centres):
-    centres = np.unique(np.asarray(centres, float))
-    mid = 0.5 * (centres[1:] + centres[:-1])
-    first = centres[0] - (mid[0] - centres[0]) if mid.size else centres[0] - 0.5
-    last = centres[-1] + (centres[-1] - mid[-1]) if mid.size else centres[0] + 0.5
-    return np.concatenate([[first], mid, [last]])
-
-
-def position_centres(anchors, low, high, *, spacing_rad: float, min_spacing_rad: float,
-                     margin_rad: float) -> np.ndarray:
-    """Position cell centres: one on every anchor, gaps filled no wider than ``spacing_rad``.
-
-    Anchors closer than ``min_spacing_rad`` share one centre at their mean (a target cell
-    narrower than that could not be landed in); the centres run ``margin_rad`` beyond
-    [low, high] (overshoot and mismatch stay inside the swath).
-    """
-    if not 0 < min_spacing_rad <= spacing_rad:
-        raise ConfigError(f"expected 0 < min_position_spacing_rad ≤ position_spacing_rad "
-                          f"instead of {min_spacing_rad} and {spacing_rad}")
-    points = np.unique(np.concatenate([np.asarray(anchors, float), [low, high]]))
-    merged = [[points[0]]]
-    for x in points[1:]:
-        if x - np.mean(merged[-1]) < min_spacing_rad:
-            merged[-1].append(x)
-        else:
-            merged.append([x])
-    centres = [float(np.mean(group)) for group in merged]
-    filled = [centres[0]]
-    for nxt in centres[1:]:
-        gaps = int(np.ceil((nxt - filled[-1]) / spacing_rad - 1e-9))
-        filled.extend(np.linspace(filled[-1], nxt, gaps + 1)[1:])
-    n_extra = int(np.ceil(margin_rad / spacing_rad - 1e-9))
-    before = filled[0] - spacing_rad * np.arange(n_extra, 0, -1)
-    after = filled[-1] + spacing_rad * np.arange(1, n_extra + 1)
-    return np.concatenate([before, filled, after])
-
-
-def velocity_edges(max_speed_rads: float, *, zero_width_rads: float,
-                   spacing_rads: float) -> np.ndarray:
-    """Symmetric velocity edges: a cell of ``zero_width_rads`` centred on rest, then cells of
-    ``spacing_rads`` out to beyond ``max_speed_rads``.
-
-    The rest cell is the velocity band of the target sets: wide enough that a Δt step of full
-    effort (a velocity change of up to (τmax + m g l)/(m l²)·Δt) cannot jump over it.
-    """
-    if zero_width_rads <= 0 or spacing_rads <= 0 or max_speed_rads <= 0:
-        raise ConfigError("velocity widths and the speed range must be > 0")
-    n = int(np.ceil((max_speed_rads - 0.5 * zero_width_rads) / spacing_rads - 1e-9))
-    upper = 0.5 * zero_width_rads + spacing_rads * np.arange(max(n, 0) + 1)
-    return np.concatenate([-upper[::-1], upper])
