@@ -17,7 +17,7 @@ from .errors import ConfigError
 from .models import Model, model_from_config
 from .pipeline.design import SwathSpec
 from .pipeline.pipeline import SparseCompileOptions
-from .resources import read_yaml_mapping
+from .resources import check_keys, read_yaml_mapping
 
 #: schedules.rest_targets: which rest positions get a target set of their own.
 REST_TARGETS = (
@@ -100,13 +100,7 @@ class CompileConfig:
 
 
 def _check_items(value, allowed, name, source, n_joints):
-    unknown = sorted(set(value) - set(allowed))
-    if unknown:
-        raise ConfigError(f"{source}: unknown key(s) {unknown} in section {name!r}; "
-                          f"expected {sorted(allowed)}")
-    missing = sorted(set(allowed) - set(value))
-    if missing:
-        raise ConfigError(f"{source}: missing key(s) {missing} in section {name!r}")
+    check_keys(value, allowed, str(source), section=name)
     for key, kind in allowed.items():
         item = value[key]
         if kind is float and isinstance(item, int) and not isinstance(item, bool):

@@ -70,6 +70,22 @@ def read_yaml_mapping(path, what: str):
     return doc
 
 
+def check_keys(mapping, required, where: str, optional=(), section: str | None = None) -> None:
+    """Refuse a mapping with a key outside ``required`` and ``optional`` or without one of
+    ``required``: :class:`ConfigError` naming ``where`` (the file), the ``section`` if given,
+    and the keys. Every configuration reader checks its sections with this."""
+    from .errors import ConfigError
+    in_section = "" if section is None else f" in section {section!r}"
+    unknown = sorted(set(mapping) - set(required) - set(optional))
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {unknown}{in_section}; expected "
+                          f"{sorted(required)}"
+                          + (f" and optionally {sorted(optional)}" if optional else ""))
+    missing = sorted(set(required) - set(mapping))
+    if missing:
+        raise ConfigError(f"{where}: missing key(s) {missing}{in_section}")
+
+
 def robot_name(model_kind: str, model_params: dict | None = None) -> str:
     """The robot a model is: its URDF file's stem for a ``serial_arm`` (``puma560``), else
     its kind (``pendulum``). ``model_params``: the model's :meth:`params` (a table file's)."""

@@ -126,21 +126,6 @@ def test_double_integrator_oracle():
     assert np.mean(np.abs(err)) <= 0.5 * bound
 
 
-def _gen_table(rows):
-    """A generalized table from {(cell, input): [(image, p), ...]}; unlisted rows → sink."""
-    n_rows = 1 + max(max(c for c, _ in rows), max(i for v in rows.values() for i, _ in v))
-    k = max(len(v) for v in rows.values())
-    gen_images = np.zeros((n_rows, 2, k), np.int32)
-    gen_probs = np.zeros((n_rows, 2, k), np.float32)
-    gen_probs[:, :, 0] = 1.0                  # default: to the sink with certainty
-    for (cell, u), images in rows.items():
-        gen_probs[cell, u, 0] = 0.0
-        for j, (image, p) in enumerate(images):
-            gen_images[cell, u, j], gen_probs[cell, u, j] = image, p
-    return TransitionTable(image=gen_images[:, :, 0], nominal_share=gen_probs[:, :, 0],
-                           gen_images=gen_images, gen_probs=gen_probs)
-
-
 def _pendulum_transitions(tables, max_dwell_steps=1):
     """The mappings (one-Δt, cell-exit) of the default model on a small full box of pendulum
     cells (the default tables keep no transitions)."""

@@ -29,6 +29,7 @@ from ..pipeline.design import SwathSpec, sample_trajectory
 from ..pipeline.moves import compile_moves
 from ..pipeline.pipeline import SparseCompileOptions, compile_sparse_tables
 from ..pipeline.tablefile import save_sparse_tables
+from ..resources import check_keys
 from .tasks import load_puma_tasks
 
 _log = logging.getLogger(__name__)
@@ -96,13 +97,7 @@ def _check(section, value, schema, where, optional=None):
         if not isinstance(value, dict):
             raise ConfigError(f"{where}: expected a mapping instead of {value!r}")
         optional = optional or {}
-        unknown = sorted(set(value) - set(schema) - set(optional))
-        if unknown:
-            raise ConfigError(f"{where}: unknown key(s) {unknown}; expected "
-                              f"{sorted(set(schema) | set(optional))}")
-        missing = sorted(set(schema) - set(value))
-        if missing:
-            raise ConfigError(f"{where}: missing key(s) {missing}")
+        check_keys(value, schema, where, optional)
         for key, sub in schema.items():
             _check(key, value[key], sub, f"{where}.{key}",
                    _OPTIONAL.get(key) if schema is _SCHEMA else None)

@@ -13,7 +13,7 @@ import math
 from pathlib import Path
 
 from ..errors import ConfigError
-from ..resources import read_yaml_mapping
+from ..resources import check_keys, read_yaml_mapping
 
 #: Top-level keys of a task file.
 _KEYS = ("configurations", "move_range_rad", "moves")
@@ -87,13 +87,7 @@ def load_puma_tasks(path=None, position_limits_rad=None) -> PumaTaskSet:
         position_limits_rad = model_from_file("puma560.yaml").position_limits_rad
     lo_limits, hi_limits = (tuple(float(x) for x in v) for v in position_limits_rad)
     doc = read_yaml_mapping(path, "a task file")
-    unknown = sorted(set(doc) - set(_KEYS) - set(_PLANNER_KEYS))
-    if unknown:
-        raise ConfigError(f"{path}: unknown key(s) {unknown}; expected {sorted(_KEYS)} and "
-                          f"optionally {sorted(_PLANNER_KEYS)}")
-    missing = sorted(set(_KEYS) - set(doc))
-    if missing:
-        raise ConfigError(f"{path}: missing key(s) {missing}")
+    check_keys(doc, _KEYS, str(path), _PLANNER_KEYS)
 
     move_range = _numbers(doc["move_range_rad"], 2, f"{path}: move_range_rad")
     if not 0.0 <= move_range[0] <= move_range[1]:
