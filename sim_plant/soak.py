@@ -481,6 +481,7 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
     """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
     from cell_tables.pipeline.tablefile import open_tables, table_meta
     from cell_tables.resources import nodes_params_file, robot_name
@@ -546,7 +547,13 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
         if name in nodes:
             nodes[name].start()
 
-    rclpy.init(args=["soak"])
+    # Ctrl-C (SIGINT) or SIGTERM ends the run as its plant time would: the nodes are stopped,
+    # the recordings closed and the report written. rclpy's own handler would shut the context
+    # down under the clean-up and leave the node processes running.
+    interrupted = []
+    previous_handlers = {sig: signal.signal(sig, lambda signum, _: interrupted.append(signum))
+                         for sig in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=["soak"], signal_handler_options=SignalHandlerOptions.NO)
     driver = rclpy.create_node("soak_monitor")
     monitor = Monitor(driver, tables, fuzz_fraction=fuzz_fraction, rng=rng, kinds=fuzz_kinds)
     executor = SingleThreadedExecutor()
@@ -599,6 +606,9 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
                         proc.start()            # keep the soak going; the exit is reported
             if monitor.planner_done:
                 stop_reason = "task list done"
+                break
+            if interrupted:
+                stop_reason = f"interrupted ({signal.Signals(interrupted[0]).name})"
                 break
             if len(exits) > 5 or counter.proc is None or (planner_started
                                                            and planner.proc is None):
@@ -654,6 +664,8 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
         executor.shutdown()
         driver.destroy_node()
         rclpy.try_shutdown()
+        for sig, handler in previous_handlers.items():
+            signal.signal(sig, handler)
 
     # ------------------------------------------------------------------ the report
     hit, results, finish_wall = [], monitor.results, monitor.result_wall
@@ -720,9 +732,11 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
         "deferred_tasks": [{"index": r["index"], "status": r["status"],
                             "deferred": r["deferred"]} for r in deferred_tasks],
     }
+    # An interrupted run reports what it saw, but it has not passed: it did not run its time.
     report["ok"] = (not exits and report["bad_efforts"] == 0
                     and report["non_finite_states"] == 0
-                    and report["success_rate_not_hit"] >= 0.99)
+                    and report["success_rate_not_hit"] >= 0.99
+                    and not interrupted)
     return report
 
 

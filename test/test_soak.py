@@ -51,3 +51,35 @@ def test_short_soak_with_fuzz_and_restarts(default_tables, tmp_path):
     assert run.returncode == 0, summary
     assert "OK" in run.stdout
     assert (tmp_path / "soak").is_dir() and not list(REPO.glob("soak_*.mcap"))
+
+
+@pytest.mark.timeout(600)
+def test_ctrl_c_stops_every_node_and_writes_the_report(default_tables, tmp_path):
+    """SIGINT to the soak alone (a supervisor's stop, not a terminal's group signal): rclpy's
+    own handler shut the context down under the clean-up, the soak died in it and left its
+    node processes running. Now it stops them, closes the recording and writes its report,
+    marked interrupted and not passed."""
+    import signal
+    import time
+
+    _, tables, _ = default_tables
+    out, report_path = tmp_path / "soak", tmp_path / "soak.json"
+    proc = subprocess.Popen(
+        [str(VENV_BIN / "soak"), "--plant-hours", str(600 / 3600), "--tables", str(tables),
+         "--out-dir", str(out), "--restart-every-s", "0", "--fuzz-fraction", "0",
+         "--domain-id", unique_domain_id(), "--json", str(report_path)],
+        cwd=tmp_path, env=ros_process_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        text=True)
+    deadline = time.monotonic() + 300
+    while not any(out.glob("task_planner_*.log")) and time.monotonic() < deadline:
+        time.sleep(0.5)                                 # the run has begun: planner started
+    time.sleep(2.0)
+    proc.send_signal(signal.SIGINT)
+    output, _ = proc.communicate(timeout=240)
+    assert proc.returncode == 1, output[-3000:]
+    report = json.loads(report_path.read_text())
+    assert report["stop_reason"] == "interrupted (SIGINT)"
+    assert not report["ok"] and report["plant_time_s"] < 600
+    assert report["recordings"] and report["recordings"][0]["complete"]
+    left = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True).stdout
+    assert left.strip() == "", left
