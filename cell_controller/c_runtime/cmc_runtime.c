@@ -1,0 +1,578 @@
+/* cmc_runtime.c: see cmc_runtime.h. Each function names the Python it mirrors; the order of
+ * the floating-point operations is the Python's, so that the results are the same bits. */
+#include "cmc_runtime.h"
+
+#include <string.h>
+
+/* ------------------------------------------------------------------ small helpers
+ * No libm: the few functions needed are written here on the IEEE-754 representation. */
+static int is_finite(double x) { return x == x && x - x == 0.0; }
+
+static double abs_of(double x) { return x < 0.0 ? -x : x; }
+
+static int sign_bit(double x)
+{
+    uint64_t bits;
+    memcpy(&bits, &x, sizeof bits);
+    return (int)(bits >> 63);
+}
+
+static int64_t key_at(const cmc_tables *t, int32_t i)
+{
+    switch (t->key_bytes) {
+    case 2: return (int64_t)((const uint16_t *)t->keys)[i];
+    case 4: return (int64_t)((const uint32_t *)t->keys)[i];
+    default: return ((const int64_t *)t->keys)[i];
+    }
+}
+
+static int32_t image_step_at(const cmc_tables *t, int64_t i)
+{
+    switch (t->image_step_bytes) {
+    case 1: return (int32_t)((const int8_t *)t->image_steps)[i];
+    case 2: return (int32_t)((const int16_t *)t->image_steps)[i];
+    default: return ((const int32_t *)t->image_steps)[i];
+    }
+}
+
+static int policy_bit(const cmc_tables *t, int32_t slot, int32_t plane, int32_t cell)
+{
+    const uint8_t *row = t->policy_bits
+        + ((int64_t)slot * t->n_policy_planes + plane) * t->policy_plane_bytes;
+    return (row[cell >> 3] >> (7 - (cell & 7))) & 1;
+}
+
+/* ExpectedTimeScheduleTable.best_input[slot][cell]: the input, -1 unreachable (and inside
+ * the target set). */
+static int32_t best_input(const cmc_tables *t, int32_t slot, int32_t cell)
+{
+    int32_t u = 0, plane;
+    if (!policy_bit(t, slot, 0, cell))
+        return -1;
+    for (plane = 1; plane < t->n_policy_planes; ++plane)
+        u |= policy_bit(t, slot, plane, cell) << (plane - 1);
+    return u;
+}
+
+static int at_target(const cmc_tables *t, int32_t slot, int32_t cell)
+{
+    const int32_t *row = t->target_members + (int64_t)slot * t->target_set_max;
+    int32_t k;
+    for (k = 0; k < t->target_set_max; ++k)
+        if (row[k] == cell && cell != CMC_SINK)
+            return 1;
+    return 0;
+}
+
+/* ------------------------------------------------------------------ state -> cell
+ * SparseCellGrid.cell_of: per axis bisect_right in the edges (NaN compares false with every
+ * edge, so it lands past the last: the sink), then a bisection in the sorted keys. */
+int32_t cmc_grid_cell_of(const cmc_tables *t, const double *state)
+{
+    int64_t key = 0, target;
+    int32_t axis, lo, hi;
+    for (axis = 0; axis < t->n_dims; ++axis) {
+        const double *edges = t->edges + t->edge_offsets[axis];
+        const double x = state[axis];
+        int32_t k;
+        lo = 0;
+        hi = t->counts[axis] + 1;
+        while (lo < hi) {
+            const int32_t mid = lo + (hi - lo) / 2;
+            if (x < edges[mid])
+                hi = mid;
+            else
+                lo = mid + 1;
+        }
+        k = lo - 1;
+        if (k < 0 || k >= t->counts[axis])
+            return CMC_SINK;
+        key += (int64_t)k * t->strides[axis];
+    }
+    target = key;
+    lo = 0;
+    hi = t->n_cells;
+    while (lo < hi) {
+        const int32_t mid = lo + (hi - lo) / 2;
+        if (key_at(t, mid) < target)
+            lo = mid + 1;
+        else
+            hi = mid;
+    }
+    return (lo < t->n_cells && key_at(t, lo) == target) ? lo + 1 : CMC_SINK;
+}
+
+/* The first cell index (0-based) whose key is >= key. */
+static int32_t lower_bound_key(const cmc_tables *t, int64_t key)
+{
+    int32_t lo = 0, hi = t->n_cells;
+    while (lo < hi) {
+        const int32_t mid = lo + (hi - lo) / 2;
+        if (key_at(t, mid) < key)
+            lo = mid + 1;
+        else
+            hi = mid;
+    }
+    return lo;
+}
+
+/* Scaled centre of cell index k on an axis, as SparseCellGrid.centres() / scale. */
+static double scaled_centre(const cmc_tables *t, int32_t axis, int64_t k)
+{
+    const double *edges = t->edges + t->edge_offsets[axis];
+    return (0.5 * (edges[k] + edges[k + 1])) / t->halo_scale[axis];
+}
+
+/* SparseCellGrid.nearest_cells(state, halo_cells): the cell whose centre is nearest in the
+ * scaled max norm, if nearer than halo_cells (strictly, as scipy's distance_upper_bound);
+ * among equally near ones the lowest id. Only cells whose axis-0 centre is near enough are
+ * visited (the keys are axis-0 major, so they are one run of ids). */
+static int32_t halo_cell_of(const cmc_tables *t, const double *state)
+{
+    double x[CMC_MAX_DIMS], best = t->halo_cells;
+    int32_t axis, k0, k0_lo = -1, k0_hi = -1, first, last, i, found = CMC_SINK;
+    for (axis = 0; axis < t->n_dims; ++axis) {
+        if (!is_finite(state[axis]))
+            return CMC_SINK;
+        x[axis] = state[axis] / t->halo_scale[axis];
+    }
+    for (k0 = 0; k0 < t->counts[0]; ++k0) {
+        if (abs_of(x[0] - scaled_centre(t, 0, k0)) < best) {
+            if (k0_lo < 0)
+                k0_lo = k0;
+            k0_hi = k0;
+        }
+    }
+    if (k0_lo < 0)
+        return CMC_SINK;
+    first = lower_bound_key(t, (int64_t)k0_lo * t->strides[0]);
+    last = lower_bound_key(t, (int64_t)(k0_hi + 1) * t->strides[0]);
+    for (i = first; i < last; ++i) {
+        const int64_t key = key_at(t, i);
+        double d = 0.0;
+        for (axis = 0; axis < t->n_dims && d < best; ++axis) {
+            const int64_t k = (key / t->strides[axis]) % t->counts[axis];
+            const double e = abs_of(x[axis] - scaled_centre(t, axis, k));
+            if (e > d)
+                d = e;
+        }
+        if (d < best) {
+            best = d;
+            found = i + 1;
+        }
+    }
+    return found;
+}
+
+int32_t cmc_cell_of(const cmc_tables *t, const double *state)
+{
+    const int32_t cell = cmc_grid_cell_of(t, state);
+    if (cell != CMC_SINK || !(t->halo_cells > 0.0))
+        return cell;
+    return halo_cell_of(t, state);
+}
+
+/* ------------------------------------------------------------------ target selection */
+
+/* sum((a - b) ** 2 for a, b in zip(x, y)) as CPython 3.12's sum() adds floats: the first
+ * term exactly (0 + x), then Neumaier's compensated summation, the compensation added at
+ * the end if it is non-zero and finite. */
+static double squared_distance(const double *x, const double *y, int32_t n)
+{
+    double sum, compensation = 0.0;
+    int32_t i;
+    sum = (x[0] - y[0]) * (x[0] - y[0]);
+    for (i = 1; i < n; ++i) {
+        const double term = (x[i] - y[i]) * (x[i] - y[i]);
+        const double total = sum + term;
+        if (abs_of(sum) >= abs_of(term))
+            compensation += (sum - total) + term;
+        else
+            compensation += (term - total) + sum;
+        sum = total;
+    }
+    if (compensation != 0.0 && is_finite(compensation))
+        sum += compensation;
+    return sum;
+}
+
+int32_t cmc_slot_for_target(const cmc_tables *t, const double *target,
+                            const double *approach_from, double tolerance_rad)
+{
+    const int32_t cell = cmc_grid_cell_of(t, target);
+    const int32_t n = t->n_dims / 2;
+    double direction[CMC_MAX_JOINTS];
+    int32_t slot, j, k, n_holding = 0, best_slot = -1, best_short = 0;
+    double best_distance = 0.0;
+    if (cell == CMC_SINK)
+        return -1;
+    if (approach_from != NULL) {
+        for (j = 0; j < n; ++j) {
+            /* math.copysign(1.0, t - a) if t != a else 0.0; a NaN difference keeps its
+             * sign bit, as Python's does. */
+            const double difference = target[j] - approach_from[j];
+            direction[j] = target[j] != approach_from[j]
+                ? (sign_bit(difference) ? -1.0 : 1.0) : 0.0;
+        }
+    }
+    /* The sets holding the cell, in slot order; min() keeps the first of equal keys. */
+    for (slot = 0; slot < t->n_targets; ++slot) {
+        const double *compiled = t->target_states + (int64_t)slot * t->n_dims;
+        int is_short = 0;
+        double distance;
+        if (!at_target(t, slot, cell))
+            continue;
+        ++n_holding;
+        distance = squared_distance(compiled, target, t->n_dims);
+        if (approach_from != NULL) {
+            for (k = 0; k < n; ++k)
+                if ((compiled[k] - target[k]) * direction[k] < -tolerance_rad - 1e-9)
+                    is_short = 1;
+        }
+        if (best_slot < 0 || is_short < best_short
+            || (is_short == best_short && distance < best_distance)) {
+            best_slot = slot;
+            best_short = is_short;
+            best_distance = distance;
+        }
+    }
+    /* One set holding the cell serves whatever the rule (it is the only candidate). */
+    (void)n_holding;
+    return best_slot;
+}
+
+/* ------------------------------------------------------------------ targets */
+int cmc_init(cmc_controller *ctrl, const cmc_tables *t, cmc_move_deviation deviation)
+{
+    if (t == NULL || t->n_joints < 1 || t->n_joints > CMC_MAX_JOINTS
+        || t->n_dims != 2 * t->n_joints || t->n_policy_planes < 1)
+        return -1;
+    memset(ctrl, 0, sizeof *ctrl);
+    ctrl->tables = t;
+    ctrl->move_deviation = deviation;
+    cmc_clear_target(ctrl);
+    return 0;
+}
+
+/* CellController._reset_plan */
+static void reset_plan(cmc_controller *ctrl)
+{
+    ctrl->move = -1;
+    ctrl->move_step = 0;
+    ctrl->anticipated = -1;
+}
+
+void cmc_clear_target(cmc_controller *ctrl)
+{
+    int32_t i;
+    ctrl->slot = -1;
+    ctrl->approach_chosen = 0;
+    for (i = 0; i < CMC_MAX_DIMS; ++i)
+        ctrl->target_state[i] = 0.0;
+    ctrl->target_cell = CMC_SINK;
+    reset_plan(ctrl);
+    ctrl->planned = 0;
+    ctrl->replans = 0;
+    ctrl->phase = CMC_PHASE_IDLE;
+    ctrl->lost_move_step = -1;
+}
+
+/* CellController._target_slot */
+static cmc_target_status target_slot(const cmc_tables *t, const double *target,
+                                     int32_t *slot, int32_t *cell)
+{
+    int32_t i;
+    *slot = -1;
+    *cell = CMC_SINK;
+    for (i = 0; i < t->n_dims; ++i)
+        if (!is_finite(target[i]))
+            return CMC_TARGET_INVALID;
+    *cell = cmc_grid_cell_of(t, target);
+    if (*cell == CMC_SINK)
+        return CMC_TARGET_OUTSIDE_SWATH;
+    *slot = cmc_slot_for_target(t, target, NULL, 0.0);
+    return *slot < 0 ? CMC_TARGET_NO_SCHEDULE : CMC_TARGET_ACCEPTED;
+}
+
+cmc_target_status cmc_check_target(const cmc_controller *ctrl, const double *target)
+{
+    int32_t slot, cell;
+    return target_slot(ctrl->tables, target, &slot, &cell);
+}
+
+cmc_target_status cmc_set_target(cmc_controller *ctrl, const double *target)
+{
+    int32_t slot, cell, i;
+    const cmc_target_status status = target_slot(ctrl->tables, target, &slot, &cell);
+    if (status != CMC_TARGET_ACCEPTED)
+        return status;
+    cmc_clear_target(ctrl);
+    ctrl->slot = slot;
+    ctrl->target_cell = cell;
+    for (i = 0; i < ctrl->tables->n_dims; ++i)
+        ctrl->target_state[i] = target[i];
+    ctrl->phase = CMC_PHASE_MOVING;
+    return CMC_TARGET_ACCEPTED;
+}
+
+/* ------------------------------------------------------------------ the decision */
+static void decision(const cmc_controller *ctrl, cmc_event event, int32_t input,
+                     int32_t cell, int32_t anticipated, int32_t steps, cmc_decision *out)
+{
+    out->phase = ctrl->phase;
+    out->event = event;
+    out->input_index = input;
+    out->current_cell = cell;
+    out->anticipated_cell = anticipated;
+    out->target_cell = ctrl->target_cell;
+    out->steps_to_go = steps;
+    out->replans = ctrl->replans;
+}
+
+static void lost(cmc_controller *ctrl, int32_t cell, cmc_decision *out)
+{
+    decision(ctrl, CMC_EVENT_LOST, CMC_INPUT_NONE, cell, CMC_SINK, CMC_STEPS_NOT_STORED, out);
+}
+
+/* CellController._arrive */
+static void arrive(cmc_controller *ctrl, int32_t cell, cmc_decision *out)
+{
+    ctrl->phase = CMC_PHASE_ARRIVED;
+    reset_plan(ctrl);
+    ctrl->slot = -1;
+    decision(ctrl, CMC_EVENT_ARRIVED, CMC_INPUT_NONE, cell, CMC_SINK, 0, out);
+}
+
+/* CellController._move_decision: step move_step of the move, whose anticipated cell the
+ * measured one is. */
+static void move_decision(cmc_controller *ctrl, int32_t cell, cmc_event event,
+                          cmc_decision *out)
+{
+    const cmc_tables *t = ctrl->tables;
+    const int32_t m = ctrl->move, k = ctrl->move_step, n_steps = t->move_n_steps[m];
+    const int16_t *ticks;
+    int32_t j;
+    if (k == n_steps) {              /* its last step done, in the target's cell */
+        arrive(ctrl, cell, out);
+        return;
+    }
+    ctrl->move_step = k + 1;
+    ctrl->phase = CMC_PHASE_MOVING;
+    decision(ctrl, event, CMC_INPUT_MOVE_STEP, cell,
+             t->move_anticipated_cells[t->move_step_offsets[m] + m + k + 1], n_steps - k, out);
+    ticks = t->move_effort_ticks + (int64_t)(t->move_step_offsets[m] + k) * t->n_joints;
+    for (j = 0; j < t->n_joints; ++j)
+        out->effort[j] = (double)ticks[j] * t->tick_nm[j];
+}
+
+/* CompiledMoves.find: the first move from start_cell to slot. */
+static int32_t find_move(const cmc_tables *t, int32_t start_cell, int32_t slot)
+{
+    int32_t m;
+    for (m = 0; m < t->n_moves; ++m)
+        if (t->move_start_cells[m] == start_cell && t->move_target_slots[m] == slot)
+            return m;
+    return -1;
+}
+
+/* CompiledMoves.near: the move to slot whose start is nearest (max error over the axes,
+ * the first of equal ones), if within the tolerance on every axis. */
+static int32_t near_move(const cmc_tables *t, const double *state, int32_t slot)
+{
+    int32_t m, axis, best = -1;
+    double best_error = 0.0;
+    for (m = 0; m < t->n_moves; ++m) {
+        const double *start = t->move_start_states + (int64_t)m * t->n_dims;
+        double worst = 0.0;
+        int inside = 1;
+        if (t->move_target_slots[m] != slot)
+            continue;
+        for (axis = 0; axis < t->n_dims; ++axis) {
+            const double error = abs_of(start[axis] - state[axis]);
+            if (!(error <= t->move_start_tolerance[axis]))
+                inside = 0;
+            if (error > worst)
+                worst = error;
+        }
+        if (inside && (best < 0 || worst < best_error)) {
+            best = m;
+            best_error = worst;
+        }
+    }
+    return best;
+}
+
+void cmc_decide(cmc_controller *ctrl, const double *state, cmc_decision *out)
+{
+    const cmc_tables *t = ctrl->tables;
+    int32_t cell, u, offset, anticipated;
+    cmc_event event;
+    memset(out->effort, 0, sizeof out->effort);
+    cell = cmc_grid_cell_of(t, state);
+    if (cell == CMC_SINK && t->halo_cells > 0.0) {
+        cell = halo_cell_of(t, state);
+        if (cell != CMC_SINK && ctrl->slot >= 0)
+            ++ctrl->halo_decisions;
+    }
+    if (ctrl->slot < 0) {
+        decision(ctrl, CMC_EVENT_NONE, CMC_INPUT_NONE, cell, CMC_SINK, 0, out);
+        return;
+    }
+    if (!ctrl->approach_chosen) {
+        /* The set serving the target, now that the state it is approached from is known. */
+        ctrl->approach_chosen = 1;
+        ctrl->slot = cmc_slot_for_target(t, ctrl->target_state, state,
+                                         t->approach_tolerance_rad);
+    }
+    ctrl->lost_move_step = -1;
+    if (cell == CMC_SINK) {
+        ctrl->phase = CMC_PHASE_OUTSIDE_SWATH;
+        ctrl->lost_move_step = ctrl->move >= 0 ? ctrl->move_step : -1;
+        reset_plan(ctrl);
+        lost(ctrl, cell, out);
+        return;
+    }
+    if (!ctrl->planned && t->n_moves > 0) {
+        int32_t move = find_move(t, cell, ctrl->slot);
+        if (move < 0)
+            move = near_move(t, state, ctrl->slot);
+        if (move >= 0) {
+            ctrl->planned = 1;
+            ctrl->move = move;
+            ++ctrl->moves_started;
+            move_decision(ctrl, cell, CMC_EVENT_PLANNED, out);
+            return;
+        }
+    }
+    if (ctrl->move >= 0) {
+        /* The expected step, then up to move_resync_steps either side, nearest first: a
+         * plant a little slower or faster than the model goes on from there. */
+        const int32_t n_cells = t->move_n_steps[ctrl->move] + 1, k = ctrl->move_step;
+        const int32_t *cells = t->move_anticipated_cells + t->move_step_offsets[ctrl->move]
+            + ctrl->move;
+        for (offset = 0; offset <= t->move_resync_steps; ++offset) {
+            int32_t side;
+            for (side = 0; side < (offset ? 2 : 1); ++side) {
+                const int32_t step = side ? k + offset : k - offset;
+                if (step >= 0 && step < n_cells && cells[step] == cell) {
+                    ctrl->move_step = step;
+                    move_decision(ctrl, cell, CMC_EVENT_ON_PLAN, out);
+                    return;
+                }
+            }
+        }
+        ++ctrl->move_deviations;
+        ctrl->lost_move_step = ctrl->move_step;
+        reset_plan(ctrl);
+        if (ctrl->move_deviation == CMC_DEVIATION_FINE_MOTION) {
+            ctrl->phase = CMC_PHASE_DEVIATED;
+            ctrl->slot = -1;
+            lost(ctrl, cell, out);
+            return;
+        }
+    }
+    if (cell == ctrl->anticipated)
+        event = CMC_EVENT_ON_PLAN;
+    else       /* first plan, or off the anticipated cell: afresh from the cell it is in */
+        event = ctrl->planned ? CMC_EVENT_REPLANNED : CMC_EVENT_PLANNED;
+    /* ExpectedTimeScheduleTable.lookup */
+    if (at_target(t, ctrl->slot, cell)) {
+        arrive(ctrl, cell, out);
+        return;
+    }
+    u = best_input(t, ctrl->slot, cell);
+    if (u < 0) {
+        ctrl->phase = CMC_PHASE_UNREACHABLE;
+        reset_plan(ctrl);
+        lost(ctrl, cell, out);
+        return;
+    }
+    anticipated = cell + image_step_at(t, (int64_t)cell * t->n_inputs + u);
+    if (event == CMC_EVENT_PLANNED)
+        ctrl->planned = 1;
+    else if (event == CMC_EVENT_REPLANNED)
+        ++ctrl->replans;
+    ctrl->phase = CMC_PHASE_MOVING;
+    ctrl->anticipated = anticipated;
+    decision(ctrl, event, u, cell, anticipated, CMC_STEPS_NOT_STORED, out);
+    memcpy(out->effort, t->inputs_nm + (int64_t)u * t->n_joints,
+           (size_t)t->n_joints * sizeof(double));
+}
+
+void cmc_decide_fixed(cmc_controller *ctrl, const int32_t *state_fixed, cmc_decision *out)
+{
+    double state[CMC_MAX_DIMS];
+    const double unit = 1.0 / (double)((int32_t)1 << CMC_FIXED_FRACTION_BITS);
+    int32_t i;
+    for (i = 0; i < ctrl->tables->n_dims; ++i)
+        state[i] = (double)state_fixed[i] * unit;
+    cmc_decide(ctrl, state, out);
+}
+
+/* ------------------------------------------------------------------ safety */
+void cmc_guard_init(cmc_guard *guard, int64_t max_age_ns)
+{
+    guard->max_age_ns = max_age_ns;
+    guard->last_stamp_ns = 0;
+    guard->has_last = 0;
+    guard->effort_clamped = 0;
+}
+
+/* StateLimits.implausible without its reasons: 1 if the state is not a real measurement. */
+static cmc_step_outcome refuse(const cmc_tables *t, const double *state)
+{
+    int32_t j;
+    const int32_t n = t->n_joints;
+    for (j = 0; j < t->n_dims; ++j)
+        if (!is_finite(state[j]))
+            return CMC_STEP_NON_FINITE;
+    for (j = 0; j < n; ++j) {
+        if (!(t->plausible_lo[j] <= state[j] && state[j] <= t->plausible_hi[j]))
+            return CMC_STEP_IMPLAUSIBLE;
+        if (abs_of(state[n + j]) > t->plausible_velocity_abs[j])
+            return CMC_STEP_IMPLAUSIBLE;
+    }
+    return CMC_STEP_DECIDED;
+}
+
+cmc_step_outcome cmc_step(cmc_controller *ctrl, cmc_guard *guard, int64_t stamp_ns,
+                          int64_t now_ns, const double *state, double *effort_out,
+                          cmc_decision *decision_out)
+{
+    const cmc_tables *t = ctrl->tables;
+    cmc_decision local;
+    cmc_decision *d = decision_out != NULL ? decision_out : &local;
+    cmc_step_outcome outcome;
+    int32_t j;
+    for (j = 0; j < t->n_joints; ++j)
+        effort_out[j] = 0.0;
+    guard->effort_clamped = 0;
+    outcome = refuse(t, state);
+    if (outcome != CMC_STEP_DECIDED)
+        return outcome;
+    if (guard->has_last && stamp_ns <= guard->last_stamp_ns)
+        return CMC_STEP_OUT_OF_ORDER;
+    if (guard->max_age_ns > 0 && now_ns - stamp_ns > guard->max_age_ns)
+        return CMC_STEP_STALE;
+    guard->has_last = 1;
+    guard->last_stamp_ns = stamp_ns;
+    cmc_decide(ctrl, state, d);
+    if (d->input_index == CMC_INPUT_NONE)
+        return CMC_STEP_DECIDED;
+    for (j = 0; j < t->n_joints; ++j) {
+        const double limit = t->effort_limits_nm[j];
+        double e = d->effort[j];
+        if (!is_finite(e)) {
+            e = 0.0;
+            guard->effort_clamped = 1;
+        } else if (e > limit) {
+            e = limit;
+            guard->effort_clamped = 1;
+        } else if (e < -limit) {
+            e = -limit;
+            guard->effort_clamped = 1;
+        }
+        effort_out[j] = e;
+    }
+    return CMC_STEP_DECIDED;
+}

@@ -1,0 +1,271 @@
+"""export_c: a table file as C source for the dependency-free C runtime (issue 18).
+
+``export_c --tables FILE --out DIR [--name NAME]`` writes
+
+- ``cmc_tables_<name>.c/.h``: the tables as ``const`` arrays in one ``cmc_tables`` struct
+  (:data:`cell_controller.c_runtime.TABLES_HEADER` declares its layout): the grid's edges and
+  sorted box keys, each target's policy bit planes, the anticipated cell of every
+  (cell, input) a schedule applies, the target sets and compiled target states, the
+  bang-bang inputs, the compiled moves with their anticipated cells, the halo, the
+  controller's constants and the supervisor's plausible box and effort limits;
+- ``cmc_runtime.c/.h`` and ``cmc_example_update.cpp``: the fixed hand-written runtime and its
+  C++ example, copied from the package.
+
+Everything the Python decision path reads (:meth:`CellController.decide`) is read here from
+the loaded tables and the controller's class constants, so the C decides from the same
+numbers. Doubles are written as C99 hexadecimal literals: exact, whatever the printing.
+Integer arrays take the narrowest type that holds them (the flash bytes ``size`` reports).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import math
+import re
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from cell_controller.c_runtime import RUNTIME_FILES, runtime_source_dir
+from cell_controller.core.controller import CellController
+from cell_controller.core.limits import StateLimits
+from cell_tables.errors import CellMappingError, ConfigError, TableFileError
+
+_log = logging.getLogger(__name__)
+
+#: Values per line in the generated arrays (keeps the .c file diff- and editor-friendly).
+_PER_LINE = 16
+
+
+@dataclasses.dataclass(frozen=True)
+class ExportedFiles:
+    """What :func:`export_c` wrote: ``name`` (the C identifier suffix), ``tables_c`` and
+    ``tables_h`` (the generated tables), ``runtime`` (the copied runtime files)."""
+
+    name: str
+    tables_c: Path
+    tables_h: Path
+    runtime: tuple
+
+
+def c_identifier(text: str) -> str:
+    """``text`` as a lower-case C identifier suffix (``puma560`` → ``puma560``)."""
+    name = re.sub(r"[^0-9a-zA-Z_]+", "_", str(text)).strip("_").lower()
+    if not name:
+        raise ConfigError(f"name: expected letters or digits instead of {text!r}")
+    return name if not name[0].isdigit() else "t_" + name
+
+
+def _double(x: float) -> str:
+    value = float(x)
+    if not np.isfinite(value):
+        raise TableFileError(f"export_c: expected finite doubles instead of {value!r}")
+    return value.hex()
+
+
+def _array(c_type: str, name: str, values, formatter=str) -> str:
+    values = list(values)
+    if not values:                          # C forbids empty arrays: one unused element
+        values = [0]
+    lines = [", ".join(formatter(v) for v in values[i:i + _PER_LINE])
+             for i in range(0, len(values), _PER_LINE)]
+    return (f"static const {c_type} {name}[{len(values)}] = {{\n    "
+            + ",\n    ".join(lines) + "\n};\n")
+
+
+def _doubles(name: str, values) -> str:
+    return _array("double", name, np.asarray(values, float).ravel().tolist(), _double)
+
+
+def _narrowest_unsigned(max_value: int) -> tuple:
+    for c_type, n_bytes, limit in (("uint16_t", 2, 2 ** 16), ("uint32_t", 4, 2 ** 32)):
+        if max_value < limit:
+            return c_type, n_bytes
+    return "int64_t", 8
+
+
+def _narrowest_signed(values: np.ndarray) -> tuple:
+    """(C type, bytes, sink marker) of the narrowest signed type that holds ``values`` with
+    its minimum value kept free for the marker of a sink image."""
+    low, high = (int(values.min()), int(values.max())) if values.size else (0, 0)
+    for c_type, n_bytes in (("int8_t", 1), ("int16_t", 2), ("int32_t", 4)):
+        bound = 2 ** (8 * n_bytes - 1)
+        if -bound < low and high < bound:
+            return c_type, n_bytes, -bound
+    raise TableFileError(f"export_c: image steps {low}…{high} exceed int32")
+
+
+def _policy_planes(best_input: np.ndarray, n_inputs: int) -> np.ndarray:
+    """(T, planes, bytes) uint8: plane 0 "reachable" (best ≥ 0), then the input index bits,
+    least significant first, each packed MSB first (np.packbits, as cmc_runtime reads them)."""
+    best = best_input.astype(np.int16)
+    n_bits = max(1, int(np.ceil(np.log2(max(n_inputs, 2)))))
+    planes = [best >= 0] + [(np.maximum(best, 0) >> b) & 1 for b in range(n_bits)]
+    return np.packbits(np.stack(planes, axis=1).astype(np.uint8), axis=-1)
+
+
+def _image_steps(schedules, n_inputs: int):
+    """(C type, bytes, steps ((rows · n_inputs),) int): anticipated cell − own id where a
+    schedule applies that input; the sink as the type's minimum; 0 where never read."""
+    image = np.asarray(schedules.image, np.int64)
+    rows = np.arange(image.shape[0])[:, None]
+    applied = np.zeros(image.shape, bool)
+    for best in schedules.best_input:
+        cells = np.flatnonzero(best >= 0)
+        applied[cells, best[cells]] = True
+    inside = applied & (image != 0)
+    steps = np.where(inside, image - rows, 0)
+    c_type, n_bytes, sink = _narrowest_signed(steps[inside])
+    steps[applied & (image == 0)] = sink
+    return c_type, n_bytes, steps.ravel()
+
+
+def _halo_scale(grid) -> np.ndarray:
+    """The unit of :meth:`SparseCellGrid.nearest_cells`: the median cell side per axis."""
+    if grid.n_cells == 0:
+        return np.ones(grid.n_dims)
+    return np.median(grid.widths()[1:], axis=0)
+
+
+def tables_source(tables, name: str, checksum: str = "") -> tuple:
+    """(header text, source text) of ``tables`` (:class:`CellMapTables`, sparse) as the
+    ``const cmc_tables cmc_tables_<name>``."""
+    grid, schedules, model = tables.grid, tables.generalized, tables.model
+    if not hasattr(grid, "keys") or schedules is None or not hasattr(schedules, "image"):
+        raise TableFileError("export_c: expected sparse tables with expected-time schedules "
+                             "(format cell_mapping_sparse_tables)")
+    n_joints, n_dims = model.n_joints, grid.n_dims
+    inputs = np.asarray(model.bang_bang_inputs(), float)
+    n_inputs = inputs.shape[0]
+    planes = _policy_planes(np.asarray(schedules.best_input), n_inputs)
+    image_type, image_bytes, image_steps = _image_steps(schedules, n_inputs)
+    keys = np.asarray(grid.keys, np.int64)
+    n_box = math.prod(int(c) for c in grid.counts)
+    key_type, key_bytes = _narrowest_unsigned(max(n_box - 1, 0))
+    members = np.asarray(tables.target_members, np.int32)
+    limits = StateLimits.from_tables(tables)
+    effort_limits = np.asarray(model.effort_limits, float)
+    halo = CellController._halo_of(tables)
+    n = n_joints
+    tolerance = CellController.MOVE_START_TOLERANCE
+    start_tolerance = [tolerance[0]] * n + [tolerance[1]] * n
+
+    from cell_tables.moves import EFFORT_TICKS      # the tick of the compiled efforts
+    moves = tables.moves
+    if moves is not None:
+        offsets = np.concatenate([[0], np.cumsum(moves.n_steps)[:-1]]).astype(np.int64)
+        move_arrays = (moves.start_cells, moves.target_slots, moves.n_steps, offsets,
+                       moves.effort_ticks.ravel(), moves.anticipated_cells,
+                       moves.start_states.ravel())
+        n_moves = moves.n_moves
+    else:
+        move_arrays = ([], [], [], [], [], [], [])
+        n_moves = 0
+    # As CompiledMoves.efforts_nm: ticks × (limits / EFFORT_TICKS), the factor in float64.
+    tick_nm = effort_limits / EFFORT_TICKS
+
+    p = f"cmc_{name}_"
+    edges = np.concatenate([np.asarray(e, float) for e in grid.edges])
+    edge_offsets = np.concatenate([[0], np.cumsum([len(e) for e in grid.edges])])
+    body = [
+        f"/* Generated by export_c from a table file (sha256 {checksum or 'unknown'}): do not\n"
+        f" * edit; regenerate with export_c --tables FILE --out DIR. */\n",
+        f'#include "cmc_tables_{name}.h"\n\n',
+        _doubles(p + "edges", edges),
+        _array("int32_t", p + "edge_offsets", edge_offsets.tolist()),
+        _array("int32_t", p + "counts", list(grid.counts)),
+        _array("int64_t", p + "strides", list(grid.strides)),
+        _array(key_type, p + "keys", keys.tolist()),
+        _array(image_type, p + "image_steps", image_steps.tolist()),
+        _array("uint8_t", p + "policy_bits", planes.ravel().tolist()),
+        _array("int32_t", p + "target_members", members.ravel().tolist()),
+        _doubles(p + "target_states", tables.target_states),
+        _doubles(p + "inputs_nm", inputs),
+        _array("int32_t", p + "move_start_cells", np.asarray(move_arrays[0]).tolist()),
+        _array("int32_t", p + "move_target_slots", np.asarray(move_arrays[1]).tolist()),
+        _array("int32_t", p + "move_n_steps", np.asarray(move_arrays[2]).tolist()),
+        _array("int32_t", p + "move_step_offsets", np.asarray(move_arrays[3]).tolist()),
+        _array("int16_t", p + "move_effort_ticks", np.asarray(move_arrays[4]).tolist()),
+        _array("int32_t", p + "move_anticipated_cells", np.asarray(move_arrays[5]).tolist()),
+        _doubles(p + "move_start_states", move_arrays[6] if n_moves else [0.0]),
+        _doubles(p + "tick_nm", tick_nm),
+        _doubles(p + "move_start_tolerance", start_tolerance),
+        _doubles(p + "halo_scale", _halo_scale(grid)),
+        _doubles(p + "plausible_lo", limits.plausible_lo),
+        _doubles(p + "plausible_hi", limits.plausible_hi),
+        _doubles(p + "plausible_velocity_abs", limits.plausible_velocity_abs),
+        _doubles(p + "effort_limits_nm", effort_limits),
+        f"\nconst cmc_tables cmc_tables_{name} = {{\n"
+        f'    "{model.kind}", "{checksum}",\n'
+        f"    {n_joints}, {n_dims}, {n_inputs}, {grid.n_cells}, {members.shape[0]}, "
+        f"{members.shape[1]}, {n_moves},\n"
+        f"    {planes.shape[1]}, {planes.shape[2]},\n"
+        f"    {_double(tables.dt_cell_s)},\n"
+        f"    {p}edges, {p}edge_offsets, {p}counts, {p}strides,\n"
+        f"    {key_bytes}, {p}keys,\n"
+        f"    {image_bytes}, {p}image_steps,\n"
+        f"    {p}policy_bits, {p}target_members, {p}target_states, {p}inputs_nm,\n"
+        f"    {p}move_start_cells, {p}move_target_slots, {p}move_n_steps, "
+        f"{p}move_step_offsets,\n"
+        f"    {p}move_effort_ticks, {p}move_anticipated_cells, {p}move_start_states, "
+        f"{p}tick_nm,\n"
+        f"    {CellController.MOVE_RESYNC_STEPS}, {p}move_start_tolerance, "
+        f"{_double(CellController.APPROACH_TOLERANCE_RAD)},\n"
+        f"    {_double(halo)}, {p}halo_scale,\n"
+        f"    {p}plausible_lo, {p}plausible_hi, {p}plausible_velocity_abs, "
+        f"{p}effort_limits_nm\n"
+        f"}};\n",
+    ]
+    guard = f"CMC_TABLES_{name.upper()}_H"
+    header = (f"/* Generated by export_c: the {model.kind} tables ({grid.n_cells} cells, "
+              f"{members.shape[0]} targets, {n_moves} compiled moves). */\n"
+              f"#ifndef {guard}\n#define {guard}\n\n#include \"cmc_runtime.h\"\n\n"
+              f"#ifdef __cplusplus\nextern \"C\" {{\n#endif\n\n"
+              f"extern const cmc_tables cmc_tables_{name};\n\n"
+              f"#ifdef __cplusplus\n}}\n#endif\n#endif /* {guard} */\n")
+    return header, "".join(body)
+
+
+def export_c(tables, out_dir, name: str | None = None, checksum: str = "") -> ExportedFiles:
+    """Write ``cmc_tables_<name>.c/.h`` of ``tables`` and the runtime into ``out_dir``
+    (created); ``name`` defaults to the model kind."""
+    name = c_identifier(name or tables.model.kind)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    header, source = tables_source(tables, name, checksum)
+    tables_h, tables_c = out / f"cmc_tables_{name}.h", out / f"cmc_tables_{name}.c"
+    tables_h.write_text(header)
+    tables_c.write_text(source)
+    runtime = tuple(Path(shutil.copyfile(runtime_source_dir() / f, out / f))
+                    for f in RUNTIME_FILES)
+    _log.info("wrote %s, %s and the runtime to %s", tables_c.name, tables_h.name, out)
+    return ExportedFiles(name, tables_c, tables_h, runtime)
+
+
+def main(argv=None) -> int:
+    from cell_tables.table_files import open_tables, table_meta
+
+    parser = argparse.ArgumentParser(prog="export_c", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--tables", required=True, help="a table file (.npz, sparse format)")
+    parser.add_argument("--out", required=True, help="folder for the C sources (created)")
+    parser.add_argument("--name", default=None,
+                        help="C identifier suffix (default: the model kind)")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    try:
+        tables = open_tables(args.tables)
+        files = export_c(tables, args.out, args.name,
+                         table_meta(args.tables).get("checksum_sha256", ""))
+    except CellMappingError as exc:
+        print(f"export_c: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{files.tables_c}\n{files.tables_h}\n" + "\n".join(str(f) for f in files.runtime))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
