@@ -26,13 +26,17 @@ static int64_t key_at(const cmc_tables *t, int32_t i)
     }
 }
 
-static int32_t image_step_at(const cmc_tables *t, int64_t i)
+/* The anticipated cell of (cell, input u); an image step of the type's minimum is the sink. */
+static int32_t anticipated_cell(const cmc_tables *t, int32_t cell, int32_t u)
 {
+    const int64_t i = (int64_t)cell * t->n_inputs + u;
+    int32_t step, sink;
     switch (t->image_step_bytes) {
-    case 1: return (int32_t)((const int8_t *)t->image_steps)[i];
-    case 2: return (int32_t)((const int16_t *)t->image_steps)[i];
-    default: return ((const int32_t *)t->image_steps)[i];
+    case 1: step = ((const int8_t *)t->image_steps)[i]; sink = INT8_MIN; break;
+    case 2: step = ((const int16_t *)t->image_steps)[i]; sink = INT16_MIN; break;
+    default: step = ((const int32_t *)t->image_steps)[i]; sink = INT32_MIN; break;
     }
+    return step == sink ? CMC_SINK : cell + step;
 }
 
 static int policy_bit(const cmc_tables *t, int32_t slot, int32_t plane, int32_t cell)
@@ -487,7 +491,7 @@ void cmc_decide(cmc_controller *ctrl, const double *state, cmc_decision *out)
         lost(ctrl, cell, out);
         return;
     }
-    anticipated = cell + image_step_at(t, (int64_t)cell * t->n_inputs + u);
+    anticipated = anticipated_cell(t, cell, u);
     if (event == CMC_EVENT_PLANNED)
         ctrl->planned = 1;
     else if (event == CMC_EVENT_REPLANNED)

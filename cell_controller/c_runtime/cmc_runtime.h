@@ -66,8 +66,9 @@ typedef struct cmc_tables {
     const int64_t *strides;       /* (n_dims) */
     int32_t key_bytes;
     const void *keys;             /* (n_cells) sorted box keys: cell id i + 1 is keys[i] */
-    /* Anticipated cell of (cell, input) = cell + image_steps[cell * n_inputs + input]; only
-     * entries some schedule applies are meaningful. */
+    /* Anticipated cell of (cell, input) = cell + image_steps[cell * n_inputs + input], the
+     * type's minimum (INT8_MIN, INT16_MIN, INT32_MIN) meaning the sink; only entries some
+     * schedule applies are meaningful. */
     int32_t image_step_bytes;
     const void *image_steps;      /* ((n_cells + 1) * n_inputs) */
     /* Policy bit planes, MSB first as np.packbits: plane 0 reachable, then the input bits,
