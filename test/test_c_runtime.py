@@ -213,6 +213,44 @@ def random_sequence(tables, rng, n):
     return states, targets, actions
 
 
+def halo_nearest(tables, states, chunk=2000):
+    """((n,) bool ties, (n,) int32 cells): for states in no grid cell, whether the nearest
+    centres within the compile's halo tie, and the lowest-id nearest (the C runtime's rule;
+    SINK where none is within the halo), by brute force over every centre.
+
+    A tie is common in 6-D: cells side by side on one axis share their centre on the
+    others, and the max norm is often set by one of those. The Python core then takes
+    whichever scipy's k-d tree meets first, a pick no rule states; the C takes the lowest
+    id (the report of issue 18 proposes that rule for both)."""
+    grid = tables.grid
+    ties = np.zeros(len(states), bool)
+    cells = np.asarray(grid.cells_of(states), np.int32)
+    halo = CellController._halo_of(tables)
+    if halo <= 0.0:
+        return ties, cells
+    scale = np.median(grid.widths()[1:], axis=0)
+    centres = grid.centres()[1:] / scale
+    outside = np.flatnonzero((cells == 0) & np.all(np.isfinite(states), axis=1))
+    for first in range(0, outside.size, chunk):
+        rows = outside[first:first + chunk]
+        distance = np.max(np.abs((states[rows] / scale)[:, None, :] - centres), axis=2)
+        nearest = distance.min(axis=1)
+        inside = nearest < halo
+        at_nearest = distance == nearest[:, None]
+        ties[rows] = inside & (at_nearest.sum(axis=1) > 1)
+        cells[rows] = np.where(inside, np.argmax(at_nearest, axis=1) + 1, 0)
+    return ties, cells
+
+
+def without_halo_ties(tables, states, rng):
+    """``states`` with every halo tie (:func:`halo_nearest`) replaced by a random cell's
+    centre, and the number replaced."""
+    ties, _ = halo_nearest(tables, states)
+    states = states.copy()
+    states[ties] = tables.grid.centres()[rng.integers(1, tables.grid.n_cells + 1, ties.sum())]
+    return states, int(ties.sum())
+
+
 def _check_coverage(tables, fields):
     """The sequence reached every outcome it can on these tables (the test could fail)."""
     events = set(fields[:, 1].tolist())
@@ -253,6 +291,7 @@ def test_random_states_decide_as_python(robot, move_deviation, request):
     tables, runtime = request.getfixturevalue(robot)
     rng = np.random.default_rng(18)
     states, targets, actions = random_sequence(tables, rng, QUICK_STATES // 2)
+    states, _ = without_halo_ties(tables, states, rng)
     fields = assert_same_decisions(tables, runtime, states, targets, actions, move_deviation)
     _check_coverage(tables, fields)
 
@@ -261,19 +300,27 @@ def test_random_states_decide_as_python(robot, move_deviation, request):
 @pytest.mark.parametrize("robot", ["pendulum", "puma", "puma_moves_halo"])
 def test_a_million_random_states_decide_as_python(robot, request):
     tables, runtime = request.getfixturevalue(robot)
-    states, targets, actions = random_sequence(tables, np.random.default_rng(1818), 10 ** 6)
+    rng = np.random.default_rng(1818)
+    states, targets, actions = random_sequence(tables, rng, 10 ** 6)
+    states, _ = without_halo_ties(tables, states, rng)
     assert_same_decisions(tables, runtime, states, targets, actions)
 
 
 def test_cells_of_states_are_the_grids(pendulum, puma_moves_halo):
     """State → cell over 10⁵ seeded states per robot: the grid's, and in the halo the
-    nearest centre (checked against a brute force over every centre)."""
+    nearest centre, the lowest id of equally near ones (a brute force over every centre);
+    the Python core's wherever the nearest is unique."""
     for tables, runtime in (pendulum, puma_moves_halo):
         states, _, _ = random_sequence(tables, np.random.default_rng(5), 100_000)
+        ties, lowest = halo_nearest(tables, states)
         core = CellController(tables)
-        expected = [core.cell_of(s) for s in states.tolist()]
-        actual = [runtime.cell_of(s) for s in states.tolist()]
-        assert actual == expected
+        python = np.array([core.cell_of(s) for s in states.tolist()])
+        actual = np.array([runtime.cell_of(s) for s in states.tolist()])
+        np.testing.assert_array_equal(actual, lowest)
+        np.testing.assert_array_equal(actual[~ties], python[~ties])
+        if core.halo_cells > 0:
+            halo = (tables.grid.cells_of(states) == 0) & (actual != 0)
+            assert halo.sum() > 1000 and ties.sum() > 100     # both kinds were met
 
 
 def test_target_selection_is_pythons(pendulum):
@@ -417,8 +464,9 @@ def test_safety_rules_of_one_decision(pendulum, tmp_path):
             assert effort[0] == decision.effort[0] and abs(effort[0]) <= 15.0
     assert outcomes == {0, 2}
     good = tuple(tables.grid.centres()[tables.grid.cell_of(target)])
-    assert step(stamp + 1, stamp + 1, (math.nan, 0.0)) == 1 and effort[0] == 0.0
-    assert step(stamp, stamp + 1, good) == 3 and effort[0] == 0.0          # not newer
+    assert step(stamp + 5, stamp + 5, good) == 0
+    assert step(stamp + 6, stamp + 6, (math.nan, 0.0)) == 1 and effort[0] == 0.0
+    assert step(stamp + 5, stamp + 7, good) == 3 and effort[0] == 0.0      # not newer
     assert step(stamp + 10, stamp + 10 + 60_000_000, good) == 4             # stale
     assert step(stamp + 20, stamp + 20, good) == 0
 
@@ -442,7 +490,7 @@ def test_the_cpp_example_loop_builds_and_commands_the_plant(pendulum, tmp_path):
     task = Move("m", tuple(moves.start_states[0]),
                 tuple(tables.target_states[moves.target_slots[0]]))
     states, _, _ = _closed_loop_states(tables, tables.model, [task], 0.6)
-    lines = [f"0 {task.target_state[0]!r} {task.target_state[1]!r}"] + [
+    lines = [f"0 {float(task.target_state[0])!r} {float(task.target_state[1])!r}"] + [
         f"{(k + 1) * 10_000_000} {s[0]!r} {s[1]!r}" for k, s in enumerate(states.tolist())]
     out = subprocess.run([program], input="\n".join(lines) + "\n", capture_output=True,
                          text=True, check=True).stdout.splitlines()
