@@ -24,12 +24,17 @@ EXECUTABLES = {
     "analyse_run": "cell_controller.offline.analysis:main",
     "resimulate": "cell_controller.offline.resimulate:main",
     "soak": "sim_plant.soak:main",
+    "export_c": "cell_controller.offline.export_c:main",
+    "c_benchmark": "cell_controller.offline.c_benchmark:main",
 }
 
 setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(exclude=["test", "test.*"]),
+    # The C runtime's hand-written sources, which export_c copies and the node's backend c
+    # compiles: installed with the package (colcon and pip alike).
+    package_data={"cell_controller.c_runtime": ["*.c", "*.h", "*.cpp"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

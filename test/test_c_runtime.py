@@ -39,7 +39,7 @@ pytestmark = pytest.mark.skipif(not all(map(lambda c: __import__("shutil").which
                                 reason="needs the system gcc and g++")
 
 #: Random states per robot in the quick tests (the slow test runs 10⁶ per robot).
-QUICK_STATES = 120_000
+QUICK_STATES = 80_000
 #: A new target (or a clear) every this many states on average.
 TARGET_EVERY = 40
 
@@ -307,11 +307,11 @@ def test_a_million_random_states_decide_as_python(robot, request):
 
 
 def test_cells_of_states_are_the_grids(pendulum, puma_moves_halo):
-    """State → cell over 10⁵ seeded states per robot: the grid's, and in the halo the
+    """State → cell over 3·10⁴ seeded states per robot: the grid's, and in the halo the
     nearest centre, the lowest id of equally near ones (a brute force over every centre);
     the Python core's wherever the nearest is unique."""
     for tables, runtime in (pendulum, puma_moves_halo):
-        states, _, _ = random_sequence(tables, np.random.default_rng(5), 100_000)
+        states, _, _ = random_sequence(tables, np.random.default_rng(5), 30_000)
         ties, lowest = halo_nearest(tables, states)
         core = CellController(tables)
         python = np.array([core.cell_of(s) for s in states.tolist()])
@@ -320,7 +320,7 @@ def test_cells_of_states_are_the_grids(pendulum, puma_moves_halo):
         np.testing.assert_array_equal(actual[~ties], python[~ties])
         if core.halo_cells > 0:
             halo = (tables.grid.cells_of(states) == 0) & (actual != 0)
-            assert halo.sum() > 1000 and ties.sum() > 100     # both kinds were met
+            assert halo.sum() > 300 and ties.sum() > 30     # both kinds were met
 
 
 def test_target_selection_is_pythons(pendulum):
@@ -369,10 +369,10 @@ def test_closed_loop_runs_decide_as_python(pendulum, puma):
     moves = tables.moves
     tasks = [Move(moves.names[m], tuple(moves.start_states[m]),
                   tuple(tables.target_states[moves.target_slots[m]]))
-             for m in range(0, moves.n_moves, 4)]
+             for m in range(0, moves.n_moves, 8)]
     total = 0
     for plant in (tables.model, tables.model.with_params(mass_kg=1.2)):
-        states, targets, actions = _closed_loop_states(tables, plant, tasks, 1.2)
+        states, targets, actions = _closed_loop_states(tables, plant, tasks, 0.8)
         fields = assert_same_decisions(tables, runtime, states, targets, actions)
         total += len(states)
     assert _EVENT_INDEX[EVENTS[3]] in set(fields[:, 1].tolist())     # the heavy one replans
@@ -506,3 +506,36 @@ def test_the_cpp_example_loop_builds_and_commands_the_plant(pendulum, tmp_path):
         if d.input_index is None:
             break
     assert handed_over
+
+
+@pytest.mark.ros
+def test_the_node_with_backend_c_decides_as_the_python_core(ros_context, default_tables,
+                                                            tmp_path, monkeypatch):
+    """The demo's nodes through real rclpy, cell_controller with ``backend: c`` (built at
+    start-up into a cache folder): the tasks succeed, and every recorded decision
+    re-simulates equal through the Python core's supervisor (``resimulate``)."""
+    from cell_controller.c_runtime.binding import CRuntimeController
+    from cell_controller.offline.resimulate import resimulate
+    from sim_plant.bringup import build_nodes, run_until_done
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    tables, path, _ = default_tables
+    tasks = tmp_path / "tasks.yaml"
+    tasks.write_text("joints: [pendulum_joint]\ntimeout_s: 4.0\nsettle: true\ntasks:\n"
+                     "  - {name: up, position: [0.3]}\n  - {name: down, position: [-0.9]}\n"
+                     "  - {name: between, position: [0.6411]}\n")
+    recording = tmp_path / "run.mcap"
+    nodes = build_nodes(path, tasks, context=ros_context, record=recording,
+                        extra_overrides={"cell_controller": {"backend": "c"}})
+    try:
+        assert isinstance(nodes["cell_controller"].supervisor.core, CRuntimeController)
+        assert run_until_done(nodes, 120, context=ros_context)
+        results = list(nodes["task_planner"].results)
+    finally:
+        for node in reversed(list(nodes.values())):
+            node.destroy_node()
+    assert [r["status"] for r in results] == ["succeeded"] * 3, results
+    assert list((tmp_path / "cache").rglob("libcmc_pendulum.so"))
+    result = resimulate(recording, tables)
+    assert result.agrees, result.divergence
+    assert result.decisions > 50

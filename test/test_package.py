@@ -14,7 +14,7 @@ VENV_BIN = Path(sys.executable).parent
 EXPECTED_EXECUTABLES = {"compile_tables", "paper_check", "benchmark", "sim_plant",
                         "cell_controller", "fine_motion", "task_planner", "bringup",
                         "recorder", "recover_mcap", "replay", "analyse_run", "resimulate",
-                        "soak"}
+                        "soak", "export_c", "c_benchmark"}
 
 
 def _declared_executables():
@@ -64,6 +64,9 @@ def test_colcon_build_installs_executables_where_ros2_run_looks(tmp_path):
             / "table1_transitions.csv").is_file()
     # The installed executable runs from the install space (as `ros2 run` would start it).
     site = next(prefix.glob("lib/python3*/site-packages"))
+    # The C runtime's sources, which export_c copies and backend c compiles (package data).
+    assert {p.name for p in (site / "cell_controller" / "c_runtime").iterdir()} >= {
+        "cmc_runtime.c", "cmc_runtime.h", "cmc_batch.c", "cmc_example_update.cpp"}
     run = subprocess.run([str(lib / "paper_check")], cwd=tmp_path,
                          env=dict(env, PYTHONPATH=str(site),
                                   AMENT_PREFIX_PATH=f"{prefix}:{VENV_BIN.parent}"),

@@ -237,5 +237,29 @@ class CRuntimeController(CellController):
                         d.target_cell, d.steps_to_go, d.replans, nominal, effort)
 
 
-__all__ = ["BATCH_FIELDS", "CRuntime", "CRuntimeController", "ControllerStruct",
-           "DecisionStruct"]
+
+
+#: The decision backends of the cell_controller node's ``backend`` parameter.
+BACKENDS = ("python", "c")
+
+
+def controller_for_backend(backend: str, tables, tables_file, policy: str = "generalized",
+                           cache_dir=None) -> CellController:
+    """The controller a node runs: the Python core (``"python"``), or (``"c"``) the C
+    runtime built from ``tables`` (loaded from ``tables_file``, whose checksum keys the
+    build cache, :func:`cell_controller.c_runtime.build.build_shared_library`)."""
+    if backend == "python":
+        return CellController(tables, policy)
+    if backend == "c":
+        from cell_tables.table_files import table_meta
+
+        from .build import build_shared_library
+
+        checksum = table_meta(tables_file).get("checksum_sha256", "")
+        library, name = build_shared_library(tables, checksum, cache_dir)
+        return CRuntimeController(tables, CRuntime(library, name), policy)
+    raise ConfigError(f"backend: expected one of {list(BACKENDS)} instead of {backend!r}")
+
+
+__all__ = ["BACKENDS", "BATCH_FIELDS", "CRuntime", "CRuntimeController", "ControllerStruct",
+           "DecisionStruct", "controller_for_backend"]

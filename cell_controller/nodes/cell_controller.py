@@ -38,7 +38,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, Header, String
 from trajectory_msgs.msg import JointTrajectory
 
-from cell_controller.core.controller import CellController
+from cell_controller.c_runtime.binding import controller_for_backend
 from cell_controller.core.joint_io import StateError, state_from_named
 from cell_controller.core.limits import StateLimits
 from cell_controller.core.period_budget import PeriodBudget, freeze_heap
@@ -105,8 +105,14 @@ class CellControllerNode(Node):
                                     "the anticipated one): replan through the cell schedules "
                                     "(cells) or hand fine motion the target (fine_motion; "
                                     "needs on_lost: target)", read_only=True)
+        self.backend = rc.declare(self, "backend", "python",
+                                  "who takes the decisions: the Python core (python) or the C "
+                                  "runtime (c: export_c's tables and cmc_runtime, compiled "
+                                  "with the system gcc at start-up into a cache folder, "
+                                  "$XDG_CACHE_HOME/cell_mapping_control)", read_only=True)
         self.executor_kind = rc.declare_executor(self)
-        self.supervisor = Supervisor(CellController(self.tables, policy),
+        self.supervisor = Supervisor(controller_for_backend(self.backend, self.tables,
+                                                            tables_file, policy),
                                      StateLimits.from_tables(self.tables),
                                      self.controller_period_s, state_timeout_s=state_timeout_s,
                                      release_retry_s=release_retry_s, on_lost=on_lost,
@@ -149,7 +155,8 @@ class CellControllerNode(Node):
         self.get_logger().info(
             f"{self.tables.grid.n_cells} cells, Δt {self.tables.dt_cell_s} s = "
             f"{self.periods_per_cell_step} × {self.controller_period_s} s, policy {policy}, "
-            f"halo {self.supervisor.core.halo_cells:g} cells, joints {self.joints}")
+            f"halo {self.supervisor.core.halo_cells:g} cells, joints {self.joints}, "
+            f"backend {self.backend}")
         self._emit(self.supervisor.started())
 
     # ----------------------------------------------------------------- parameters
