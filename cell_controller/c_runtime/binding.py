@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cell_controller.core.controller import (MOVE_STEP, CellController, Decision, Event,
-                                             Phase, TargetStatus)
+from cell_controller.core.controller import (MOVE_STEP, CellController, Decision, Event, Phase,
+                                             TargetStatus)
 from cell_tables.errors import CellMappingError, ConfigError, DimensionError
 from cell_tables.schedules import PlanStatus
 

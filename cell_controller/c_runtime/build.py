@@ -44,7 +44,8 @@ def compiler(name: str = "gcc") -> str:
 
 def run_compiler(command) -> None:
     """Run a compiler command; raise :class:`CBuildError` with its output if it fails."""
-    result = subprocess.run([str(c) for c in command], capture_output=True, text=True)
+    result = subprocess.run([str(c) for c in command], capture_output=True, text=True,
+                            check=False)
     if result.returncode != 0:
         raise CBuildError(f"{' '.join(map(str, command))} failed "
                           f"(exit {result.returncode}):\n{result.stderr[-4000:]}")

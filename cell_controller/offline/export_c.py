@@ -34,9 +34,15 @@ from cell_controller.c_runtime import RUNTIME_FILES, runtime_source_dir
 from cell_controller.core.controller import CellController
 from cell_controller.core.limits import StateLimits
 from cell_tables.errors import CellMappingError, ConfigError, TableFileError
+from cell_tables.moves import EFFORT_TICKS
 
 _log = logging.getLogger(__name__)
 
+#: The compiled moves' arrays, in cmc_tables order (CompiledMoves, plus the step offsets).
+_MOVE_ARRAYS = (("int32_t", "move_start_cells"), ("int32_t", "move_target_slots"),
+                ("int32_t", "move_n_steps"), ("int32_t", "move_step_offsets"),
+                ("int16_t", "move_effort_ticks"), ("int32_t", "move_anticipated_cells"),
+                ("double", "move_start_states"))
 #: Values per line in the generated arrays (keeps the .c file diff- and editor-friendly).
 _PER_LINE = 16
 
@@ -44,12 +50,14 @@ _PER_LINE = 16
 @dataclasses.dataclass(frozen=True)
 class ExportedFiles:
     """What :func:`export_c` wrote: ``name`` (the C identifier suffix), ``tables_c`` and
-    ``tables_h`` (the generated tables), ``runtime`` (the copied runtime files)."""
+    ``tables_h`` (the generated tables), ``runtime`` (the copied runtime files),
+    ``array_bytes`` (each generated array's bytes, by C name)."""
 
     name: str
     tables_c: Path
     tables_h: Path
     runtime: tuple
+    array_bytes: dict
 
 
 def c_identifier(text: str) -> str:
@@ -67,18 +75,23 @@ def _double(x: float) -> str:
     return value.hex()
 
 
-def _array(c_type: str, name: str, values, formatter=str) -> str:
-    values = list(values)
+_C_TYPE_BYTES = {"double": 8, "int64_t": 8, "int32_t": 4, "uint32_t": 4, "int16_t": 2,
+                 "uint16_t": 2, "int8_t": 1, "uint8_t": 1}
+
+
+def _array(c_type: str, name: str, values, sizes=None) -> str:
+    """A ``static const`` C array of ``values`` (any shape, C order; doubles as exact hex
+    literals); its bytes are added to ``sizes[name]`` if given."""
+    formatter = _double if c_type == "double" else str
+    values = np.asarray(values).ravel().tolist()
     if not values:                          # C forbids empty arrays: one unused element
         values = [0]
+    if sizes is not None:
+        sizes[name] = len(values) * _C_TYPE_BYTES[c_type]
     lines = [", ".join(formatter(v) for v in values[i:i + _PER_LINE])
              for i in range(0, len(values), _PER_LINE)]
     return (f"static const {c_type} {name}[{len(values)}] = {{\n    "
             + ",\n    ".join(lines) + "\n};\n")
-
-
-def _doubles(name: str, values) -> str:
-    return _array("double", name, np.asarray(values, float).ravel().tolist(), _double)
 
 
 def _narrowest_unsigned(max_value: int) -> tuple:
@@ -131,9 +144,10 @@ def _halo_scale(grid) -> np.ndarray:
     return np.median(grid.widths()[1:], axis=0)
 
 
-def tables_source(tables, name: str, checksum: str = "") -> tuple:
+def tables_source(tables, name: str, checksum: str = "", sizes=None) -> tuple:
     """(header text, source text) of ``tables`` (:class:`CellMapTables`, sparse) as the
-    ``const cmc_tables cmc_tables_<name>``."""
+    ``const cmc_tables cmc_tables_<name>``; ``sizes`` (a dict), if given, gets each array's
+    bytes by its C name."""
     grid, schedules, model = tables.grid, tables.generalized, tables.model
     if not hasattr(grid, "keys") or schedules is None or not hasattr(schedules, "image"):
         raise TableFileError("export_c: expected sparse tables with expected-time schedules "
@@ -154,51 +168,40 @@ def tables_source(tables, name: str, checksum: str = "") -> tuple:
     tolerance = CellController.MOVE_START_TOLERANCE
     start_tolerance = [tolerance[0]] * n + [tolerance[1]] * n
 
-    from cell_tables.moves import EFFORT_TICKS      # the tick of the compiled efforts
     moves = tables.moves
     if moves is not None:
         offsets = np.concatenate([[0], np.cumsum(moves.n_steps)[:-1]]).astype(np.int64)
         move_arrays = (moves.start_cells, moves.target_slots, moves.n_steps, offsets,
-                       moves.effort_ticks.ravel(), moves.anticipated_cells,
-                       moves.start_states.ravel())
+                       moves.effort_ticks, moves.anticipated_cells, moves.start_states)
         n_moves = moves.n_moves
     else:
-        move_arrays = ([], [], [], [], [], [], [])
-        n_moves = 0
+        move_arrays, n_moves = ([],) * len(_MOVE_ARRAYS), 0
     # As CompiledMoves.efforts_nm: ticks × (limits / EFFORT_TICKS), the factor in float64.
     tick_nm = effort_limits / EFFORT_TICKS
 
     p = f"cmc_{name}_"
     edges = np.concatenate([np.asarray(e, float) for e in grid.edges])
     edge_offsets = np.concatenate([[0], np.cumsum([len(e) for e in grid.edges])])
+    arrays = [
+        ("double", "edges", edges), ("int32_t", "edge_offsets", edge_offsets),
+        ("int32_t", "counts", grid.counts), ("int64_t", "strides", grid.strides),
+        (key_type, "keys", keys), (image_type, "image_steps", image_steps),
+        ("uint8_t", "policy_bits", planes), ("int32_t", "target_members", members),
+        ("double", "target_states", tables.target_states), ("double", "inputs_nm", inputs),
+        *((c_type, array_name, values)
+          for (c_type, array_name), values in zip(_MOVE_ARRAYS, move_arrays)),
+        ("double", "tick_nm", tick_nm), ("double", "move_start_tolerance", start_tolerance),
+        ("double", "halo_scale", _halo_scale(grid)),
+        ("double", "plausible_lo", limits.plausible_lo),
+        ("double", "plausible_hi", limits.plausible_hi),
+        ("double", "plausible_velocity_abs", limits.plausible_velocity_abs),
+        ("double", "effort_limits_nm", effort_limits)]
     body = [
         f"/* Generated by export_c from a table file (sha256 {checksum or 'unknown'}): do not\n"
         f" * edit; regenerate with export_c --tables FILE --out DIR. */\n",
         f'#include "cmc_tables_{name}.h"\n\n',
-        _doubles(p + "edges", edges),
-        _array("int32_t", p + "edge_offsets", edge_offsets.tolist()),
-        _array("int32_t", p + "counts", list(grid.counts)),
-        _array("int64_t", p + "strides", list(grid.strides)),
-        _array(key_type, p + "keys", keys.tolist()),
-        _array(image_type, p + "image_steps", image_steps.tolist()),
-        _array("uint8_t", p + "policy_bits", planes.ravel().tolist()),
-        _array("int32_t", p + "target_members", members.ravel().tolist()),
-        _doubles(p + "target_states", tables.target_states),
-        _doubles(p + "inputs_nm", inputs),
-        _array("int32_t", p + "move_start_cells", np.asarray(move_arrays[0]).tolist()),
-        _array("int32_t", p + "move_target_slots", np.asarray(move_arrays[1]).tolist()),
-        _array("int32_t", p + "move_n_steps", np.asarray(move_arrays[2]).tolist()),
-        _array("int32_t", p + "move_step_offsets", np.asarray(move_arrays[3]).tolist()),
-        _array("int16_t", p + "move_effort_ticks", np.asarray(move_arrays[4]).tolist()),
-        _array("int32_t", p + "move_anticipated_cells", np.asarray(move_arrays[5]).tolist()),
-        _doubles(p + "move_start_states", move_arrays[6] if n_moves else [0.0]),
-        _doubles(p + "tick_nm", tick_nm),
-        _doubles(p + "move_start_tolerance", start_tolerance),
-        _doubles(p + "halo_scale", _halo_scale(grid)),
-        _doubles(p + "plausible_lo", limits.plausible_lo),
-        _doubles(p + "plausible_hi", limits.plausible_hi),
-        _doubles(p + "plausible_velocity_abs", limits.plausible_velocity_abs),
-        _doubles(p + "effort_limits_nm", effort_limits),
+        *(_array(c_type, p + array_name, values, sizes)
+          for c_type, array_name, values in arrays),
         f"\nconst cmc_tables cmc_tables_{name} = {{\n"
         f'    "{model.kind}", "{checksum}",\n'
         f"    {n_joints}, {n_dims}, {n_inputs}, {grid.n_cells}, {members.shape[0]}, "
@@ -236,14 +239,15 @@ def export_c(tables, out_dir, name: str | None = None, checksum: str = "") -> Ex
     name = c_identifier(name or tables.model.kind)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    header, source = tables_source(tables, name, checksum)
+    sizes = {}
+    header, source = tables_source(tables, name, checksum, sizes)
     tables_h, tables_c = out / f"cmc_tables_{name}.h", out / f"cmc_tables_{name}.c"
     tables_h.write_text(header)
     tables_c.write_text(source)
     runtime = tuple(Path(shutil.copyfile(runtime_source_dir() / f, out / f))
                     for f in RUNTIME_FILES)
     _log.info("wrote %s, %s and the runtime to %s", tables_c.name, tables_h.name, out)
-    return ExportedFiles(name, tables_c, tables_h, runtime)
+    return ExportedFiles(name, tables_c, tables_h, runtime, sizes)
 
 
 def main(argv=None) -> int:
