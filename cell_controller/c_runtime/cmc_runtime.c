@@ -206,7 +206,7 @@ int32_t cmc_slot_for_target(const cmc_tables *t, const double *target,
     const int32_t cell = cmc_grid_cell_of(t, target);
     const int32_t n = t->n_dims / 2;
     double direction[CMC_MAX_JOINTS];
-    int32_t slot, j, k, n_holding = 0, best_slot = -1, best_short = 0;
+    int32_t slot, j, k, best_slot = -1, best_short = 0;
     double best_distance = 0.0;
     if (cell == CMC_SINK)
         return -1;
@@ -226,7 +226,6 @@ int32_t cmc_slot_for_target(const cmc_tables *t, const double *target,
         double distance;
         if (!at_target(t, slot, cell))
             continue;
-        ++n_holding;
         distance = squared_distance(compiled, target, t->n_dims);
         if (approach_from != NULL) {
             for (k = 0; k < n; ++k)
@@ -240,8 +239,6 @@ int32_t cmc_slot_for_target(const cmc_tables *t, const double *target,
             best_distance = distance;
         }
     }
-    /* One set holding the cell serves whatever the rule (it is the only candidate). */
-    (void)n_holding;
     return best_slot;
 }
 
@@ -249,7 +246,9 @@ int32_t cmc_slot_for_target(const cmc_tables *t, const double *target,
 int cmc_init(cmc_controller *ctrl, const cmc_tables *t, cmc_move_deviation deviation)
 {
     if (t == NULL || t->n_joints < 1 || t->n_joints > CMC_MAX_JOINTS
-        || t->n_dims != 2 * t->n_joints || t->n_policy_planes < 1)
+        || t->n_dims != 2 * t->n_joints || t->n_policy_planes < 1 || t->n_cells < 0
+        || (t->key_bytes != 2 && t->key_bytes != 4 && t->key_bytes != 8)
+        || (t->image_step_bytes != 1 && t->image_step_bytes != 2 && t->image_step_bytes != 4))
         return -1;
     memset(ctrl, 0, sizeof *ctrl);
     ctrl->tables = t;
