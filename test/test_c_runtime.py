@@ -262,17 +262,23 @@ def _check_coverage(tables, fields):
         assert -1 in inputs                             # a compiled move's step
 
 
+def _compiled_objects(tables, folder):
+    """export_c's tables and runtime in ``folder``, each compiled with the issue's flags."""
+    files = export_c(tables, folder, "pendulum")
+    objects = []
+    for source in (files.tables_c, folder / "cmc_runtime.c"):
+        obj = folder / (source.stem + ".o")
+        run_compiler([compiler(), *C_FLAGS, "-O2", "-c", source, "-I", folder, "-o", obj])
+        objects.append(obj)
+    return objects
+
+
 # ----------------------------------------------------------------------------- tests
 def test_the_runtime_builds_warning_free_as_c99(pendulum, tmp_path):
     """The issue's flags (every warning an error), the generated tables included; a
     mutable global would show as .data or .bss."""
     tables, _ = pendulum
-    files = export_c(tables, tmp_path, "pendulum")
-    objects = []
-    for source in (files.tables_c, tmp_path / "cmc_runtime.c"):
-        obj = tmp_path / (source.stem + ".o")
-        run_compiler([compiler(), *C_FLAGS, "-O2", "-c", source, "-I", tmp_path, "-o", obj])
-        objects.append(obj)
+    objects = _compiled_objects(tables, tmp_path)
     sizes = subprocess.run(["size", "-A", *objects], capture_output=True, text=True,
                            check=True).stdout
     for line in sizes.splitlines():
@@ -475,12 +481,7 @@ def test_the_cpp_example_loop_builds_and_commands_the_plant(pendulum, tmp_path):
     """The ~50-line C++ update() example, built with g++: it accepts a target and writes
     the efforts the Python controller decides along a closed-loop run."""
     tables, _ = pendulum
-    files = export_c(tables, tmp_path, "pendulum")
-    objects = []
-    for source in (files.tables_c, tmp_path / "cmc_runtime.c"):
-        obj = tmp_path / (source.stem + ".o")
-        run_compiler([compiler(), *C_FLAGS, "-O2", "-c", source, "-I", tmp_path, "-o", obj])
-        objects.append(obj)
+    objects = _compiled_objects(tables, tmp_path)
     program = tmp_path / "example"
     run_compiler([compiler("g++"), *CXX_FLAGS, "-O2", "-I", tmp_path,
                   '-DCMC_EXAMPLE_HEADER="cmc_tables_pendulum.h"',

@@ -68,12 +68,26 @@ static int at_target(const cmc_tables *t, int32_t slot, int32_t cell)
     return 0;
 }
 
+/* The first cell index (0-based) whose key is >= key. */
+static int32_t lower_bound_key(const cmc_tables *t, int64_t key)
+{
+    int32_t lo = 0, hi = t->n_cells;
+    while (lo < hi) {
+        const int32_t mid = lo + (hi - lo) / 2;
+        if (key_at(t, mid) < key)
+            lo = mid + 1;
+        else
+            hi = mid;
+    }
+    return lo;
+}
+
 /* ------------------------------------------------------------------ state -> cell
  * SparseCellGrid.cell_of: per axis bisect_right in the edges (NaN compares false with every
  * edge, so it lands past the last: the sink), then a bisection in the sorted keys. */
 int32_t cmc_grid_cell_of(const cmc_tables *t, const double *state)
 {
-    int64_t key = 0, target;
+    int64_t key = 0;
     int32_t axis, lo, hi;
     for (axis = 0; axis < t->n_dims; ++axis) {
         const double *edges = t->edges + t->edge_offsets[axis];
@@ -93,31 +107,8 @@ int32_t cmc_grid_cell_of(const cmc_tables *t, const double *state)
             return CMC_SINK;
         key += (int64_t)k * t->strides[axis];
     }
-    target = key;
-    lo = 0;
-    hi = t->n_cells;
-    while (lo < hi) {
-        const int32_t mid = lo + (hi - lo) / 2;
-        if (key_at(t, mid) < target)
-            lo = mid + 1;
-        else
-            hi = mid;
-    }
-    return (lo < t->n_cells && key_at(t, lo) == target) ? lo + 1 : CMC_SINK;
-}
-
-/* The first cell index (0-based) whose key is >= key. */
-static int32_t lower_bound_key(const cmc_tables *t, int64_t key)
-{
-    int32_t lo = 0, hi = t->n_cells;
-    while (lo < hi) {
-        const int32_t mid = lo + (hi - lo) / 2;
-        if (key_at(t, mid) < key)
-            lo = mid + 1;
-        else
-            hi = mid;
-    }
-    return lo;
+    lo = lower_bound_key(t, key);
+    return (lo < t->n_cells && key_at(t, lo) == key) ? lo + 1 : CMC_SINK;
 }
 
 /* Scaled centre of cell index k on an axis, as SparseCellGrid.centres() / scale. */
