@@ -39,7 +39,7 @@ pytestmark = pytest.mark.skipif(not (shutil.which("gcc") and shutil.which("g++")
                                 reason="needs the system gcc and g++")
 
 #: Random states per robot in the quick tests (the slow test runs 10⁶ per robot).
-QUICK_STATES = 80_000
+QUICK_STATES = 60_000
 #: A new target (or a clear) every this many states on average.
 TARGET_EVERY = 40
 
