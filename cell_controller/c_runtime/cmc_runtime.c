@@ -26,11 +26,32 @@ static int64_t key_at(const cmc_tables *t, int32_t i)
     }
 }
 
-/* The anticipated cell of (cell, input u); an image step of the type's minimum is the sink. */
+static int32_t bits_set(uint32_t x)
+{
+    int32_t n = 0;
+    for (; x != 0; x &= x - 1)
+        ++n;
+    return n;
+}
+
+/* The anticipated cell of (cell, input u), u applied there by some schedule; an image step
+ * of the type's minimum is the sink. */
 static int32_t anticipated_cell(const cmc_tables *t, int32_t cell, int32_t u)
 {
-    const int64_t i = (int64_t)cell * t->n_inputs + u;
+    int64_t i;
     int32_t step, sink;
+    if (t->image_applied == NULL) {
+        i = (int64_t)cell * t->n_inputs + u;
+    } else {
+        const uint32_t applied = t->image_applied[cell];
+        int32_t c;
+        if (!((applied >> u) & 1u))
+            return CMC_SINK;          /* not stored: no schedule applies u here */
+        i = t->image_block_offsets[cell >> 3];
+        for (c = cell & ~7; c < cell; ++c)
+            i += bits_set(t->image_applied[c]);
+        i += bits_set(applied & ((1u << u) - 1u));
+    }
     switch (t->image_step_bytes) {
     case 1: step = ((const int8_t *)t->image_steps)[i]; sink = INT8_MIN; break;
     case 2: step = ((const int16_t *)t->image_steps)[i]; sink = INT16_MIN; break;

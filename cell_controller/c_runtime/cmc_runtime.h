@@ -20,6 +20,7 @@
 #ifndef CMC_RUNTIME_H
 #define CMC_RUNTIME_H
 
+#include <stddef.h>
 #include <stdint.h>
 
 #ifdef __cplusplus
@@ -66,11 +67,17 @@ typedef struct cmc_tables {
     const int64_t *strides;       /* (n_dims) */
     int32_t key_bytes;
     const void *keys;             /* (n_cells) sorted box keys: cell id i + 1 is keys[i] */
-    /* Anticipated cell of (cell, input) = cell + image_steps[cell * n_inputs + input], the
-     * type's minimum (INT8_MIN, INT16_MIN, INT32_MIN) meaning the sink; only entries some
-     * schedule applies are meaningful. */
+    /* Anticipated cell of (cell, input) = cell + its image step, the step type's minimum
+     * (INT8_MIN, INT16_MIN, INT32_MIN) meaning the sink. Only the entries some schedule
+     * applies are ever read. Dense (image_applied NULL): the step of (cell, input) is
+     * image_steps[cell * n_inputs + input]. Sparse (n_inputs <= 8, where that is smaller;
+     * the PUMA's schedules apply ~1/4 of its 8 inputs' images): bit input of
+     * image_applied[cell] is set where an entry is stored; the entries are in cell, then
+     * input order, those of cells 8b ... 8b+7 from image_block_offsets[b]. */
     int32_t image_step_bytes;
-    const void *image_steps;      /* ((n_cells + 1) * n_inputs) */
+    const void *image_steps;
+    const uint8_t *image_applied;          /* (n_cells + 1) or NULL */
+    const uint32_t *image_block_offsets;   /* (ceil((n_cells + 1) / 8)) or NULL */
     /* Policy bit planes, MSB first as np.packbits: plane 0 reachable, then the input bits,
      * [(target * n_policy_planes + plane) * policy_plane_bytes + cell / 8]. */
     const uint8_t *policy_bits;

@@ -122,8 +122,12 @@ def _policy_planes(best_input: np.ndarray, n_inputs: int) -> np.ndarray:
 
 
 def _image_steps(schedules, n_inputs: int):
-    """(C type, bytes, steps ((rows · n_inputs),) int): anticipated cell − own id where a
-    schedule applies that input; the sink as the type's minimum; 0 where never read."""
+    """(C type, bytes, steps, applied mask or None, block offsets or None) of the
+    anticipated cells: the step (anticipated cell − own id) of each (cell, input) a
+    schedule applies, the sink as the type's minimum. Dense ((rows · n_inputs,), 0 where
+    never read) or, with at most 8 inputs and where that is smaller, sparse: the applied
+    entries only, a bit mask per cell and the entries' offset every 8 cells
+    (``cmc_tables.image_applied``)."""
     image = np.asarray(schedules.image, np.int64)
     rows = np.arange(image.shape[0])[:, None]
     applied = np.zeros(image.shape, bool)
@@ -134,7 +138,13 @@ def _image_steps(schedules, n_inputs: int):
     steps = np.where(inside, image - rows, 0)
     c_type, n_bytes, sink = _narrowest_signed(steps[inside])
     steps[applied & (image == 0)] = sink
-    return c_type, n_bytes, steps.ravel()
+    n_rows = image.shape[0]
+    sparse_bytes = n_rows + 4 * -(-n_rows // 8) + n_bytes * int(applied.sum())
+    if n_inputs > 8 or sparse_bytes >= n_bytes * steps.size:
+        return c_type, n_bytes, steps.ravel(), None, None
+    mask = (applied.astype(np.uint32) << np.arange(n_inputs, dtype=np.uint32)).sum(axis=1)
+    starts = np.concatenate([[0], np.cumsum(applied.sum(axis=1))])[:-1]
+    return c_type, n_bytes, steps[applied], mask.astype(np.uint8), starts[::8]
 
 
 def _halo_scale(grid) -> np.ndarray:
@@ -156,7 +166,8 @@ def tables_source(tables, name: str, checksum: str = "", sizes=None) -> tuple:
     inputs = np.asarray(model.bang_bang_inputs(), float)
     n_inputs = inputs.shape[0]
     planes = _policy_planes(np.asarray(schedules.best_input), n_inputs)
-    image_type, image_bytes, image_steps = _image_steps(schedules, n_inputs)
+    image_type, image_bytes, image_steps, image_applied, image_blocks = _image_steps(
+        schedules, n_inputs)
     keys = np.asarray(grid.keys, np.int64)
     n_box = math.prod(int(c) for c in grid.counts)
     key_type, key_bytes = _narrowest_unsigned(max(n_box - 1, 0))
@@ -180,12 +191,17 @@ def tables_source(tables, name: str, checksum: str = "", sizes=None) -> tuple:
     tick_nm = effort_limits / EFFORT_TICKS
 
     p = f"cmc_{name}_"
+    sparse_image = (f"{p}image_applied, {p}image_block_offsets" if image_applied is not None
+                    else "NULL, NULL")
     edges = np.concatenate([np.asarray(e, float) for e in grid.edges])
     edge_offsets = np.concatenate([[0], np.cumsum([len(e) for e in grid.edges])])
     arrays = [
         ("double", "edges", edges), ("int32_t", "edge_offsets", edge_offsets),
         ("int32_t", "counts", grid.counts), ("int64_t", "strides", grid.strides),
         (key_type, "keys", keys), (image_type, "image_steps", image_steps),
+        *((("uint8_t", "image_applied", image_applied),
+           ("uint32_t", "image_block_offsets", image_blocks))
+          if image_applied is not None else ()),
         ("uint8_t", "policy_bits", planes), ("int32_t", "target_members", members),
         ("double", "target_states", tables.target_states), ("double", "inputs_nm", inputs),
         *((c_type, array_name, values)
@@ -210,7 +226,7 @@ def tables_source(tables, name: str, checksum: str = "", sizes=None) -> tuple:
         f"    {_double(tables.dt_cell_s)},\n"
         f"    {p}edges, {p}edge_offsets, {p}counts, {p}strides,\n"
         f"    {key_bytes}, {p}keys,\n"
-        f"    {image_bytes}, {p}image_steps,\n"
+        f"    {image_bytes}, {p}image_steps, {sparse_image},\n"
         f"    {p}policy_bits, {p}target_members, {p}target_states, {p}inputs_nm,\n"
         f"    {p}move_start_cells, {p}move_target_slots, {p}move_n_steps, "
         f"{p}move_step_offsets,\n"
