@@ -215,13 +215,10 @@ def random_sequence(tables, rng, n):
 
 def halo_nearest(tables, states, chunk=2000):
     """((n,) bool ties, (n,) int32 cells): for states in no grid cell, whether the nearest
-    centres within the compile's halo tie, and the lowest-id nearest (the C runtime's rule;
-    SINK where none is within the halo), by brute force over every centre.
-
-    A tie is common in 6-D: cells side by side on one axis share their centre on the
-    others, and the max norm is often set by one of those. The Python core then takes
-    whichever scipy's k-d tree meets first, a pick no rule states; the C takes the lowest
-    id (the report of issue 18 proposes that rule for both)."""
+    centres within the compile's halo tie, and the lowest-id nearest (the rule of
+    SparseCellGrid.nearest_cells; SINK where none is within the halo), by brute force over
+    every centre. A tie is common in 6-D: cells side by side on one axis share their centre
+    on the others, and the max norm is often set by one of those."""
     grid = tables.grid
     ties = np.zeros(len(states), bool)
     cells = np.asarray(grid.cells_of(states), np.int32)
@@ -240,15 +237,6 @@ def halo_nearest(tables, states, chunk=2000):
         ties[rows] = inside & (at_nearest.sum(axis=1) > 1)
         cells[rows] = np.where(inside, np.argmax(at_nearest, axis=1) + 1, 0)
     return ties, cells
-
-
-def without_halo_ties(tables, states, rng):
-    """``states`` with every halo tie (:func:`halo_nearest`) replaced by a random cell's
-    centre, and the number replaced."""
-    ties, _ = halo_nearest(tables, states)
-    states = states.copy()
-    states[ties] = tables.grid.centres()[rng.integers(1, tables.grid.n_cells + 1, ties.sum())]
-    return states, int(ties.sum())
 
 
 def _check_coverage(tables, fields):
@@ -297,7 +285,6 @@ def test_random_states_decide_as_python(robot, move_deviation, request):
     tables, runtime = request.getfixturevalue(robot)
     rng = np.random.default_rng(18)
     states, targets, actions = random_sequence(tables, rng, QUICK_STATES // 2)
-    states, _ = without_halo_ties(tables, states, rng)
     fields = assert_same_decisions(tables, runtime, states, targets, actions, move_deviation)
     _check_coverage(tables, fields)
 
@@ -308,14 +295,13 @@ def test_a_million_random_states_decide_as_python(robot, request):
     tables, runtime = request.getfixturevalue(robot)
     rng = np.random.default_rng(1818)
     states, targets, actions = random_sequence(tables, rng, 10 ** 6)
-    states, _ = without_halo_ties(tables, states, rng)
     assert_same_decisions(tables, runtime, states, targets, actions)
 
 
 def test_cells_of_states_are_the_grids(pendulum, puma_moves_halo):
     """State → cell over 3·10⁴ seeded states per robot: the grid's, and in the halo the
-    nearest centre, the lowest id of equally near ones (a brute force over every centre);
-    the Python core's wherever the nearest is unique."""
+    nearest centre, the lowest id of equally near ones (a brute force over every centre),
+    as the Python core's, ties included."""
     for tables, runtime in (pendulum, puma_moves_halo):
         states, _, _ = random_sequence(tables, np.random.default_rng(5), 30_000)
         ties, lowest = halo_nearest(tables, states)
@@ -323,7 +309,7 @@ def test_cells_of_states_are_the_grids(pendulum, puma_moves_halo):
         python = np.array([core.cell_of(s) for s in states.tolist()])
         actual = np.array([runtime.cell_of(s) for s in states.tolist()])
         np.testing.assert_array_equal(actual, lowest)
-        np.testing.assert_array_equal(actual[~ties], python[~ties])
+        np.testing.assert_array_equal(python, lowest)
         if core.halo_cells > 0:
             halo = (tables.grid.cells_of(states) == 0) & (actual != 0)
             assert halo.sum() > 300 and ties.sum() > 30     # both kinds were met

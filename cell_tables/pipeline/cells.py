@@ -179,7 +179,8 @@ class SparseCellGrid:
         ``SINK`` where the nearest is farther than ``max_distance`` (in those units). For
         states outside the swath (growth, and the compile's halo); the k-d tree is built on
         first use. The median is over the cells, not the edge intervals: thin slices (a
-        nest of target cells, a refinement) would otherwise shrink the unit, and the halo."""
+        nest of target cells, a refinement) would otherwise shrink the unit, and the halo.
+        Of equally near centres, the lowest id."""
         if self._tree is None:
             from scipy.spatial import cKDTree
 
@@ -190,9 +191,21 @@ class SparseCellGrid:
         states = np.asarray(states, np.float64).reshape(-1, self.n_dims)
         if self.n_cells == 0 or states.shape[0] == 0:
             return np.zeros(states.shape[0], np.int32)
-        distance, index = tree.query(states / scale, p=np.inf,
+        scaled = states / scale
+        distance, index = tree.query(scaled, k=min(2, self.n_cells), p=np.inf,
                                      distance_upper_bound=max_distance)
-        return np.where(np.isfinite(distance), index + 1, SINK).astype(np.int32)
+        distance, index = distance.reshape(len(states), -1), index.reshape(len(states), -1)
+        nearest = index[:, 0].copy()
+        # Equally near centres (common in the max norm: cells side by side share their
+        # centre on the other axes) go to the lowest id, a stated rule rather than the
+        # tree's traversal order, so that any implementation of it (the C runtime, issue
+        # 18) finds the same cell.
+        ties = np.flatnonzero(np.isfinite(distance[:, 0]) & (distance[:, -1] == distance[:, 0])
+                              if distance.shape[1] > 1 else np.zeros(len(states), bool))
+        if ties.size:
+            nearest[ties] = [min(ball) for ball in tree.query_ball_point(
+                scaled[ties], r=distance[ties, 0], p=np.inf)]
+        return np.where(np.isfinite(distance[:, 0]), nearest + 1, SINK).astype(np.int32)
 
     def same_as(self, other: "SparseCellGrid") -> bool:
         return (len(self.edges) == len(other.edges)
