@@ -79,14 +79,20 @@ static int32_t best_input(const cmc_tables *t, int32_t slot, int32_t cell)
     return u;
 }
 
+/* Is cell in target set slot? (A bisection in the set's ascending cells: the PUMA's sets
+ * hold thousands.) */
 static int at_target(const cmc_tables *t, int32_t slot, int32_t cell)
 {
     const int32_t *row = t->target_members + (int64_t)slot * t->target_set_max;
-    int32_t k;
-    for (k = 0; k < t->target_set_max; ++k)
-        if (row[k] == cell && cell != CMC_SINK)
-            return 1;
-    return 0;
+    int32_t lo = 0, hi = t->target_set_sizes[slot];
+    while (lo < hi) {
+        const int32_t mid = lo + (hi - lo) / 2;
+        if (row[mid] < cell)
+            lo = mid + 1;
+        else
+            hi = mid;
+    }
+    return cell != CMC_SINK && lo < t->target_set_sizes[slot] && row[lo] == cell;
 }
 
 /* The first cell index (0-based) whose key is >= key. */

@@ -81,7 +81,10 @@ typedef struct cmc_tables {
     /* Policy bit planes, MSB first as np.packbits: plane 0 reachable, then the input bits,
      * [(target * n_policy_planes + plane) * policy_plane_bytes + cell / 8]. */
     const uint8_t *policy_bits;
-    const int32_t *target_members;   /* (n_targets, target_set_max) cells, padded with 0 */
+    /* Target set t: its target_set_sizes[t] cells, ascending, from
+     * target_members[t * target_set_max] (the rest of the row padded with 0). */
+    const int32_t *target_members;   /* (n_targets, target_set_max) */
+    const int32_t *target_set_sizes; /* (n_targets) */
     const double *target_states;     /* (n_targets, n_dims) compiled target states */
     const double *inputs_nm;         /* (n_inputs, n_joints) bang-bang efforts, N.m */
     /* Compiled moves: move m has n_steps[m] steps from step_offsets[m] in effort_ticks

@@ -171,7 +171,12 @@ def tables_source(tables, name: str, checksum: str = "", sizes=None) -> tuple:
     keys = np.asarray(grid.keys, np.int64)
     n_box = math.prod(int(c) for c in grid.counts)
     key_type, key_bytes = _narrowest_unsigned(max(n_box - 1, 0))
+    # Each set's cells ascending, the padding (SINK) after them: the runtime bisects.
     members = np.asarray(tables.target_members, np.int32)
+    set_sizes = np.count_nonzero(members, axis=1).astype(np.int32)
+    padding = np.iinfo(np.int32).max
+    members = np.sort(np.where(members == 0, padding, members), axis=1)
+    members[members == padding] = 0
     limits = StateLimits.from_tables(tables)
     effort_limits = np.asarray(model.effort_limits, float)
     halo = CellController._halo_of(tables)
@@ -203,6 +208,7 @@ def tables_source(tables, name: str, checksum: str = "", sizes=None) -> tuple:
            ("uint32_t", "image_block_offsets", image_blocks))
           if image_applied is not None else ()),
         ("uint8_t", "policy_bits", planes), ("int32_t", "target_members", members),
+        ("int32_t", "target_set_sizes", set_sizes),
         ("double", "target_states", tables.target_states), ("double", "inputs_nm", inputs),
         *((c_type, array_name, values)
           for (c_type, array_name), values in zip(_MOVE_ARRAYS, move_arrays)),
@@ -227,7 +233,8 @@ def tables_source(tables, name: str, checksum: str = "", sizes=None) -> tuple:
         f"    {p}edges, {p}edge_offsets, {p}counts, {p}strides,\n"
         f"    {key_bytes}, {p}keys,\n"
         f"    {image_bytes}, {p}image_steps, {sparse_image},\n"
-        f"    {p}policy_bits, {p}target_members, {p}target_states, {p}inputs_nm,\n"
+        f"    {p}policy_bits, {p}target_members, {p}target_set_sizes, {p}target_states, "
+        f"{p}inputs_nm,\n"
         f"    {p}move_start_cells, {p}move_target_slots, {p}move_n_steps, "
         f"{p}move_step_offsets,\n"
         f"    {p}move_effort_ticks, {p}move_anticipated_cells, {p}move_start_states, "
