@@ -290,8 +290,10 @@ def test_random_states_decide_as_python(robot, move_deviation, request):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("robot", ["pendulum", "puma", "puma_moves_halo"])
+@pytest.mark.parametrize("robot", ["pendulum", "puma_moves_halo"])
 def test_a_million_random_states_decide_as_python(robot, request):
+    """10⁶ per robot (the plain small PUMA swath takes no branch the one with a compiled move
+    and the halo does not: the quick test covers it)."""
     tables, runtime = request.getfixturevalue(robot)
     rng = np.random.default_rng(1818)
     states, targets, actions = random_sequence(tables, rng, 10 ** 6)
