@@ -95,18 +95,19 @@ static int at_target(const cmc_tables *t, int32_t slot, int32_t cell)
     return cell != CMC_SINK && lo < t->target_set_sizes[slot] && row[lo] == cell;
 }
 
-/* The first cell index (0-based) whose key is >= key. */
+/* The first cell index (0-based) whose key is >= key: the number of keys < key, counted
+ * without a branch on the data (as the edges in cmc_grid_cell_of). */
 static int32_t lower_bound_key(const cmc_tables *t, int64_t key)
 {
-    int32_t lo = 0, hi = t->n_cells;
-    while (lo < hi) {
-        const int32_t mid = lo + (hi - lo) / 2;
-        if (key_at(t, mid) < key)
-            lo = mid + 1;
-        else
-            hi = mid;
+    int32_t base = 0, len = t->n_cells;
+    if (len == 0)
+        return 0;
+    while (len > 1) {
+        const int32_t half = len / 2;
+        base += (key_at(t, base + half) < key) ? half : 0;
+        len -= half;
     }
-    return lo;
+    return base + (key_at(t, base) < key);
 }
 
 /* ------------------------------------------------------------------ state -> cell
@@ -115,21 +116,20 @@ static int32_t lower_bound_key(const cmc_tables *t, int64_t key)
 int32_t cmc_grid_cell_of(const cmc_tables *t, const double *state)
 {
     int64_t key = 0;
-    int32_t axis, lo, hi;
+    int32_t axis, lo;
     for (axis = 0; axis < t->n_dims; ++axis) {
-        const double *edges = t->edges + t->edge_offsets[axis];
+        const double *edges = t->edges + t->edge_offsets[axis], *base = edges;
         const double x = state[axis];
-        int32_t k;
-        lo = 0;
-        hi = t->counts[axis] + 1;
-        while (lo < hi) {
-            const int32_t mid = lo + (hi - lo) / 2;
-            if (x < edges[mid])
-                hi = mid;
-            else
-                lo = mid + 1;
+        int32_t k, len = t->counts[axis] + 1;
+        /* The number of edges <= x (bisect_right), without a branch on the data: the
+         * comparisons of a random state mispredict. A NaN compares false: 0, the sink, as
+         * bisect_right's len is (both leave the box). */
+        while (len > 1) {
+            const int32_t half = len / 2;
+            base += (base[half] <= x) ? half : 0;
+            len -= half;
         }
-        k = lo - 1;
+        k = (int32_t)(base - edges) + (*base <= x) - 1;
         if (k < 0 || k >= t->counts[axis])
             return CMC_SINK;
         key += (int64_t)k * t->strides[axis];
