@@ -145,45 +145,80 @@ static double scaled_centre(const cmc_tables *t, int32_t axis, int64_t k)
     return (0.5 * (edges[k] + edges[k + 1])) / t->halo_scale[axis];
 }
 
+/* Axes whose box indices halo_cell_of walks as an odometer: each combination is one run of
+ * consecutive ids (the keys are in C order), so only cells near the state on these axes
+ * are visited. */
+#define CMC_HALO_PREFIX_AXES 3
+
 /* SparseCellGrid.nearest_cells(state, halo_cells): the cell whose centre is nearest in the
  * scaled max norm, if nearer than halo_cells (strictly, as scipy's distance_upper_bound);
- * among equally near ones the lowest id. Only cells whose axis-0 centre is near enough are
- * visited (the keys are axis-0 major, so they are one run of ids). */
+ * among equally near ones the lowest id. The runs are visited in increasing id order and a
+ * cell replaces the best only if strictly nearer, so the lowest id wins a tie. */
 static int32_t halo_cell_of(const cmc_tables *t, const double *state)
 {
     double x[CMC_MAX_DIMS], best = t->halo_cells;
-    int32_t axis, k0, k0_lo = -1, k0_hi = -1, first, last, i, found = CMC_SINK;
+    int32_t k_lo[CMC_MAX_DIMS], k_hi[CMC_MAX_DIMS], k[CMC_MAX_DIMS];
+    int32_t axis, i, found = CMC_SINK;
+    const int32_t n_prefix = t->n_dims - 1 < CMC_HALO_PREFIX_AXES ? t->n_dims - 1
+                                                                  : CMC_HALO_PREFIX_AXES;
     for (axis = 0; axis < t->n_dims; ++axis) {
+        int32_t j;
         if (!is_finite(state[axis]))
             return CMC_SINK;
         x[axis] = state[axis] / t->halo_scale[axis];
-    }
-    for (k0 = 0; k0 < t->counts[0]; ++k0) {
-        if (abs_of(x[0] - scaled_centre(t, 0, k0)) < best) {
-            if (k0_lo < 0)
-                k0_lo = k0;
-            k0_hi = k0;
+        /* The box indices whose centre is within the halo on this axis: contiguous, as
+         * the centres increase along it. */
+        k_lo[axis] = -1;
+        k_hi[axis] = -2;
+        for (j = 0; j < t->counts[axis]; ++j) {
+            if (abs_of(x[axis] - scaled_centre(t, axis, j)) < best) {
+                if (k_lo[axis] < 0)
+                    k_lo[axis] = j;
+                k_hi[axis] = j;
+            }
         }
+        if (k_lo[axis] < 0)
+            return CMC_SINK;
+        k[axis] = k_lo[axis];
     }
-    if (k0_lo < 0)
-        return CMC_SINK;
-    first = lower_bound_key(t, (int64_t)k0_lo * t->strides[0]);
-    last = lower_bound_key(t, (int64_t)(k0_hi + 1) * t->strides[0]);
-    for (i = first; i < last; ++i) {
-        const int64_t key = key_at(t, i);
-        double d = 0.0;
-        for (axis = 0; axis < t->n_dims && d < best; ++axis) {
-            const int64_t k = (key / t->strides[axis]) % t->counts[axis];
-            const double e = abs_of(x[axis] - scaled_centre(t, axis, k));
-            if (e > d)
-                d = e;
+    for (;;) {
+        int64_t prefix = 0;
+        int32_t first, last;
+        for (axis = 0; axis < n_prefix; ++axis)
+            prefix += (int64_t)k[axis] * t->strides[axis];
+        first = lower_bound_key(t, prefix);
+        last = lower_bound_key(t, prefix + (n_prefix > 0 ? t->strides[n_prefix - 1]
+                                                          : (int64_t)1 << 62));
+        for (i = first; i < last; ++i) {
+            const int64_t key = key_at(t, i);
+            double d = 0.0;
+            for (axis = n_prefix; axis < t->n_dims && d < best; ++axis) {
+                const int64_t kk = (key / t->strides[axis]) % t->counts[axis];
+                const double e = abs_of(x[axis] - scaled_centre(t, axis, kk));
+                if (e > d)
+                    d = e;
+            }
+            for (axis = 0; axis < n_prefix && d < best; ++axis) {
+                const double e = abs_of(x[axis] - scaled_centre(t, axis, k[axis]));
+                if (e > d)
+                    d = e;
+            }
+            if (d < best) {
+                best = d;
+                found = i + 1;
+            }
         }
-        if (d < best) {
-            best = d;
-            found = i + 1;
+        /* The next prefix, last axis fastest (increasing keys). */
+        for (axis = n_prefix - 1; axis >= 0; --axis) {
+            if (k[axis] < k_hi[axis]) {
+                ++k[axis];
+                break;
+            }
+            k[axis] = k_lo[axis];
         }
+        if (axis < 0)
+            return found;
     }
-    return found;
 }
 
 int32_t cmc_cell_of(const cmc_tables *t, const double *state)
