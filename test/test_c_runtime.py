@@ -18,6 +18,7 @@ import subprocess
 
 import numpy as np
 import pytest
+from conftest import compile_small_puma_swath, puma_model
 
 from cell_controller.c_runtime import runtime_source_dir
 from cell_controller.c_runtime.binding import (BATCH_FIELDS, EVENTS, INPUT_NONE, PHASES,
@@ -30,10 +31,9 @@ from cell_controller.offline.closed_loop import LoopSettings, cell_mapping_facto
 from cell_controller.offline.export_c import export_c
 from cell_controller.offline.puma_benchmark import Move
 from cell_tables.models import simulate
-from cell_tables.moves import EFFORT_TICKS, compile_moves, quantise_efforts
 from cell_tables.pipeline.design import sample_trajectory
-from cell_tables.table_files import table_meta
-from conftest import compile_small_puma_swath, puma_model
+from cell_tables.pipeline.moves import EFFORT_TICKS, compile_moves, quantise_efforts
+from cell_tables.pipeline.tablefile import table_meta
 
 pytestmark = pytest.mark.skipif(not (shutil.which("gcc") and shutil.which("g++")),
                                 reason="needs the system gcc and g++")

@@ -16,7 +16,7 @@ import numpy as np
 from cell_controller.core.controller import (MOVE_STEP, CellController, Decision, Event, Phase,
                                              TargetStatus)
 from cell_tables.errors import CellMappingError, ConfigError, DimensionError
-from cell_tables.schedules import PlanStatus
+from cell_tables.pipeline.schedules import PlanStatus
 
 MAX_JOINTS = 8                    # CMC_MAX_JOINTS
 MAX_DIMS = 2 * MAX_JOINTS
@@ -251,7 +251,7 @@ def controller_for_backend(backend: str, tables, tables_file, policy: str = "gen
     if backend == "python":
         return CellController(tables, policy)
     if backend == "c":
-        from cell_tables.table_files import table_meta
+        from cell_tables.pipeline.tablefile import table_meta
 
         from .build import build_shared_library
 

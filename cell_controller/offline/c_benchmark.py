@@ -142,7 +142,7 @@ def _compiler_version() -> str:
 
 
 def main(argv=None) -> int:
-    from cell_tables.table_files import open_tables
+    from cell_tables.pipeline.tablefile import open_tables
 
     parser = argparse.ArgumentParser(prog="c_benchmark", description=__doc__.split("\n\n")[0])
     parser.add_argument("--tables", action="append", required=True,

@@ -34,7 +34,7 @@ from cell_controller.c_runtime import RUNTIME_FILES, runtime_source_dir
 from cell_controller.core.controller import CellController
 from cell_controller.core.limits import StateLimits
 from cell_tables.errors import CellMappingError, ConfigError, TableFileError
-from cell_tables.moves import EFFORT_TICKS
+from cell_tables.pipeline.moves import EFFORT_TICKS
 
 _log = logging.getLogger(__name__)
 
@@ -274,7 +274,7 @@ def export_c(tables, out_dir, name: str | None = None, checksum: str = "") -> Ex
 
 
 def main(argv=None) -> int:
-    from cell_tables.table_files import open_tables, table_meta
+    from cell_tables.pipeline.tablefile import open_tables, table_meta
 
     parser = argparse.ArgumentParser(prog="export_c", description=__doc__.split("\n\n")[0])
     parser.add_argument("--tables", required=True, help="a table file (.npz, sparse format)")
