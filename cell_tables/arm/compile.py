@@ -58,7 +58,8 @@ _SCHEMA = {
 #: before the key existed).
 _OPTIONAL = {
     "optimum": {"seeds": (str, "min_time"), "bang_bang_slack": (float, 0.03),
-                "moves": (bool, False), "moves_slack": (float, 0.005)},
+                "moves": (bool, False), "moves_slack": (float, 0.005),
+                "moves_velocity_fraction": (float, 1.0)},
     "cells": {"rest_split_levels": (list, [0, 0, 0]),
               "rest_velocity_split_levels": ((list, type(None)), None)},
     "transitions": {"max_dwell_steps": (int, 1)},
@@ -89,6 +90,7 @@ class PumaCompileConfig:
     handover_nodes_file: Path | None = None
     moves: bool = False
     moves_slack: float = 0.005
+    moves_velocity_fraction: float = 1.0
 
 
 def _check(section, value, schema, where, optional=None):
@@ -157,6 +159,9 @@ def load_puma_compile_config(path) -> PumaCompileConfig:
     for key in ("bang_bang_slack", "moves_slack"):
         if optimum[key] < 0:
             raise ConfigError(f"{path}: optimum.{key} must be ≥ 0, got {optimum[key]}")
+    if not 0 < optimum["moves_velocity_fraction"] <= 1:
+        raise ConfigError(f"{path}: optimum.moves_velocity_fraction: expected 0 < f ≤ 1 "
+                          f"instead of {optimum['moves_velocity_fraction']}")
     for key in ("position_spacing_rad", "velocity_spacing_rads", "velocity_zero_width_rads"):
         if min(getattr(spec, key)) <= 0:
             raise ConfigError(f"{path}: cells.{key} must be > 0, got {getattr(spec, key)}")
@@ -217,7 +222,8 @@ def load_puma_compile_config(path) -> PumaCompileConfig:
                              seeds=optimum["seeds"],
                              bang_bang_slack=float(optimum["bang_bang_slack"]),
                              handover_nodes_file=handover_file, moves=optimum["moves"],
-                             moves_slack=float(optimum["moves_slack"]))
+                             moves_slack=float(optimum["moves_slack"]),
+                             moves_velocity_fraction=float(optimum["moves_velocity_fraction"]))
 
 
 #: Move laws on the grid: tried with moves_slack, then this many Δt steps more each time.
@@ -232,7 +238,8 @@ def _move_law(model, solution, config):
     dt = config.options.dt_cell_s
     slack = config.moves_slack
     for _ in range(_MOVE_RETRIES + 1):
-        law = solve_bang_bang_seed(model, solution, dt, slack=slack, objective="track_optimum")
+        law = solve_bang_bang_seed(model, solution, dt, slack=slack, objective="track_optimum",
+                                   velocity_fraction=config.moves_velocity_fraction)
         if law.success:
             return law
         slack = (law.final_time_s + dt) / solution.final_time_s - 1.0 + 1e-9
@@ -241,8 +248,8 @@ def _move_law(model, solution, config):
 
 
 def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
-    """(samples (K, 6), T* per task name, move laws): the plain minimum-time OCPs,
-    re-integrated densely.
+    """(samples (K, 6), T* per task name, move laws): the plain minimum-time OCPs (torque,
+    position and velocity limits: :func:`.ocp.solve_min_time`), re-integrated densely.
 
     With ``config.seeds == "bang_bang"`` the samples are those of
     :func:`.ocp.solve_bang_bang_seed` instead (the move redone on the cells' Δt grid in
@@ -262,6 +269,8 @@ def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
                         dt=config.options.dt_cell_s)
     if config.moves:
         settings.update(moves_slack=config.moves_slack, dt=config.options.dt_cell_s)
+        if config.moves_velocity_fraction != 1.0:   # the old key without one: caches stay valid
+            settings.update(moves_velocity_fraction=config.moves_velocity_fraction)
     key = hashlib.sha256(json.dumps({**settings,
                                      "tasks": [(t.name, t.start_rad, t.target_rad)
                                                for t in tasks]}, sort_keys=True).encode()

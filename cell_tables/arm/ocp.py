@@ -32,6 +32,32 @@ _IPOPT = {"print_level": 0, "tol": 1e-9, "acceptable_tol": 1e-7, "max_iter": 300
           "sb": "yes"}
 
 
+def velocity_bounds(model, velocity_limits_rad_s=None, fraction: float = 1.0):
+    """(3,) float64 rad/s, or None: the |q̇| bound of the OCPs.
+
+    ``velocity_limits_rad_s`` None: the model's velocity limits (its URDF's ``<limit>`` or
+    their override), times ``fraction`` (< 1 keeps a move's law a margin under them). None
+    where every bound is infinite (the PUMA's speed limits overridden to none): the NLP then
+    has no velocity constraint at all, as before velocity limits were state constraints.
+    """
+    limits = getattr(model, "velocity_limits", None) if velocity_limits_rad_s is None \
+        else velocity_limits_rad_s
+    if limits is None:
+        return None
+    limits = np.broadcast_to(np.asarray(limits, float), (3,)) * float(fraction)
+    return None if not np.isfinite(limits).any() else limits
+
+
+def _bound_states(opti, X, lo, hi, velocity_limits, n):
+    """Joint positions within ``lo``, ``hi`` and, if not None, |q̇| ≤ ``velocity_limits``
+    at all ``n + 1`` nodes (infinite entries bound nothing)."""
+    opti.subject_to(opti.bounded(np.tile(lo[:, None], n + 1), X[:3, :],
+                                 np.tile(hi[:, None], n + 1)))
+    if velocity_limits is not None:
+        v = np.tile(np.asarray(velocity_limits, float)[:, None], n + 1)
+        opti.subject_to(opti.bounded(-v, X[3:, :], v))
+
+
 def _rk4(f, x, u, duration, substeps):
     """The state after ``duration`` (a number or a CasADi symbol) under the effort ``u`` held,
     by ``substeps`` classic RK4 steps of the CasADi dynamics ``f(x, u)``: the OCPs' interval."""
@@ -140,16 +166,24 @@ def max_rest_acceleration(model, grid_points=61) -> np.ndarray:
     return bound.max(axis=0)
 
 
-def min_time_lower_bound(model, start_rad, target_rad, accel_bound=None) -> float:
+def min_time_lower_bound(model, start_rad, target_rad, accel_bound=None,
+                         velocity_limits_rad_s=None) -> float:
     """A simple lower bound on T* (s): each joint alone as a double integrator.
 
-    Joint j, from rest to rest over |Δqⱼ| with |q̈ⱼ| ≤ aⱼ, needs at least 2·sqrt(|Δqⱼ|/aⱼ);
-    ``accel_bound`` (3,) defaults to :func:`max_rest_acceleration` (a rest bound: Coriolis
-    terms, which need speed, are not in it).
+    Joint j, from rest to rest over |Δqⱼ| with |q̈ⱼ| ≤ aⱼ, needs at least 2·sqrt(|Δqⱼ|/aⱼ),
+    and with |q̇ⱼ| ≤ vⱼ (``velocity_limits_rad_s``, where finite) at least
+    |Δqⱼ|/vⱼ + vⱼ/aⱼ once |Δqⱼ| > vⱼ²/aⱼ (accelerate, cruise, brake); ``accel_bound`` (3,)
+    defaults to :func:`max_rest_acceleration` (a rest bound: Coriolis terms, which need
+    speed, are not in it).
     """
     a = max_rest_acceleration(model) if accel_bound is None else np.asarray(accel_bound)
     travel = np.abs(np.asarray(target_rad, float) - np.asarray(start_rad, float))
-    return float(np.max(2.0 * np.sqrt(travel / a)))
+    bound = 2.0 * np.sqrt(travel / a)
+    if velocity_limits_rad_s is not None:
+        v = np.asarray(velocity_limits_rad_s, float)
+        cruise = np.where(np.isfinite(v) & (travel > v * v / a), travel / v + v / a, 0.0)
+        bound = np.maximum(bound, cruise)
+    return float(np.max(bound))
 
 
 def _path_guess(model, q, duration_s):
@@ -233,8 +267,9 @@ def solve_min_time(model, start_rad, target_rad, *, n_intervals=40, substeps=2,
                    ipopt_options=None, n_starts=6) -> MinTimeSolution:
     """Minimum-time rest-to-rest move of ``model`` from ``start_rad`` to ``target_rad`` (3,).
 
-    ``velocity_limits_rad_s`` (3,) optionally bounds |q̇| at the nodes (default: unbounded, as
-    the cell mapping's swath is); ``ipopt_options`` update the defaults. A failed solve is a
+    ``velocity_limits_rad_s`` (3,) bounds |q̇| at the nodes; None (the default): the model's
+    velocity limits, state constraints as the tables' (:func:`velocity_bounds`; ``np.inf``
+    drops them); ``ipopt_options`` update the defaults. A failed solve is a
     result with ``success`` False, not an exception.
 
     The OCP is not convex: on long coupled moves one warm start can end in a local optimum.
@@ -259,7 +294,9 @@ def solve_min_time(model, start_rad, target_rad, *, n_intervals=40, substeps=2,
     lo, hi = (np.asarray(v, float) for v in model.position_limits_rad)
     x0 = np.concatenate([start, np.zeros(3)])
     xf = np.concatenate([target, np.zeros(3)])
-    lower_bound = min_time_lower_bound(model, start, target)
+    velocity_limits = velocity_bounds(model, velocity_limits_rad_s)
+    lower_bound = min_time_lower_bound(model, start, target,
+                                       velocity_limits_rad_s=velocity_limits)
 
     f = casadi_dynamics(model)
     x, u, h = ca.SX.sym("x", 6), ca.SX.sym("u", 3), ca.SX.sym("h")
@@ -274,11 +311,7 @@ def solve_min_time(model, start_rad, target_rad, *, n_intervals=40, substeps=2,
     opti.subject_to(X[:, 0] == x0)
     opti.subject_to(X[:, n] == xf)
     opti.subject_to(opti.bounded(-np.tile(limits[:, None], n), U, np.tile(limits[:, None], n)))
-    opti.subject_to(opti.bounded(np.tile(lo[:, None], n + 1), X[:3, :],
-                                 np.tile(hi[:, None], n + 1)))
-    if velocity_limits_rad_s is not None:
-        v = np.tile(np.asarray(velocity_limits_rad_s, float)[:, None], n + 1)
-        opti.subject_to(opti.bounded(-v, X[3:, :], v))
+    _bound_states(opti, X, lo, hi, velocity_limits, n)
     opti.subject_to(T >= 0.5 * lower_bound)
     opti.solver("ipopt", {"expand": True, "print_time": False},
                 {**_IPOPT, **(ipopt_options or {})})
@@ -388,7 +421,7 @@ GRID_OBJECTIVES = ("bang_bang", "track_optimum")
 
 def solve_bang_bang_seed(model, solution: MinTimeSolution, interval_s: float, *,
                          slack: float = 0.03, substeps: int = 2, objective: str = "bang_bang",
-                         ipopt_options=None) -> BangBangSeed:
+                         velocity_fraction: float = 1.0, ipopt_options=None) -> BangBangSeed:
     """The move of ``solution`` redone with efforts held per ``interval_s`` (the cells' Δt),
     in N = ceil((1 + slack)·T*/Δt) steps.
 
@@ -403,8 +436,10 @@ def solve_bang_bang_seed(model, solution: MinTimeSolution, interval_s: float, *,
     an interior torque standing in for a switch between grid times), so it is the move's
     open-loop law on the grid (:mod:`cell_tables.moves`); use a small slack.
 
-    Both are subject to the same dynamics, limits and rest ends as :func:`solve_min_time`,
-    warm started from ``solution`` interpolated onto the Δt grid.
+    Both are subject to the same dynamics, limits and rest ends as :func:`solve_min_time`
+    (its velocity limits the model's times ``velocity_fraction``: < 1 keeps a law a margin
+    under them, for the plant's finer integration between the grid's nodes), warm started
+    from ``solution`` interpolated onto the Δt grid.
     """
     if objective not in GRID_OBJECTIVES:
         raise ConfigError(f"objective: expected one of {list(GRID_OBJECTIVES)} instead of "
@@ -440,8 +475,7 @@ def solve_bang_bang_seed(model, solution: MinTimeSolution, interval_s: float, *,
     opti.subject_to(X[:, 0] == x0)
     opti.subject_to(X[:, n] == xf)
     opti.subject_to(opti.bounded(-np.tile(limits[:, None], n), U, np.tile(limits[:, None], n)))
-    opti.subject_to(opti.bounded(np.tile(lo[:, None], n + 1), X[:3, :],
-                                 np.tile(hi[:, None], n + 1)))
+    _bound_states(opti, X, lo, hi, velocity_bounds(model, fraction=velocity_fraction), n)
     # Warm start: the minimum-time solution stretched onto the longer Δt grid, its efforts
     # pushed to the nearer limit for bang-bang (the objective's optimum is at the bounds).
     states = np.stack([np.interp(s_new, s_old, solution.states[:, a]) for a in range(6)], 1)

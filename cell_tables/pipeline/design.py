@@ -91,10 +91,63 @@ def sample_trajectory(model, initial_state, efforts, interval_s, step_s) -> np.n
     return np.stack(out)
 
 
-def axis_edges(samples, rest_positions, spec: SwathSpec) -> tuple:
+#: A cell cut by a limit to less than this share of its neighbour's width joins the neighbour.
+_SLIVER_SHARE = 0.3
+
+
+def state_limits(model) -> tuple:
+    """``(lo, hi)``, each (2n,) float64: the state constraints of ``model``, its joint position
+    limits (rad) then ± its velocity limits (rad/s); ±inf where it has none (the pendulum, a
+    joint without a ``<limit>``, a limit overridden to ``.inf``)."""
+    n = model.n_joints
+    lo, hi = np.full(2 * n, -np.inf), np.full(2 * n, np.inf)
+    positions = getattr(model, "position_limits_rad", None)
+    if positions is not None:
+        lo[:n], hi[:n] = (np.asarray(v, float) for v in positions)
+    velocities = getattr(model, "velocity_limits", None)
+    if velocities is not None:
+        speed = np.broadcast_to(np.asarray(velocities, float), (n,))
+        lo[n:], hi[n:] = -speed, speed
+    return lo, hi
+
+
+def within_limits(states, limits) -> np.ndarray:
+    """(...,) bool: ``states`` (..., 2n) inside the closed box ``limits`` = (lo, hi) (2n,)."""
+    lo, hi = limits
+    states = np.asarray(states, float)
+    return np.all((states >= lo) & (states <= hi), axis=-1)
+
+
+def clip_edges(edges, lo: float, hi: float) -> np.ndarray:
+    """One axis's ``edges`` ending at ``lo`` and ``hi`` where they reached beyond them.
+
+    A state beyond a limit is then outside every cell (the sink): no schedule routes through
+    it, and the cells up to the limit keep their sides (a sliver cut off by the limit, under
+    :data:`_SLIVER_SHARE` of its neighbour, joins the neighbour). Edges within the limits are
+    returned unchanged, so a model whose limits do not bind compiles as before, bit for bit.
+    """
+    edges = np.asarray(edges, float)
+    if edges[0] < lo:
+        inner = edges[edges > lo]
+        if inner.size >= 2 and inner[0] - lo < _SLIVER_SHARE * (inner[1] - inner[0]):
+            inner = inner[1:]
+        edges = np.concatenate([[lo], inner])
+    if edges[-1] > hi:
+        inner = edges[edges < hi]
+        if inner.size >= 2 and hi - inner[-1] < _SLIVER_SHARE * (inner[-1] - inner[-2]):
+            inner = inner[:-1]
+        edges = np.concatenate([inner, [hi]])
+    if edges.size < 2:
+        raise ConfigError(f"the state limits [{lo}, {hi}] leave no cell on an axis")
+    return edges
+
+
+def axis_edges(samples, rest_positions, spec: SwathSpec, limits=None) -> tuple:
     """Per-axis edges: position centres on every rest target, a rest cell at zero velocity.
 
     ``samples`` (K, 2n) set each axis's range (plus the margins); ``rest_positions`` (R, n).
+    ``limits``: ``(lo, hi)`` (2n,) state constraints (:func:`state_limits`); the edges end at
+    a limit where they would reach beyond it (:func:`clip_edges`).
     """
     samples = np.asarray(samples, float)
     rest = np.asarray(rest_positions, float)
@@ -123,6 +176,8 @@ def axis_edges(samples, rest_positions, spec: SwathSpec) -> tuple:
                            zero_width_rads=spec.velocity_zero_width_rads[j],
                            spacing_rads=spec.velocity_spacing_rads[j]), [0.0],
             _levels(spec, j, velocity=True)))
+    if limits is not None:
+        edges = [clip_edges(e, lo, hi) for e, lo, hi in zip(edges, *limits)]
     return tuple(edges)
 
 
@@ -233,11 +288,13 @@ def swath_grid(edges, samples, rest_states, spec: SwathSpec) -> SparseCellGrid:
     return grid
 
 
-def design_swath(samples, rest_states, spec: SwathSpec) -> SparseCellGrid:
-    """:func:`axis_edges` then :func:`swath_grid`: the unrefined swath."""
+def design_swath(samples, rest_states, spec: SwathSpec, limits=None) -> SparseCellGrid:
+    """:func:`axis_edges` then :func:`swath_grid`: the unrefined swath (within ``limits``,
+    ``(lo, hi)`` (2n,), if given: no cell beyond a state constraint)."""
     rest_states = np.asarray(rest_states, float)
     n = rest_states.shape[1] // 2
-    return swath_grid(axis_edges(samples, rest_states[:, :n], spec), samples, rest_states, spec)
+    return swath_grid(axis_edges(samples, rest_states[:, :n], spec, limits), samples,
+                      rest_states, spec)
 
 
 def refine_edges(grid: SparseCellGrid, flagged, *, split_fraction: float = 0.25,

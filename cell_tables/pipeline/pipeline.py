@@ -23,7 +23,8 @@ import numpy as np
 from ..errors import ConfigError
 from ..tablefile import CellMapTables
 from .cells import SparseCellGrid
-from .design import SwathSpec, design_swath, flag_cells, refine_edges, swath_grid
+from .design import (SwathSpec, design_swath, flag_cells, refine_edges, state_limits,
+                     swath_grid)
 from .growth import perturbed_starts, rollout_policy
 from .handover import settle_steps
 from .schedules import compile_exit_cost_schedules
@@ -162,7 +163,8 @@ def compile_sparse_tables(model, samples, rest_states, spec: SwathSpec,
     """
     rest_states = np.asarray(rest_states, float)
     samples = np.asarray(samples, float)
-    grid = design_swath(samples, rest_states, spec)
+    limits = state_limits(model)
+    grid = design_swath(samples, rest_states, spec, limits)
     if options.growth_rounds < 0 or options.refine_passes < 0:
         raise ConfigError(f"refine_passes and growth_rounds must be ≥ 0, got "
                           f"{options.refine_passes} and {options.growth_rounds}")
@@ -181,7 +183,7 @@ def compile_sparse_tables(model, samples, rest_states, spec: SwathSpec,
             exit_penalty_steps=options.exit_penalty_steps,
             exit_halo_cells=options.exit_halo_cells,
             halo_penalty_steps=options.halo_penalty_steps,
-            max_dwell_steps=options.max_dwell_steps)
+            max_dwell_steps=options.max_dwell_steps, state_limits=limits)
         mapped = time.perf_counter()
         sets = target_sets(grid, rest_states, options.target_position_radius_rad,
                            options.target_velocity_radius_rads,

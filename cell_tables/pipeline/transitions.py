@@ -46,7 +46,9 @@ class MappingJob:
     model: the compiler's plant model; grid: the cells; dt_cell_s, integration_step_s (s);
     unit_points: (M, d) float64 in (0, 1), the sample set scaled into each cell;
     max_dwell_steps: 1 for the one-Δt mapping, > 1 for the cell-exit mapping
-    (:func:`map_chunk`).
+    (:func:`map_chunk`); state_limits: ``(lo, hi)`` (d,) the state constraints
+    (:func:`cell_tables.pipeline.design.state_limits`), or None: a sample ending beyond one
+    goes to the sink at :data:`FORBIDDEN_COST_STEPS`, never into the halo.
     """
 
     model: Model
@@ -60,6 +62,14 @@ class MappingJob:
     exit_halo_cells: float = 0.0
     halo_penalty_steps: float = 0.0
     max_dwell_steps: int = 1
+    state_limits: tuple | None = None
+
+
+#: The cost (Δt steps) of a sample that ends beyond a state constraint (a velocity or position
+#: limit): forbidden, as :func:`exit_cost_steps` prices a state it cannot price. An input
+#: with such a sample is scheduled only where every input has one (its expected time is then
+#: ≥ this over the sample count, far above any move's).
+FORBIDDEN_COST_STEPS = 1e6
 
 
 def exit_cost_steps(states, targets, accel_rad_s2, dt_cell_s, penalty_steps) -> np.ndarray:
@@ -128,6 +138,15 @@ def _integrate_until_exit(job: MappingJob, ids, points, inputs):
     return end, cells, dwell
 
 
+def _beyond_limits(job: MappingJob, states) -> np.ndarray:
+    """(...,) bool: ``states`` (..., d) beyond the job's state constraints (all False
+    without any: the model's limits do not change its mapping)."""
+    if job.state_limits is None or not np.isfinite(np.concatenate(job.state_limits)).any():
+        return np.zeros(states.shape[:-1], bool)
+    lo, hi = job.state_limits
+    return np.any((states < lo) | (states > hi), axis=-1)
+
+
 def map_chunk(job: MappingJob, start: int, stop: int) -> ChunkMapping:
     """Centre and sample images of cells ids ``start + 1 … stop`` under every input.
 
@@ -148,11 +167,13 @@ def map_chunk(job: MappingJob, start: int, stop: int) -> ChunkMapping:
     end, cells, dwell = _integrate_until_exit(job, ids, points, inputs)
     n_samples = job.unit_points.shape[0]
     n_halo = np.zeros(cells.shape[:2], np.int64)                       # (n, U)
+    forbidden = _beyond_limits(job, end[:, :, 1:])                      # (n, U, M) bool
     if job.exit_halo_cells > 0:
         # A sample just outside the swath lands in the nearest boundary cell (plus a
         # penalty): the tube's boundary then behaves as if the tube went on, instead of the
-        # exit bound dominating the policy of a thin tube's surface cells.
-        where = np.nonzero(cells[:, :, 1:] == SINK)
+        # exit bound dominating the policy of a thin tube's surface cells. Not beyond a
+        # limit: the tube does not go on there.
+        where = np.nonzero((cells[:, :, 1:] == SINK) & ~forbidden)
         if where[0].size:
             near = grid.nearest_cells(end[:, :, 1:][where], job.exit_halo_cells)
             samples_end = cells[:, :, 1:]                               # a view: written
@@ -164,7 +185,7 @@ def map_chunk(job: MappingJob, start: int, stop: int) -> ChunkMapping:
     probs = np.pad(probs, ((0, 0), (0, 0), (0, pad)))
     exit_cost = None
     if job.exit_targets is not None:
-        out = cells[:, :, 1:] == SINK                                   # (n, U, M)
+        out = (cells[:, :, 1:] == SINK) & ~forbidden                    # (n, U, M)
         exit_cost = np.zeros(out.shape[:2] + (job.exit_targets.shape[0],), np.float64)
         where = np.nonzero(out)
         if where[0].size:
@@ -172,6 +193,9 @@ def map_chunk(job: MappingJob, start: int, stop: int) -> ChunkMapping:
                                    job.exit_accel_rad_s2, job.dt_cell_s,
                                    job.exit_penalty_steps)              # (k, T)
             np.add.at(exit_cost, (where[0], where[1]), cost)
+        if forbidden.any():
+            count = forbidden.sum(axis=-1)                              # (n, U)
+            exit_cost += (FORBIDDEN_COST_STEPS * count)[..., None]
         exit_cost = ((exit_cost + job.halo_penalty_steps * n_halo[..., None]) / n_samples
                      ).astype(np.float32)
     return ChunkMapping(start=start, image=cells[:, :, 0].astype(np.int32),
@@ -185,7 +209,8 @@ def compute_transitions(model: Model, grid: SparseCellGrid, *, dt_cell_s: float,
                         chunk_cells: int = 2048, scheduler=None, workers=None,
                         progress: bool = True, exit_targets=None, exit_accel_rad_s2=None,
                         exit_penalty_steps: float = 0.0, exit_halo_cells: float = 0.0,
-                        halo_penalty_steps: float = 0.0, max_dwell_steps: int = 1):
+                        halo_penalty_steps: float = 0.0, max_dwell_steps: int = 1,
+                        state_limits=None):
     """(TransitionTable, exit_cost, dwell_steps) of ``grid`` (centre images + Sobol
     generalized mapping).
 
@@ -195,6 +220,8 @@ def compute_transitions(model: Model, grid: SparseCellGrid, *, dt_cell_s: float,
     ``halo_penalty_steps`` each (:meth:`SparseCellGrid.nearest_cells`). ``max_dwell_steps``
     > 1: the cell-exit mapping (:func:`map_chunk`); ``dwell_steps`` (n_cells + 1, U)
     float32 is each transition's mean duration in Δt steps (all 1 for the one-Δt mapping).
+    ``state_limits`` ``(lo, hi)`` (d,): samples ending beyond them are forbidden
+    (:data:`FORBIDDEN_COST_STEPS` each, in ``exit_cost``; no halo).
 
     Peak memory per chunk ~ chunk_cells · U · (1 + M) · d · 8 bytes times the ~10 temporaries
     of an RK4 step; the assembled table holds (N + 1) · U · K_max ids and probabilities.
@@ -216,7 +243,9 @@ def compute_transitions(model: Model, grid: SparseCellGrid, *, dt_cell_s: float,
                      exit_penalty_steps=float(exit_penalty_steps),
                      exit_halo_cells=float(exit_halo_cells),
                      halo_penalty_steps=float(halo_penalty_steps),
-                     max_dwell_steps=int(max_dwell_steps))
+                     max_dwell_steps=int(max_dwell_steps),
+                     state_limits=None if state_limits is None else tuple(
+                         np.asarray(v, float) for v in state_limits))
     chunks = run_chunks(map_chunk, job, chunk_ranges(grid.n_cells, chunk_cells),
                         scheduler=scheduler, workers=workers, progress=progress,
                         label="transitions")

@@ -1,0 +1,51 @@
+# Node parameters of the PUMA 560 (joints 1–3) run (ROS 2 params-file format), used by
+# `bringup --robot puma560` and by the in-process loop of the benchmark.
+# tables_file / tasks_file are given on the command line (bringup --tables/--tasks).
+sim_plant:
+  ros__parameters:
+    model_kind: serial_arm
+    model_config: ur5.yaml         # its model section: the URDF, active joints, the locked wrist
+    initial_position: [-0.25, -1.6, 1.3]  # ready_up: the tour's first start, at rest
+    initial_velocity: [0.0, 0.0, 0.0]
+    publish_period_s: 0.01         # = controller period = the tables' Δt (0.01 s)
+    integration_step_s: 0.001
+    command_timeout_s: 0.1
+    lockstep_timeout_s: 1.0
+cell_controller:
+  ros__parameters:
+    controller_period_s: 0.01
+    policy: generalized            # the sparse tables hold expected-time schedules only
+    state_timeout_s: 0.5
+    # A lost move (the state left the thin 6-D tube) goes on to the target under fine
+    # motion, whose law reaches it from anywhere in the joint range; the task is then
+    # reported as recovered (no arrival through the cells).
+    on_lost: target
+    # A deviation from a compiled move (the measured cell not the anticipated one, ±2
+    # steps): fine motion takes the arm to the target from there. The cell schedules from a
+    # deviation (move_deviation: cells) switch on the cells' sides and hand over moving;
+    # under the mismatch that settled later (median 1.49 against 1.38).
+    move_deviation: fine_motion
+fine_motion:
+  ros__parameters:
+    # A proximate time-optimal servo per joint through the inverse dynamics (the braking
+    # curve of each joint's usable acceleration, computed torque with these gains near the
+    # target; α = 2·kp/kd² = 0.89 ≤ 1). With the compiled moves the arm is handed over at
+    # rest on the target (plant = model) or at a deviation (move_deviation: fine_motion);
+    # from a deviation under a mismatched plant (2 kg payload + friction) it settles sooner
+    # than the rollout servo (settled/T* median 1.38 against 1.45, benchmark --only puma
+    # runs both alone too).
+    # observer_time_constant_s: the servo's disturbance observer
+    # (cell_controller.core.disturbance_observer; negative or absent: off). Off here: under
+    # the mismatch it settled later (shipped set, median 1.750 everywhere / 1.391 on joints
+    # within 0.03 rad of the target, against 1.380 off), because the unknown payload's
+    # inertia enters the estimate as −ΔM q̈ and flips at the switch to braking; with
+    # friction alone it helps (1.299 → 1.248).
+    law: time_optimal_servo
+    kp: [6400.0, 6400.0, 6400.0]   # 1/s²
+    kd: [120.0, 120.0, 120.0]      # 1/s
+    settle_position_tol_rad: 0.03   # the settle box of the analysis and the benchmark
+    settle_velocity_tol_rads: 0.05
+    hold_on_start: true
+task_planner:
+  ros__parameters:
+    wall_timeout_s: 60.0
