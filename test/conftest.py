@@ -51,10 +51,11 @@ PUMA_START = (-0.2, 1.0, -1.2)
 PUMA_NEAR = (-0.1, 1.1, -1.1)
 
 
-def compile_small_puma_swath(samples, rest_states, **options):
+def compile_small_puma_swath(samples, rest_states, *, model=None, **options):
     """Sparse PUMA tables around ``samples`` (K, 6) with rest targets ``rest_states`` (R, 6):
     0.1 rad / 2 rad/s cells, a one-cell tube, 4 Sobol samples, no refinement (about a
-    thousand cells, seconds; no OCP). ``options``: other :class:`SparseCompileOptions`."""
+    thousand cells, seconds; no OCP). ``model``: another arm (default :func:`puma_model`);
+    ``options``: other :class:`SparseCompileOptions`."""
     from cell_tables.pipeline.design import SwathSpec
     from cell_tables.pipeline.pipeline import SparseCompileOptions, compile_sparse_tables
 
@@ -63,7 +64,8 @@ def compile_small_puma_swath(samples, rest_states, **options):
     options = SparseCompileOptions(integration_step_s=0.005, n_samples=4, refine_passes=0,
                                    progress=False, workers=0,
                                    **{"target_position_radius_rad": (0.05,) * 3, **options})
-    return compile_sparse_tables(puma_model(), samples, rest_states, spec, options)[0]
+    return compile_sparse_tables(puma_model() if model is None else model, samples,
+                                 rest_states, spec, options)[0]
 
 
 def write_puma_compile_config(tmp_path, cells=None, *, without_optional=False, **optimum):

@@ -178,15 +178,21 @@ class RolloutServoController(TimeOptimalServoController):
         states = simulate(fast.model, np.repeat(states, n_candidates, axis=0),
                           candidates.reshape(-1, n), gains.period_s, gains.rollout_step_s)
         tolerance = self._tolerance
+        limits = self._velocity_limits
+        too_fast = np.zeros(len(states), bool)
         inside = []
         for _ in range(int(gains.horizon_steps)):
             inside.append(np.all(np.abs(states - target) <= tolerance, axis=1))
+            if limits is not None:
+                too_fast |= np.any(np.abs(states[:, n:]) > limits, axis=1)
             effort = fast.efforts((states[:, :n], states[:, n:]), (target[:n], target[n:]))
             states = simulate(fast.model, states, effort, gains.period_s, gains.rollout_step_s)
         inside.append(np.all(np.abs(states - target) <= tolerance, axis=1))
         # Settled at period k: inside from k to the horizon's end.
         stays = np.flip(np.cumprod(np.flip(np.array(inside), 0), 0), 0).astype(bool)
         settle_step = np.where(stays.any(axis=0), np.argmax(stays, axis=0), len(inside))
+        # A rollout beyond a velocity limit is never better than any within them.
+        settle_step = np.where(too_fast, len(inside) + 1, settle_step)
         return np.argmin(settle_step.reshape(n_states, n_candidates), axis=1)   # first on ties
 
 

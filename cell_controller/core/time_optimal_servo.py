@@ -85,7 +85,8 @@ class TimeOptimalServoGains:
     accelerations); negative (the default): no observer, the law as above.
     ``observer_zone_rad`` (rad): d̂ is compensated only on the joints within this error of
     the target (inf: everywhere; the estimate is updated everywhere). ``period_s`` (s):
-    the controller period, the observer's Δt (set from the tables' Δt by
+    the controller period, the observer's Δt and the horizon of the velocity guard
+    (:meth:`TimeOptimalServoController.limit_velocity`) (set from the tables' Δt by
     :func:`~cell_controller.core.fine_motion_laws.with_period`).
     """
 
@@ -148,6 +149,11 @@ class TimeOptimalServoController(FineMotionController):
         self._split_dynamics = all(callable(getattr(model, name, None)) for name in
                                    ("mass_matrix", "bias_effort", "friction_effort"))
         self._fused_request = fused
+        # |q̇| ≤ the model's velocity limits (state constraints of the tables, the OCP and the
+        # plant's URDF): None where every joint's is infinite (the PUMA as shipped).
+        limits = np.broadcast_to(np.asarray(getattr(model, "velocity_limits", np.inf), float),
+                                 (n,))
+        self._velocity_limits = limits.copy() if np.isfinite(limits).any() else None
         self._observer = None
         if gains.observer_time_constant_s >= 0.0:
             self._observer = DisturbanceObserver(n, DisturbanceObserverSettings(
@@ -174,6 +180,13 @@ class TimeOptimalServoController(FineMotionController):
         """Set ``_kernels`` (or None) and the packed parameters for them, per ``fused``."""
         self._kernels = None
         if self._fused_request is False:
+            return
+        if self._velocity_limits is not None:
+            # The fused kernel has no velocity guard (:meth:`limit_velocity`): the numpy path.
+            if self._fused_request:
+                raise ConfigError(f"{type(self).__name__}: fused: the fused kernel has no "
+                                  f"velocity limits; the model has "
+                                  f"{tuple(self._velocity_limits)} rad/s")
             return
         kernel_model = self._kernel_model()
         kernels = (fused_kernels(kernel_model) if self.gains.coupling_bound == "none"
@@ -282,7 +295,29 @@ class TimeOptimalServoController(FineMotionController):
         curve = np.where(magnitude <= linear_zone, (k1 / k2) * magnitude,
                          np.sqrt(2.0 * self._alpha * braking * magnitude) - braking / k2)
         target_velocity = np.sign(error) * curve
+        if self._velocity_limits is not None:
+            # The reference speed saturated at the limit: a far target is approached at it.
+            target_velocity = np.clip(target_velocity, -self._velocity_limits,
+                                      self._velocity_limits)
         return np.clip(k2 * (target_velocity - velocity), -accel_down, accel_up)
+
+    #: The share of a velocity limit :meth:`limit_velocity` keeps free: the effort is held for
+    #: a period while M(q) and h(q, q̇) change, so the acceleration is not the planned one
+    #: (on the UR5 a period planned to end at the limit ended 0.35 % past it).
+    VELOCITY_GUARD_MARGIN = 0.01
+
+    def limit_velocity(self, qdd, qd):
+        """(..., n) rad/s²: ``qdd`` clipped so that one period at it keeps |q̇ + q̈·period| ≤ (1 −
+        :data:`VELOCITY_GUARD_MARGIN`) ×
+        the velocity limits (a joint beyond its limit is brought back within a period);
+        ``qdd`` itself without velocity limits. The fine motion's share of honouring the
+        limits as state constraints: the loop gain k2·period > 1 would otherwise overshoot a
+        saturated reference speed."""
+        if self._velocity_limits is None:
+            return qdd
+        limits = (1.0 - self.VELOCITY_GUARD_MARGIN) * self._velocity_limits
+        period = self.gains.period_s
+        return np.clip(qdd, (-limits - qd) / period, (limits - qd) / period)
 
     # ----------------------------------------------------------------- the law
     @property
@@ -318,8 +353,9 @@ class TimeOptimalServoController(FineMotionController):
         error = q_ref - q
         bias = bias - np.where(np.abs(error) <= self.gains.observer_zone_rad, disturbance, 0.0)
         accel_up, accel_down = self.usable_accelerations(mass, bias)
-        qdd = self.desired_acceleration(q_ref - q, qd - qd_ref, accel_up, accel_down)
-        effort = np.asarray(self.model.saturate(mass @ qdd + bias), float)
+        qdd = self.limit_velocity(
+            self.desired_acceleration(q_ref - q, qd - qd_ref, accel_up, accel_down), qd)
+        effort = np.asarray(self._saturated(mass @ qdd, bias), float)
         self._observer.commanded(effort)
         return effort
 
@@ -329,8 +365,27 @@ class TimeOptimalServoController(FineMotionController):
         (q, qd), (q_ref, qd_ref) = state, target
         mass, bias = self.dynamics_at(q, qd)
         accel_up, accel_down = self.usable_accelerations(mass, bias)
-        qdd = self.desired_acceleration(q_ref - q, qd - qd_ref, accel_up, accel_down)
-        return self.model.saturate(np.einsum("...ij,...j->...i", mass, qdd) + bias)
+        qdd = self.limit_velocity(
+            self.desired_acceleration(q_ref - q, qd - qd_ref, accel_up, accel_down), qd)
+        return self._saturated(np.einsum("...ij,...j->...i", mass, qdd), bias)
+
+    def _saturated(self, push, bias):
+        """(..., n) N·m: the effort M q̈ + h (``push`` = M q̈, ``bias`` = h) within the limits.
+
+        Without velocity limits each joint is clipped on its own (the law as it always was).
+        With them the acceleration is scaled as a whole, τ = h + s·M q̈ with the largest
+        s ∈ [0, 1] inside the limits: a joint clipped alone changes, through M, the other
+        joints' accelerations, and one period of that carried the UR5's elbow 15 % past its
+        limit; scaled, every joint's acceleration stays within :meth:`limit_velocity`'s
+        bounds (they hold 0 while |q̇| ≤ the limit)."""
+        if self._velocity_limits is None:
+            return self.model.saturate(push + bias)
+        limits = np.asarray(self.model.effort_limits, float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            room = np.where(push > 0, (limits - bias) / push,
+                            np.where(push < 0, (-limits - bias) / push, np.inf))
+        scale = np.clip(np.min(room, axis=-1), 0.0, 1.0)
+        return self.model.saturate(bias + scale[..., None] * push)
 
 
 __all__ = ["COUPLING_BOUNDS", "MIN_USABLE_ACCELERATION_RADS2", "TimeOptimalServoController",

@@ -232,6 +232,8 @@ def plan_straight_line(model, start_q, target_q, *, torque_margin=DEFAULT_TORQUE
     model : cell_tables.models.Model
         Needs ``inverse_dynamics(q, qd, qdd)``, ``effort_limits`` and ``n_joints`` (e.g.
         :class:`cell_tables.serial_arm.SerialArm`); friction as :func:`_line_friction` allows.
+        Its ``velocity_limits`` (rad/s, where finite) bound the line's joint speeds
+        (:class:`toppra.constraint.JointVelocityConstraint`).
     start_q, target_q : array_like, shape (n,)
         Rest positions, rad.
     torque_margin : float, optional
@@ -284,8 +286,16 @@ def plan_straight_line(model, start_q, target_q, *, torque_margin=DEFAULT_TORQUE
     constraint = _batched_torque_constraint()(
         rigid_inverse_dynamics, np.stack([-limit, limit], axis=1), fs_coef,
         discretization_scheme=toppra.constraint.DiscretizationType.Interpolation)
+    constraints = [constraint]
+    speed = np.broadcast_to(np.asarray(getattr(model, "velocity_limits", np.inf), float), (n,))
+    if np.isfinite(speed).any():
+        # The model's velocity limits, as the cells and the OCP honour them (infinite
+        # entries are left out of toppra's bounds: a joint without a limit is unbounded).
+        bound = np.where(np.isfinite(speed), speed, 1e9)
+        constraints.append(toppra.constraint.JointVelocityConstraint(
+            np.stack([-bound, bound], axis=1)))
     grid = np.linspace(0.0, 1.0, int(grid_points))
-    algorithm = toppra.algorithm.TOPPRA([constraint], path, gridpoints=grid,
+    algorithm = toppra.algorithm.TOPPRA(constraints, path, gridpoints=grid,
                                         solver_wrapper="seidel")
     sdd, sd, _ = algorithm.compute_parameterization(0.0, 0.0)
     plan_time = time.perf_counter() - started

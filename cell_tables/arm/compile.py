@@ -242,7 +242,9 @@ def _move_law(model, solution, config):
                                    velocity_fraction=config.moves_velocity_fraction)
         if law.success:
             return law
-        slack = (law.final_time_s + dt) / solution.final_time_s - 1.0 + 1e-9
+        # One Δt step more: the slack whose ceil((1 + slack)·T*/Δt) is exactly that count
+        # (a slack rounded up by a hair would skip a step).
+        slack = (law.final_time_s + 0.5 * dt) / solution.final_time_s - 1.0
     raise ConfigError(f"{config.source}: the move law of {solution.task_name} failed "
                       f"({law.solver_status}) up to {law.final_time_s:.3f} s")
 
