@@ -191,6 +191,30 @@ def _plant_params(items) -> dict:
     return overrides
 
 
+def arm_plant_overrides(meta: dict, tasks) -> dict:
+    """sim_plant's ``model_config`` and ``initial_position`` for an arm's tables (``meta``,
+    :func:`table_meta`): the compile config the tables name (``info.source``) where it still
+    gives the tables' model, and the first move's start of the arm task file ``tasks``. So a
+    new arm runs on any arm's node parameters (the UR5's): the plant is the tables' robot,
+    at the tour's start. {} for other tables, or where the config is gone or changed."""
+    from cell_tables.arm import load_puma_tasks
+    from cell_tables.models import model_from_config, model_from_file
+
+    model = meta.get("model", {})
+    source = (meta.get("info") or {}).get("source")
+    if model.get("kind") != "serial_arm" or not source or not Path(source).is_file():
+        return {}
+    try:
+        config = Path(source).resolve()
+        tables_model = model_from_config(model["kind"], model["params"])
+        if model_from_file(config).params() != tables_model.params():
+            return {}
+        first = load_puma_tasks(tasks, tables_model.position_limits_rad).tasks[0]
+    except CellMappingError:
+        return {}
+    return {"model_config": str(config), "initial_position": list(first.start_rad)}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="bringup", description=__doc__.split("\n\n")[0])
     parser.add_argument("--tables", type=Path, required=True)
@@ -218,13 +242,15 @@ def main(argv=None) -> int:
                              "(SingleThreadedExecutor)")
     args = parser.parse_args(argv)
     try:
-        model = table_meta(args.tables)["model"]
+        meta = table_meta(args.tables)
+        model = meta["model"]
         robot = robot_name(model["kind"], model["params"])
         overrides = _plant_params(args.plant_param)
     except (CellMappingError, KeyError, TypeError) as exc:
         print(f"bringup: error: {exc}", file=sys.stderr)
         return 2
     tasks = args.tasks or tasks_file(robot)
+    overrides = {**arm_plant_overrides(meta, tasks), **overrides}
     if args.plant_mass_kg is not None:
         overrides["model.mass_kg"] = args.plant_mass_kg
     if args.plant_friction_nms is not None:

@@ -267,10 +267,20 @@ def _assert_fused_is_the_numpy_path(plant, gains, *, seed, n_states):
 
 def test_the_fused_kernel_serves_any_three_joint_arm():
     # The UR5 (its vendored URDF, the wrist locked): a closed form nobody here wrote, fused
-    # the same way; oracle as above, the numpy path.
+    # the same way; oracle as above, the numpy path. Its velocity limits overridden to none:
+    # the kernel has no velocity guard, so a model with limits takes the numpy path (below).
     from cell_tables.models import model_from_file
-    _assert_fused_is_the_numpy_path(model_from_file("robots/ur5.yaml").with_params(**FRICTION),
-                                    TimeOptimalServoGains(), seed=22, n_states=200)
+    ur5 = model_from_file("robots/ur5.yaml").with_params(**FRICTION,
+                                                         velocity_limits_rads=(np.inf,) * 3)
+    _assert_fused_is_the_numpy_path(ur5, TimeOptimalServoGains(), seed=22, n_states=200)
+
+
+def test_velocity_limits_take_the_numpy_path():
+    from cell_tables.models import model_from_file
+    ur5 = model_from_file("robots/ur5.yaml")
+    assert not TimeOptimalServoController(ur5).fused
+    with pytest.raises(ConfigError, match="velocity limits"):
+        TimeOptimalServoController(ur5, fused=True)
 
 
 def test_only_the_closed_form_with_coupling_none_is_fused(arm):

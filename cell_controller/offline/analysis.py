@@ -138,6 +138,12 @@ class RunReport:
     limit_violations: int
     settle_position_tol_rad: float
     settle_velocity_tol_rads: float
+    # The state constraints (with the model's limits): peak |q̇| per joint over the recorded
+    # states, its share of the velocity limit, and the states beyond a velocity or position
+    # limit (expected: none).
+    peak_speed_rads: list | None = None
+    velocity_limits_rads: list | None = None
+    state_limit_violations: int = 0
 
     def _ratios(self):
         """(arrival/T*, settled/T*) per task with a T*; ∞ where it did not arrive / settle."""
@@ -215,6 +221,13 @@ class RunReport:
                          + f" (|τ| < {SIGN_DEADBAND:g} τmax counts as no sign)")
         lines.append(f"peak commanded effort {self.peak_command} N·m (limits "
                      f"{self.effort_limits}); limit violations: {self.limit_violations}")
+        if self.peak_speed_rads is not None:
+            share = [f"{p / v:.3f}" if np.isfinite(v) else "–"
+                     for p, v in zip(self.peak_speed_rads, self.velocity_limits_rads)]
+            lines.append(f"peak |q̇| {self.peak_speed_rads} rad/s (limits "
+                         f"{self.velocity_limits_rads}; peak/limit {', '.join(share)}); "
+                         f"states beyond a velocity or position limit: "
+                         f"{self.state_limit_violations}")
         return "\n".join(lines)
 
     def to_dict(self):
@@ -381,7 +394,25 @@ def analyse(run: RunData, effort_limits, *, settle_position_tol_rad=0.03,
     return RunReport(tasks=tasks, peak_command=np.round(commanded, 4).tolist(),
                      effort_limits=limits.tolist(), limit_violations=violations,
                      settle_position_tol_rad=settle_position_tol_rad,
-                     settle_velocity_tol_rads=settle_velocity_tol_rads)
+                     settle_velocity_tol_rads=settle_velocity_tol_rads,
+                     **_state_limits_report(run, model))
+
+
+def _state_limits_report(run: RunData, model) -> dict:
+    """RunReport's state-constraint fields for ``run`` on ``model``'s limits ({} without a
+    model with velocity limits, or without states)."""
+    speeds = getattr(model, "velocity_limits", None)
+    if speeds is None or not run.velocity.size:
+        return {}
+    speeds = np.broadcast_to(np.asarray(speeds, float), run.velocity.shape[1:])
+    beyond = np.any(np.abs(run.velocity) > speeds, axis=1)
+    positions = getattr(model, "position_limits_rad", None)
+    if positions is not None:
+        lo, hi = (np.asarray(v, float) for v in positions)
+        beyond |= np.any((run.position < lo) | (run.position > hi), axis=1)
+    return {"peak_speed_rads": np.round(np.abs(run.velocity).max(axis=0), 4).tolist(),
+            "velocity_limits_rads": speeds.tolist(),
+            "state_limit_violations": int(beyond.sum())}
 
 
 def _projected_boxes(tables, axes, anticipated):

@@ -258,15 +258,45 @@ def servo_factory(model, law, settings):
     return lambda: FineMotionOnly(model, gains)
 
 
+def compiled_with(tables) -> tuple:
+    """(node parameters file, task file) the arm's ``tables`` were compiled with, each a
+    Path or None: the hand-over's nodes file and the tasks file, both beside the compile
+    config the tables name (``info``: ``source``, ``handover.nodes_file``, ``tasks_file``).
+    A robot is its config and task file: its node parameters come from where it was
+    compiled, not from a list of robots."""
+    from pathlib import Path
+
+    info = tables.info or {}
+    folder = Path(info["source"]).parent if info.get("source") else None
+
+    def beside(name):
+        path = None if folder is None or not name else folder / name
+        return path if path is not None and path.is_file() else None
+
+    return (beside((info.get("handover") or {}).get("nodes_file")),
+            beside(info.get("tasks_file")))
+
+
 def puma_peer_runs(tables, moves, optimum, switches, plants, settings, *, peers=PEERS,
-                   cells: bool = True, details=None) -> list:
+                   cells: bool = True, details=None, nodes_file=None) -> list:
     """:class:`PeerRun` of this package (``cells``) and of each of ``peers`` on each of
     ``plants`` (label → model), in the same loop. The computed-torque peer is tuned on the
-    model first; the TOPP-RA peer runs without a torque margin and with its documented one."""
+    model first; the TOPP-RA peer runs without a torque margin and with its documented one.
+    ``nodes_file``: the node parameters of the cells' fine motion and move deviation (None:
+    those shipped for the robot, :func:`cell_tables.resources.nodes_params_file`)."""
     from cell_controller.offline import toppra_peer
+    from cell_controller.offline.closed_loop import (fine_motion_gains_from_nodes_config,
+                                                     move_deviation_from_nodes_config)
 
     model = tables.model
-    factories = [("cell mapping (this package)", cell_mapping_factory(tables, "generalized"))
+    gains = deviation = None
+    if nodes_file is not None:
+        gains = with_period(fine_motion_gains_from_nodes_config(nodes_file, model=model),
+                            settings.controller_period_s)
+        deviation = move_deviation_from_nodes_config(nodes_file, model=model)
+    factories = [("cell mapping (this package)",
+                  cell_mapping_factory(tables, "generalized", gains,
+                                       settings.controller_period_s, deviation))
                  ] if cells else []
     if "toppra" in peers:
         # Two torque margins, as a user would tune it: none (the fastest plan, best when the
@@ -337,11 +367,14 @@ def bench_puma(tables_path, *, tasks_file=None, window_s=2.0, json_out=None, pee
     if unknown:
         raise ConfigError(f"peers: unknown {unknown}; expected some of {list(PEERS)}")
     from cell_tables.arm import load_puma_tasks
-    from cell_tables.resources import benchmark_mismatch
+    from cell_tables.resources import benchmark_mismatch, robot_name
     from cell_tables.table_files import open_tables
 
     tables = open_tables(tables_path)
     model = tables.model
+    robot = robot_name(model.kind, model.params())
+    nodes_file, compiled_tasks = compiled_with(tables)
+    tasks_file = tasks_file or compiled_tasks
     moves = moves_of(load_puma_tasks(tasks_file, model.position_limits_rad))
     compiled = np.asarray(tables.target_states, float)
     foreign = [m.name for m in moves
@@ -349,7 +382,7 @@ def bench_puma(tables_path, *, tasks_file=None, window_s=2.0, json_out=None, pee
     if foreign:
         raise ConfigError(f"{tables_path}: no compiled target for the moves {foreign} of "
                           f"{tasks_file or 'the shipped task set'}: compile the tables for "
-                          f"that task file (compile_tables --config config/puma560.yaml --tasks)")
+                          f"that task file (compile_tables --config CONFIG --tasks)")
     solved = optimal_times(model, moves, with_switches=True)
     usable = [i for i, (t, _) in enumerate(solved) if t is not None]
     moves = [moves[i] for i in usable]
@@ -357,25 +390,25 @@ def bench_puma(tables_path, *, tasks_file=None, window_s=2.0, json_out=None, pee
     switches = [solved[i][1] for i in usable]
     settings = LoopSettings(window_s=window_s)
     plants = {"plant = model": model}
-    if mismatch:
+    if mismatch and benchmark_mismatch(robot):       # a robot without one: the model alone
         plants["2 kg payload + published friction, unmodelled"] = model.with_params(
-            **benchmark_mismatch("puma560"))
+            **benchmark_mismatch(robot))
     rows, details = [], {"tasks": [m.name for m in moves], "t_star_s": optimum,
                          "optimum_switches": [w.tolist() for w in switches]}
     timings = table_timings(tables_path, tables)
     details["timings"] = timings
-    rows.append(("PUMA table file: open_tables (validated, checksummed), "
+    rows.append((f"{robot} table file: open_tables (validated, checksummed), "
                  f"{tables.grid.n_cells} cells",
                  f"{timings['load_best_s'] * 1e3:.1f} ms best, median "
                  f"{timings['load_median_s'] * 1e3:.1f} ms", "≤ 100 ms"))
-    rows.append(("PUMA decision (CellController.decide, 6-D, "
+    rows.append((f"{robot} decision (CellController.decide, 6-D, "
                  f"{timings['decide_states']} seeded swath states)",
                  f"median {timings['decide_median_us']:.1f} µs, p90 "
                  f"{timings['decide_p90_us']:.1f} µs", "≤ 10 µs median"))
-    rows.append(("PUMA optimum (CasADi OCP): sign changes per joint and move",
+    rows.append((f"{robot} optimum (CasADi OCP): sign changes per joint and move",
                  _changes_text([w for w in switches]), "(reference)"))
     for run in puma_peer_runs(tables, moves, optimum, switches, plants, settings,
-                              peers=peers, details=details):
+                              peers=peers, details=details, nodes_file=nodes_file):
         cells = run.controller.startswith("cell")
         rows.append(peer_row(run, "median ≤ 1.10, worst ≤ 1.20 (plant = model); mismatch "
                              "12/12, median ≤ 1.25; sign changes ≤ optimum + 1 / + 3"
@@ -387,7 +420,7 @@ def bench_puma(tables_path, *, tasks_file=None, window_s=2.0, json_out=None, pee
 
 
 __all__ = ["FineMotionOnly", "Move", "PEERS", "PEER_OMEGAS", "PeerRun", "Timed", "bench_puma",
-           "computed_torque_factory", "moves_of", "optimal_times", "peer_row",
+           "compiled_with", "computed_torque_factory", "moves_of", "optimal_times", "peer_row",
            "peers_beside_run",
            "puma_peer_runs", "run_peer", "servo_factory", "table_timings",
            "tune_computed_torque"]

@@ -29,6 +29,7 @@ from ..moves import compile_moves
 from ..pipeline.design import SwathSpec, sample_trajectory
 from ..pipeline.pipeline import SparseCompileOptions, compile_sparse_tables
 from ..pipeline.tablefile import save_sparse_tables
+from ..resources import robot_name
 from .tasks import load_puma_tasks
 
 _log = logging.getLogger(__name__)
@@ -59,7 +60,7 @@ _SCHEMA = {
 _OPTIONAL = {
     "optimum": {"seeds": (str, "min_time"), "bang_bang_slack": (float, 0.03),
                 "moves": (bool, False), "moves_slack": (float, 0.005),
-                "moves_velocity_fraction": (float, 1.0)},
+                "moves_velocity_fraction": (float, 1.0), "n_starts": (int, 6)},
     "cells": {"rest_split_levels": (list, [0, 0, 0]),
               "rest_velocity_split_levels": ((list, type(None)), None)},
     "transitions": {"max_dwell_steps": (int, 1)},
@@ -91,6 +92,7 @@ class PumaCompileConfig:
     moves: bool = False
     moves_slack: float = 0.005
     moves_velocity_fraction: float = 1.0
+    n_starts: int = 6
 
 
 def _check(section, value, schema, where, optional=None):
@@ -159,6 +161,8 @@ def load_puma_compile_config(path) -> PumaCompileConfig:
     for key in ("bang_bang_slack", "moves_slack"):
         if optimum[key] < 0:
             raise ConfigError(f"{path}: optimum.{key} must be ≥ 0, got {optimum[key]}")
+    if optimum["n_starts"] < 1:
+        raise ConfigError(f"{path}: optimum.n_starts must be ≥ 1, got {optimum['n_starts']}")
     if not 0 < optimum["moves_velocity_fraction"] <= 1:
         raise ConfigError(f"{path}: optimum.moves_velocity_fraction: expected 0 < f ≤ 1 "
                           f"instead of {optimum['moves_velocity_fraction']}")
@@ -223,7 +227,8 @@ def load_puma_compile_config(path) -> PumaCompileConfig:
                              bang_bang_slack=float(optimum["bang_bang_slack"]),
                              handover_nodes_file=handover_file, moves=optimum["moves"],
                              moves_slack=float(optimum["moves_slack"]),
-                             moves_velocity_fraction=float(optimum["moves_velocity_fraction"]))
+                             moves_velocity_fraction=float(optimum["moves_velocity_fraction"]),
+                             n_starts=optimum["n_starts"])
 
 
 #: Move laws on the grid: tried with moves_slack, then this many Δt steps more each time.
@@ -260,7 +265,7 @@ def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
     returned too, name → efforts (N, 3) N·m, and its trajectory is added to the samples, so
     the swath holds every step of it; without, the laws are ``{}``.
 
-    With ``cache_dir`` the result is kept in ``puma560_ocp_<hash>.npz`` there (the hash covers
+    With ``cache_dir`` the result is kept in ``<robot>_ocp_<hash>.npz`` there (the hash covers
     the model, the tasks and the OCP settings), since the 12 solves take about a minute.
     """
     model = config.model
@@ -271,13 +276,17 @@ def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
                         dt=config.options.dt_cell_s)
     if config.moves:
         settings.update(moves_slack=config.moves_slack, dt=config.options.dt_cell_s)
-        if config.moves_velocity_fraction != 1.0:   # the old key without one: caches stay valid
-            settings.update(moves_velocity_fraction=config.moves_velocity_fraction)
+    # The old key without the newer settings at their defaults: caches stay valid.
+    if config.moves and config.moves_velocity_fraction != 1.0:
+        settings.update(moves_velocity_fraction=config.moves_velocity_fraction)
+    if config.n_starts != 6:
+        settings.update(n_starts=config.n_starts)
     key = hashlib.sha256(json.dumps({**settings,
                                      "tasks": [(t.name, t.start_rad, t.target_rad)
                                                for t in tasks]}, sort_keys=True).encode()
                          ).hexdigest()[:16]
-    cache = None if cache_dir is None else Path(cache_dir) / f"puma560_ocp_{key}.npz"
+    robot = robot_name(model.kind, model.params())
+    cache = None if cache_dir is None else Path(cache_dir) / f"{robot}_ocp_{key}.npz"
     if cache is not None and cache.is_file():
         with np.load(cache) as archive:
             names = archive["names"].tolist()
@@ -288,7 +297,8 @@ def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
 
     samples, t_star, laws = [], {}, {}
     for task in tasks:
-        solution = solve_task(model, task, n_intervals=config.n_intervals)
+        solution = solve_task(model, task, n_intervals=config.n_intervals,
+                              n_starts=config.n_starts)
         if not solution.success:
             raise ConfigError(f"{config.source}: the minimum-time OCP of {task.name} failed "
                               f"({solution.solver_status})")
