@@ -14,10 +14,11 @@ model:
     payload_link: link_3         # a payload (payload_kg, 0 here) sits at the wrist centre,
     payload_com_m: [0.0, 0.0, 0.4318]  # d4 along z3 of link 3's DH frame
     # The URDF carries the published load-side speed limits (1.92, 1.51, 2.40 rad/s). These
-    # tables and their OCP optimum (T*) have always assumed none: full ±τmax bang-bang inputs
-    # cannot hold a speed limit (a speed-limited optimum needs interior torques on its
-    # constrained arcs), and the shipped moves reach ~5 rad/s. So no speed limit here, until
-    # the tables honour velocity limits as state constraints (issue 17, target 4).
+    # tables and their OCP optimum (T*) have always assumed none, and the shipped moves reach
+    # ~5 rad/s. Finite limits would be state constraints of the OCP, the swath, the
+    # transitions and fine motion, held by the compiled moves' interior torques (as the
+    # UR5's are, config/ur5.yaml, docs/your_arm.md); kept off here so that the PUMA's
+    # results stay comparable with every earlier measurement.
     velocity_limits_rads: [.inf, .inf, .inf]
     # Effort and position limits: the URDF's <limit> (AKB86 torques, ±160°, −45…225°, −225…45°).
   evaluation: closed_form_numba  # closed_form (numpy) or closed_form_numba (the same source, numba)

@@ -229,3 +229,28 @@ def test_another_arm_is_a_config_and_a_task_file(tmp_path):
     assert np.allclose(model.acceleration(q, qd, tau), reference.acceleration(q, qd, tau),
                        rtol=1e-10, atol=1e-10)
     assert len(load_puma_tasks(config.tasks_file, model.position_limits_rad).tasks) == 12
+
+
+def test_bringup_and_benchmark_take_the_arm_from_its_tables(tmp_path):
+    """The plant and the benchmark's node parameters come from where the tables were
+    compiled (their info), so another arm needs no node file of its own."""
+    from types import SimpleNamespace
+
+    from cell_controller.offline.puma_benchmark import compiled_with
+    from sim_plant.bringup import arm_plant_overrides
+
+    model = ur5_model()
+    source = str(CONFIG / "ur5.yaml")
+    meta = {"model": {"kind": model.kind, "params": model.params()},
+            "info": {"source": source, "tasks_file": "ur5_tasks.yaml",
+                     "handover": {"nodes_file": "ur5_nodes.yaml"}}}
+    overrides = arm_plant_overrides(meta, CONFIG / "ur5_tasks.yaml")
+    assert overrides == {"model_config": str(Path(source).resolve()),
+                         "initial_position": list(UR5_START)}
+    changed = dict(meta, model={"kind": model.kind,
+                                "params": {**model.params(), "armature_kgm2": [0.1] * 3}})
+    assert arm_plant_overrides(changed, CONFIG / "ur5_tasks.yaml") == {}   # not that model
+    assert arm_plant_overrides({"model": {"kind": "pendulum", "params": {}}}, None) == {}
+    tables = SimpleNamespace(info=meta["info"])
+    assert compiled_with(tables) == (CONFIG / "ur5_nodes.yaml", CONFIG / "ur5_tasks.yaml")
+    assert compiled_with(SimpleNamespace(info={})) == (None, None)
