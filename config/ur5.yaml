@@ -26,10 +26,6 @@ optimum:
   # need interior torques, which no ±τmax input holds, so the tube follows the optimum and
   # the compiled moves (below) supply those torques.
   seeds: min_time
-  # Warm starts per OCP (default 6): on this set all 6 found the same T* on every move, and
-  # the compile's 10-minute budget is the OCPs' half; the run's T* (analysis, benchmark)
-  # is solved again from all 6.
-  n_starts: 2
   moves: true
   moves_slack: 0.005
   # The move laws keep 0.5 % under the velocity limits: they are solved at the Δt grid's
