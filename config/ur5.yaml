@@ -61,7 +61,9 @@ schedules:
   exit_halo_cells: 1.5
   halo_penalty_steps: 2.0
 refinement:
-  passes: 1
+  # None: the compiled moves carry every move (12 of 12 through the nodes either way), and
+  # a refinement pass (130 180 cells against 83 846) costs ~4 of the compile's 10 minutes.
+  passes: 0
   split_fraction: 0.2
 growth:
   rounds: 0

@@ -60,7 +60,7 @@ _SCHEMA = {
 _OPTIONAL = {
     "optimum": {"seeds": (str, "min_time"), "bang_bang_slack": (float, 0.03),
                 "moves": (bool, False), "moves_slack": (float, 0.005),
-                "moves_velocity_fraction": (float, 1.0), "n_starts": (int, 6)},
+                "moves_velocity_fraction": (float, 1.0)},
     "cells": {"rest_split_levels": (list, [0, 0, 0]),
               "rest_velocity_split_levels": ((list, type(None)), None)},
     "transitions": {"max_dwell_steps": (int, 1)},
@@ -92,7 +92,6 @@ class PumaCompileConfig:
     moves: bool = False
     moves_slack: float = 0.005
     moves_velocity_fraction: float = 1.0
-    n_starts: int = 6
 
 
 def _check(section, value, schema, where, optional=None):
@@ -161,8 +160,6 @@ def load_puma_compile_config(path) -> PumaCompileConfig:
     for key in ("bang_bang_slack", "moves_slack"):
         if optimum[key] < 0:
             raise ConfigError(f"{path}: optimum.{key} must be ≥ 0, got {optimum[key]}")
-    if optimum["n_starts"] < 1:
-        raise ConfigError(f"{path}: optimum.n_starts must be ≥ 1, got {optimum['n_starts']}")
     if not 0 < optimum["moves_velocity_fraction"] <= 1:
         raise ConfigError(f"{path}: optimum.moves_velocity_fraction: expected 0 < f ≤ 1 "
                           f"instead of {optimum['moves_velocity_fraction']}")
@@ -227,8 +224,7 @@ def load_puma_compile_config(path) -> PumaCompileConfig:
                              bang_bang_slack=float(optimum["bang_bang_slack"]),
                              handover_nodes_file=handover_file, moves=optimum["moves"],
                              moves_slack=float(optimum["moves_slack"]),
-                             moves_velocity_fraction=float(optimum["moves_velocity_fraction"]),
-                             n_starts=optimum["n_starts"])
+                             moves_velocity_fraction=float(optimum["moves_velocity_fraction"]))
 
 
 #: Move laws on the grid: tried with moves_slack, then this many Δt steps more each time.
@@ -279,8 +275,6 @@ def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
     # The old key without the newer settings at their defaults: caches stay valid.
     if config.moves and config.moves_velocity_fraction != 1.0:
         settings.update(moves_velocity_fraction=config.moves_velocity_fraction)
-    if config.n_starts != 6:
-        settings.update(n_starts=config.n_starts)
     key = hashlib.sha256(json.dumps({**settings,
                                      "tasks": [(t.name, t.start_rad, t.target_rad)
                                                for t in tasks]}, sort_keys=True).encode()
@@ -297,8 +291,7 @@ def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
 
     samples, t_star, laws = [], {}, {}
     for task in tasks:
-        solution = solve_task(model, task, n_intervals=config.n_intervals,
-                              n_starts=config.n_starts)
+        solution = solve_task(model, task, n_intervals=config.n_intervals)
         if not solution.success:
             raise ConfigError(f"{config.source}: the minimum-time OCP of {task.name} failed "
                               f"({solution.solver_status})")
