@@ -47,8 +47,8 @@ class MappingJob:
     unit_points: (M, d) float64 in (0, 1), the sample set scaled into each cell;
     max_dwell_steps: 1 for the one-Δt mapping, > 1 for the cell-exit mapping
     (:func:`map_chunk`); state_limits: ``(lo, hi)`` (d,) the state constraints
-    (:func:`cell_tables.pipeline.design.state_limits`), or None: a sample ending beyond one
-    goes to the sink at :data:`FORBIDDEN_COST_STEPS`, never into the halo.
+    (:func:`cell_tables.pipeline.design.state_limits`; None: none). A sample ending beyond
+    them goes to the sink at :data:`FORBIDDEN_COST_STEPS`, never into the halo.
     """
 
     model: Model
