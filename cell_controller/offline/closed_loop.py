@@ -529,13 +529,15 @@ class CellMappingLoop:
     has_handoff = True
 
     def __init__(self, tables, policy: str, gains=None, controller_period_s: float = 0.01,
-                 move_deviation: str | None = None):
-        # The robot's params file is read once here, not at every task's reset.
+                 move_deviation: str | None = None, nodes_file=None):
+        # The robot's params file (``nodes_file``, default the one shipped for the tables'
+        # robot) is read once here, not at every task's reset.
         self.tables, self.policy = tables, policy
-        self.gains = gains or fine_motion_gains_from_nodes_config(model=tables.model)
-        self.on_lost = on_lost_from_nodes_config(model=tables.model)
+        model = tables.model
+        self.gains = gains or fine_motion_gains_from_nodes_config(nodes_file, model=model)
+        self.on_lost = on_lost_from_nodes_config(nodes_file, model=model)
         self.move_deviation = move_deviation or move_deviation_from_nodes_config(
-            model=tables.model)
+            nodes_file, model=model)
         self.controller_period_s = controller_period_s
         self.decision_ns = []
         self.decision_states = []
@@ -571,9 +573,10 @@ class CellMappingLoop:
 
 
 def cell_mapping_factory(tables, policy, gains=None, controller_period_s=0.01,
-                         move_deviation=None):
+                         move_deviation=None, nodes_file=None):
     """A factory of :class:`CellMappingLoop` for :func:`run_tasks`."""
-    return lambda: CellMappingLoop(tables, policy, gains, controller_period_s, move_deviation)
+    return lambda: CellMappingLoop(tables, policy, gains, controller_period_s, move_deviation,
+                                   nodes_file)
 
 
 # -------------------------------------------------------------------- a task list, as bringup

@@ -282,21 +282,14 @@ def puma_peer_runs(tables, moves, optimum, switches, plants, settings, *, peers=
     """:class:`PeerRun` of this package (``cells``) and of each of ``peers`` on each of
     ``plants`` (label → model), in the same loop. The computed-torque peer is tuned on the
     model first; the TOPP-RA peer runs without a torque margin and with its documented one.
-    ``nodes_file``: the node parameters of the cells' fine motion and move deviation (None:
-    those shipped for the robot, :func:`cell_tables.resources.nodes_params_file`)."""
+    ``nodes_file``: the node parameters of the cells' nodes (fine motion, on_lost,
+    move_deviation; None: those shipped for the robot,
+    :func:`cell_tables.resources.nodes_params_file`)."""
     from cell_controller.offline import toppra_peer
-    from cell_controller.offline.closed_loop import (fine_motion_gains_from_nodes_config,
-                                                     move_deviation_from_nodes_config)
 
     model = tables.model
-    gains = deviation = None
-    if nodes_file is not None:
-        gains = with_period(fine_motion_gains_from_nodes_config(nodes_file, model=model),
-                            settings.controller_period_s)
-        deviation = move_deviation_from_nodes_config(nodes_file, model=model)
     factories = [("cell mapping (this package)",
-                  cell_mapping_factory(tables, "generalized", gains,
-                                       settings.controller_period_s, deviation))
+                  cell_mapping_factory(tables, "generalized", nodes_file=nodes_file))
                  ] if cells else []
     if "toppra" in peers:
         # Two torque margins, as a user would tune it: none (the fastest plan, best when the
