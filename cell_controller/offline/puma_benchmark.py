@@ -182,15 +182,15 @@ def _changes_text(rows) -> str:
     return f"{np.median(flat):g} / {int(np.max(flat))}"
 
 
-def peer_row(run: PeerRun, target: str) -> tuple:
-    """(what, result, target) of one :class:`PeerRun` for the benchmark table."""
+def peer_row(run: PeerRun, target: str, robot: str = "PUMA") -> tuple:
+    """(what, result, target) of one :class:`PeerRun` of ``robot`` for the benchmark table."""
     cells = run.controller.startswith("cell")
     how = (f"; {run.arrived_through_cells} arrived through the cells, {run.recovered} handed "
            f"to fine motion at a loss or a deviation; gross-motion sign changes "
            f"{_changes_text(run.gross_sign_changes)}" if cells else "")
     excess = ("-" if run.excess_median is None
               else f"{run.excess_median:+g} / {run.excess_worst:+d}")
-    return (f"PUMA {run.plant}: {run.controller}",
+    return (f"{robot} {run.plant}: {run.controller}",
             f"settled {run.settled.count}/{run.settled.n_tasks}; settled/T* median "
             f"{run.settled.median:.3f}, worst {run.settled.worst:.3f}; arrival/T* median "
             f"{run.arrival.median:.3f}; sign changes per joint and move (to settled) median / "
@@ -405,7 +405,7 @@ def bench_puma(tables_path, *, tasks_file=None, window_s=2.0, json_out=None, pee
         cells = run.controller.startswith("cell")
         rows.append(peer_row(run, "median ≤ 1.10, worst ≤ 1.20 (plant = model); mismatch "
                              "12/12, median ≤ 1.25; sign changes ≤ optimum + 1 / + 3"
-                             if cells else "(peer)"))
+                             if cells else "(peer)", robot))
         details.setdefault("runs", []).append(_jsonable_run(run))
     if json_out is not None:
         json_out.update(details)
