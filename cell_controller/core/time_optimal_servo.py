@@ -307,9 +307,9 @@ class TimeOptimalServoController(FineMotionController):
     VELOCITY_GUARD_MARGIN = 0.01
 
     def limit_velocity(self, qdd, qd):
-        """(..., n) rad/s²: ``qdd`` clipped so that one period at it keeps |q̇ + q̈·period| ≤ (1 −
-        :data:`VELOCITY_GUARD_MARGIN`) ×
-        the velocity limits (a joint beyond its limit is brought back within a period);
+        """(..., n) rad/s²: ``qdd`` clipped so that one period at it keeps |q̇ + q̈·period|
+        ≤ (1 − :data:`VELOCITY_GUARD_MARGIN`) × the velocity limits (a joint beyond its
+        limit is brought back within a period);
         ``qdd`` itself without velocity limits. The fine motion's share of honouring the
         limits as state constraints: the loop gain k2·period > 1 would otherwise overshoot a
         saturated reference speed."""
