@@ -254,3 +254,19 @@ def test_bringup_and_benchmark_take_the_arm_from_its_tables(tmp_path):
     tables = SimpleNamespace(info=meta["info"])
     assert compiled_with(tables) == (CONFIG / "ur5_nodes.yaml", CONFIG / "ur5_tasks.yaml")
     assert compiled_with(SimpleNamespace(info={})) == (None, None)
+
+
+def test_run_analysis_counts_states_beyond_the_limits():
+    from types import SimpleNamespace
+
+    from cell_controller.offline.analysis import _state_limits_report
+
+    model = ur5_model()
+    velocity = np.array([[0.0, 1.0, -3.0], [3.1, -3.15, 0.0], [0.0, 0.0, 3.2]])
+    position = np.array([[0.0, -1.6, 1.3], [0.0, -1.6, 3.3], [0.0, -1.6, 1.3]])
+    report = _state_limits_report(SimpleNamespace(velocity=velocity, position=position), model)
+    assert report["peak_speed_rads"] == [3.1, 3.15, 3.2]
+    assert report["velocity_limits_rads"] == [3.15] * 3
+    assert report["state_limit_violations"] == 2          # q3 beyond π, then q̇3 beyond 3.15
+    assert _state_limits_report(SimpleNamespace(velocity=velocity, position=position),
+                                None) == {}
