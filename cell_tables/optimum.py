@@ -11,7 +11,7 @@ two arcs gives the switch angle in closed form,
 
 and each arc's time is ``∫ dθ / θ̇(θ)`` with ``θ̇²/2`` from the same energy balance, by quadrature
 after the substitution ``θ = θ_end ± s²`` that removes the singularity at the rest endpoint.
-Nothing here uses the cell design's sampled trajectories (:mod:`cell_tables.design`), which
+Nothing here uses the cell design's sampled trajectories (:mod:`cell_tables.swath_samples`), which
 round the switch to their 2 ms sampling grid.
 
 Independent checks (used by the tests; slower):

@@ -29,7 +29,7 @@ from ..pipeline.design import SwathSpec, sample_trajectory
 from ..pipeline.moves import compile_moves
 from ..pipeline.pipeline import SparseCompileOptions, compile_sparse_tables
 from ..pipeline.tablefile import save_sparse_tables
-from ..resources import check_keys
+from ..resources import check_keys, robot_name
 from .tasks import load_puma_tasks
 
 _log = logging.getLogger(__name__)
@@ -59,7 +59,8 @@ _SCHEMA = {
 #: before the key existed).
 _OPTIONAL = {
     "optimum": {"seeds": (str, "min_time"), "bang_bang_slack": (float, 0.03),
-                "moves": (bool, False), "moves_slack": (float, 0.005)},
+                "moves": (bool, False), "moves_slack": (float, 0.005),
+                "moves_velocity_fraction": (float, 1.0)},
     "cells": {"rest_split_levels": (list, [0, 0, 0]),
               "rest_velocity_split_levels": ((list, type(None)), None)},
     "transitions": {"max_dwell_steps": (int, 1)},
@@ -90,6 +91,7 @@ class PumaCompileConfig:
     handover_nodes_file: Path | None = None
     moves: bool = False
     moves_slack: float = 0.005
+    moves_velocity_fraction: float = 1.0
 
 
 def _check(section, value, schema, where, optional=None):
@@ -152,6 +154,9 @@ def load_puma_compile_config(path) -> PumaCompileConfig:
     for key in ("bang_bang_slack", "moves_slack"):
         if optimum[key] < 0:
             raise ConfigError(f"{path}: optimum.{key} must be ≥ 0, got {optimum[key]}")
+    if not 0 < optimum["moves_velocity_fraction"] <= 1:
+        raise ConfigError(f"{path}: optimum.moves_velocity_fraction: expected 0 < f ≤ 1 "
+                          f"instead of {optimum['moves_velocity_fraction']}")
     for key in ("position_spacing_rad", "velocity_spacing_rads", "velocity_zero_width_rads"):
         if min(getattr(spec, key)) <= 0:
             raise ConfigError(f"{path}: cells.{key} must be > 0, got {getattr(spec, key)}")
@@ -212,7 +217,8 @@ def load_puma_compile_config(path) -> PumaCompileConfig:
                              seeds=optimum["seeds"],
                              bang_bang_slack=float(optimum["bang_bang_slack"]),
                              handover_nodes_file=handover_file, moves=optimum["moves"],
-                             moves_slack=float(optimum["moves_slack"]))
+                             moves_slack=float(optimum["moves_slack"]),
+                             moves_velocity_fraction=float(optimum["moves_velocity_fraction"]))
 
 
 #: Move laws on the grid: tried with moves_slack, then this many Δt steps more each time.
@@ -227,17 +233,20 @@ def _move_law(model, solution, config):
     dt = config.options.dt_cell_s
     slack = config.moves_slack
     for _ in range(_MOVE_RETRIES + 1):
-        law = solve_bang_bang_seed(model, solution, dt, slack=slack, objective="track_optimum")
+        law = solve_bang_bang_seed(model, solution, dt, slack=slack, objective="track_optimum",
+                                   velocity_fraction=config.moves_velocity_fraction)
         if law.success:
             return law
-        slack = (law.final_time_s + dt) / solution.final_time_s - 1.0 + 1e-9
+        # One Δt step more: the slack whose ceil((1 + slack)·T*/Δt) is exactly that count
+        # (a slack rounded up by a hair would skip a step).
+        slack = (law.final_time_s + 0.5 * dt) / solution.final_time_s - 1.0
     raise ConfigError(f"{config.source}: the move law of {solution.task_name} failed "
                       f"({law.solver_status}) up to {law.final_time_s:.3f} s")
 
 
 def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
-    """(samples (K, 6), T* per task name, move laws): the plain minimum-time OCPs,
-    re-integrated densely.
+    """(samples (K, 6), T* per task name, move laws): the plain minimum-time OCPs (torque,
+    position and velocity limits: :func:`.ocp.solve_min_time`), re-integrated densely.
 
     With ``config.seeds == "bang_bang"`` the samples are those of
     :func:`.ocp.solve_bang_bang_seed` instead (the move redone on the cells' Δt grid in
@@ -246,7 +255,7 @@ def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
     returned too, name → efforts (N, 3) N·m, and its trajectory is added to the samples, so
     the swath holds every step of it; without, the laws are ``{}``.
 
-    With ``cache_dir`` the result is kept in ``puma560_ocp_<hash>.npz`` there (the hash covers
+    With ``cache_dir`` the result is kept in ``<robot>_ocp_<hash>.npz`` there (the hash covers
     the model, the tasks and the OCP settings), since the 12 solves take about a minute.
     """
     model = config.model
@@ -257,11 +266,15 @@ def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
                         dt=config.options.dt_cell_s)
     if config.moves:
         settings.update(moves_slack=config.moves_slack, dt=config.options.dt_cell_s)
+    # The old key without the newer settings at their defaults: caches stay valid.
+    if config.moves and config.moves_velocity_fraction != 1.0:
+        settings.update(moves_velocity_fraction=config.moves_velocity_fraction)
     key = hashlib.sha256(json.dumps({**settings,
                                      "tasks": [(t.name, t.start_rad, t.target_rad)
                                                for t in tasks]}, sort_keys=True).encode()
                          ).hexdigest()[:16]
-    cache = None if cache_dir is None else Path(cache_dir) / f"puma560_ocp_{key}.npz"
+    robot = robot_name(model.kind, model.params())
+    cache = None if cache_dir is None else Path(cache_dir) / f"{robot}_ocp_{key}.npz"
     if cache is not None and cache.is_file():
         with np.load(cache) as archive:
             names = archive["names"].tolist()
