@@ -8,7 +8,10 @@ Where the tables hold a compiled move (:mod:`cell_tables.pipeline.moves`) from t
 first planned in, the schedule is that move's open-loop law on the Δt grid: step k's effort
 while the measured cell is the k-th anticipated one, the target handed over at its last step;
 a deviation replans from the cell schedules, which take over for the rest of the move, or
-(``move_deviation="fine_motion"``) hands the target to fine motion.
+(``move_deviation="fine_motion"``) hands the target to fine motion. With ``move_tracking``
+(:mod:`cell_controller.core.move_tracking`) a step's effort is corrected towards the move's
+reference state, and the move goes on while the error stays in the tracking tube, step by
+step in time, instead of while the cell is the anticipated one.
 """
 
 from __future__ import annotations
@@ -104,6 +107,13 @@ class CellController:
         is). ``"nominal"``: the simple-cell-mapping minimum-time schedules of the paper, with
         their switch bookkeeping (compiled only with ``schedules.nominal: true``).
 
+    move_tracking : MoveTracking or None
+        Track the compiled moves (:class:`~cell_controller.core.move_tracking.MoveTracking`:
+        the feed-forward corrected by computed torque towards each step's reference state,
+        the move left when the error leaves the tube). None (default): open loop, as
+        compiled, while the measured cell is the anticipated one. Needs tables whose moves
+        carry their reference states (format 6 on).
+
     move_deviation : {"cells", "fine_motion"}
         What a deviation from a compiled move does (:data:`MOVE_DEVIATIONS`): ``"cells"``
         replans from the cell schedules; ``"fine_motion"`` ends the gross motion with a
@@ -136,7 +146,7 @@ class CellController:
     APPROACH_TOLERANCE_RAD = 0.006
 
     def __init__(self, tables: CellMapTables, policy: str = "generalized", *,
-                 move_deviation: str = "cells"):
+                 move_deviation: str = "cells", move_tracking=None):
         if move_deviation not in self.MOVE_DEVIATIONS:
             raise ConfigError(f"move_deviation: expected one of {list(self.MOVE_DEVIATIONS)} "
                               f"instead of {move_deviation!r}")
@@ -170,6 +180,15 @@ class CellController:
         self._moves = tables.moves if policy == "generalized" else None
         # Each move's efforts as floats once, here: a step is then one comparison and a list
         # index, no arithmetic.
+        self.move_tracking = move_tracking
+        if move_tracking is not None and self._moves is not None \
+                and not self._moves.has_reference:
+            raise ConfigError("move_tracking: the tables' compiled moves have no reference "
+                              "states (compiled before table format 6); recompile them")
+        # Per move its reference states as tuples, for the tracked steps (empty untracked).
+        self._move_references = [] if self._moves is None or move_tracking is None else [
+            [tuple(row) for row in self._moves.reference_states(m).tolist()]
+            for m in range(self._moves.n_moves)]
         self._move_steps = [] if self._moves is None else [
             ([tuple(row) for row in tables.moves.efforts_nm(m, tables.model.effort_limits)
               .tolist()],
@@ -331,13 +350,17 @@ class CellController:
             if move is not None:
                 self._planned, self._move = True, move
                 self.moves_started += 1
-                return self._move_decision(cell, Event.PLANNED)
+                return self._move_decision(cell, Event.PLANNED, state)
         if self._move is not None:
-            cells, k = self._move_steps[self._move][1], self._move_step
-            for step in self._resync_order(k, len(cells)):
-                if cells[step] == cell:
-                    self._move_step = step
-                    return self._move_decision(cell, Event.ON_PLAN)
+            if self.move_tracking is not None:
+                if self._in_tracking_tube(state):
+                    return self._move_decision(cell, Event.ON_PLAN, state)
+            else:
+                cells, k = self._move_steps[self._move][1], self._move_step
+                for step in self._resync_order(k, len(cells)):
+                    if cells[step] == cell:
+                        self._move_step = step
+                        return self._move_decision(cell, Event.ON_PLAN)
             self.move_deviations += 1
             self.lost_move_step = self._move_step
             _log.debug("compiled move %d left at step %d in cell %d", self._move,
@@ -384,14 +407,22 @@ class CellController:
             order.extend(s for s in (k - offset, k + offset) if 0 <= s < n_cells)
         return order
 
+    def _in_tracking_tube(self, state) -> bool:
+        """A tracked move: is ``state`` within the tube around the reference of the step due
+        now (after its last step: at its end, handed over whatever the error)?"""
+        references = self._move_references[self._move]
+        k = self._move_step
+        return k >= len(references) or self.move_tracking.inside(references[k], state)
+
     def _arrive(self, cell) -> Decision:
         self.phase = Phase.ARRIVED
         self._reset_plan()
         self._slot = None
         return self._decision(Event.ARRIVED, None, cell, SINK, 0)
 
-    def _move_decision(self, cell, event) -> Decision:
-        """Step ``self._move_step`` of the compiled move, whose anticipated cell ``cell`` is."""
+    def _move_decision(self, cell, event, state=None) -> Decision:
+        """Step ``self._move_step`` of the compiled move, whose anticipated cell ``cell`` is
+        (tracked: its effort corrected towards the step's reference from ``state``)."""
         efforts, cells = self._move_steps[self._move]
         k = self._move_step
         if k == len(efforts):                     # its last step done, in the target's cell
@@ -399,8 +430,12 @@ class CellController:
         self._move_step = k + 1
         self.phase = Phase.MOVING
         nominal = tuple(cells) if event is Event.PLANNED else ()
+        effort = efforts[k]
+        if self.move_tracking is not None:
+            effort = self.move_tracking.effort(self.tables.model, effort,
+                                               self._move_references[self._move][k], state)
         return self._decision(event, MOVE_STEP, cell, cells[k + 1], len(efforts) - k, nominal,
-                              efforts[k])
+                              effort)
 
     def _decision(self, event, u, cell, anticipated, steps, nominal=(), effort=None):
         # Positional: the hot path (keyword arguments cost measurably here).

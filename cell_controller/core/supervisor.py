@@ -243,12 +243,13 @@ class Supervisor:
 
     @classmethod
     def from_tables(cls, tables, policy: str = "generalized", controller_period_s=None,
-                    **kwargs) -> "Supervisor":
+                    *, move_tracking=None, **kwargs) -> "Supervisor":
         """A supervisor over a fresh :class:`CellController` (``controller_period_s``
-        defaults to Δt: one command per decision, as an in-process closed loop wants)."""
+        defaults to Δt: one command per decision, as an in-process closed loop wants;
+        ``move_tracking`` as the controller takes it)."""
         period = tables.dt_cell_s if controller_period_s is None else controller_period_s
-        return cls(CellController(tables, policy), StateLimits.from_tables(tables), period,
-                   **kwargs)
+        return cls(CellController(tables, policy, move_tracking=move_tracking),
+                   StateLimits.from_tables(tables), period, **kwargs)
 
     # ----------------------------------------------------------------- settings
     @staticmethod
@@ -272,7 +273,8 @@ class Supervisor:
             raise ConfigError(f"policy: can change only between targets (target "
                               f"{self.pending.target_id if self.pending else self.target_id} "
                               f"is in effect or pending)")
-        core = CellController(self.core.tables, policy, move_deviation=self.move_deviation)
+        core = CellController(self.core.tables, policy, move_deviation=self.move_deviation,
+                              move_tracking=self.core.move_tracking)
 
         def apply():
             self.core = core

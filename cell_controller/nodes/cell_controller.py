@@ -41,6 +41,7 @@ from trajectory_msgs.msg import JointTrajectory
 from cell_controller.core.controller import CellController
 from cell_controller.core.joint_io import StateError, state_from_named
 from cell_controller.core.limits import StateLimits
+from cell_controller.core.move_tracking import MOVE_TRACKING_PARAMETERS, MoveTracking
 from cell_controller.core.period_budget import PeriodBudget, freeze_heap
 from cell_controller.core.supervisor import (STATUS_KEYS, Command, Handoff, ReleaseRequest, Status,
                                              Supervisor)
@@ -105,8 +106,12 @@ class CellControllerNode(Node):
                                     "the anticipated one): replan through the cell schedules "
                                     "(cells) or hand fine motion the target (fine_motion; "
                                     "needs on_lost: target)", read_only=True)
+        tracking = MoveTracking.from_parameters(*(
+            rc.declare(self, name, default, description, read_only=True)
+            for name, default, description in MOVE_TRACKING_PARAMETERS))
         self.executor_kind = rc.declare_executor(self)
-        self.supervisor = Supervisor(CellController(self.tables, policy),
+        self.supervisor = Supervisor(CellController(self.tables, policy,
+                                                    move_tracking=tracking),
                                      StateLimits.from_tables(self.tables),
                                      self.controller_period_s, state_timeout_s=state_timeout_s,
                                      release_retry_s=release_retry_s, on_lost=on_lost,

@@ -280,6 +280,10 @@ def run_tasks(controller, plants, tasks, settings: LoopSettings = LoopSettings()
 
 
 # ------------------------------------------------------------------- this package's controller
+#: A default meaning "as the robot's params file says" where None is a value (no tracking).
+_FROM_NODES_CONFIG = object()
+
+
 def _node_params(node_name, path=None, model=None) -> dict:
     """The ``ros__parameters`` of ``node_name`` in a params file (by default the file shipped
     for ``model``'s robot, :func:`cell_tables.resources.nodes_params_file`)."""
@@ -302,6 +306,13 @@ def on_lost_from_nodes_config(path=None, model=None) -> str:
 def move_deviation_from_nodes_config(path=None, model=None) -> str:
     """cell_controller's ``move_deviation`` in a params file (default ``cells``)."""
     return _node_params("cell_controller", path, model).get("move_deviation", "cells")
+
+
+def move_tracking_from_nodes_config(path=None, model=None):
+    """cell_controller's move tracking in a params file (None: the moves open loop)."""
+    from cell_controller.core.move_tracking import move_tracking_from_parameters
+
+    return move_tracking_from_parameters(_node_params("cell_controller", path, model))
 
 
 def fine_motion_gains_from_nodes_config(path=None, model=None):
@@ -453,12 +464,15 @@ class InProcessNodes:
 
     def __init__(self, tables, policy: str = "generalized", gains=None,
                  controller_period_s: float = 0.01, hold_on_start: bool = True,
-                 on_lost: str | None = None, move_deviation: str | None = None):
+                 on_lost: str | None = None, move_deviation: str | None = None,
+                 move_tracking=_FROM_NODES_CONFIG):
         from cell_controller.core.supervisor import Supervisor
 
+        if move_tracking is _FROM_NODES_CONFIG:
+            move_tracking = move_tracking_from_nodes_config(model=tables.model)
         self.supervisor = Supervisor.from_tables(
             tables, policy, controller_period_s, state_timeout_s=math.inf,
-            release_retry_s=math.inf,
+            release_retry_s=math.inf, move_tracking=move_tracking,
             on_lost=on_lost or on_lost_from_nodes_config(model=tables.model),
             move_deviation=move_deviation or move_deviation_from_nodes_config(
                 model=tables.model))
@@ -529,8 +543,10 @@ class CellMappingLoop:
     has_handoff = True
 
     def __init__(self, tables, policy: str, gains=None, controller_period_s: float = 0.01,
-                 move_deviation: str | None = None):
+                 move_deviation: str | None = None, move_tracking=_FROM_NODES_CONFIG):
         # The robot's params file is read once here, not at every task's reset.
+        self.move_tracking = (move_tracking_from_nodes_config(model=tables.model)
+                              if move_tracking is _FROM_NODES_CONFIG else move_tracking)
         self.tables, self.policy = tables, policy
         self.gains = gains or fine_motion_gains_from_nodes_config(model=tables.model)
         self.on_lost = on_lost_from_nodes_config(model=tables.model)
@@ -545,7 +561,8 @@ class CellMappingLoop:
         self.target_state = tuple(float(x) for x in target_state)
         self.nodes = InProcessNodes(self.tables, self.policy, self.gains,
                                     self.controller_period_s, on_lost=self.on_lost,
-                                    move_deviation=self.move_deviation)
+                                    move_deviation=self.move_deviation,
+                                    move_tracking=self.move_tracking)
         self.nodes.target(0, self.target_state, "task")
         self.handoff_time_s = None
         self.recovery_time_s = None
@@ -571,9 +588,11 @@ class CellMappingLoop:
 
 
 def cell_mapping_factory(tables, policy, gains=None, controller_period_s=0.01,
-                         move_deviation=None):
-    """A factory of :class:`CellMappingLoop` for :func:`run_tasks`."""
-    return lambda: CellMappingLoop(tables, policy, gains, controller_period_s, move_deviation)
+                         move_deviation=None, move_tracking=_FROM_NODES_CONFIG):
+    """A factory of :class:`CellMappingLoop` for :func:`run_tasks` (``move_tracking``: the
+    robot's params file's by default, None for open-loop moves)."""
+    return lambda: CellMappingLoop(tables, policy, gains, controller_period_s, move_deviation,
+                                   move_tracking)
 
 
 # -------------------------------------------------------------------- a task list, as bringup

@@ -59,7 +59,8 @@ _SCHEMA = {
 #: before the key existed).
 _OPTIONAL = {
     "optimum": {"seeds": (str, "min_time"), "bang_bang_slack": (float, 0.03),
-                "moves": (bool, False), "moves_slack": (float, 0.005)},
+                "moves": (bool, False), "moves_slack": (float, 0.005),
+                "moves_effort_margin": (float, 0.0)},
     "cells": {"rest_split_levels": (list, [0, 0, 0]),
               "rest_velocity_split_levels": ((list, type(None)), None)},
     "transitions": {"max_dwell_steps": (int, 1)},
@@ -90,6 +91,7 @@ class PumaCompileConfig:
     handover_nodes_file: Path | None = None
     moves: bool = False
     moves_slack: float = 0.005
+    moves_effort_margin: float = 0.0
 
 
 def _check(section, value, schema, where, optional=None):
@@ -152,6 +154,9 @@ def load_puma_compile_config(path) -> PumaCompileConfig:
     for key in ("bang_bang_slack", "moves_slack"):
         if optimum[key] < 0:
             raise ConfigError(f"{path}: optimum.{key} must be ≥ 0, got {optimum[key]}")
+    if not 0.0 <= optimum["moves_effort_margin"] < 1.0:
+        raise ConfigError(f"{path}: optimum.moves_effort_margin must be in [0, 1), got "
+                          f"{optimum['moves_effort_margin']}")
     for key in ("position_spacing_rad", "velocity_spacing_rads", "velocity_zero_width_rads"):
         if min(getattr(spec, key)) <= 0:
             raise ConfigError(f"{path}: cells.{key} must be > 0, got {getattr(spec, key)}")
@@ -212,7 +217,8 @@ def load_puma_compile_config(path) -> PumaCompileConfig:
                              seeds=optimum["seeds"],
                              bang_bang_slack=float(optimum["bang_bang_slack"]),
                              handover_nodes_file=handover_file, moves=optimum["moves"],
-                             moves_slack=float(optimum["moves_slack"]))
+                             moves_slack=float(optimum["moves_slack"]),
+                             moves_effort_margin=float(optimum["moves_effort_margin"]))
 
 
 #: Move laws on the grid: tried with moves_slack, then this many Δt steps more each time.
@@ -235,6 +241,21 @@ def _move_law(model, solution, config):
                       f"({law.solver_status}) up to {law.final_time_s:.3f} s")
 
 
+def _margin_move_law(model, task, config):
+    """The move law of ``task`` with ``config.moves_effort_margin`` m > 0: the minimum-time
+    OCP and its law on the grid solved with efforts within (1 − m)·τmax, so that a tracking
+    controller (:mod:`cell_controller.core.move_tracking`) keeps m·τmax to correct with."""
+    from .ocp import solve_task
+
+    scale = 1.0 - config.moves_effort_margin
+    reduced = model.with_params(effort_limits_nm=tuple(scale * model.effort_limits))
+    solution = solve_task(reduced, task, n_intervals=config.n_intervals)
+    if not solution.success:
+        raise ConfigError(f"{config.source}: the minimum-time OCP of {task.name} at "
+                          f"{scale:g}·τmax failed ({solution.solver_status})")
+    return _move_law(reduced, solution, config)
+
+
 def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
     """(samples (K, 6), T* per task name, move laws): the plain minimum-time OCPs,
     re-integrated densely.
@@ -244,7 +265,8 @@ def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
     (1 + bang_bang_slack)·T*, as near full effort as the ends allow); T* stays the plain
     optimum's. With ``config.moves`` each task's law on the grid (:func:`_move_law`) is
     returned too, name → efforts (N, 3) N·m, and its trajectory is added to the samples, so
-    the swath holds every step of it; without, the laws are ``{}``.
+    the swath holds every step of it; without, the laws are ``{}``. With
+    ``config.moves_effort_margin`` > 0 the laws are :func:`_margin_move_law`'s.
 
     With ``cache_dir`` the result is kept in ``puma560_ocp_<hash>.npz`` there (the hash covers
     the model, the tasks and the OCP settings), since the 12 solves take about a minute.
@@ -257,6 +279,8 @@ def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
                         dt=config.options.dt_cell_s)
     if config.moves:
         settings.update(moves_slack=config.moves_slack, dt=config.options.dt_cell_s)
+        if config.moves_effort_margin > 0:    # the old key without a margin: caches stay valid
+            settings.update(moves_effort_margin=config.moves_effort_margin)
     key = hashlib.sha256(json.dumps({**settings,
                                      "tasks": [(t.name, t.start_rad, t.target_rad)
                                                for t in tasks]}, sort_keys=True).encode()
@@ -288,7 +312,8 @@ def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
         samples.append(sample_trajectory(model, solution.states[0], efforts, interval,
                                          config.sample_step_s))
         if config.moves:
-            law = _move_law(model, solution, config)
+            law = (_margin_move_law(model, task, config) if config.moves_effort_margin > 0
+                   else _move_law(model, solution, config))
             laws[task.name] = np.asarray(law.efforts)
             samples.append(sample_trajectory(model, solution.states[0], law.efforts,
                                              law.interval_s, config.sample_step_s))
@@ -369,7 +394,7 @@ def _compiled_moves(tables, tasks, laws, options):
             continue
         entries.append((task.name, tuple(task.start_rad) + rest, slot, laws[task.name]))
     moves = compile_moves(tables.model, cell_of, entries, tables.integration_step_s,
-                          tables.dt_cell_s)
+                          tables.dt_cell_s, with_reference=True)
     _log.info("compiled moves: %d of %d tasks", 0 if moves is None else moves.n_moves,
               len(tasks))
     return moves

@@ -17,6 +17,13 @@ one; any other cell is a deviation, and the cell schedules take over from there.
 Efforts are ticks of ``τmax / EFFORT_TICKS`` per joint (int16): the quantisation is 3·10⁻⁵
 of the limit, and the anticipated cells are those of the quantised law, so the table holds
 what is applied.
+
+Optionally (table format 6 on) a move also stores its reference: the state each step starts
+in on the compile's model under the quantised law, as int16 ticks (positions relative to the
+move's start state in ``REFERENCE_POSITION_TICK_RAD``, velocities in
+``REFERENCE_VELOCITY_TICK_RADS``). A controller that tracks the move
+(:class:`cell_controller.core.move_tracking.MoveTracking`) corrects the step's effort by the
+error to it, so that a plant a little off the model stays on the move instead of leaving it.
 """
 
 from __future__ import annotations
@@ -34,6 +41,11 @@ _log = logging.getLogger(__name__)
 
 #: Effort resolution: ±EFFORT_TICKS is ±τmax.
 EFFORT_TICKS = 32767
+#: Reference positions: ticks of this (rad) relative to the move's start; ±32767 ticks is
+#: ±6.55 rad, beyond any joint's travel (the quantisation, 1e-4 rad, is ≪ a 0.12 rad cell).
+REFERENCE_POSITION_TICK_RAD = 2e-4
+#: Reference velocities: ticks of this (rad/s); ±32.8 rad/s (the PUMA's moves peak at ~8).
+REFERENCE_VELOCITY_TICK_RADS = 1e-3
 #: Newton steps :func:`snap_bang_bang_to_grid` takes at most (it converges in 2–4).
 _NEWTON_ITERATIONS = 12
 
@@ -53,6 +65,10 @@ class CompiledMoves:
     at rest): a target planned from a state within a tolerance of it but in the next cell
     (a rest configuration on a cell's side) takes the move too.
     names: (M,) task names, for logs and statuses (not used in a decision).
+    reference_ticks: None, or (ΣN_m, 2n) int16, the state each step starts in on the
+    compile's model under the quantised law: q − start q in ticks of
+    ``REFERENCE_POSITION_TICK_RAD``, then q̇ in ticks of ``REFERENCE_VELOCITY_TICK_RADS``
+    (:meth:`reference_states`).
     """
 
     start_cells: np.ndarray
@@ -62,6 +78,7 @@ class CompiledMoves:
     anticipated_cells: np.ndarray
     start_states: np.ndarray
     names: tuple = ()
+    reference_ticks: np.ndarray | None = None
 
     def __post_init__(self):
         for name, dtype in (("start_cells", np.int32), ("target_slots", np.int32),
@@ -85,6 +102,11 @@ class CompiledMoves:
             raise DimensionError(f"effort_ticks: expected |ticks| ≤ {EFFORT_TICKS}")
         if np.any(self.anticipated_cells == SINK) or np.any(self.start_cells == SINK):
             raise DimensionError("compiled moves: a start or anticipated cell is the sink")
+        if self.reference_ticks is not None:
+            object.__setattr__(self, "reference_ticks", readonly(self.reference_ticks,
+                                                                 np.int16))
+            expect_shape("reference_ticks", self.reference_ticks,
+                         (total, self.start_states.shape[1]))
         if self.names and len(self.names) != n_moves:
             raise DimensionError(f"names: expected {n_moves} instead of {len(self.names)}")
         object.__setattr__(self, "names", tuple(self.names))
@@ -121,6 +143,20 @@ class CompiledMoves:
         return (self.effort_ticks[first:last],
                 self.anticipated_cells[first + move:last + move + 1])
 
+    @property
+    def has_reference(self) -> bool:
+        """Whether the moves carry their reference states (:meth:`reference_states`)."""
+        return self.reference_ticks is not None
+
+    def reference_states(self, move: int) -> np.ndarray:
+        """(N, 2n) float64 [q (rad), q̇ (rad/s)]: the state each of ``move``'s steps starts in
+        on the compile's model (to the ticks' resolution); raises without references."""
+        if self.reference_ticks is None:
+            raise TableFileError("compiled moves: no reference states (compiled before table "
+                                 "format 6); recompile the tables to track the moves")
+        first, last = self._step_offsets[move], self._step_offsets[move + 1]
+        return _reference_from_ticks(self.reference_ticks[first:last], self.start_states[move])
+
     def efforts_nm(self, move: int, effort_limits) -> np.ndarray:
         """(N, n) float64, N·m: ``move``'s efforts as applied (ticks × τmax / EFFORT_TICKS)."""
         return self.steps_of(move)[0] * (np.asarray(effort_limits, float) / EFFORT_TICKS)
@@ -146,6 +182,37 @@ def quantise_efforts(efforts_nm, effort_limits) -> np.ndarray:
     limits = np.asarray(effort_limits, float)
     ticks = np.rint(np.asarray(efforts_nm, float) / limits * EFFORT_TICKS)
     return np.clip(ticks, -EFFORT_TICKS, EFFORT_TICKS).astype(np.int16)
+
+
+def _reference_scale(n_joints: int) -> np.ndarray:
+    """(2n,) the reference ticks' units: rad for positions, rad/s for velocities."""
+    return np.repeat([REFERENCE_POSITION_TICK_RAD, REFERENCE_VELOCITY_TICK_RADS], n_joints)
+
+
+def quantise_reference(states, start_state) -> np.ndarray:
+    """(N, 2n) int16 ticks of ``states`` (N, 2n) relative to ``start_state`` (2n,)'s positions
+    (velocities absolute); raises :class:`DimensionError` for a state beyond the ticks' range
+    (a move of over 6.5 rad on a joint, or faster than 32 rad/s) or not finite."""
+    states = np.asarray(states, float)
+    n = states.shape[1] // 2
+    relative = states.copy()
+    relative[:, :n] -= np.asarray(start_state, float)[:n]
+    ticks = np.rint(relative / _reference_scale(n))
+    if not np.all(np.isfinite(ticks)) or np.any(np.abs(ticks) > EFFORT_TICKS):
+        worst = np.abs(relative).max(axis=0)          # NaN where one is not finite
+        raise DimensionError(f"reference states: expected |q − q_start| ≤ "
+                             f"{EFFORT_TICKS * REFERENCE_POSITION_TICK_RAD:.2f} rad and |q̇| ≤ "
+                             f"{EFFORT_TICKS * REFERENCE_VELOCITY_TICK_RADS:.1f} rad/s, finite, "
+                             f"instead of up to {np.round(worst, 3).tolist()}")
+    return ticks.astype(np.int16)
+
+
+def _reference_from_ticks(ticks, start_state) -> np.ndarray:
+    ticks = np.asarray(ticks)
+    n = ticks.shape[1] // 2
+    states = ticks * _reference_scale(n)
+    states[:, :n] += np.asarray(start_state, float)[:n]
+    return states
 
 
 def snap_bang_bang_to_grid(model, start_state, target_state, reference_sign, t_star_s: float,
@@ -215,12 +282,14 @@ def snap_bang_bang_to_grid(model, start_state, target_state, reference_sign, t_s
 
 
 def compile_moves(model, cell_of, moves, integration_step_s: float,
-                  dt_cell_s: float) -> CompiledMoves | None:
+                  dt_cell_s: float, *, with_reference: bool = False) -> CompiledMoves | None:
     """The compiled moves of ``moves``, a sequence of ``(name, start_state (2n,),
     target_slot, efforts_nm (N, n))``: each law quantised, integrated on ``model`` (RK4 at
     ``integration_step_s``, held ``dt_cell_s``) from its start, and the cell of every step
     taken by ``cell_of(state) → cell id`` (the online rule). A move some step of which lands
-    in no cell is left out (logged): the cell schedules serve it. None if none is left."""
+    in no cell is left out (logged): the cell schedules serve it. None if none is left.
+    ``with_reference``: the states of that integration at each step's start are kept too
+    (:attr:`CompiledMoves.reference_ticks`)."""
     moves = list(moves)
     if not moves:
         return None
@@ -243,7 +312,9 @@ def compile_moves(model, cell_of, moves, integration_step_s: float,
             _log.warning("compiled move %s: step %d of %d lands in no cell; left out (the cell "
                          "schedules serve it)", name, cells.index(SINK), len(ticks[m]))
             continue
-        kept.append((name, cells, slot, ticks[m], np.asarray(start, float)))
+        reference = (quantise_reference([trajectory[k][m] for k in range(len(ticks[m]))],
+                                        start) if with_reference else None)
+        kept.append((name, cells, slot, ticks[m], np.asarray(start, float), reference))
     if not kept:
         return None
     return CompiledMoves(start_cells=[k[1][0] for k in kept], target_slots=[k[2] for k in kept],
@@ -251,15 +322,21 @@ def compile_moves(model, cell_of, moves, integration_step_s: float,
                          effort_ticks=np.concatenate([k[3] for k in kept]),
                          anticipated_cells=np.concatenate([k[1] for k in kept]),
                          start_states=np.stack([k[4] for k in kept]),
-                         names=tuple(k[0] for k in kept))
+                         names=tuple(k[0] for k in kept),
+                         reference_ticks=np.concatenate([k[5] for k in kept])
+                         if with_reference else None)
 
 
 def moves_arrays(moves: CompiledMoves) -> dict:
-    """The table file's members of ``moves`` (names go to the metadata)."""
-    return {"move_start_cells": moves.start_cells, "move_target_slots": moves.target_slots,
-            "move_n_steps": moves.n_steps, "move_effort_ticks": moves.effort_ticks,
-            "move_anticipated_cells": moves.anticipated_cells,
-            "move_start_states": moves.start_states}
+    """The table file's members of ``moves`` (names go to the metadata; the reference
+    states, ``move_reference_ticks``, only when the moves have them)."""
+    arrays = {"move_start_cells": moves.start_cells, "move_target_slots": moves.target_slots,
+              "move_n_steps": moves.n_steps, "move_effort_ticks": moves.effort_ticks,
+              "move_anticipated_cells": moves.anticipated_cells,
+              "move_start_states": moves.start_states}
+    if moves.reference_ticks is not None:
+        arrays["move_reference_ticks"] = moves.reference_ticks
+    return arrays
 
 
 def moves_from_arrays(contents, names) -> CompiledMoves | None:
@@ -272,8 +349,11 @@ def moves_from_arrays(contents, names) -> CompiledMoves | None:
                          effort_ticks=contents["move_effort_ticks"],
                          anticipated_cells=contents["move_anticipated_cells"],
                          start_states=contents["move_start_states"],
-                         names=tuple(names or ()))
+                         names=tuple(names or ()),
+                         reference_ticks=contents["move_reference_ticks"]
+                         if "move_reference_ticks" in contents else None)
 
 
-__all__ = ["CompiledMoves", "EFFORT_TICKS", "compile_moves", "moves_arrays",
-           "moves_from_arrays", "quantise_efforts", "snap_bang_bang_to_grid"]
+__all__ = ["CompiledMoves", "EFFORT_TICKS", "REFERENCE_POSITION_TICK_RAD",
+           "REFERENCE_VELOCITY_TICK_RADS", "compile_moves", "moves_arrays", "moves_from_arrays",
+           "quantise_efforts", "quantise_reference", "snap_bang_bang_to_grid"]

@@ -1,6 +1,6 @@
 """The table file: cells by box key, the expected-time policy and the anticipated cells.
 
-Format ``cell_mapping_sparse_tables`` version 5: a deflate-compressed NumPy ``.npz`` (readable
+Format ``cell_mapping_sparse_tables`` version 6: a deflate-compressed NumPy ``.npz`` (readable
 without this package) with the member ``meta`` (UTF-8 JSON: format, version, model kind and
 parameters, joint names, Δt, integration step, inputs, counts, compile facts, and a SHA-256
 checksum over the metadata and every array).
@@ -13,7 +13,8 @@ version 4 on, ``policy_bits`` before); ``image_steps`` (int32: anticipated cell 
 id, :data:`NOT_STORED` for the
 sink and for every input no target's schedule applies in that cell; version 3 on);
 with compiled moves (:mod:`cell_tables.pipeline.moves`, version 2 on) ``move_start_cells``,
-``move_target_slots``, ``move_n_steps``, ``move_effort_ticks``, ``move_anticipated_cells``;
+``move_target_slots``, ``move_n_steps``, ``move_effort_ticks``, ``move_anticipated_cells``,
+and (version 6 on, optional) ``move_reference_ticks``, each step's reference state;
 with the simple cell mapping's minimum-time schedules (the paper's "nominal" ones, version 5
 on) ``nominal_image_steps``, ``nominal_steps_to_go``, ``nominal_best_input``,
 ``nominal_forbidden`` (bit-packed) and, in ``meta``, ``nominal_max_switches``. A file of another version is refused, naming its version and the command that rebuilds it.
@@ -50,7 +51,7 @@ from .tables import CellMapTables
 _log = logging.getLogger(__name__)
 
 FORMAT_NAME = "cell_mapping_sparse_tables"
-FORMAT_VERSION = 5
+FORMAT_VERSION = 6
 #: ``image_steps`` of an entry not stored (the sink, or an input no schedule applies there).
 NOT_STORED = np.iinfo(np.int32).min
 #: The retired dense pipeline's format, refused by name.

@@ -1,0 +1,170 @@
+"""Tracked compiled moves: each step's reference state in the table file, and the controller
+correcting the step's effort towards it (cell_controller.core.move_tracking)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from conftest import compile_small_puma_swath, puma_model, write_puma_compile_config
+
+from cell_controller.core.controller import MOVE_STEP, CellController, Event
+from cell_controller.core.move_tracking import MoveTracking
+from cell_tables.errors import ConfigError, DimensionError, TableFileError
+from cell_tables.models import simulate
+from cell_tables.pipeline.design import sample_trajectory
+from cell_tables.pipeline.moves import (EFFORT_TICKS, REFERENCE_POSITION_TICK_RAD,
+                                        REFERENCE_VELOCITY_TICK_RADS, compile_moves,
+                                        quantise_efforts, quantise_reference)
+from cell_tables.pipeline.tablefile import load_sparse_tables, save_sparse_tables
+
+DT_S = 0.01
+STEP_S = 0.005
+
+
+def _law(model, start_q, n_half=10, share=0.5):
+    """Two arcs on joint 1 around gravity at the start (a trajectory to follow, not optimal)."""
+    gravity = model.gravity_effort(np.asarray(start_q, float))
+    kick = np.zeros(3)
+    kick[0] = share * model.effort_limits[0]
+    return np.vstack([np.tile(gravity + kick, (n_half, 1)), np.tile(gravity - kick, (n_half, 1))])
+
+
+@pytest.fixture(scope="module")
+def tracked():
+    """Small tables around the law, its move compiled with its reference states."""
+    model = puma_model()
+    start = np.array([0.0, 0.5, -0.8, 0.0, 0.0, 0.0])
+    law = _law(model, start[:3])
+    applied = quantise_efforts(law, model.effort_limits) * (model.effort_limits / EFFORT_TICKS)
+    state, states = start.copy(), [start.copy()]
+    for effort in applied:
+        state = simulate(model, state, effort, DT_S, STEP_S)
+        states.append(state)
+    target = np.concatenate([states[-1][:3], np.zeros(3)])
+    # A wider tube than the law's own: the heavier plants below run beside it.
+    samples = np.vstack([sample_trajectory(model, start, applied * scale, DT_S, 0.001)
+                         for scale in (0.9, 1.0)])
+    tables = compile_small_puma_swath(samples, np.vstack([start, target]))
+    moves = compile_moves(model, tables.grid.cell_of,
+                          [("kick", start, tables.slot_for_target(target), law)], STEP_S, DT_S,
+                          with_reference=True)
+    return model, dataclasses.replace(tables, moves=moves), start, target, applied, states
+
+
+def test_reference_states_are_the_compiles_integration_to_the_ticks(tracked):
+    """Oracle: the law integrated here, independently; the stored reference is each step's
+    start state within half a tick."""
+    _, tables, start, _, applied, states = tracked
+    reference = tables.moves.reference_states(0)
+    assert reference.shape == (len(applied), 6)
+    half = 0.5 * np.repeat([REFERENCE_POSITION_TICK_RAD, REFERENCE_VELOCITY_TICK_RADS], 3)
+    assert np.all(np.abs(reference - np.array(states[:-1])) <= half + 1e-12)
+    np.testing.assert_allclose(reference[0], start, atol=1e-12)
+
+
+def test_reference_survives_the_file_and_moves_without_one_say_so(tracked, tmp_path):
+    _, tables, *_ = tracked
+    loaded = load_sparse_tables(save_sparse_tables(tables, tmp_path / "t.npz"))
+    np.testing.assert_array_equal(loaded.moves.reference_ticks, tables.moves.reference_ticks)
+    bare = dataclasses.replace(tables.moves, reference_ticks=None)
+    assert not bare.has_reference
+    with pytest.raises(TableFileError, match="no reference states"):
+        bare.reference_states(0)
+    with pytest.raises(ConfigError, match="no reference states"):
+        CellController(dataclasses.replace(tables, moves=bare), move_tracking=MoveTracking())
+
+
+@pytest.mark.parametrize("state", [[7.0, 0, 0, 0, 0, 0], [0, 0, 0, 40.0, 0, 0],
+                                   [np.nan, 0, 0, 0, 0, 0]])
+def test_a_reference_beyond_the_ticks_is_refused(state):
+    with pytest.raises(DimensionError, match="reference states"):
+        quantise_reference(np.array([state]), np.zeros(6))
+
+
+@pytest.mark.parametrize("bad", [dict(omega_rads=0.0), dict(tube_position_rad=-1.0),
+                                 dict(tube_velocity_rads=np.inf), dict(omega_rads=True)])
+def test_tracking_parameters_are_checked(bad):
+    with pytest.raises(ConfigError, match=next(iter(bad))):
+        MoveTracking(**bad)
+    assert MoveTracking.from_parameters(0.0, 0.1, 1.0) is None
+
+
+def test_on_the_model_tracking_applies_the_feed_forward(tracked):
+    """Plant = model: the error is the ticks' rounding and the plant's finer integration
+    step (1 ms against the compile's 5 ms), so the tracked efforts are the law's within 1 %
+    of τmax, and the move runs to its end as untracked."""
+    model, tables, start, target, applied, _ = tracked
+    controller = CellController(tables, move_tracking=MoveTracking())
+    controller.set_target(tuple(target))
+    state, n = start.copy(), len(applied)
+    for k in range(n):
+        decision = controller.decide(tuple(state))
+        assert decision.input_index == MOVE_STEP
+        assert decision.event is (Event.PLANNED if k == 0 else Event.ON_PLAN)
+        assert np.all(np.abs(np.array(decision.effort) - applied[k])
+                      <= 1e-2 * model.effort_limits)
+        state = simulate(model, state, decision.effort, DT_S, 0.001)
+    assert controller.decide(tuple(state)).event is Event.ARRIVED
+    assert controller.move_deviations == 0
+
+
+def test_tracking_keeps_a_heavier_plant_on_the_move_within_the_limits(tracked):
+    """A 3 kg payload, unmodelled: open loop the move is left (the cells differ); tracked it
+    runs to its end, nearer the target, never beyond the limits."""
+    model, tables, start, target, applied, _ = tracked
+    heavy = model.with_params(payload_kg=3.0)
+    ends = {}
+    for tracking in (None, MoveTracking(omega_rads=25.0)):
+        controller = CellController(tables, move_tracking=tracking,
+                                    move_deviation="fine_motion")
+        controller.set_target(tuple(target))
+        state = start.copy()
+        for _ in range(len(applied)):
+            decision = controller.decide(tuple(state))
+            if decision.input_index is None:
+                break
+            effort = np.array(decision.effort)
+            assert np.all(np.abs(effort) <= model.effort_limits)
+            state = simulate(heavy, state, effort, DT_S, 0.001)
+        ends[tracking is None] = (controller.move_deviations, state)
+    assert ends[True][0] == 1                               # open loop: left
+    assert ends[False][0] == 0                              # tracked: kept
+    assert (np.abs(ends[False][1][:3] - target[:3]).max()
+            < np.abs(ends[True][1][:3] - target[:3]).max())
+
+
+def test_outside_the_tube_or_not_finite_the_move_is_left(tracked):
+    model, tables, start, target, applied, _ = tracked
+    tracking = MoveTracking(tube_position_rad=0.02)
+    controller = CellController(tables, move_tracking=tracking, move_deviation="fine_motion")
+    controller.set_target(tuple(target))
+    controller.decide(tuple(start))
+    off = start.copy()
+    off[0] += 0.05                                 # beyond the tube, still in the swath
+    decision = controller.decide(tuple(off))
+    assert decision.event is Event.LOST and decision.input_index is None
+    assert controller.move_deviations == 1
+    controller.set_target(tuple(target))
+    controller.decide(tuple(start))
+    nan = start.copy()
+    nan[4] = np.nan
+    assert not tracking.inside(tuple(start), tuple(nan))
+    assert controller.decide(tuple(nan)).input_index is None
+    # A non-finite correction falls back on the feed-forward, clipped.
+    effort = tracking.effort(model, (1e9, 0.0, 0.0), tuple(start), tuple(nan))
+    assert effort == (float(model.effort_limits[0]), 0.0, 0.0)
+
+
+def test_moves_effort_margin_is_optional_and_checked(tmp_path):
+    from cell_tables.arm.compile import load_puma_compile_config
+
+    assert load_puma_compile_config(write_puma_compile_config(
+        tmp_path, without_optional=True)).moves_effort_margin == 0.0
+    assert load_puma_compile_config(write_puma_compile_config(
+        tmp_path, moves_effort_margin=0.1)).moves_effort_margin == 0.1
+    for bad in (-0.1, 1.0, "some"):
+        with pytest.raises(ConfigError, match="moves_effort_margin"):
+            load_puma_compile_config(write_puma_compile_config(tmp_path,
+                                                               moves_effort_margin=bad))
