@@ -137,7 +137,7 @@ def test_tracking_keeps_a_heavier_plant_on_the_move_within_the_limits(tracked):
 
 def test_outside_the_tube_or_not_finite_the_move_is_left(tracked):
     model, tables, start, target, applied, _ = tracked
-    tracking = MoveTracking(tube_position_rad=0.02)
+    tracking = MoveTracking(tube_position_rad=0.02, tube_velocity_rads=2.0)
     controller = CellController(tables, move_tracking=tracking, move_deviation="fine_motion")
     controller.set_target(tuple(target))
     controller.decide(tuple(start))

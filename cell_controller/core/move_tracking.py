@@ -35,8 +35,8 @@ class MoveTracking:
     """
 
     omega_rads: float = 25.0
-    tube_position_rad: float = 0.15
-    tube_velocity_rads: float = 2.0
+    tube_position_rad: float = 0.3
+    tube_velocity_rads: float = 4.0
 
     def __post_init__(self):
         for name in ("omega_rads", "tube_position_rad", "tube_velocity_rads"):

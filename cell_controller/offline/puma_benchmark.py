@@ -5,7 +5,10 @@ hold) on the task set of ``config/puma560_tasks.yaml``, every move from rest at 
 
 - this package: the sparse tables through :class:`~.closed_loop.InProcessNodes` (the node's
   supervisor and fine motion's handoff rules, the law and gains of
-  ``config/puma560_nodes.yaml``);
+  ``config/puma560_nodes.yaml``); on tables whose moves carry reference states, and while
+  that file does not track them, also the same with the moves tracked
+  (:class:`~cell_controller.core.move_tracking.MoveTracking` defaults), as the nodes run it
+  with ``move_tracking_omega_rads`` > 0;
 - the peers a user would pick instead: the straight joint-space line timed by TOPP-RA and
   tracked by computed torque with its feed-forward (:mod:`.toppra_peer`, what a MoveIt user
   runs), and, straight to the target with no path: saturated computed torque (tuned: the
@@ -31,9 +34,12 @@ import numpy as np
 
 from cell_controller.core.fine_motion_laws import make_fine_motion, make_gains, with_period
 from cell_controller.core.period_budget import freeze_heap
+from cell_controller.core.move_tracking import MoveTracking
 from cell_controller.offline.closed_loop import (SIGN_DEADBAND, LoopSettings, RatioSummary,
-                                                 cell_mapping_factory, outcome_sign_changes,
-                                                 ratios_to_optimum, run_tasks)
+                                                 cell_mapping_factory,
+                                                 move_tracking_from_nodes_config,
+                                                 outcome_sign_changes, ratios_to_optimum,
+                                                 run_tasks)
 from cell_tables.errors import ConfigError
 
 #: ω (rad/s) tried for the computed-torque peer (Kp = ω², Kd = 2ω).
@@ -268,6 +274,14 @@ def puma_peer_runs(tables, moves, optimum, switches, plants, settings, *, peers=
     model = tables.model
     factories = [("cell mapping (this package)", cell_mapping_factory(tables, "generalized"))
                  ] if cells else []
+    if cells and tables.moves is not None and tables.moves.has_reference \
+            and move_tracking_from_nodes_config(model=model) is None:
+        # The variant the nodes run with move_tracking_omega_rads > 0, beside their default.
+        tracking = MoveTracking()
+        factories.append((f"cell mapping, moves tracked (ω = {tracking.omega_rads:g}, tube "
+                          f"{tracking.tube_position_rad:g} rad / "
+                          f"{tracking.tube_velocity_rads:g} rad/s)",
+                          cell_mapping_factory(tables, "generalized", move_tracking=tracking)))
     if "toppra" in peers:
         # Two torque margins, as a user would tune it: none (the fastest plan, best when the
         # model is exact) and the documented default (best under the mismatch).
