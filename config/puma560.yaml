@@ -40,6 +40,12 @@ optimum:
   # trajectory joins the swath's samples. false: the cell schedules alone.
   moves: true
   moves_slack: 0.005
+  # m > 0: the moves (their OCP and grid law) solved at (1 − m)·τmax, leaving m·τmax for a
+  # controller that tracks them (cell_controller: move_tracking_omega_rads > 0). 0 here:
+  # measured on the shipped set (docs/puma560.md, "Tracked moves") m = 0.05 / 0.1 / 0.3 cost
+  # plant = model 1.045 / 1.077 / 1.239 (against 1.030) and did not lower the mismatch's
+  # median (1.38–1.46 against 1.38).
+  moves_effort_margin: 0.0
 timing:
   dt_cell_s: 0.01                # Δt = the controller period
   integration_step_s: 0.005      # RK4 step of the compile (2 per Δt: ~1e-5 rad, ≪ a cell)

@@ -25,6 +25,11 @@ cell_controller:
     # deviation (move_deviation: cells) switch on the cells' sides and hand over moving;
     # under the mismatch that settled later (median 1.49 against 1.38).
     move_deviation: fine_motion
+    # Track the compiled moves (cell_controller.core.move_tracking: computed torque towards
+    # each step's reference state, in a tube of 0.3 rad / 4 rad/s). Off (0): under the
+    # mismatch it lowered the worst (1.633 → 1.564) but not the median (1.382 against
+    # 1.380), and the nodes keep the open-loop moves until it is better (docs/puma560.md).
+    move_tracking_omega_rads: 0.0
 fine_motion:
   ros__parameters:
     # A proximate time-optimal servo per joint through the inverse dynamics (the braking

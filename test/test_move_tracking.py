@@ -168,3 +168,25 @@ def test_moves_effort_margin_is_optional_and_checked(tmp_path):
         with pytest.raises(ConfigError, match="moves_effort_margin"):
             load_puma_compile_config(write_puma_compile_config(tmp_path,
                                                                moves_effort_margin=bad))
+
+
+@pytest.mark.ros
+def test_the_node_takes_the_tracking_read_only(ros_context, lattice_tables):
+    from rclpy.parameter import Parameter
+
+    from cell_controller.nodes.cell_controller import CellControllerNode
+
+    overrides = [Parameter("tables_file", value=str(lattice_tables)),
+                 Parameter("controller_period_s", value=0.05),
+                 Parameter("move_tracking_omega_rads", value=30.0),
+                 Parameter("move_tracking_tube_position_rad", value=0.2)]
+    node = CellControllerNode(context=ros_context, parameter_overrides=overrides)
+    try:
+        tracking = node.supervisor.core.move_tracking
+        assert (tracking.omega_rads, tracking.tube_position_rad,
+                tracking.tube_velocity_rads) == (30.0, 0.2, MoveTracking.tube_velocity_rads)
+        assert node.describe_parameter("move_tracking_omega_rads").read_only
+        assert not node.set_parameters([Parameter("move_tracking_omega_rads",
+                                                  value=0.0)])[0].successful
+    finally:
+        node.destroy_node()
