@@ -178,17 +178,23 @@ class CellController:
         #: deviation from a move (for the loss's status).
         self.lost_move_step = None
         self._moves = tables.moves if policy == "generalized" else None
-        # Each move's efforts as floats once, here: a step is then one comparison and a list
-        # index, no arithmetic.
         self.move_tracking = move_tracking
         if move_tracking is not None and self._moves is not None \
                 and not self._moves.has_reference:
             raise ConfigError("move_tracking: the tables' compiled moves have no reference "
                               "states (compiled before table format 6); recompile them")
+        # The model's small-batch evaluation (one state a call), its kernels compiled here,
+        # not in the first tracked decision.
+        self._tracking_model = None if move_tracking is None else \
+            tables.model.small_batch_model()
+        if move_tracking is not None:
+            self._tracking_model.mass_matrix(np.zeros(tables.model.n_joints))
         # Per move its reference states as tuples, for the tracked steps (empty untracked).
         self._move_references = [] if self._moves is None or move_tracking is None else [
             [tuple(row) for row in self._moves.reference_states(m).tolist()]
             for m in range(self._moves.n_moves)]
+        # Each move's efforts as floats once, here: a step is then one comparison and a list
+        # index, no arithmetic.
         self._move_steps = [] if self._moves is None else [
             ([tuple(row) for row in tables.moves.efforts_nm(m, tables.model.effort_limits)
               .tolist()],
@@ -432,7 +438,7 @@ class CellController:
         nominal = tuple(cells) if event is Event.PLANNED else ()
         effort = efforts[k]
         if self.move_tracking is not None:
-            effort = self.move_tracking.effort(self.tables.model, effort,
+            effort = self.move_tracking.effort(self._tracking_model, effort,
                                                self._move_references[self._move][k], state)
         return self._decision(event, MOVE_STEP, cell, cells[k + 1], len(efforts) - k, nominal,
                               effort)

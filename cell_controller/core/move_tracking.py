@@ -67,16 +67,20 @@ class MoveTracking:
     def effort(self, model, feed_forward, reference, state) -> tuple:
         """The tracked effort (n,) N·m of a step with ``feed_forward`` (n,) N·m and
         ``reference`` (2n,) at the measured ``state`` (2n,), within ±τmax; the feed-forward
-        alone (clipped) if the correction is not finite."""
+        alone (clipped) if the correction is not finite. Plain floats but for M(q): a
+        decision's budget is tens of µs, and numpy's per-call overhead on 3-vectors is most
+        of it (pass the model's ``small_batch_model()``)."""
         n = len(feed_forward)
-        x = np.asarray(state, float)
-        error = np.asarray(reference, float) - x
-        accel = self.omega_rads ** 2 * error[:n] + 2.0 * self.omega_rads * error[n:]
-        effort = np.asarray(feed_forward, float) + model.mass_matrix(x[:n]) @ accel
-        limits = model.effort_limits
-        if not np.all(np.isfinite(effort)):
-            effort = np.asarray(feed_forward, float)
-        return tuple(np.clip(effort, -limits, limits).tolist())
+        w2, w1 = self.omega_rads ** 2, 2.0 * self.omega_rads
+        accel = [w2 * (reference[i] - state[i]) + w1 * (reference[n + i] - state[n + i])
+                 for i in range(n)]
+        mass = model.mass_matrix(np.array(state[:n], float)).tolist()
+        effort = [feed_forward[i] + sum(m * a for m, a in zip(mass[i], accel))
+                  for i in range(n)]
+        if not all(map(math.isfinite, effort)):
+            effort = list(feed_forward)
+        return tuple(min(max(e, -limit), limit)
+                     for e, limit in zip(effort, model.effort_limits.tolist()))
 
 
 #: cell_controller's node parameters of the tracking (read-only), in the order
