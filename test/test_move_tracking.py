@@ -76,6 +76,17 @@ def test_reference_survives_the_file_and_moves_without_one_say_so(tracked, tmp_p
         CellController(dataclasses.replace(tables, moves=bare), move_tracking=MoveTracking())
 
 
+def test_reference_ticks_of_the_wrong_shape_are_refused():
+    from cell_tables.pipeline.moves import CompiledMoves
+
+    good = dict(start_cells=[3], target_slots=[0], n_steps=[2], effort_ticks=np.zeros((2, 3)),
+                anticipated_cells=[3, 4, 5], start_states=np.zeros((1, 6)))
+    assert CompiledMoves(**good, reference_ticks=np.zeros((2, 6))).has_reference
+    for shape in ((3, 6), (2, 3)):
+        with pytest.raises(DimensionError, match="reference_ticks"):
+            CompiledMoves(**good, reference_ticks=np.zeros(shape))
+
+
 @pytest.mark.parametrize("state", [[7.0, 0, 0, 0, 0, 0], [0, 0, 0, 40.0, 0, 0],
                                    [np.nan, 0, 0, 0, 0, 0]])
 def test_a_reference_beyond_the_ticks_is_refused(state):
