@@ -185,9 +185,12 @@ class CellController:
                               "states (compiled before table format 6); recompile them")
         # The model's small-batch evaluation (one state a call), its kernels compiled here,
         # not in the first tracked decision.
-        self._tracking_model = None if move_tracking is None else \
-            tables.model.small_batch_model()
-        if move_tracking is not None:
+        self._tracking_model = None
+        if move_tracking is not None and self._moves is not None:
+            self._tracking_model = tables.model.small_batch_model()
+            if not callable(getattr(self._tracking_model, "mass_matrix", None)):
+                raise ConfigError(f"move_tracking: needs a model with a mass matrix; "
+                                  f"{tables.model.kind} has none")
             self._tracking_model.mass_matrix(np.zeros(tables.model.n_joints))
         # Per move its reference states as tuples, for the tracked steps (empty untracked).
         self._move_references = [] if self._moves is None or move_tracking is None else [
