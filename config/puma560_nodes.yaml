@@ -26,9 +26,10 @@ cell_controller:
     # under the mismatch that settled later (median 1.49 against 1.38).
     move_deviation: fine_motion
     # Track the compiled moves (cell_controller.core.move_tracking: computed torque towards
-    # each step's reference state, in a tube of 0.3 rad / 4 rad/s). Off (0): under the
-    # mismatch it lowered the worst (1.633 → 1.564) but not the median (1.382 against
-    # 1.380), and the nodes keep the open-loop moves until it is better (docs/puma560.md).
+    # each step's reference state, in a tube of 0.3 rad / 4 rad/s; needs tables of format 6).
+    # Off (0): under the mismatch it lowered the second set's median (1.481 → 1.366) and
+    # every worst, but tied on the shipped set (1.382 against 1.380) and lost 0.01 on the
+    # long one, so the nodes keep the open-loop moves (docs/puma560.md, "Tracked moves").
     move_tracking_omega_rads: 0.0
 fine_motion:
   ros__parameters:
