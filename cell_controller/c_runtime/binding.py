@@ -244,13 +244,18 @@ BACKENDS = ("python", "c")
 
 
 def controller_for_backend(backend: str, tables, tables_file, policy: str = "generalized",
-                           cache_dir=None) -> CellController:
+                           cache_dir=None, move_tracking=None) -> CellController:
     """The controller a node runs: the Python core (``"python"``), or (``"c"``) the C
     runtime built from ``tables`` (loaded from ``tables_file``, whose checksum keys the
-    build cache, :func:`cell_controller.c_runtime.build.build_shared_library`)."""
+    build cache, :func:`cell_controller.c_runtime.build.build_shared_library`).
+    ``move_tracking`` (a :class:`~cell_controller.core.move_tracking.MoveTracking` or None)
+    is the Python core's only: the C runtime follows a move open loop."""
     if backend == "python":
-        return CellController(tables, policy)
+        return CellController(tables, policy, move_tracking=move_tracking)
     if backend == "c":
+        if move_tracking is not None:
+            raise ConfigError("backend c follows compiled moves open loop: move tracking "
+                              "(move_tracking_omega_rads > 0) needs backend python")
         from cell_tables.pipeline.tablefile import table_meta
 
         from .build import build_shared_library

@@ -60,7 +60,8 @@ _SCHEMA = {
 _OPTIONAL = {
     "optimum": {"seeds": (str, "min_time"), "bang_bang_slack": (float, 0.03),
                 "moves": (bool, False), "moves_slack": (float, 0.005),
-                "moves_velocity_fraction": (float, 1.0)},
+                "moves_velocity_fraction": (float, 1.0),
+                "moves_effort_margin": (float, 0.0)},
     "cells": {"rest_split_levels": (list, [0, 0, 0]),
               "rest_velocity_split_levels": ((list, type(None)), None)},
     "transitions": {"max_dwell_steps": (int, 1)},
@@ -92,6 +93,7 @@ class PumaCompileConfig:
     moves: bool = False
     moves_slack: float = 0.005
     moves_velocity_fraction: float = 1.0
+    moves_effort_margin: float = 0.0
 
 
 def _check(section, value, schema, where, optional=None):
@@ -157,6 +159,9 @@ def load_puma_compile_config(path) -> PumaCompileConfig:
     if not 0 < optimum["moves_velocity_fraction"] <= 1:
         raise ConfigError(f"{path}: optimum.moves_velocity_fraction: expected 0 < f ≤ 1 "
                           f"instead of {optimum['moves_velocity_fraction']}")
+    if not 0.0 <= optimum["moves_effort_margin"] < 1.0:
+        raise ConfigError(f"{path}: optimum.moves_effort_margin must be in [0, 1), got "
+                          f"{optimum['moves_effort_margin']}")
     for key in ("position_spacing_rad", "velocity_spacing_rads", "velocity_zero_width_rads"):
         if min(getattr(spec, key)) <= 0:
             raise ConfigError(f"{path}: cells.{key} must be > 0, got {getattr(spec, key)}")
@@ -218,7 +223,8 @@ def load_puma_compile_config(path) -> PumaCompileConfig:
                              bang_bang_slack=float(optimum["bang_bang_slack"]),
                              handover_nodes_file=handover_file, moves=optimum["moves"],
                              moves_slack=float(optimum["moves_slack"]),
-                             moves_velocity_fraction=float(optimum["moves_velocity_fraction"]))
+                             moves_velocity_fraction=float(optimum["moves_velocity_fraction"]),
+                             moves_effort_margin=float(optimum["moves_effort_margin"]))
 
 
 #: Move laws on the grid: tried with moves_slack, then this many Δt steps more each time.
@@ -244,6 +250,21 @@ def _move_law(model, solution, config):
                       f"({law.solver_status}) up to {law.final_time_s:.3f} s")
 
 
+def _margin_move_law(model, task, config):
+    """The move law of ``task`` with ``config.moves_effort_margin`` m > 0: the minimum-time
+    OCP and its law on the grid solved with efforts within (1 − m)·τmax, so that a tracking
+    controller (:mod:`cell_controller.core.move_tracking`) keeps m·τmax to correct with."""
+    from .ocp import solve_task
+
+    scale = 1.0 - config.moves_effort_margin
+    reduced = model.with_params(effort_limits_nm=tuple(scale * model.effort_limits))
+    solution = solve_task(reduced, task, n_intervals=config.n_intervals)
+    if not solution.success:
+        raise ConfigError(f"{config.source}: the minimum-time OCP of {task.name} at "
+                          f"{scale:g}·τmax failed ({solution.solver_status})")
+    return _move_law(reduced, solution, config)
+
+
 def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
     """(samples (K, 6), T* per task name, move laws): the plain minimum-time OCPs (torque,
     position and velocity limits: :func:`.ocp.solve_min_time`), re-integrated densely.
@@ -253,7 +274,8 @@ def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
     (1 + bang_bang_slack)·T*, as near full effort as the ends allow); T* stays the plain
     optimum's. With ``config.moves`` each task's law on the grid (:func:`_move_law`) is
     returned too, name → efforts (N, 3) N·m, and its trajectory is added to the samples, so
-    the swath holds every step of it; without, the laws are ``{}``.
+    the swath holds every step of it; without, the laws are ``{}``. With
+    ``config.moves_effort_margin`` > 0 the laws are :func:`_margin_move_law`'s.
 
     With ``cache_dir`` the result is kept in ``<robot>_ocp_<hash>.npz`` there (the hash covers
     the model, the tasks and the OCP settings), since the 12 solves take about a minute.
@@ -269,6 +291,8 @@ def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
     # The old key without the newer settings at their defaults: caches stay valid.
     if config.moves and config.moves_velocity_fraction != 1.0:
         settings.update(moves_velocity_fraction=config.moves_velocity_fraction)
+    if config.moves and config.moves_effort_margin > 0:
+        settings.update(moves_effort_margin=config.moves_effort_margin)
     key = hashlib.sha256(json.dumps({**settings,
                                      "tasks": [(t.name, t.start_rad, t.target_rad)
                                                for t in tasks]}, sort_keys=True).encode()
@@ -301,7 +325,8 @@ def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
         samples.append(sample_trajectory(model, solution.states[0], efforts, interval,
                                          config.sample_step_s))
         if config.moves:
-            law = _move_law(model, solution, config)
+            law = (_margin_move_law(model, task, config) if config.moves_effort_margin > 0
+                   else _move_law(model, solution, config))
             laws[task.name] = np.asarray(law.efforts)
             samples.append(sample_trajectory(model, solution.states[0], law.efforts,
                                              law.interval_s, config.sample_step_s))
@@ -382,7 +407,7 @@ def _compiled_moves(tables, tasks, laws, options):
             continue
         entries.append((task.name, tuple(task.start_rad) + rest, slot, laws[task.name]))
     moves = compile_moves(tables.model, cell_of, entries, tables.integration_step_s,
-                          tables.dt_cell_s)
+                          tables.dt_cell_s, with_reference=True)
     _log.info("compiled moves: %d of %d tasks", 0 if moves is None else moves.n_moves,
               len(tasks))
     return moves
