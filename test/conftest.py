@@ -51,6 +51,26 @@ PUMA_START = (-0.2, 1.0, -1.2)
 PUMA_NEAR = (-0.1, 1.1, -1.1)
 
 
+def synthetic_kick(model, start, dt_s=0.01, step_s=0.005, n_half=10, share=0.5):
+    """A two-arc law on joint 1 (gravity held at the start): +share·τmax for n_half steps,
+    then −share·τmax; joints 2 and 3 nearly still. Not optimal: a trajectory to follow.
+    Returns (law (2 n_half, 3) N·m, the law as applied in effort ticks, the states (2 n_half
+    + 1, 6) it runs through from ``start`` (6,) on the model, the rest target (6,) it ends at)."""
+    from cell_tables.models import simulate
+    from cell_tables.pipeline.moves import EFFORT_TICKS, quantise_efforts
+
+    gravity = model.gravity_effort(np.asarray(start[:3], float))
+    kick = np.zeros(3)
+    kick[0] = share * model.effort_limits[0]
+    law = np.vstack([np.tile(gravity + kick, (n_half, 1)), np.tile(gravity - kick, (n_half, 1))])
+    applied = quantise_efforts(law, model.effort_limits) * (model.effort_limits / EFFORT_TICKS)
+    state, states = np.array(start, float), [np.array(start, float)]
+    for effort in applied:
+        state = simulate(model, state, effort, dt_s, step_s)
+        states.append(state)
+    return law, applied, states, np.concatenate([states[-1][:3], np.zeros(3)])
+
+
 def compile_small_puma_swath(samples, rest_states, *, model=None, **options):
     """Sparse PUMA tables around ``samples`` (K, 6) with rest targets ``rest_states`` (R, 6):
     0.1 rad / 2 rad/s cells, a one-cell tube, 4 Sobol samples, no refinement (about a

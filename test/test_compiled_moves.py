@@ -7,7 +7,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from conftest import compile_small_puma_swath, puma_model
+from conftest import compile_small_puma_swath, puma_model, synthetic_kick
 
 from cell_controller.core.controller import MOVE_STEP, CellController, Event
 from cell_controller.offline.closed_loop import (LoopSettings, cell_mapping_factory, run_tasks,
@@ -26,27 +26,12 @@ DT_S = 0.01
 STEP_S = 0.005
 
 
-def _synthetic_law(model, start_q, n_half=10, share=0.5):
-    """A two-arc law on joint 1 (gravity held at the start): +share·τmax for n_half steps,
-    then −share·τmax; joints 2 and 3 nearly still. Not optimal: a trajectory to follow."""
-    gravity = model.gravity_effort(np.asarray(start_q, float))
-    kick = np.zeros(3)
-    kick[0] = share * model.effort_limits[0]
-    return np.vstack([np.tile(gravity + kick, (n_half, 1)), np.tile(gravity - kick, (n_half, 1))])
-
-
 @pytest.fixture(scope="module")
 def followed():
     """Small tables around a synthetic law, with the law compiled as a move."""
     model = puma_model()
     start = np.array([0.0, 0.5, -0.8, 0.0, 0.0, 0.0])
-    law = _synthetic_law(model, start[:3])
-    applied = quantise_efforts(law, model.effort_limits) * (model.effort_limits / EFFORT_TICKS)
-    state, states = start.copy(), [start.copy()]
-    for effort in applied:
-        state = simulate(model, state, effort, DT_S, STEP_S)
-        states.append(state)
-    target = np.concatenate([states[-1][:3], np.zeros(3)])
+    law, applied, states, target = synthetic_kick(model, start, DT_S, STEP_S)
     samples = sample_trajectory(model, start, applied, DT_S, 0.001)
     tables = compile_small_puma_swath(samples, np.vstack([start, target]))
     slot = tables.slot_for_target(target)
@@ -144,12 +129,7 @@ def test_a_deviation_replans_through_the_cells():
     inputs, and the move is counted as left."""
     model = puma_model()
     start = np.array([0.0, 0.5, -0.8, 0.0, 0.0, 0.0])
-    law = _synthetic_law(model, start[:3], n_half=12, share=0.8)
-    applied = quantise_efforts(law, model.effort_limits) * (model.effort_limits / EFFORT_TICKS)
-    state = start.copy()
-    for effort in applied:
-        state = simulate(model, state, effort, DT_S, STEP_S)
-    target = np.concatenate([state[:3], np.zeros(3)])
+    law, applied, _, target = synthetic_kick(model, start, DT_S, STEP_S, n_half=12, share=0.8)
     samples = sample_trajectory(model, start, applied, DT_S, 0.001)
     tables = compile_small_puma_swath(samples, np.vstack([start, target]))
     moves = compile_moves(model, tables.grid.cell_of,

@@ -7,28 +7,20 @@ import dataclasses
 
 import numpy as np
 import pytest
-from conftest import compile_small_puma_swath, puma_model, write_puma_compile_config
+from conftest import (compile_small_puma_swath, puma_model, synthetic_kick,
+                      write_puma_compile_config)
 
 from cell_controller.core.controller import MOVE_STEP, CellController, Event
 from cell_controller.core.move_tracking import MoveTracking
 from cell_tables.errors import ConfigError, DimensionError, TableFileError
 from cell_tables.models import simulate
 from cell_tables.pipeline.design import sample_trajectory
-from cell_tables.pipeline.moves import (EFFORT_TICKS, REFERENCE_POSITION_TICK_RAD,
-                                        REFERENCE_VELOCITY_TICK_RADS, compile_moves,
-                                        quantise_efforts, quantise_reference)
+from cell_tables.pipeline.moves import (REFERENCE_POSITION_TICK_RAD, REFERENCE_VELOCITY_TICK_RADS,
+                                        compile_moves, quantise_reference)
 from cell_tables.pipeline.tablefile import load_sparse_tables, save_sparse_tables
 
 DT_S = 0.01
 STEP_S = 0.005
-
-
-def _law(model, start_q, n_half=10, share=0.5):
-    """Two arcs on joint 1 around gravity at the start (a trajectory to follow, not optimal)."""
-    gravity = model.gravity_effort(np.asarray(start_q, float))
-    kick = np.zeros(3)
-    kick[0] = share * model.effort_limits[0]
-    return np.vstack([np.tile(gravity + kick, (n_half, 1)), np.tile(gravity - kick, (n_half, 1))])
 
 
 @pytest.fixture(scope="module")
@@ -36,13 +28,7 @@ def tracked():
     """Small tables around the law, its move compiled with its reference states."""
     model = puma_model()
     start = np.array([0.0, 0.5, -0.8, 0.0, 0.0, 0.0])
-    law = _law(model, start[:3])
-    applied = quantise_efforts(law, model.effort_limits) * (model.effort_limits / EFFORT_TICKS)
-    state, states = start.copy(), [start.copy()]
-    for effort in applied:
-        state = simulate(model, state, effort, DT_S, STEP_S)
-        states.append(state)
-    target = np.concatenate([states[-1][:3], np.zeros(3)])
+    law, applied, states, target = synthetic_kick(model, start, DT_S, STEP_S)
     # A wider tube than the law's own: the heavier plants below run beside it.
     samples = np.vstack([sample_trajectory(model, start, applied * scale, DT_S, 0.001)
                          for scale in (0.9, 1.0)])
