@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from cell_tables import SINK, DimensionError
+from cell_tables import SINK, ConfigError, DimensionError
 from cell_tables.pipeline import SparseCellGrid
 from cell_tables.pipeline.design import (SwathSpec, design_swath, flag_cells, refine_edges,
                                          swath_grid)
@@ -157,6 +157,14 @@ def test_nearest_cells_equal_a_brute_force_search(seed):
     distance = np.max(np.abs(states[:, None, :] / scale - centres[None]), axis=-1)
     found = grid.nearest_cells(states)
     np.testing.assert_allclose(distance[np.arange(300), found - 1], distance.min(axis=1))
+    # The stated tie rule: of the equally near centres, the lowest id.
+    lowest = np.argmax(distance <= distance.min(axis=1, keepdims=True), axis=1) + 1
+    np.testing.assert_array_equal(found, lowest)
+    # "any": one of the nearest, whichever the tree finds first.
+    fast = grid.nearest_cells(states, ties="any")
+    np.testing.assert_allclose(distance[np.arange(300), fast - 1], distance.min(axis=1))
+    with pytest.raises(ConfigError, match="ties"):
+        grid.nearest_cells(states, ties="random")
     nearest = np.sort(distance.min(axis=1))
     bound = 0.5 * float(nearest[150] + nearest[151])          # between two distances
     limited = grid.nearest_cells(states, bound)

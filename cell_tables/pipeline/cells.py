@@ -21,7 +21,7 @@ import dataclasses
 
 import numpy as np
 
-from ..errors import DimensionError, expect_shape, readonly
+from ..errors import ConfigError, DimensionError, expect_shape, readonly
 
 #: The cell id of every state outside the swath (and of non-finite states).
 SINK = 0
@@ -197,14 +197,20 @@ class SparseCellGrid:
             found &= inside
         return np.where(found, rank + 1, SINK).astype(np.int32)
 
-    def nearest_cells(self, states, max_distance=np.inf) -> np.ndarray:
+    def nearest_cells(self, states, max_distance=np.inf, ties: str = "lowest_id") -> np.ndarray:
         """Cell ids (k,) int32 of the cells whose centres are nearest to states (k, d), in
         the max norm over the axes each scaled by the median side of the swath's cells;
         ``SINK`` where the nearest is farther than ``max_distance`` (in those units). For
         states outside the swath (growth, and the compile's halo); the k-d tree is built on
         first use. The median is over the cells, not the edge intervals: thin slices (a
         nest of target cells, a refinement) would otherwise shrink the unit, and the halo.
-        Of equally near centres, the lowest id."""
+        Of equally near centres (``ties``): the lowest id (``"lowest_id"``, a stated rule, so
+        that any implementation finds the same cell: the online halo and the moves' anticipated
+        cells); or (``"any"``) the one the tree finds first, repeatable for a given scipy and
+        3–4× faster in 6-D, where most states outside the swath have hundreds of equally near
+        centres in the max norm (the compile's bulk halo of leaving samples)."""
+        if ties not in ("lowest_id", "any"):
+            raise ConfigError(f"ties: expected 'lowest_id' or 'any' instead of {ties!r}")
         if self._tree is None:
             from scipy.spatial import cKDTree
 
@@ -216,19 +222,18 @@ class SparseCellGrid:
         if self.n_cells == 0 or states.shape[0] == 0:
             return np.zeros(states.shape[0], np.int32)
         scaled = states / scale
-        distance, index = tree.query(scaled, k=min(2, self.n_cells), p=np.inf,
-                                     distance_upper_bound=max_distance)
+        k = 1 if ties == "any" else min(2, self.n_cells)
+        distance, index = tree.query(scaled, k=k, p=np.inf, distance_upper_bound=max_distance)
         distance, index = distance.reshape(len(states), -1), index.reshape(len(states), -1)
         nearest = index[:, 0].copy()
-        # Equally near centres (common in the max norm: cells side by side share their
-        # centre on the other axes) go to the lowest id, a stated rule rather than the
-        # tree's traversal order, so that any implementation of it (the C runtime, issue
-        # 18) finds the same cell.
-        ties = np.flatnonzero(np.isfinite(distance[:, 0]) & (distance[:, -1] == distance[:, 0])
+        # With "lowest_id", equally near centres (common in the max norm: cells side by side
+        # share their centre on the other axes) go to the lowest id, a stated rule rather
+        # than the tree's traversal order, so that the C runtime (issue 18) finds the same.
+        tied = np.flatnonzero(np.isfinite(distance[:, 0]) & (distance[:, -1] == distance[:, 0])
                               if distance.shape[1] > 1 else np.zeros(len(states), bool))
-        if ties.size:
-            nearest[ties] = [min(ball) for ball in tree.query_ball_point(
-                scaled[ties], r=distance[ties, 0], p=np.inf)]
+        if tied.size:
+            nearest[tied] = [min(ball) for ball in tree.query_ball_point(
+                scaled[tied], r=distance[tied, 0], p=np.inf)]
         return np.where(np.isfinite(distance[:, 0]), nearest + 1, SINK).astype(np.int32)
 
     def same_as(self, other: "SparseCellGrid") -> bool:
