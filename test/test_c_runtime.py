@@ -502,7 +502,8 @@ def test_the_node_with_backend_c_decides_as_the_python_core(ros_context, default
                                                             tmp_path, monkeypatch):
     """The demo's nodes through real rclpy, cell_controller with ``backend: c`` (built at
     start-up into a cache folder): the tasks succeed, and every recorded decision
-    re-simulates equal through the Python core's supervisor (``resimulate``)."""
+    re-simulates equal through the Python core's supervisor and through the C runtime
+    (``resimulate``, ``--backend c``)."""
     from cell_controller.c_runtime.binding import CRuntimeController
     from cell_controller.offline.resimulate import resimulate
     from sim_plant.bringup import build_nodes, run_until_done
@@ -528,3 +529,6 @@ def test_the_node_with_backend_c_decides_as_the_python_core(ros_context, default
     result = resimulate(recording, tables)
     assert result.agrees, result.divergence
     assert result.decisions > 50
+    # And through the C runtime again (resimulate --backend c, as on the demo's recordings).
+    again = resimulate(recording, tables, backend="c", tables_file=path)
+    assert again.agrees and again.decisions == result.decisions, again.divergence

@@ -22,6 +22,7 @@ import sys
 
 from cell_controller.core.controller import CellController
 from cell_controller.core.joint_io import StateError, state_from_named
+from cell_controller.core.limits import StateLimits
 from cell_controller.core.supervisor import Status, Supervisor
 from cell_controller.offline.analysis import read_messages
 from cell_tables.errors import CellMappingError
@@ -52,13 +53,19 @@ def _decision(payload) -> dict | None:
 
 
 def resimulate(recording, tables, policy="generalized", controller_period_s=0.01,
-               namespace="/") -> ResimulationResult:
+               namespace="/", backend="python", tables_file=None) -> ResimulationResult:
+    """Feed a recording's states, targets and handoffs to a fresh supervisor and compare its
+    decisions with the recorded ones. ``backend`` ``"c"``: the decisions of the C runtime built
+    from ``tables`` (``tables_file``, the file they were loaded from, keys its build cache)."""
+    from cell_controller.c_runtime.binding import controller_for_backend
+
     prefix = "/" + namespace.strip("/") + "/" if namespace.strip("/") else "/"
     topics = {prefix + "joint_states": "state", prefix + "cell_controller/status": "status",
               prefix + "cell_controller/joint_trajectory": "target",
               prefix + "cell_mapping/handoff": "handoff"}
-    supervisor = Supervisor.from_tables(tables, policy, controller_period_s,
-                                        state_timeout_s=float("inf"))
+    supervisor = Supervisor(controller_for_backend(backend, tables, tables_file, policy),
+                            StateLimits.from_tables(tables), controller_period_s,
+                            state_timeout_s=float("inf"))
     joints = tables.joint_names
     recorded, mine = [], []
     for topic, log_time_ns, msg in read_messages(recording, topics=list(topics)):
@@ -120,10 +127,13 @@ def main(argv=None) -> int:
     parser.add_argument("--policy", choices=CellController.POLICIES, default="generalized")
     parser.add_argument("--controller-period-s", type=float, default=0.01)
     parser.add_argument("--namespace", default="/", help="the recorded robot's namespace")
+    parser.add_argument("--backend", choices=["python", "c"], default="python",
+                        help="who re-takes the decisions: the Python core or the C runtime "
+                             "(export_c's tables, built with the system gcc)")
     args = parser.parse_args(argv)
     try:
         result = resimulate(args.recording, open_tables(args.tables), args.policy,
-                            args.controller_period_s, args.namespace)
+                            args.controller_period_s, args.namespace, args.backend, args.tables)
     except CellMappingError as exc:       # e.g. a policy the tables have no schedules for
         print(f"resimulate: error: {exc}", file=sys.stderr)
         return 2
