@@ -535,9 +535,18 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
                                    out_dir, params_file=params_file),
     }
     if record:
+        from cell_controller.ros import common as rc
+
+        # Every publisher of the run matched before the recorder listens to the plant, which
+        # starts once it does (see the recorder's wait_for_publishers).
+        waits_for = {rc.EFFORT_COMMANDS: 2, rc.CONTROLLER_STATUS: 1, rc.FINE_STATUS: 1,
+                     rc.HANDOFF: 2, rc.RELEASE_REQUEST: 1, rc.DIAGNOSTICS: 1}
         nodes["recorder"] = NodeProcess("recorder", "cell_controller.recording.recorder",
                                         {"output": str(out_dir / "soak_0.mcap"),
-                                         "flush_period_s": 0.5}, env, out_dir)
+                                         "flush_period_s": 0.5,
+                                         "wait_for_publishers": [f"{topic}={count}" for topic, count
+                                                                 in waits_for.items()]},
+                                        env, out_dir)
     counts_path = out_dir / "counter.json"
     counter = NodeProcess("counter", "sim_plant.soak", {}, env, out_dir,
                           args=["--counter", str(counts_path)]

@@ -1,5 +1,6 @@
 """Recording to MCAP, recovery, replay, re-simulation and analysis, with real files."""
 
+import re
 import signal
 import subprocess
 import sys
@@ -111,6 +112,45 @@ def test_round_trip_every_message_through_two_independent_readers(harness, ros_c
         [s.position[0] for s in states]
     assert [m.status[0].message for t, m in second if t == "/" + rc.DIAGNOSTICS] == \
         [f"m{k}" for k in range(n)]
+
+
+def test_recorder_listens_to_the_plant_only_once_it_hears_every_publisher(harness, ros_context,
+                                                                          tmp_path):
+    """wait_for_publishers: the recorder's /joint_states and /clock subscriptions appear only
+    once two command publishers and a status publisher are matched, so a lockstep plant that
+    waits for its state listeners cannot start before the recorder hears everyone. A
+    malformed entry, or a topic it does not record, is refused."""
+    from std_msgs.msg import Float64MultiArray, String
+
+    from cell_controller.ros import common as rc
+    from cell_controller.recording.recorder import Recorder
+    from cell_tables.errors import ConfigError
+
+    waits = [f"{rc.EFFORT_COMMANDS}=2", f"{rc.FINE_STATUS}=1"]
+    recorder = harness.add(Recorder(context=ros_context, parameter_overrides=[
+        Parameter("output", value=str(tmp_path / "gated.mcap")),
+        Parameter("wait_for_publishers", value=waits)]))
+    probe = harness.probe
+
+    def plant_listeners():
+        return (probe.count_subscribers(rc.JOINT_STATES),
+                probe.count_subscribers(rc.CLOCK))
+
+    first = probe.create_publisher(Float64MultiArray, rc.EFFORT_COMMANDS, rc.STREAM_QOS)
+    status = probe.create_publisher(String, rc.FINE_STATUS, rc.EVENT_QOS)
+    assert harness.spin_until(lambda: first.get_subscription_count() >= 2)   # probe + recorder
+    harness.spin_for(1.0)                       # five of the recorder's polls: still gated
+    assert plant_listeners() == (0, 0)
+    second = probe.create_publisher(Float64MultiArray, rc.EFFORT_COMMANDS, rc.STREAM_QOS)
+    assert harness.spin_until(lambda: plant_listeners() == (1, 1), 5.0)
+    del first, second, status
+
+    for entry, reason in (("effort_controller/commands", "'topic=count'"),
+                          ("joint_states=1", "instead of ['/joint_states']")):
+        with pytest.raises(ConfigError, match=re.escape(reason)):
+            Recorder(context=ros_context, parameter_overrides=[
+                Parameter("output", value=str(tmp_path / "refused.mcap")),
+                Parameter("wait_for_publishers", value=[entry])])
 
 
 def _cdr_joint_state(k):

@@ -132,10 +132,12 @@ class CellControllerNode(Node):
         self.budget = PeriodBudget(self.controller_period_s)
         self._seen_targets = collections.OrderedDict()
 
+        # A per-period stream: a deep history (see rc.deep_history).
         self.command_pub = self.create_publisher(Float64MultiArray, rc.EFFORT_COMMANDS,
-                                                 rc.STREAM_QOS)
+                                                 rc.deep_history(rc.STREAM_QOS))
         self.status_pub = self.create_publisher(String, rc.CONTROLLER_STATUS, rc.EVENT_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, rc.DIAGNOSTICS, rc.STREAM_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, rc.DIAGNOSTICS,
+                                              rc.deep_history(rc.STREAM_QOS))
         self.handoff_pub = self.create_publisher(JointState, rc.HANDOFF, rc.EVENT_QOS)
         self.release_pub = self.create_publisher(Header, rc.RELEASE_REQUEST, rc.EVENT_QOS)
         self.create_subscription(JointState, rc.JOINT_STATES, self._on_state, rc.STREAM_QOS)

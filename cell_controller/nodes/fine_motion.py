@@ -44,7 +44,6 @@ from builtin_interfaces.msg import Time
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, Header, String
 
@@ -151,13 +150,11 @@ class FineMotionNode(Node):
         self._period_ns = int(round(self.dt_cell_s * 1e9))
         self._law_stamp_ns = -(1 << 62)      # the last state the law commanded (none yet)
 
-        # STREAM_QOS with a deep history: a listener in another process that missed a
-        # command (a recorder) can still get it again.
-        deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                          reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.VOLATILE)
-        self.command_pub = self.create_publisher(Float64MultiArray, rc.EFFORT_COMMANDS, deep)
-        self.status_pub = self.create_publisher(String, rc.FINE_STATUS, rc.EVENT_QOS)
+        # Both per-period streams with a deep history: see rc.deep_history.
+        self.command_pub = self.create_publisher(Float64MultiArray, rc.EFFORT_COMMANDS,
+                                                 rc.deep_history(rc.STREAM_QOS))
+        self.status_pub = self.create_publisher(String, rc.FINE_STATUS,
+                                                rc.deep_history(rc.EVENT_QOS))
         self.handoff_pub = self.create_publisher(JointState, rc.HANDOFF, rc.EVENT_QOS)
         subscribed = self._subscription_callback
         self.create_subscription(JointState, rc.JOINT_STATES, subscribed(self._on_state),

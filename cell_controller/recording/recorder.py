@@ -12,8 +12,10 @@ import argparse
 import sys
 import time
 
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from cell_controller.ros import common as rc
@@ -48,15 +50,35 @@ class Recorder(Node):
             max_duration_s=rc.declare(self, "max_duration_s", 0.0,
                                       "split after this long (0: never)", read_only=True,
                                       range_=(0.0, 1e9)))
+        self._wait_for = _publisher_counts(self, self.declare_parameter(
+            "wait_for_publishers", Parameter.Type.STRING_ARRAY, ParameterDescriptor(
+                description="lockstep across processes: 'topic=count' entries; the plant's "
+                "topics (/joint_states, /clock) are subscribed only once each of these has "
+                "that many publishers matched, so that a plant waiting for its state "
+                "listeners (wait_for_subscribers) starts when this recorder hears everyone",
+                read_only=True)).value or [])
         self.counts = {self.resolve_topic_name(topic): 0 for topic in topics}
         self._qos_known = set()      # topics whose publishers' offered QoS has been looked up
         self._pending = {}
+        self._recorded_subs = {}     # resolved topic → its subscription
+        # The plant's topics last: see wait_for_publishers. Participants that missed each
+        # other's discovery announcement under load meet only at the next one, seconds later
+        # (a CI run lost the first ~100 fine-motion messages of a lockstep run that way).
+        self._gated = {} if not self._wait_for else {
+            self.resolve_topic_name(t): None for t in (rc.JOINT_STATES, rc.CLOCK)}
         for topic in topics:
-            if topic in known:
+            if self.resolve_topic_name(topic) in self._gated:
+                self._gated[self.resolve_topic_name(topic)] = topic
+            elif topic in known:
                 type_name, qos = known[topic]
                 self._subscribe(topic, type_name, qos)
             else:
                 self._pending[topic] = None
+        missing = sorted(set(self._wait_for) - set(self._recorded_subs))
+        if missing:
+            raise ConfigError(f"wait_for_publishers: expected recorded topics of the package "
+                              f"other than the plant's, {sorted(self._recorded_subs)}, instead "
+                              f"of {missing}")
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.2, self._poll, clock=steady)
         self.get_logger().info(f"recording {len(topics)} topics to {output}")
@@ -68,10 +90,22 @@ class Recorder(Node):
         self.writer.add_topic(topic, type_name, qos_yaml([rc.qos_to_dict(qos)]))
         # Depth well above any burst: a reliable subscription that keeps everything queued.
         deep = QoSProfile(depth=1000, reliability=qos.reliability, durability=qos.durability)
-        self.create_subscription(msg_type, topic, lambda data, t=topic: self._on_message(t, data),
-                                 deep, raw=True)
+        if self.executor_kind == "events":
+            # rclpy's EventsExecutor takes no message-info callbacks: the time of the callback.
+            def callback(data, t=topic):
+                self._on_message(t, data, None)
+        else:
+            def callback(data, info, t=topic):
+                self._on_message(t, data, info)
+        self._recorded_subs[topic] = self.create_subscription(msg_type, topic, callback, deep,
+                                                              raw=True)
 
     def _poll(self):
+        if self._gated and all(self._recorded_subs[t].get_publisher_count() >= n
+                               for t, n in self._wait_for.items()):
+            for topic in [t for t in self._gated.values() if t is not None]:
+                self._subscribe(topic, *rc.TOPIC_TYPES[topic])
+            self._gated = {}
         # Types of requested topics outside the package's, once they appear in the graph.
         if self._pending:
             graph = dict(self.get_topic_names_and_types())
@@ -87,7 +121,7 @@ class Recorder(Node):
                     del self._pending[topic]
         self.writer.maybe_flush()
 
-    def _on_message(self, topic, data: bytes):
+    def _on_message(self, topic, data: bytes, info):
         if topic not in self._qos_known:
             # The channel is written with its first message: record the QoS its publishers
             # really offer (as rosbag2 does), not the subscription's, before that.
@@ -97,12 +131,29 @@ class Recorder(Node):
                 type_name, _ = self.writer.topics[topic]
                 self.writer.add_topic(topic, type_name,
                                       qos_yaml([rc.qos_to_dict(i.qos_profile) for i in infos]))
-        self.writer.write(topic, data, time.time_ns())
+        # As rosbag2 (since Jazzy): the middleware's receive time is the log time and its
+        # send time the publish time. The callback's own time is not causal across topics: a
+        # starved recorder woken with a state and the command it caused both waiting takes
+        # them in subscription order.
+        received_ns = (info or {}).get("received_timestamp") or time.time_ns()
+        self.writer.write(topic, data, received_ns, (info or {}).get("source_timestamp"))
         self.counts[topic] += 1
 
     def destroy_node(self):
         self.writer.close()
         return super().destroy_node()
+
+
+def _publisher_counts(node, entries) -> dict:
+    """``['topic=count', …]`` → {resolved topic: count}; ConfigError on anything else."""
+    counts = {}
+    for entry in entries:
+        topic, _, count = entry.partition("=")
+        if not topic or not count.isdigit():
+            raise ConfigError(f"wait_for_publishers: expected 'topic=count' entries instead of "
+                              f"{entry!r}")
+        counts[node.resolve_topic_name(topic)] = int(count)
+    return counts
 
 
 def main(args=None):

@@ -54,6 +54,21 @@ EVENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
+#: A writer's history does not take part in QoS matching, so a publisher of a per-period stream
+#: can keep more than its readers ask for. It must: a reliable reader in another process that
+#: misses a sample (a starved recorder) gets it repaired only while the writer still holds it,
+#: and a keep-last-10 writer at a lockstep plant's rate has replaced it by then (a CI run lost
+#: 114 of 601 commands and 95 of 546 fine-motion statuses). 1000 is the plant's own depth: its
+#: lockstep waits for acknowledgements before half of that is outstanding.
+DEEP_HISTORY_DEPTH = 1000
+
+
+def deep_history(qos: QoSProfile) -> QoSProfile:
+    """``qos`` with a history of :data:`DEEP_HISTORY_DEPTH` (the same matching)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DEEP_HISTORY_DEPTH,
+                      reliability=qos.reliability, durability=qos.durability)
+
+
 #: The package's topics → (message type name, QoS the recorder subscribes with).
 TOPIC_TYPES = {
     JOINT_STATES: ("sensor_msgs/msg/JointState", STREAM_QOS),
