@@ -27,12 +27,14 @@ from cell_controller.c_runtime.build import (C_FLAGS, CXX_FLAGS, build_shared_li
                                              run_compiler)
 from cell_controller.core.controller import CellController
 from cell_controller.core.limits import StateLimits
+from cell_controller.core.supervisor import Supervisor
 from cell_controller.offline.closed_loop import LoopSettings, cell_mapping_factory, run_tasks
 from cell_controller.offline.export_c import export_c
 from cell_controller.offline.puma_benchmark import Move
 from cell_tables.models import simulate
 from cell_tables.pipeline.design import sample_trajectory
 from cell_tables.pipeline.moves import EFFORT_TICKS, compile_moves, quantise_efforts
+from cell_tables.errors import ConfigError
 from cell_tables.pipeline.tablefile import table_meta
 
 pytestmark = pytest.mark.skipif(not (shutil.which("gcc") and shutil.which("g++")),
@@ -393,6 +395,22 @@ def test_the_node_adapter_decides_as_python(pendulum):
         assert c.decide(state) == python.decide(state)
         assert (c.phase, c.replans, c.lost_move_step) == (python.phase, python.replans,
                                                           python.lost_move_step)
+
+
+def test_a_policy_switch_keeps_the_c_backend(pendulum):
+    """The supervisor's policy switch (``ros2 param set policy``) builds a controller of the
+    core's own kind: on the C backend the nominal schedules are refused, naming the backend,
+    and the C controller stays in charge (it used to be replaced by a Python one)."""
+    tables, runtime = pendulum
+    core = CRuntimeController(tables, runtime)
+    supervisor = Supervisor(core, StateLimits.from_tables(tables), tables.dt_cell_s)
+    with pytest.raises(ConfigError, match="C backend runs the generalized schedules only"):
+        supervisor.set_policy("nominal")
+    supervisor.set_policy("generalized")
+    assert supervisor.core is core
+    fresh = core.with_policy("generalized")
+    assert type(fresh) is CRuntimeController and fresh is not core
+    assert type(CellController(tables).with_policy("generalized")) is CellController
 
 
 def test_fixed_point_states_decide_as_their_doubles(pendulum):

@@ -182,6 +182,11 @@ class CRuntimeController(CellController):
         self._c = runtime.new_controller(move_deviation)
         super().__init__(tables, policy, move_deviation=move_deviation)
 
+    def with_policy(self, policy: str) -> "CRuntimeController":
+        """The same C runtime, afresh (ConfigError for any policy but the generalized)."""
+        return CRuntimeController(self.tables, self.runtime, policy,
+                                  move_deviation=self.move_deviation)
+
     @property
     def move_deviation(self) -> str:
         return self._move_deviation

@@ -207,6 +207,12 @@ class CellController:
                                  + (self.MOVE_START_TOLERANCE[1],) * n)
         self.clear_target()
 
+    def with_policy(self, policy: str) -> "CellController":
+        """A fresh controller of the same kind and options over the same tables, following
+        ``policy``'s schedules (ConfigError if the tables or the kind have none)."""
+        return CellController(self.tables, policy, move_deviation=self.move_deviation,
+                              move_tracking=self.move_tracking)
+
     @staticmethod
     def _halo_of(tables) -> float:
         """The compile's halo in median cell sides (sparse tables' ``exit_halo_cells``; 0

@@ -273,8 +273,7 @@ class Supervisor:
             raise ConfigError(f"policy: can change only between targets (target "
                               f"{self.pending.target_id if self.pending else self.target_id} "
                               f"is in effect or pending)")
-        core = CellController(self.core.tables, policy, move_deviation=self.move_deviation,
-                              move_tracking=self.core.move_tracking)
+        core = self.core.with_policy(policy)     # the same kind: a C backend stays C
 
         def apply():
             self.core = core
