@@ -26,6 +26,7 @@ from ..model_base import Model
 from ..models import model_from_config
 from ..pipeline.cells import SINK
 from ..pipeline.design import SwathSpec, sample_trajectory
+from ..pipeline.executor import run_chunks
 from ..pipeline.moves import compile_moves
 from ..pipeline.pipeline import SparseCompileOptions, compile_sparse_tables
 from ..pipeline.tablefile import save_sparse_tables
@@ -265,7 +266,42 @@ def _margin_move_law(model, task, config):
     return _move_law(reduced, solution, config)
 
 
-def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
+def _solve_tasks(job, start: int, stop: int) -> list:
+    """[(name, T* s, [samples (K, 6)], move law (N, 3) N·m or None)] of tasks ``start …
+    stop − 1`` of ``job = (config, tasks)`` (see :func:`optimal_trajectories`)."""
+    from .ocp import solve_bang_bang_seed, solve_task
+
+    config, tasks = job
+    model = config.model
+    out = []
+    for task in tasks[start:stop]:
+        solution = solve_task(model, task, n_intervals=config.n_intervals)
+        if not solution.success:
+            raise ConfigError(f"{config.source}: the minimum-time OCP of {task.name} failed "
+                              f"({solution.solver_status})")
+        efforts, interval = solution.efforts, solution.final_time_s / solution.n_intervals
+        if config.seeds == "bang_bang":
+            seed = solve_bang_bang_seed(model, solution, config.options.dt_cell_s,
+                                        slack=config.bang_bang_slack)
+            if not seed.success:
+                raise ConfigError(f"{config.source}: the bang-bang seed of {task.name} failed "
+                                  f"({seed.solver_status})")
+            efforts, interval = seed.efforts, seed.interval_s
+        samples = [sample_trajectory(model, solution.states[0], efforts, interval,
+                                     config.sample_step_s)]
+        law = None
+        if config.moves:
+            law = (_margin_move_law(model, task, config) if config.moves_effort_margin > 0
+                   else _move_law(model, solution, config))
+            samples.append(sample_trajectory(model, solution.states[0], law.efforts,
+                                             law.interval_s, config.sample_step_s))
+            law = np.asarray(law.efforts)
+        out.append((task.name, solution.final_time_s, samples, law))
+    return out
+
+
+def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None, *, scheduler=None,
+                         workers=None):
     """(samples (K, 6), T* per task name, move laws): the plain minimum-time OCPs (torque,
     position and velocity limits: :func:`.ocp.solve_min_time`), re-integrated densely.
 
@@ -279,6 +315,8 @@ def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
 
     With ``cache_dir`` the result is kept in ``<robot>_ocp_<hash>.npz`` there (the hash covers
     the model, the tasks and the OCP settings), since the 12 solves take about a minute.
+    ``scheduler``, ``workers``: where the tasks are solved, one a chunk
+    (:func:`cell_tables.pipeline.executor.run_chunks`; default the config's workers).
     """
     model = config.model
     settings = {"model": model.params(), "n": config.n_intervals,
@@ -305,31 +343,19 @@ def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None):
             laws = {name: archive[f"law_{k}"] for k, name in enumerate(names)
                     if f"law_{k}" in archive.files}
             return archive["samples"], dict(zip(names, archive["t_star"].tolist())), laws
-    from .ocp import solve_bang_bang_seed, solve_task
-
+    # Each task's solves are independent: one task a chunk, on the compile's workers (or
+    # its Dask cluster), in task order whatever finishes first.
+    solved = run_chunks(_solve_tasks, (config, tuple(tasks)), [(k, k + 1) for k in
+                                                               range(len(tasks))],
+                        scheduler=scheduler, workers=config.options.workers if workers is None
+                        else workers, progress=False, label="OCPs")
     samples, t_star, laws = [], {}, {}
-    for task in tasks:
-        solution = solve_task(model, task, n_intervals=config.n_intervals)
-        if not solution.success:
-            raise ConfigError(f"{config.source}: the minimum-time OCP of {task.name} failed "
-                              f"({solution.solver_status})")
-        t_star[task.name] = solution.final_time_s
-        efforts, interval = solution.efforts, solution.final_time_s / solution.n_intervals
-        if config.seeds == "bang_bang":
-            seed = solve_bang_bang_seed(model, solution, config.options.dt_cell_s,
-                                        slack=config.bang_bang_slack)
-            if not seed.success:
-                raise ConfigError(f"{config.source}: the bang-bang seed of {task.name} failed "
-                                  f"({seed.solver_status})")
-            efforts, interval = seed.efforts, seed.interval_s
-        samples.append(sample_trajectory(model, solution.states[0], efforts, interval,
-                                         config.sample_step_s))
-        if config.moves:
-            law = (_margin_move_law(model, task, config) if config.moves_effort_margin > 0
-                   else _move_law(model, solution, config))
-            laws[task.name] = np.asarray(law.efforts)
-            samples.append(sample_trajectory(model, solution.states[0], law.efforts,
-                                             law.interval_s, config.sample_step_s))
+    for chunk in solved:
+        for name, task_t_star, task_samples, law in chunk:
+            t_star[name] = task_t_star
+            samples.extend(task_samples)
+            if law is not None:
+                laws[name] = law
     samples = np.vstack(samples)
     if cache is not None:
         names = list(t_star)
@@ -355,7 +381,8 @@ def compile_puma_tables(config: PumaCompileConfig, *, scheduler=None, workers=No
                           f"fine-motion law of {config.handover_nodes_file}: compile with "
                           f"compile_tables (cell_controller.offline.compile)")
     task_set = load_puma_tasks(config.tasks_file, config.model.position_limits_rad)
-    samples, t_star, laws = optimal_trajectories(config, task_set.tasks, cache_dir)
+    samples, t_star, laws = optimal_trajectories(config, task_set.tasks, cache_dir,
+                                                 scheduler=scheduler, workers=workers)
     rest = np.array([list(q) + [0.0, 0.0, 0.0] for _, q in task_set.configurations])
     # The closed loop's starts for growth: every task's start at rest, towards its target.
     names = [name for name, _ in task_set.configurations]

@@ -24,9 +24,11 @@ _log = logging.getLogger(__name__)
 _WORKER_JOB = None
 
 
-def _init_worker(job):
+def _init_worker(job, log_level=logging.WARNING):
     global _WORKER_JOB
     _WORKER_JOB = job
+    # A spawned worker starts with logging unconfigured: the parent's level, to its stderr.
+    logging.basicConfig(level=log_level, format="%(levelname)s %(name)s: %(message)s")
 
 
 def _run_in_worker(function, start, stop):
@@ -93,7 +95,8 @@ def run_chunks(function, job, ranges, *, scheduler: str | None = None,
             with concurrent.futures.ProcessPoolExecutor(
                     max_workers=min(n, len(ranges)),
                     mp_context=multiprocessing.get_context("spawn"),
-                    initializer=_init_worker, initargs=(job,)) as pool:
+                    initializer=_init_worker,
+                    initargs=(job, logging.getLogger().getEffectiveLevel())) as pool:
                 futures = {pool.submit(_run_in_worker, function, start, stop): i
                            for i, (start, stop) in enumerate(ranges)}
                 for future in concurrent.futures.as_completed(futures):
