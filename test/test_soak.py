@@ -21,8 +21,11 @@ VENV_BIN = Path(sys.executable).parent
 def test_short_soak_with_fuzz_and_restarts(default_tables, tmp_path):
     _, tables, _ = default_tables
     report_path = tmp_path / "soak.json"
+    # 20 s of plant time: the planner's first target comes ~2 s in, and a task whose handoff
+    # falls in fine motion's outage times out after 5 s (hit by the restart, allowed); with
+    # 13 s one CI run had room for 2 tasks only.
     run = subprocess.run(
-        [str(VENV_BIN / "soak"), "--plant-hours", str(13 / 3600), "--tables", str(tables),
+        [str(VENV_BIN / "soak"), "--plant-hours", str(20 / 3600), "--tables", str(tables),
          "--out-dir", str(tmp_path / "soak"), "--restart-every-s", "3", "--fuzz-fraction",
          "0.1", "--seed", "3", "--domain-id", unique_domain_id(), "--json",
          str(report_path)],
@@ -42,7 +45,7 @@ def test_short_soak_with_fuzz_and_restarts(default_tables, tmp_path):
     assert {node for node, _ in restarts} == {"fine_motion", "cell_controller", "sim_plant",
                                               "recorder"}
     assert {sig for _, sig in restarts} == {"SIGINT", "SIGKILL"}
-    assert report["tasks"] >= 5 and report["tasks_not_hit"] >= 2
+    assert report["tasks"] >= 5 and report["tasks_not_hit"] >= 2, summary
     assert report["success_rate_not_hit"] >= 0.99, report["failed_not_hit"]
     # Every task hit by a restart is reported, succeeded or failed, with a reason.
     assert all(t["status"] in ("succeeded", "failed", "timeout", "rejected")
