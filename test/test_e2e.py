@@ -49,7 +49,11 @@ def test_separate_processes_close_the_loop_and_shut_down_cleanly(default_tables,
     try:
         planner = subprocess.run(
             [sys.executable, "-m", "cell_controller.nodes.task_planner", "--ros-args", "-p",
-             f"tasks_file:={tasks}", "-p", "exit_when_done:=true", "-p", "wall_timeout_s:=60.0"],
+             f"tasks_file:={tasks}", "-p", "exit_when_done:=true", "-p", "wall_timeout_s:=60.0",
+             # The first target waits for its three listeners (the controller's two
+             # subscriptions, the recorder): under load in CI the planner once ended before
+             # the recorder had discovered it, and the recording held no target.
+             "-p", "wait_for_subscribers:=3"],
             cwd=REPO, env=env, capture_output=True, text=True, timeout=240)
         assert planner.returncode == 0, planner.stdout + planner.stderr
         assert planner.stderr.count("succeeded (arrived and settled)") == 2

@@ -64,11 +64,12 @@ class Recorder(Node):
         # The plant's topics last: see wait_for_publishers. Participants that missed each
         # other's discovery announcement under load meet only at the next one, seconds later
         # (a CI run lost the first ~100 fine-motion messages of a lockstep run that way).
-        self._gated = {} if not self._wait_for else {
-            self.resolve_topic_name(t): None for t in (rc.JOINT_STATES, rc.CLOCK)}
+        gated = {self.resolve_topic_name(t) for t in (rc.JOINT_STATES, rc.CLOCK)
+                 } if self._wait_for else set()
+        self._gated = []             # requested plant topics, subscribed once everyone is heard
         for topic in topics:
-            if self.resolve_topic_name(topic) in self._gated:
-                self._gated[self.resolve_topic_name(topic)] = topic
+            if self.resolve_topic_name(topic) in gated:
+                self._gated.append(topic)
             elif topic in known:
                 type_name, qos = known[topic]
                 self._subscribe(topic, type_name, qos)
@@ -89,7 +90,7 @@ class Recorder(Node):
         msg_type = rc.message_class(type_name)
         self.writer.add_topic(topic, type_name, qos_yaml([rc.qos_to_dict(qos)]))
         # Depth well above any burst: a reliable subscription that keeps everything queued.
-        deep = QoSProfile(depth=1000, reliability=qos.reliability, durability=qos.durability)
+        deep = rc.deep_history(qos)
         if self.executor_kind == "events":
             # rclpy's EventsExecutor takes no message-info callbacks: the time of the callback.
             def callback(data, t=topic):
@@ -103,9 +104,9 @@ class Recorder(Node):
     def _poll(self):
         if self._gated and all(self._recorded_subs[t].get_publisher_count() >= n
                                for t, n in self._wait_for.items()):
-            for topic in [t for t in self._gated.values() if t is not None]:
+            for topic in self._gated:
                 self._subscribe(topic, *rc.TOPIC_TYPES[topic])
-            self._gated = {}
+            self._gated = []
         # Types of requested topics outside the package's, once they appear in the graph.
         if self._pending:
             graph = dict(self.get_topic_names_and_types())
