@@ -233,6 +233,46 @@ def test_unreachable_marks_cells_that_never_leave(model):
     assert not schedules.reachable(0)[1] and schedules.reachable(0)[2]
 
 
+def test_a_loop_no_input_leaves_is_unreachable_and_the_rest_converges(caplog):
+    """Oracle: a deterministic chain 1 → 2 → 3 → 4 → 5 (the target) under input 0; cells 6
+    and 7 map onto each other under both inputs (a loop no input leaves); cell 8 risks the
+    loop under input 0 (half its samples to 7, half to the target) and joins the chain under
+    input 1. Expected steps: 4, 3, 2, 1 on the chain, 2 from cell 8 by input 1; the loop is
+    unreachable, found as such, and the iteration converges (it used to rise to 10⁶)."""
+    from cell_tables.pipeline.transitions import TransitionTable
+    n_rows = 9
+    image = np.zeros((n_rows, 2), np.int32)
+    gen = np.zeros((n_rows, 2, 2), np.int32)
+    prob = np.zeros((n_rows, 2, 2), np.float32)
+
+    def maps(cell, u, *images_probs):
+        image[cell, u] = images_probs[0][0]
+        for k, (to, p) in enumerate(images_probs):
+            gen[cell, u, k], prob[cell, u, k] = to, p
+
+    for cell in range(1, 5):
+        maps(cell, 0, (cell + 1, 1.0))
+        maps(cell, 1, (cell, 1.0))                 # stays put: never leaves
+    maps(5, 0, (5, 1.0))
+    maps(5, 1, (5, 1.0))
+    for cell, other in ((6, 7), (7, 6)):
+        maps(cell, 0, (other, 1.0))
+        maps(cell, 1, (other, 1.0))
+    maps(8, 0, (7, 0.5), (5, 0.5))
+    maps(8, 1, (4, 1.0))
+    table = TransitionTable(image=image, nominal_share=np.where(prob[:, :, 0] > 0,
+                                                                prob[:, :, 0], 1.0),
+                            gen_images=gen, gen_probs=prob)
+    with caplog.at_level("INFO", logger="cell_tables.pipeline.schedules"):
+        schedules = compile_exit_cost_schedules(table, np.zeros((n_rows, 2, 1), np.float32),
+                                                [[5]], max_sweeps=2000)
+    assert "no convergence" not in caplog.text
+    best, steps = schedules.best_input[0], schedules.expected_steps[0]
+    assert best[[6, 7]].tolist() == [UNREACHABLE] * 2
+    assert best[[1, 2, 3, 4, 8]].tolist() == [0, 0, 0, 0, 1]
+    np.testing.assert_allclose(steps[[1, 2, 3, 4, 8]], [4, 3, 2, 1, 2])
+
+
 def _mapping(model, grid, **halo):
     return compute_transitions(
         model, grid, dt_cell_s=OPTIONS.dt_cell_s, integration_step_s=OPTIONS.integration_step_s,

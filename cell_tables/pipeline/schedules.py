@@ -23,6 +23,8 @@ from __future__ import annotations
 import dataclasses
 import enum
 import logging
+import os
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import scipy.sparse as sparse
@@ -579,10 +581,55 @@ def _terminal_values(target_sets, handover_steps, shape) -> np.ndarray:
     return terminal
 
 
+#: Sweeps after which a value iteration not yet converged looks for trapped cells (the
+#: PUMA's shipped tables converge in ~130).
+_TRAPPED_CHECK_SWEEPS = 400
+
+
+def _almost_sure_cells(off_diagonal, inv_leave, arrive, goal, each=map) -> np.ndarray:
+    """(rows, T) bool: the cells from which some policy reaches target set t or the swath's
+    exit (the sink) with probability 1, the targets and the sink included.
+
+    The classic fixed point of almost-sure reachability in an MDP: keep only the inputs whose
+    whole image stays among the candidates (or that arrive by the centre's image), find what
+    reaches the goal through them, make that the candidates, until nothing changes. An input
+    that never leaves its cell (``inv_leave`` infinite) takes no one anywhere.
+    """
+    absorbing = goal.copy()
+    absorbing[SINK] = True
+    hits = []
+    for hit, _ in arrive:
+        mask = np.zeros(goal.shape, bool)
+        mask[hit] = True
+        hits.append(mask)
+    leaves = [np.isfinite(inv[:, 0])[:, None] for inv in inv_leave]
+    candidates = ~absorbing
+    while True:
+        outside = (~(candidates | absorbing)).astype(np.float32)
+        allowed = list(each(lambda u: hits[u] | (leaves[u] & ((off_diagonal[u] @ outside) == 0)),
+                            range(len(hits))))
+        reached = absorbing.copy()
+        while True:
+            into = reached.astype(np.float32)
+            grown = np.zeros(goal.shape, bool)
+            for step in each(lambda u: allowed[u] & (hits[u] | ((off_diagonal[u] @ into) > 0)),
+                             range(len(hits))):
+                grown |= step
+            grown &= candidates
+            if not np.any(grown & ~reached):
+                break
+            reached |= grown
+        kept = reached & ~absorbing
+        if np.array_equal(kept, candidates):
+            return reached
+        candidates = kept
+
+
 def compile_exit_cost_schedules(transitions: TransitionTable, exit_cost, target_sets, *,
                                 dwell_steps=None, handover_steps=None,
                                 tolerance_steps: float = 1e-3,
-                                max_sweeps: int = 5000) -> ExpectedTimeScheduleTable:
+                                max_sweeps: int = 5000,
+                                threads: int | None = None) -> ExpectedTimeScheduleTable:
     """Value iteration for the minimum expected number of Δt steps to each target set.
 
     ``exit_cost``: (n_cells + 1, U, T) float32, per cell, input and target the expected exit
@@ -592,7 +639,9 @@ def compile_exit_cost_schedules(transitions: TransitionTable, exit_cost, target_
     ``handover_steps``: per target set, (len(set),) Δt steps fine motion takes from each of
     its cells, in the set's order (:mod:`.handover`): the target cells' value, so the
     schedules minimise arrival plus hand-over; None: 0 (the time to the set alone).
-    Ties go to the lower input index.
+    Ties go to the lower input index. ``threads``: the inputs' backups of a sweep run on
+    this many threads (None: every core; 1: this thread alone); scipy's sparse products and
+    numpy's large-array loops release the GIL, and the result is the same bit for bit.
     """
     n_rows, n_inputs = transitions.image.shape
     members, is_target = _target_sets(target_sets, n_rows)
@@ -628,27 +677,47 @@ def compile_exit_cost_schedules(transitions: TransitionTable, exit_cost, target_
         arrive.append((hit, dwell[hit[0], u] + terminal[image[hit[0]], hit[1]]))
     goal_at = np.nonzero(goal)
     value = terminal.copy()
-    for sweep in range(max_sweeps):
-        candidates = []
-        for matrix, inv, const, (hit, hit_steps) in zip(off_diagonal, inv_leave, constant,
-                                                         arrive):
-            q = matrix @ value
-            q += const
-            with np.errstate(invalid="ignore", over="ignore"):
-                q *= inv                      # never leaves: inf, capped below
-            np.minimum(q, _NEVER, out=q)
-            q[hit] = hit_steps
-            candidates.append(q)
-        new = np.minimum.reduce(candidates)
-        new[goal_at] = terminal[goal_at]
-        new[0] = 0                            # the sink: its exit cost is in `const`
-        change = float(np.max(np.abs(new - value)))
-        value = new
-        if change < tolerance_steps:
-            break
-    else:
-        _log.warning("exit-cost schedules: no convergence after %d sweeps (change %.3g)",
-                     max_sweeps, change)
+
+    def backup(u):
+        """Input u's expected steps to each target set from every cell, given ``value``."""
+        hit, hit_steps = arrive[u]
+        q = off_diagonal[u] @ value
+        q += constant[u]
+        with np.errstate(invalid="ignore", over="ignore"):
+            q *= inv_leave[u]                 # never leaves: inf, capped below
+        np.minimum(q, _NEVER, out=q)
+        q[hit] = hit_steps
+        return q
+
+    n_threads = min(n_inputs, threads or len(os.sched_getaffinity(0)))
+    pool = ThreadPoolExecutor(n_threads) if n_threads > 1 and n_rows > 4096 else None
+    trapped = None
+    try:
+        each = pool.map if pool else map
+        for sweep in range(max_sweeps):
+            candidates = list(each(backup, range(n_inputs)))
+            new = np.minimum.reduce(candidates)
+            new[goal_at] = terminal[goal_at]
+            new[0] = 0                        # the sink: its exit cost is in `constant`
+            if trapped is not None:
+                new[trapped] = _NEVER
+            change = float(np.max(np.abs(new - value)))
+            value = new
+            if change < tolerance_steps:
+                break
+            if trapped is None and sweep + 1 >= _TRAPPED_CHECK_SWEEPS:
+                # Values still rising this late: cells no input takes out of a loop (their
+                # value grows a step or so a sweep towards 10⁶). Fixed at "never" from here.
+                trapped = ~_almost_sure_cells(off_diagonal, inv_leave, arrive, goal, each)
+                _log.info("exit-cost schedules: after %d sweeps, %d cell-target pairs can "
+                          "reach neither the target nor the swath's exit for sure: "
+                          "unreachable", sweep + 1, int(trapped.sum()))
+        else:
+            _log.warning("exit-cost schedules: no convergence after %d sweeps (change %.3g)",
+                         max_sweeps, change)
+    finally:
+        if pool:
+            pool.shutdown()
     best = np.argmin(np.stack(candidates), axis=0).astype(np.int8)   # (rows, T)
     best = np.where(goal | (value >= 0.5 * _NEVER), UNREACHABLE, best)
     best[0] = UNREACHABLE
