@@ -543,16 +543,36 @@ class ClosedFormDynamics:
             if a.shape[-1:] != (n,):
                 raise DimensionError(f"{name}: expected last axis {n} instead of shape "
                                      f"{a.shape}")
-        shape = np.broadcast_shapes(*(a.shape for a in arrays))
-        flat = np.concatenate([np.broadcast_to(a, shape).reshape(-1, n) for a in arrays], 1)
         n_out = len(_functions(n)[function][1])
-        out = np.empty((flat.shape[0], n_out))
+        shape = arrays[0].shape
+        if any(a.shape != shape for a in arrays):
+            shape = np.broadcast_shapes(*(a.shape for a in arrays))
+        count = math.prod(shape[:-1])
+        if not numba and count <= _CHUNK:
+            # A few states (a controller's, a plant's step, a move's shooting): the generated
+            # functions on the columns as they are, the ufuncs broadcasting them; no copies.
+            if count == 1 and len(shape) == 1:
+                # One state: the scalar form on floats (math's cos and sin), ~10× faster.
+                values = self._compiled("math")[function](
+                    *(x for a in arrays for x in a.tolist()))
+                return np.array(values)
+            values = self._compiled("numpy")[function](
+                *(a[..., j] for a in arrays for j in range(n)))
+            out = np.empty(shape[:-1] + (n_out,))
+            for j, value in enumerate(values):
+                out[..., j] = value
+            return out
+        rows = [(a if a.shape == shape else np.broadcast_to(a, shape)).reshape(-1, n)
+                for a in arrays]
+        out = np.empty((count, n_out))
         if numba:
-            self._compiled((function, flat.shape[0] >= _PARALLEL_MIN_STATES))(flat, out)
+            self._compiled((function, count >= _PARALLEL_MIN_STATES))(np.concatenate(rows, 1),
+                                                                      out)
         else:
             scalar = self._compiled("numpy")[function]
-            for start in range(0, flat.shape[0], _CHUNK):
-                columns = np.ascontiguousarray(flat[start:start + _CHUNK].T)
+            for start in range(0, count, _CHUNK):
+                columns = [column for r in rows
+                           for column in np.ascontiguousarray(r[start:start + _CHUNK].T)]
                 for j, value in enumerate(scalar(*columns)):
                     out[start:start + _CHUNK, j] = value
         return out.reshape(shape[:-1] + (n_out,))

@@ -14,7 +14,7 @@ import math
 from pathlib import Path
 
 from .errors import ConfigError
-from .models import Model, model_from_config
+from .models import Model, model_from_section
 from .pipeline.design import SwathSpec
 from .pipeline.pipeline import SparseCompileOptions
 from .resources import check_keys, read_yaml_mapping
@@ -32,7 +32,7 @@ class _PerJoint:
 _PER_JOINT = _PerJoint
 _OPTIONAL_LIST = (list, type(None))
 _SCHEMA = {
-    "model": {"kind": str, "params": dict},
+    "model": None,               # kind, params, optionally evaluation: model_from_section
     "timing": {"dt_cell_s": float, "integration_step_s": float},
     "task": {"starts_rad": list, "targets_rad": list, "return_trips": bool,
              "position_range_rad": _OPTIONAL_LIST},
@@ -131,11 +131,7 @@ def load_compile_config(path) -> CompileConfig:
     for name in _SCHEMA:
         if not isinstance(doc.get(name), dict):
             raise ConfigError(f"{path}: section {name!r} is missing or not a mapping")
-    model_doc = _check_items(dict(doc["model"]), _SCHEMA["model"], "model", path, 0)
-    try:
-        model = model_from_config(model_doc["kind"], model_doc["params"])
-    except ConfigError as exc:
-        raise ConfigError(f"{path}: {exc}") from exc
+    model = model_from_section(doc["model"], path)
     n = model.n_joints
     # schedules.moves may be left out (files written before it existed): no compiled moves.
     moves = doc["schedules"].pop("moves", False)

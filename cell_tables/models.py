@@ -124,25 +124,34 @@ def _read_yaml_mapping(path, what):
     return path, read_yaml_mapping(path, what)
 
 
-def model_from_file(path) -> Model:
-    """The model of a config file's ``model`` section (``kind``, ``params`` and optionally
-    ``evaluation``), e.g. a compile config: ``model_from_file("puma560.yaml")``.
-
-    A relative ``path`` is relative to the package's ``config/`` folder.
-    """
-    path, doc = _read_yaml_mapping(path, "a model section")
-    section = doc.get("model")
+def model_from_section(section, where) -> Model:
+    """The model of a config file's ``model`` section: ``kind``, ``params`` and optionally
+    ``evaluation`` (how a ``serial_arm`` is evaluated; the same dynamics). ``where`` (the file)
+    prefixes every error."""
     if not isinstance(section, dict) or not {"kind", "params"} <= set(section) \
             or not set(section) <= {"kind", "params", "evaluation"}:
-        raise ConfigError(f"{path}: model: expected the keys kind, params and optionally "
+        raise ConfigError(f"{where}: model: expected the keys kind, params and optionally "
                           f"evaluation instead of {section!r}")
+    if not isinstance(section["params"] or {}, dict):
+        raise ConfigError(f"{where}: model.params: expected a mapping instead of "
+                          f"{section['params']!r}")
     params = dict(section["params"] or {})
     if "evaluation" in section:
         params["evaluation"] = section["evaluation"]
     try:
         return model_from_config(section["kind"], params)
     except ConfigError as exc:
-        raise ConfigError(f"{path}: {exc}") from None
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def model_from_file(path) -> Model:
+    """The model of a config file's ``model`` section (:func:`model_from_section`), e.g. a
+    compile config: ``model_from_file("puma560.yaml")``.
+
+    A relative ``path`` is relative to the package's ``config/`` folder.
+    """
+    path, doc = _read_yaml_mapping(path, "a model section")
+    return model_from_section(doc.get("model"), path)
 
 
 def model_overrides_from_file(path) -> dict:

@@ -1,8 +1,8 @@
 """The continuous rest-to-rest minimum time T*: the benchmark's yardstick, apart from the design.
 
 For a one-joint model θ̈ = u·A − a·sin θ with |u| ≤ 1, ``A = τmax/(m l²)`` and ``a = g/l``
-(the frictionless :class:`~cell_tables.models.Pendulum`; ``a = 0`` for the
-:class:`~cell_tables.models.DoubleIntegrator`) and ``A > a`` (the actuator holds any angle), the
+(the frictionless :class:`~cell_tables.models.Pendulum` or a pendulum's URDF; ``a = 0`` for
+the :class:`~cell_tables.models.DoubleIntegrator`) and ``A > a`` (the actuator holds any angle), the
 rest-to-rest minimum-time input is bang-bang with one switch: full effort towards the target,
 then full effort against it (``../shared/reference/optimality.md``). The energy balance of the
 two arcs gives the switch angle in closed form,
@@ -57,7 +57,11 @@ class OneJointDynamics:
 
     @classmethod
     def from_model(cls, model: Model) -> "OneJointDynamics":
-        """The unit dynamics of a frictionless :class:`Pendulum` or a :class:`DoubleIntegrator`."""
+        """The unit dynamics of a frictionless one-joint model of this form: a
+        :class:`Pendulum`, a :class:`DoubleIntegrator` (exactly, from their parameters) or any
+        other, e.g. a pendulum's URDF (:class:`~cell_tables.serial_arm.SerialArm`), measured
+        through the :class:`Model` interface and checked to have this form (a constant
+        A, gravity a·sin θ with θ = 0 hanging down, no friction) to 1e-9."""
         if isinstance(model, Pendulum):
             if model.viscous_friction_nms != 0.0:
                 raise ConfigError(f"rest-to-rest optimum: expected a frictionless pendulum "
@@ -68,8 +72,34 @@ class OneJointDynamics:
                        gravity_ratio=model.gravity_mps2 / model.length_m)
         if isinstance(model, DoubleIntegrator):
             return cls(accel_limit=model.effort_limit_nm / model.mass_kg, gravity_ratio=0.0)
-        raise DimensionError(f"rest-to-rest optimum: expected a Pendulum or DoubleIntegrator "
-                             f"instead of {type(model).__name__}")
+        return cls._measured(model)
+
+    @classmethod
+    def _measured(cls, model: Model) -> "OneJointDynamics":
+        if model.n_joints != 1:
+            raise DimensionError(f"rest-to-rest optimum: expected a one-joint model instead "
+                                 f"of {model.n_joints} joints ({type(model).__name__})")
+        tau_max = float(model.effort_limits[0])
+        theta = np.linspace(-math.pi, math.pi, 17)[:, None]
+        rest = np.zeros_like(theta)
+        free = model.acceleration(theta, rest, rest)[:, 0]
+        per_unit = (model.acceleration(theta, rest, rest + tau_max)[:, 0] - free)
+        accel_limit = float(np.mean(per_unit))
+        gravity_ratio = float(-model.acceleration(np.array([[math.pi / 2]]), np.zeros((1, 1)),
+                                                  np.zeros((1, 1)))[0, 0])
+        moving = model.acceleration(np.zeros((2, 1)), np.array([[1.0], [-1.0]]),
+                                    np.zeros((2, 1)))[:, 0] - free[8]
+        scale = max(abs(accel_limit), abs(gravity_ratio), 1e-300)
+        errors = {"A(θ) constant": float(np.max(np.abs(per_unit - accel_limit))),
+                  "gravity a·sin θ": float(np.max(np.abs(free + gravity_ratio
+                                                         * np.sin(theta[:, 0])))),
+                  "no friction": float(np.max(np.abs(moving)))}
+        off = {name: error for name, error in errors.items() if error > 1e-9 * scale}
+        if off:
+            raise ConfigError(f"rest-to-rest optimum: expected θ̈ = u·A − a·sin θ (θ = 0 "
+                              f"hanging down, frictionless) instead of a model off it by "
+                              f"{off} rad/s² ({type(model).__name__})")
+        return cls(accel_limit=accel_limit, gravity_ratio=gravity_ratio)
 
     def acceleration(self, theta, u):
         return u * self.accel_limit - self.gravity_ratio * np.sin(theta)

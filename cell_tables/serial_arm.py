@@ -61,7 +61,8 @@ class SerialArm(Model):
     - ``gravity_mps2``: along −z of the URDF's base (9.81);
     - ``armature_kgm2``: reflected motor inertia G²·Jm per joint, added to M's diagonal (a URDF
       has none; 0 by default);
-    - ``payload_kg`` at ``payload_com_m`` in the frame of link ``payload_link`` (a point mass);
+    - ``payload_kg`` at ``payload_com_m`` in the frame of link ``payload_link`` (a point mass;
+      < 0 takes that mass away, a lighter link, as long as the body stays physical);
     - ``viscous_friction_nms``, ``coulomb_friction_pos_nm`` (acts for q̇ > 0),
       ``coulomb_friction_neg_nm`` (magnitude, acts for q̇ < 0): 0 by default; a URDF's
       ``<dynamics>`` is not read (friction is a parameter: a plant that has it and a compiler
@@ -155,13 +156,14 @@ class SerialArm(Model):
         if not all(lo < hi for lo, hi in zip(self.position_lo_rad, self.position_hi_rad)):
             raise ConfigError(f"SerialArm: position_lo_rad {self.position_lo_rad} must be "
                               f"below position_hi_rad {self.position_hi_rad} joint by joint")
-        if not (math.isfinite(self.payload_kg) and self.payload_kg >= 0.0):
-            raise ConfigError(f"SerialArm.payload_kg must be finite and ≥ 0, got "
-                              f"{self.payload_kg!r}")
+        if not math.isfinite(self.payload_kg):
+            raise ConfigError(f"SerialArm.payload_kg must be finite, got {self.payload_kg!r}")
         if (self.payload_kg or self.payload_link) and not rigid.existFrame(self.payload_link):
             raise ConfigError(f"SerialArm.payload_link: expected a link of {self.urdf_file} "
                               f"to carry the payload ({self.payload_kg} kg), got "
                               f"{self.payload_link!r}")
+        if self.payload_kg < 0.0:
+            self._check_lighter_body()
         if not math.isfinite(self.gravity_mps2):
             raise ConfigError(f"SerialArm.gravity_mps2 must be finite, got "
                               f"{self.gravity_mps2!r}")
@@ -170,6 +172,28 @@ class SerialArm(Model):
                               f"{self.evaluation!r}")
 
     # ------------------------------------------------------------------ construction
+    def _check_lighter_body(self):
+        """A payload < 0 takes that mass away at ``payload_com_m`` (a lighter link: a model
+        mismatch such as a lighter pendulum bob); the body it leaves must stay physical, with
+        a positive mass and a positive semi-definite rotational inertia about its centre."""
+        model, _ = self.pinocchio_model
+        frame = model.frames[model.getFrameId(self.payload_link)]
+        body = model.inertias[frame.parentJoint]
+        rotational = np.linalg.eigvalsh(body.inertia) if body.mass > 0.0 else np.array([-1.0])
+        scale = max(float(np.max(np.abs(body.inertia))), 1.0) * 1e-12
+        if not (body.mass > 0.0 and rotational.min() >= -scale):
+            raise ConfigError(f"SerialArm.payload_kg = {self.payload_kg}: expected the body "
+                              f"of {self.payload_link!r} to keep a positive mass and inertia "
+                              f"instead of {body.mass:.6g} kg, principal inertias "
+                              f"{np.round(rotational, 9).tolist()} kg·m²")
+
+    def payload_link_mass_kg(self) -> float:
+        """The mass (kg) of the rigid body ``payload_link`` belongs to, without the payload
+        (its joint's links, the locked joints' folded in)."""
+        rigid = self._rigid_model()
+        return float(rigid.inertias[rigid.frames[rigid.getFrameId(self.payload_link)]
+                                    .parentJoint].mass)
+
     def _set_urdf_text(self, text):
         digest = hashlib.sha256(text.encode("utf-8")).hexdigest()
         if self.urdf_sha256 and self.urdf_sha256 != digest:
@@ -324,8 +348,9 @@ class SerialArm(Model):
     @property
     def has_friction(self) -> bool:
         """Whether any friction parameter is non-zero."""
-        return any(any(getattr(self, name)) for name in (
-            "viscous_friction_nms", "coulomb_friction_pos_nm", "coulomb_friction_neg_nm"))
+        # Cached: every derivative asks (the parameters of a frozen instance never change).
+        return self._cached("has_friction", lambda: any(any(getattr(self, name)) for name in (
+            "viscous_friction_nms", "coulomb_friction_pos_nm", "coulomb_friction_neg_nm")))
 
     def derivative(self, state, effort):
         # As Model.derivative, written into one array (the compiler's hot path).

@@ -2,7 +2,8 @@
 # tables_file / tasks_file are given on the command line (bringup --tables/--tasks).
 sim_plant:
   ros__parameters:
-    model_kind: pendulum
+    model_kind: serial_arm
+    model_config: pendulum.yaml    # its model section: the URDF (config/robots/pendulum.urdf)
     initial_position: [-1.2]       # at rest at the first start of the task set
     initial_velocity: [0.0]
     publish_period_s: 0.01         # = controller period = the tables' Δt (0.01 s)

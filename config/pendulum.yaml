@@ -2,12 +2,16 @@
 # the sparse, dimension-generic pipeline (cell_tables/pipeline/, the PUMA's too).
 # Units are in the key names; lists hold one value per joint. Unknown or missing keys are errors.
 model:
-  kind: pendulum
+  kind: serial_arm               # a URDF's joints through Pinocchio, as every robot's
   params:
-    mass_kg: 1.0
-    length_m: 1.0
-    gravity_mps2: 9.81
-    effort_limit_nm: 15.0        # > m g l = 9.81 N·m: can hold any angle (the paper's swath)
+    # The paper's pendulum: 1 kg at 1 m, τmax = 15 N·m > m g l = 9.81 N·m (it can hold any
+    # angle, the paper's swath); the effort and position limits are the URDF's <limit>.
+    urdf_file: robots/pendulum.urdf   # relative to this folder; its SHA-256 is stored in the tables
+    active_joints: [pendulum_joint]
+    locked_joints: {}
+    payload_link: pendulum_link  # a payload (payload_kg, 0 here) sits at the bob: a mismatch
+    payload_com_m: [0.0, 0.0, -1.0]
+  evaluation: closed_form        # closed_form (numpy) or closed_form_numba (the same source, numba)
 timing:
   dt_cell_s: 0.01                # cell-map interval Δt = the controller period: a decision every period
   integration_step_s: 0.001      # RK4 step; must divide dt_cell_s

@@ -3,7 +3,7 @@
 Usage::
 
     bringup --tables T.npz --tasks config/tasks.yaml [--record run.mcap] [--plots DIR]
-            [--plant-mass-kg 1.15 --plant-friction-nms 0.2] [--policy nominal] [--real-time]
+            [--plant-param payload_kg=0.15 ...] [--policy nominal] [--real-time]
             [--executor events|single]
 
 The nodes are composed in one executor (as ros2/examples ``composed.py``): rclpy.experimental's
@@ -227,8 +227,6 @@ def main(argv=None) -> int:
     parser.add_argument("--record", type=Path, default=None, help="write the run to this .mcap")
     parser.add_argument("--plots", type=Path, default=None, help="write plots of the run here")
     parser.add_argument("--policy", choices=["generalized", "nominal"], default=None)
-    parser.add_argument("--plant-mass-kg", type=float, default=None, help="model mismatch")
-    parser.add_argument("--plant-friction-nms", type=float, default=None, help="model mismatch")
     parser.add_argument("--plant-param", action="append", default=[], metavar="NAME=VALUE",
                         help="model mismatch, any model: the plant's model.NAME parameter "
                              "(VALUE in YAML, e.g. payload_kg=2.0 or "
@@ -253,10 +251,6 @@ def main(argv=None) -> int:
         return 2
     tasks = args.tasks or tasks_file(robot)
     overrides = {**arm_plant_overrides(meta, tasks), **overrides}
-    if args.plant_mass_kg is not None:
-        overrides["model.mass_kg"] = args.plant_mass_kg
-    if args.plant_friction_nms is not None:
-        overrides["model.viscous_friction_nms"] = args.plant_friction_nms
     rclpy.init()
     try:
         nodes = build_nodes(args.tables, tasks,

@@ -367,7 +367,7 @@ def test_closed_loop_runs_decide_as_python(pendulum, puma):
                   tuple(tables.target_states[moves.target_slots[m]]))
              for m in range(0, moves.n_moves, 8)]
     total = 0
-    for plant in (tables.model, tables.model.with_params(mass_kg=1.2)):
+    for plant in (tables.model, tables.model.with_params(payload_kg=0.2)):
         states, targets, actions = _closed_loop_states(tables, plant, tasks, 0.8)
         fields = assert_same_decisions(tables, runtime, states, targets, actions)
         total += len(states)

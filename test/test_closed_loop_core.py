@@ -52,7 +52,7 @@ def test_default_trips_settle_near_the_continuous_optimum(default_tables, q0, q1
 
 def test_trip_settles_under_mismatch(default_tables):
     tables, _, _ = default_tables
-    heavy = tables.model.with_params(mass_kg=1.2, viscous_friction_nms=0.3)
+    heavy = tables.model.with_params(payload_kg=0.2, viscous_friction_nms=(0.3,))
     arrived, settled = _run(tables, -1.2, 0.9, heavy)
     assert arrived is not None and settled <= 1.3 * _rest_to_rest_optimum(-1.2, 0.9)
 

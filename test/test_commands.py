@@ -24,7 +24,7 @@ def test_bringup_analyse_resimulate_and_replay_commands(default_tables, tmp_path
     env = ros_process_env(ROS_AUTOMATIC_DISCOVERY_RANGE="OFF")
     recording, plots = tmp_path / "run.mcap", tmp_path / "plots"
     run = _run("sim_plant.bringup", "--tables", tables, "--tasks", tasks, "--record",
-               recording, "--plots", plots, "--plant-mass-kg", "1.1", env=env)
+               recording, "--plots", plots, "--plant-param", "payload_kg=0.1", env=env)
     assert run.returncode == 0, run.stdout + run.stderr
     assert "2/2 tasks succeeded" in run.stdout and f"recording: {recording}" in run.stdout
     assert "limit violations: 0" in run.stdout and "plots: " in run.stdout

@@ -90,7 +90,7 @@ def test_an_absurd_state_is_never_held_or_driven_towards(harness, ros_context, d
     assert "implausible" in harness.statuses[-1]["message"]
     harness.send_state(40_000_000, J, [-0.59], [0.1])                  # and it carries on
     assert harness.spin_until(lambda: len(harness.commands) == 4)
-    assert abs(harness.commands[-1][0]) == tables.model.effort_limit_nm
+    assert abs(harness.commands[-1][0]) == tables.model.effort_limits[0]
     _holds_inside(harness, StateLimits.from_tables(tables))
 
 

@@ -68,7 +68,7 @@ def test_fuzzed_messages_never_kill_the_controller_or_break_the_invariants(
     rc = harness.rc
     tables, path, _ = default_tables
     limits = StateLimits.from_tables(tables)
-    limit = tables.model.effort_limit_nm
+    limit = tables.model.effort_limits[0]
     handoff_pub = harness.probe.create_publisher(JointState, rc.HANDOFF, rc.EVENT_QOS)
     release_pub = harness.probe.create_publisher(Header, rc.RELEASE_REQUEST, rc.EVENT_QOS)
     volatile_target_pub = harness.probe.create_publisher(JointTrajectory, rc.TARGET,

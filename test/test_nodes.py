@@ -96,7 +96,7 @@ def test_handoff_then_fine_motion_holds_the_target(harness, ros_context, default
     q, qd = nodes["plant"].state
     assert abs(q - 0.6) < 0.03 and abs(qd) < 0.05
     assert harness.fine[-1]["settled"] and harness.fine[-1]["active"]
-    assert max(abs(c[0]) for c in harness.commands) <= tables.model.effort_limit_nm
+    assert max(abs(c[0]) for c in harness.commands) <= tables.model.effort_limits[0]
     _assert_one_command_per_step(nodes["plant"])
 
 

@@ -127,7 +127,7 @@ def test_recorder_listens_to_the_plant_only_once_it_hears_every_publisher(harnes
     from cell_tables.errors import ConfigError
 
     waits = [f"{rc.EFFORT_COMMANDS}=2", f"{rc.FINE_STATUS}=1"]
-    recorder = harness.add(Recorder(context=ros_context, parameter_overrides=[
+    harness.add(Recorder(context=ros_context, parameter_overrides=[
         Parameter("output", value=str(tmp_path / "gated.mcap")),
         Parameter("wait_for_publishers", value=waits)]))
     probe = harness.probe
@@ -340,7 +340,7 @@ def test_recorded_default_run_counts_resimulation_and_analysis(ros_context, defa
     report = analyse_file(recording, tables_path=path, plots_dir=tmp_path / "plots")
     assert report.limit_violations == 0
     assert [t.outcome for t in report.tasks] == ["arrived"] * 31
-    assert all(t.peak_effort[0] <= tables.model.effort_limit_nm for t in report.tasks)
+    assert all(t.peak_effort[0] <= tables.model.effort_limits[0] for t in report.tasks)
     assert all((tmp_path / "plots" / name).read_bytes()[:4] == b"\x89PNG"
                for name in ("phase_plane_pendulum_joint.png", "time_series.png"))
 

@@ -116,7 +116,7 @@ def test_mismatched_joints_model_or_period_are_refused(default_tables):
     with pytest.raises(TableFileError, match="joints"):
         tables.check_matches(joint_names=["elbow"])
     with pytest.raises(TableFileError, match="model"):
-        tables.check_matches(model=tables.model.with_params(mass_kg=2.0))
+        tables.check_matches(model=tables.model.with_params(payload_kg=1.0))
     with pytest.raises(TimingError, match="0.03"):
         tables.check_matches(controller_period_s=0.03)
 

@@ -168,6 +168,38 @@ def test_pendulum_urdf_equals_the_closed_form(friction):
     assert max(errors.values()) < EQUAL, errors
 
 
+@pytest.mark.parametrize("mass_factor", [0.8, 1.0, 1.2])
+def test_the_shipped_pendulum_config_with_a_payload_is_the_pendulum_of_that_mass(mass_factor):
+    """config/pendulum.yaml's model is the URDF; a payload at its bob (< 0: lighter) is the
+    closed-form pendulum of that mass (the node benchmark's mismatch)."""
+    arm = model_from_file("pendulum.yaml")
+    assert isinstance(arm, SerialArm) and arm.payload_link_mass_kg() == 1.0
+    lighter = arm.with_params(payload_kg=mass_factor - 1.0)
+    pendulum = Pendulum(mass_kg=mass_factor)
+    q, qd, tau = random_states(19, 300, pendulum.effort_limits)
+    assert relative(lighter.acceleration(q, qd, tau),
+                    pendulum.acceleration(q, qd, tau)) < EQUAL
+
+
+@pytest.mark.parametrize("payload_kg", [-1.0, -1.5])
+def test_a_payload_that_leaves_no_mass_is_refused(payload_kg):
+    with pytest.raises(ConfigError, match="positive mass"):
+        model_from_file("pendulum.yaml").with_params(payload_kg=payload_kg)
+
+
+def test_the_one_switch_optimum_reads_the_urdf_pendulum_and_refuses_other_forms():
+    from cell_tables.optimum import OneJointDynamics
+    arm = model_from_file("pendulum.yaml")
+    exact = OneJointDynamics.from_model(Pendulum())
+    measured = OneJointDynamics.from_model(arm)
+    assert measured.accel_limit == pytest.approx(exact.accel_limit, rel=1e-12)
+    assert measured.gravity_ratio == pytest.approx(exact.gravity_ratio, rel=1e-12)
+    with pytest.raises(ConfigError, match="no friction"):
+        OneJointDynamics.from_model(arm.with_params(viscous_friction_nms=(0.3,)))
+    with pytest.raises(DimensionError, match="one-joint"):
+        OneJointDynamics.from_model(puma())
+
+
 # ----------------------------------------------------------------------------- the UR5
 def test_ur5_loads_with_its_wrist_locked_and_its_urdf_limits():
     model = ur5()

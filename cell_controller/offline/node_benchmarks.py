@@ -222,11 +222,21 @@ def _config_with_policy(config, policy):
 
 
 def _mismatch_plants(model, n_tasks, seed):
-    """One plant per task: mass × 0.8 or × 1.2 (seeded), viscous friction 0.3 N·m·s."""
+    """One plant per task: the mass × 0.8 or × 1.2 (seeded), viscous friction 0.3 N·m·s.
+
+    For a URDF's one joint (:class:`~cell_tables.serial_arm.SerialArm`) the mass is its
+    payload link's, the difference a payload at the payload point: for the pendulum's bob,
+    its point mass at the payload point, exactly the mass × the factor."""
     rng = np.random.default_rng(seed)
     factors = rng.choice(MISMATCH_MASS_FACTORS, size=n_tasks)
-    mass = model.params()["mass_kg"]
-    return [model.with_params(mass_kg=mass * f, viscous_friction_nms=MISMATCH_FRICTION_NMS)
+    params = model.params()
+    friction = MISMATCH_FRICTION_NMS
+    if "mass_kg" in params:
+        return [model.with_params(mass_kg=params["mass_kg"] * f, viscous_friction_nms=friction)
+                for f in factors]
+    mass = model.payload_link_mass_kg() + params["payload_kg"]
+    return [model.with_params(payload_kg=params["payload_kg"] + (f - 1.0) * mass,
+                              viscous_friction_nms=(friction,) * model.n_joints)
             for f in factors]
 
 
