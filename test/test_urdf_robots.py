@@ -200,6 +200,13 @@ def test_the_one_switch_optimum_reads_the_urdf_pendulum_and_refuses_other_forms(
         OneJointDynamics.from_model(puma())
 
 
+@pytest.mark.parametrize("config", ["pendulum.yaml", "puma560.yaml", "ur5.yaml"])
+def test_every_shipped_robot_is_a_urdf(config):
+    """A robot is data: each shipped compile config's model is a URDF's joints."""
+    model = model_from_file(config)
+    assert isinstance(model, SerialArm) and model.urdf_file.startswith("robots/")
+
+
 # ----------------------------------------------------------------------------- the UR5
 def test_ur5_loads_with_its_wrist_locked_and_its_urdf_limits():
     model = ur5()

@@ -80,9 +80,9 @@ def build_shared_library(tables, checksum: str, cache_dir=None) -> tuple:
     ``checksum``: the table file's SHA-256 (its ``meta``), which with the sources' digest
     names the cache entry; an entry is written in a temporary folder and renamed into place,
     so concurrent builds of the same tables do not see each other's half-written files."""
-    from cell_controller.offline.export_c import c_identifier, export_c
+    from cell_controller.offline.export_c import export_c, robot_c_name
 
-    name = c_identifier(tables.model.kind)
+    name = robot_c_name(tables)
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     entry = cache / f"{name}-{(checksum or 'unknown')[:16]}-{_sources_digest()}"
     library = entry / f"libcmc_{name}.so"

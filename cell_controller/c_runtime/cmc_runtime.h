@@ -52,7 +52,7 @@ extern "C" {
  * the smallest that hold the robot's values (key_bytes 2, 4 or 8; image_step_bytes 1, 2, 4).
  */
 typedef struct cmc_tables {
-    const char *robot;            /* model kind, e.g. "pendulum" */
+    const char *robot;            /* the robot, e.g. "pendulum", "puma560" */
     const char *checksum_sha256;  /* of the table file it was generated from */
     int32_t n_joints, n_dims, n_inputs, n_cells, n_targets, target_set_max, n_moves;
     int32_t n_policy_planes;      /* 1 (reachable) + input index bits */

@@ -142,13 +142,14 @@ def _compiler_version() -> str:
 
 
 def main(argv=None) -> int:
+    from cell_controller.offline.export_c import robot_c_name
     from cell_tables.pipeline.tablefile import open_tables
 
     parser = argparse.ArgumentParser(prog="c_benchmark", description=__doc__.split("\n\n")[0])
     parser.add_argument("--tables", action="append", required=True,
                         help="a table file (sparse format); repeat for several robots")
     parser.add_argument("--name", action="append", default=None,
-                        help="C name of each --tables, in order (default: the model kind)")
+                        help="C name of each --tables, in order (default: the robot's, e.g. puma560)")
     parser.add_argument("--states", type=int, default=200_000,
                         help="seeded states per timing run (C; Python takes ≤ 20 000)")
     parser.add_argument("--work-dir", default=None, help="for the C builds (default: temp)")
@@ -163,7 +164,7 @@ def main(argv=None) -> int:
             base = Path(args.work_dir or tmp)
             for i, (path, name) in enumerate(zip(args.tables, names)):
                 tables = open_tables(path)
-                results.append(benchmark_tables(tables, name or tables.model.kind,
+                results.append(benchmark_tables(tables, name or robot_c_name(tables),
                                                 base / f"robot{i}", args.states))
     except (CellMappingError, subprocess.CalledProcessError) as exc:
         print(f"c_benchmark: error: {exc}", file=sys.stderr)

@@ -65,7 +65,7 @@ class SaturatedPD:
     def effort(self, t_s, state) -> np.ndarray:
         q, qd = float(state[0]), float(state[1])
         tau = (float(self.kp) * (self.target_state[0] - q) + float(self.kd)
-               * (self.target_state[1] - qd) + float(self.model.gravity_effort(q)))
+               * (self.target_state[1] - qd) + float(self.model.gravity_effort(state[:1])[0]))
         return np.array([min(max(tau, -self._limit), self._limit)])
 
     # batch
@@ -75,7 +75,7 @@ class SaturatedPD:
     def efforts(self, t_s, states) -> np.ndarray:
         q, qd = states[:, 0], states[:, 1]
         tau = (self.kp * (self._targets[:, 0] - q) + self.kd * (self._targets[:, 1] - qd)
-               + self.model.gravity_effort(q))
+               + self.model.gravity_effort(states[:, :1])[:, 0])
         return np.clip(tau, -self._limit, self._limit)[:, None]
 
 

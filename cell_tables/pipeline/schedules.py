@@ -581,6 +581,12 @@ def _terminal_values(target_sets, handover_steps, shape) -> np.ndarray:
     return terminal
 
 
+#: Expected Δt steps beyond which a cell has no way to the target: 10 s at the shipped
+#: Δt = 10 ms, ten times any compiled move and the swath's exit cost. Cells past it are
+#: loops that leak towards the target a few samples in a thousand: their values rose to
+#: 10³–10⁶ steps, converging by a fraction of a step a sweep (the PUMA's long set: 5000
+#: sweeps, unconverged), and a schedule that expects a 10 s trip is no time-optimal one.
+HORIZON_STEPS = 1000.0
 #: Sweeps after which a value iteration not yet converged looks for trapped cells (the
 #: PUMA's shipped tables converge in ~130).
 _TRAPPED_CHECK_SWEEPS = 400
@@ -629,6 +635,7 @@ def compile_exit_cost_schedules(transitions: TransitionTable, exit_cost, target_
                                 dwell_steps=None, handover_steps=None,
                                 tolerance_steps: float = 1e-3,
                                 max_sweeps: int = 5000,
+                                horizon_steps: float = HORIZON_STEPS,
                                 threads: int | None = None) -> ExpectedTimeScheduleTable:
     """Value iteration for the minimum expected number of Δt steps to each target set.
 
@@ -639,7 +646,8 @@ def compile_exit_cost_schedules(transitions: TransitionTable, exit_cost, target_
     ``handover_steps``: per target set, (len(set),) Δt steps fine motion takes from each of
     its cells, in the set's order (:mod:`.handover`): the target cells' value, so the
     schedules minimise arrival plus hand-over; None: 0 (the time to the set alone).
-    Ties go to the lower input index. ``threads``: the inputs' backups of a sweep run on
+    Ties go to the lower input index. A cell whose expected steps exceed ``horizon_steps``
+    is unreachable (:data:`HORIZON_STEPS`). ``threads``: the inputs' backups of a sweep run on
     this many threads (None: every core; 1: this thread alone); scipy's sparse products and
     numpy's large-array loops release the GIL, and the result is the same bit for bit.
     """
@@ -701,6 +709,8 @@ def compile_exit_cost_schedules(transitions: TransitionTable, exit_cost, target_
             new[0] = 0                        # the sink: its exit cost is in `constant`
             if trapped is not None:
                 new[trapped] = _NEVER
+            # Iterated from below, a value past the horizon stays past it: no way there.
+            new[new > horizon_steps] = _NEVER
             change = float(np.max(np.abs(new - value)))
             value = new
             if change < tolerance_steps:
@@ -722,6 +732,8 @@ def compile_exit_cost_schedules(transitions: TransitionTable, exit_cost, target_
     best = np.where(goal | (value >= 0.5 * _NEVER), UNREACHABLE, best)
     best[0] = UNREACHABLE
     value[0] = _NEVER
-    _log.info("exit-cost schedules: %d target sets, %d sweeps", members.shape[0], sweep + 1)
+    finite = value[1:][value[1:] < 0.5 * _NEVER]
+    _log.info("exit-cost schedules: %d target sets, %d sweeps, expected steps up to %.1f",
+              members.shape[0], sweep + 1, float(finite.max()) if finite.size else 0.0)
     return ExpectedTimeScheduleTable(best_input=best.T, image=transitions.image,
                                      target_members=members, expected_steps=value.T)
