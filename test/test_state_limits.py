@@ -47,8 +47,10 @@ def test_clip_edges_ends_at_the_limits_and_leaves_others_alone():
 
 
 def test_state_limits_of_the_robots():
+    # The pendulum: its URDF's <limit>, ±π and 100 rad/s (a revolute joint needs them), far
+    # beyond its swath (±1.3 rad, ~10 rad/s).
     lo, hi = state_limits(model_from_file("pendulum.yaml"))
-    assert np.all(np.isinf(lo)) and np.all(np.isinf(hi))     # the pendulum: none
+    assert lo.tolist() == [-np.pi, -100.0] and hi.tolist() == [np.pi, 100.0]
     lo, hi = state_limits(puma_model())
     assert np.all(np.isfinite(lo[:3])) and np.all(np.isinf(hi[3:]))  # speed limits overridden
     lo, hi = state_limits(ur5_model())
