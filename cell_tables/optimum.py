@@ -87,8 +87,9 @@ class OneJointDynamics:
         accel_limit = float(np.mean(per_unit))
         gravity_ratio = float(-model.acceleration(np.array([[math.pi / 2]]), np.zeros((1, 1)),
                                                   np.zeros((1, 1)))[0, 0])
-        moving = model.acceleration(np.zeros((2, 1)), np.array([[1.0], [-1.0]]),
-                                    np.zeros((2, 1)))[:, 0] - free[8]
+        at_zero = np.zeros((2, 1))
+        moving = (model.acceleration(at_zero, np.array([[1.0], [-1.0]]), at_zero)
+                  - model.acceleration(at_zero, at_zero, at_zero))[:, 0]
         scale = max(abs(accel_limit), abs(gravity_ratio), 1e-300)
         errors = {"A(θ) constant": float(np.max(np.abs(per_unit - accel_limit))),
                   "gravity a·sin θ": float(np.max(np.abs(free + gravity_ratio
