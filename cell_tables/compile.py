@@ -2,7 +2,12 @@
 
 Usage::
 
-    compile_tables --config config/pendulum.yaml --out-dir build/tables
+    compile_tables --config config/pendulum.yaml [--tasks FILE] [--scheduler ADDRESS]
+                   --out-dir build/tables
+
+``--tasks FILE``: a task file of rest configurations and moves (the arms' format,
+:mod:`cell_tables.arm.tasks`, one position per configuration) instead of the configuration's
+``task`` section; ``--scheduler``: the transitions on a Dask cluster.
 
 The tables are compiled by the sparse, dimension-generic pipeline (:mod:`cell_tables.pipeline`,
 the PUMA's too) and written in its table format (:mod:`cell_tables.pipeline.tablefile`). The
@@ -75,6 +80,19 @@ def task_pairs(config: CompileConfig, tasks=None) -> list[tuple[float, float]]:
             else (float(t[0]), float(t[1])) for t in tasks]
 
 
+def tasks_from_file(config: CompileConfig, path) -> list[tuple[float, float]]:
+    """(start_rad, target_rad) of every move of the task file at ``path``
+    (:func:`cell_tables.arm.tasks.load_arm_tasks`: one position per configuration, within the
+    model's joint limits), in file order."""
+    from .arm.tasks import load_arm_tasks
+
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"--tasks: no such file {path}")
+    task_set = load_arm_tasks(path, config.model.position_limits_rad)
+    return [(t.start_rad[0], t.target_rad[0]) for t in task_set.tasks]
+
+
 def swath_samples(model, position_range_rad, rest_spacing_rad: float) -> np.ndarray:
     """(K, 2) states of the one-switch time-optimal trajectories between every two rest
     positions ``rest_spacing_rad`` apart (at most) over ``position_range_rad``: the swath's
@@ -129,14 +147,20 @@ def compile_tables(config: CompileConfig, progress=None, *, tasks=None
     low, high = min(low, *positions), max(high, *positions)
     stage("time-optimal swath trajectories")
     samples = swath_samples(config.model, (low, high), config.rest_spacing_rad)
-    trajectories = rest_to_rest_trajectories(config.model, config.starts_rad,
-                                             config.targets_rad)
-    if config.return_trips:
-        trajectories += rest_to_rest_trajectories(config.model, config.targets_rad,
-                                                  config.starts_rad)
+    if tasks is None:
+        starts, targets = config.starts_rad, config.targets_rad
+        trajectories = rest_to_rest_trajectories(config.model, starts, targets)
+        if config.return_trips:
+            trajectories += rest_to_rest_trajectories(config.model, targets, starts)
+    else:   # the given tasks' own trajectories (reports, T*), in their order
+        starts = sorted({a for a, _ in pairs})
+        targets = sorted({b for _, b in pairs})
+        by_pair = {(t.start, t.target): t for t in rest_to_rest_trajectories(
+            config.model, sorted(set(starts) | set(targets)), sorted(set(starts) | set(targets)))}
+        trajectories = [by_pair[pair] for pair in dict.fromkeys(pairs)]
     rest = np.array([(q, 0.0) for q in rest_positions(config, target_positions, (low, high))])
     stage("cells, transitions and schedules")
-    info = {"starts_rad": list(config.starts_rad), "targets_rad": list(config.targets_rad),
+    info = {"starts_rad": list(starts), "targets_rad": list(targets),
             "tasks": [list(p) for p in pairs], "config": config.source,
             "rest_targets": config.rest_targets, "position_range_rad": [low, high],
             "continuous_optimum_s": {f"{a}->{b}": t_s
@@ -144,8 +168,8 @@ def compile_tables(config: CompileConfig, progress=None, *, tasks=None
                                          config.model, trajectories).items()}}
     tables, _ = compile_sparse_tables(config.model, samples, rest, config.spec,
                                       config.options, info=info)
-    tables.info.update(start_cells=[rest_cell(tables, q) for q in config.starts_rad],
-                       target_cells=[rest_cell(tables, q) for q in config.targets_rad])
+    tables.info.update(start_cells=[rest_cell(tables, q) for q in starts],
+                       target_cells=[rest_cell(tables, q) for q in targets])
     check_tasks_reachable(tables, pairs)
     if config.moves:
         stage("compiled moves")
@@ -280,23 +304,24 @@ def main(argv=None, *, prog="compile_tables") -> int:
     parser.add_argument("--config", required=True, help="compile configuration YAML")
     parser.add_argument("--out-dir", default=".", help="folder for the table file and reports")
     parser.add_argument("--no-plot", action="store_true", help="skip cells.png")
-    # Accepted so that one command line serves every robot; a one-joint configuration takes
-    # its tasks from its `task` section and compiles in this process (seconds).
-    parser.add_argument("--tasks", default=None, help=argparse.SUPPRESS)
-    parser.add_argument("--scheduler", default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--tasks", type=Path, default=None,
+                        help="task file (configurations and moves, one position each) "
+                             "instead of the configuration's task section")
+    parser.add_argument("--scheduler", default=None,
+                        help="Dask distributed scheduler address for the transitions "
+                             "(default: this process)")
     parser.add_argument("-v", "--verbose", action="store_true")
     args = parser.parse_args(argv)
-    for option in ("tasks", "scheduler"):
-        if getattr(args, option) is not None:
-            parser.error(f"--{option}: {args.config} is a one-joint configuration, which "
-                         f"takes its tasks from its `task` section and compiles in one "
-                         f"process")
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     from tqdm import tqdm
 
     try:
         config = load_compile_config(args.config)
+        tasks = None if args.tasks is None else tasks_from_file(config, args.tasks)
+        if args.scheduler is not None:
+            config = dataclasses.replace(config, options=dataclasses.replace(
+                config.options, scheduler=args.scheduler))
         out_dir = Path(args.out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
@@ -306,7 +331,7 @@ def main(argv=None, *, prog="compile_tables") -> int:
                 bar.set_postfix_str(name)
                 bar.update(1)
 
-            tables, trajectories = compile_tables(config, progress)
+            tables, trajectories = compile_tables(config, progress, tasks=tasks)
             compile_s = time.perf_counter() - t0
             table_path = save_sparse_tables(tables, out_dir / config.table_file)
             rows = task_schedule_rows(tables, trajectories)

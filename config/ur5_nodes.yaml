@@ -1,5 +1,5 @@
-# Node parameters of the PUMA 560 (joints 1–3) run (ROS 2 params-file format), used by
-# `bringup --robot puma560` and by the in-process loop of the benchmark.
+# Node parameters of the UR5 (joints 1–3) run (ROS 2 params-file format), used by
+# `bringup --params-file config/ur5_nodes.yaml` and by the in-process loop of the benchmark.
 # tables_file / tasks_file are given on the command line (bringup --tables/--tasks).
 sim_plant:
   ros__parameters:

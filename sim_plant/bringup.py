@@ -199,7 +199,7 @@ def arm_plant_overrides(meta: dict, tasks) -> dict:
     gives the tables' model, and the first move's start of the arm task file ``tasks``. So a
     new arm runs on any arm's node parameters (the UR5's): the plant is the tables' robot,
     at the tour's start. {} for other tables, or where the config is gone or changed."""
-    from cell_tables.arm import load_puma_tasks
+    from cell_tables.arm import load_arm_tasks
     from cell_tables.models import model_from_config, model_from_file
 
     model = meta.get("model", {})
@@ -211,7 +211,7 @@ def arm_plant_overrides(meta: dict, tasks) -> dict:
         tables_model = model_from_config(model["kind"], model["params"])
         if model_from_file(config).params() != tables_model.params():
             return {}
-        first = load_puma_tasks(tasks, tables_model.position_limits_rad).tasks[0]
+        first = load_arm_tasks(tasks, tables_model.position_limits_rad).tasks[0]
     except CellMappingError:
         return {}
     return {"model_config": str(config), "initial_position": list(first.start_rad)}

@@ -68,22 +68,22 @@ def _with_key(tmp_path, section, key, value):
 
 
 def test_optional_config_keys_default_to_the_old_behaviour(tmp_path):
-    from cell_tables.arm.compile import load_puma_compile_config
+    from cell_tables.arm.compile import load_arm_compile_config
 
-    config = load_puma_compile_config(write_puma_compile_config(tmp_path, without_optional=True))
+    config = load_arm_compile_config(write_puma_compile_config(tmp_path, without_optional=True))
     assert config.seeds == "min_time"
     assert config.spec.rest_split_levels == (0, 0, 0)
     assert config.spec.rest_velocity_split_levels is None
     assert config.options.max_dwell_steps == 1
     assert config.options.target_braking_accel_rad_s2 == ()
     assert config.handover_nodes_file is None and config.options.handover_law is None
-    shipped = load_puma_compile_config(write_puma_compile_config(tmp_path))
+    shipped = load_arm_compile_config(write_puma_compile_config(tmp_path))
     assert shipped.seeds == "bang_bang" and shipped.options.max_dwell_steps == 12
     assert shipped.options.target_braking_accel_rad_s2 == (19.0, 27.0, 85.0)
     assert shipped.handover_nodes_file.name == "puma560_nodes.yaml"
     assert shipped.options.handover_max_steps == 60
     braking = _with_key(tmp_path, "schedules", "target_braking_accel_rad_s2", [18, 18.0, 73.0])
-    assert load_puma_compile_config(braking).options.target_braking_accel_rad_s2 == (
+    assert load_arm_compile_config(braking).options.target_braking_accel_rad_s2 == (
         18.0, 18.0, 73.0)
     for section, key, bad in [("schedules", "target_braking_accel_rad_s2", value)
                               for value in ([0.0, 27.0, 85.0], [19.0, 27.0], "fast")] + [
@@ -91,21 +91,21 @@ def test_optional_config_keys_default_to_the_old_behaviour(tmp_path):
             ("schedules", "handover_max_steps", value) for value in (0, 2.5, True)] + [
             ("schedules", "handover_fine_motion", value) for value in ("no_such.yaml", 3)]:
         with pytest.raises(ConfigError, match=key):
-            load_puma_compile_config(_with_key(tmp_path, section, key, bad))
-    config = load_puma_compile_config(write_puma_compile_config(tmp_path, seeds="bang_bang",
+            load_arm_compile_config(_with_key(tmp_path, section, key, bad))
+    config = load_arm_compile_config(write_puma_compile_config(tmp_path, seeds="bang_bang",
                                                     bang_bang_slack=0.05))
     assert config.seeds == "bang_bang" and config.bang_bang_slack == 0.05
-    config = load_puma_compile_config(write_puma_compile_config(
+    config = load_arm_compile_config(write_puma_compile_config(
         tmp_path, cells={"rest_split_levels": [1, 0, 0], "rest_velocity_split_levels": [2, 2, 1]}))
     assert config.spec.rest_split_levels == (1, 0, 0)
     assert config.spec.rest_velocity_split_levels == (2, 2, 1)
     for bad in ({"seeds": "bang"}, {"bang_bang_slack": -0.1}, {"slack": 0.1}):
         with pytest.raises(ConfigError):
-            load_puma_compile_config(write_puma_compile_config(tmp_path, **bad))
+            load_arm_compile_config(write_puma_compile_config(tmp_path, **bad))
     for bad in ({"rest_split_levels": [1.5, 0, 0]}, {"rest_velocity_split_levels": [1, 1]},
                 {"rest_velocity_split_levels": 2}):
         with pytest.raises(ConfigError):
-            load_puma_compile_config(write_puma_compile_config(tmp_path, cells=bad))
+            load_arm_compile_config(write_puma_compile_config(tmp_path, cells=bad))
 
 
 @pytest.mark.slow

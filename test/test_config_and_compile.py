@@ -89,13 +89,70 @@ def test_compile_command_writes_table_reports_and_picture(tmp_path, capsys):
     assert "32/32 start→target pairs reachable" in capsys.readouterr().out
 
 
-def test_the_one_joint_compile_refuses_the_arm_options_naming_why(tmp_path, capsys):
-    for option in ("--tasks", "--scheduler"):
-        with pytest.raises(SystemExit) as exit_info:
-            compile_main(["--config", str(DEFAULT_CONFIG), "--out-dir", str(tmp_path),
-                          option, "x"])
-        assert exit_info.value.code == 2
-        assert f"{option}: " in capsys.readouterr().err
+ONE_JOINT_TOUR = """\
+move_range_rad: [0.1, 3.0]
+configurations:
+  low: [-1.05]
+  middle: [0.17]
+  high: [1.33]
+moves:
+  - [low, middle]
+  - [middle, high]
+  - [high, low]
+"""
+
+
+def test_the_one_joint_compile_takes_a_task_file_and_a_dask_scheduler(tmp_path, capsys):
+    """`compile_tables --config pendulum.yaml --tasks FILE --scheduler ADDRESS`, as for an
+    arm: the file's moves (one position per configuration, one of them beyond the configured
+    range) are the compiled tasks, each reachable, each with its compiled move; the
+    transitions run on a Dask cluster and give the same bytes as in this process."""
+    distributed = pytest.importorskip("distributed")
+    from cell_tables.pipeline.tablefile import load_sparse_tables
+
+    tasks = tmp_path / "tour.yaml"
+    tasks.write_text(ONE_JOINT_TOUR)
+    local, remote = tmp_path / "local", tmp_path / "dask"
+    assert compile_main(["--config", str(DEFAULT_CONFIG), "--tasks", str(tasks), "--no-plot",
+                         "--out-dir", str(local)]) == 0
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address=None) as cluster:
+        assert compile_main(["--config", str(DEFAULT_CONFIG), "--tasks", str(tasks),
+                             "--scheduler", cluster.scheduler_address, "--no-plot",
+                             "--out-dir", str(remote)]) == 0
+    assert "3/3 start→target pairs reachable" in capsys.readouterr().out
+    table = local / "pendulum_tables.npz"
+    assert table.read_bytes() == (remote / "pendulum_tables.npz").read_bytes()
+    tables = load_sparse_tables(table)
+    moves = [(-1.05, 0.17), (0.17, 1.33), (1.33, -1.05)]
+    assert [tuple(t) for t in tables.info["tasks"]] == moves
+    assert sorted(tables.moves.names) == sorted(f"{a:+.4g}->{b:+.4g}" for a, b in moves)
+    with (local / "task_schedules.csv").open() as handle:
+        rows = list(csv.DictReader(handle))
+    assert [(float(r["start_rad"]), float(r["target_rad"])) for r in rows] == moves
+    assert all(r["status"] == "ok" and float(r["continuous_optimum_s"]) > 0 for r in rows)
+    for start, target in moves:   # 1.33 rad is beyond the configured range (±1.2 rad)
+        slot = tables.slot_for_target((target, 0.0))
+        assert tables.generalized.reachable(slot)[tables.grid.cell_of((start, 0.0))]
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda t: t.replace("[0.17]", "[0.17, 0.5]"), "expected a list of 1 numbers"),
+    (lambda t: t.replace("[1.33]", "[4.0]"), "outside its limits"),
+    (None, "--tasks: no such file"),
+], ids=["two_positions", "beyond_the_limits", "missing"])
+def test_the_one_joint_compile_refuses_a_bad_task_file_naming_why(tmp_path, capsys, edit,
+                                                                   message):
+    tasks = tmp_path / "tour.yaml"
+    if edit is not None:
+        tasks.write_text(edit(ONE_JOINT_TOUR))
+    assert compile_main(["--config", str(DEFAULT_CONFIG), "--tasks", str(tasks),
+                         "--out-dir", str(tmp_path / "out")]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "out" / "pendulum_tables.npz").exists()
+
+
+def test_the_one_command_helps_without_a_config(capsys):
     assert one_command(["--help"]) == 0
     assert "for every robot" in capsys.readouterr().out
 

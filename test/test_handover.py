@@ -151,12 +151,12 @@ def test_fine_motion_is_told_when_it_is_not_the_law_the_tables_assumed():
 
 
 def test_a_hand_over_config_needs_the_law(tmp_path):
-    from cell_tables.arm.compile import compile_puma_tables, load_puma_compile_config
+    from cell_tables.arm.compile import compile_arm_tables, load_arm_compile_config
 
-    config = load_puma_compile_config(write_puma_compile_config(tmp_path))
+    config = load_arm_compile_config(write_puma_compile_config(tmp_path))
     assert config.handover_nodes_file is not None          # the shipped config has one
     with pytest.raises(ConfigError, match="handover_fine_motion needs the fine-motion law"):
-        compile_puma_tables(config, cache_dir=tmp_path)
+        compile_arm_tables(config, cache_dir=tmp_path)
 
 
 def test_a_law_without_a_batch_is_evaluated_state_by_state(tmp_path):

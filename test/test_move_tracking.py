@@ -155,15 +155,15 @@ def test_outside_the_tube_or_not_finite_the_move_is_left(tracked):
 
 
 def test_moves_effort_margin_is_optional_and_checked(tmp_path):
-    from cell_tables.arm.compile import load_puma_compile_config
+    from cell_tables.arm.compile import load_arm_compile_config
 
-    assert load_puma_compile_config(write_puma_compile_config(
+    assert load_arm_compile_config(write_puma_compile_config(
         tmp_path, without_optional=True)).moves_effort_margin == 0.0
-    assert load_puma_compile_config(write_puma_compile_config(
+    assert load_arm_compile_config(write_puma_compile_config(
         tmp_path, moves_effort_margin=0.1)).moves_effort_margin == 0.1
     for bad in (-0.1, 1.0, "some"):
         with pytest.raises(ConfigError, match="moves_effort_margin"):
-            load_puma_compile_config(write_puma_compile_config(tmp_path,
+            load_arm_compile_config(write_puma_compile_config(tmp_path,
                                                                moves_effort_margin=bad))
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from conftest import puma_model
 
-from cell_tables.arm import load_puma_tasks
+from cell_tables.arm import load_arm_tasks
 from cell_tables.arm.tasks import default_tasks_file
 from cell_tables.errors import ConfigError
 
@@ -32,7 +32,7 @@ SECOND = Path(__file__).parents[1] / "config" / "puma560_tasks_second.yaml"
 
 @pytest.mark.parametrize("path", [None, SECOND], ids=["shipped", "second"])
 def test_default_task_set_is_documented_size_and_within_limits(path):
-    tasks = load_puma_tasks(path)
+    tasks = load_arm_tasks(path)
     assert len(tasks.configurations) >= 4 and len(tasks.tasks) >= 12
     assert tasks.is_tour
     lo, hi = puma_model().position_limits_rad
@@ -49,8 +49,8 @@ def test_default_task_set_is_documented_size_and_within_limits(path):
 
 
 def test_the_second_set_shares_no_configuration_with_the_shipped_one():
-    shipped = {tuple(q) for _, q in load_puma_tasks().configurations}
-    assert not shipped & {tuple(q) for _, q in load_puma_tasks(SECOND).configurations}
+    shipped = {tuple(q) for _, q in load_arm_tasks().configurations}
+    assert not shipped & {tuple(q) for _, q in load_arm_tasks(SECOND).configurations}
 
 
 def test_tables_for_other_tasks_are_refused_by_name(small_puma_tables, tmp_path, capsys):
@@ -70,7 +70,7 @@ def test_tables_for_other_tasks_are_refused_by_name(small_puma_tables, tmp_path,
 
 
 def test_small_file_loads(tmp_path):
-    tasks = load_puma_tasks(write(tmp_path, GOOD))
+    tasks = load_arm_tasks(write(tmp_path, GOOD))
     assert [t.name for t in tasks.tasks] == ["a_to_b", "b_to_a"]
     assert tasks.tasks[0].displacement_rad == (0.5, 0.5, 0.5)
     with pytest.raises(ConfigError, match="no task"):
@@ -94,21 +94,21 @@ def test_loader_rejects(tmp_path, change, message):
     old, new = change
     assert old in GOOD
     with pytest.raises(ConfigError, match=message) as caught:
-        load_puma_tasks(write(tmp_path, GOOD.replace(old, new)))
+        load_arm_tasks(write(tmp_path, GOOD.replace(old, new)))
     assert "tasks.yaml" in str(caught.value)
 
 
 def test_limits_come_from_the_model(tmp_path):
     tight = puma_model(position_hi_rad=(0.4, 3.0, 0.0))
     with pytest.raises(ConfigError, match="joint 1 at 0.5 rad"):
-        load_puma_tasks(write(tmp_path, GOOD), position_limits_rad=tight.position_limits_rad)
+        load_arm_tasks(write(tmp_path, GOOD), position_limits_rad=tight.position_limits_rad)
 
 
 LONG = Path(__file__).parents[1] / "config" / "puma560_tasks_long.yaml"
 
 
 def test_the_long_set_loads_as_a_tour_of_every_ordered_pair():
-    tasks = load_puma_tasks(LONG)
+    tasks = load_arm_tasks(LONG)
     assert len(tasks.configurations) == 4 and len(tasks.tasks) == 12
     assert tasks.is_tour and tasks.tasks[-1].target_name == tasks.tasks[0].start_name
     names = [name for name, _ in tasks.configurations]
@@ -119,18 +119,18 @@ def test_the_long_set_loads_as_a_tour_of_every_ordered_pair():
 
 
 def test_the_long_set_shares_no_configuration_with_the_shipped_sets():
-    long = {tuple(q) for _, q in load_puma_tasks(LONG).configurations}
+    long = {tuple(q) for _, q in load_arm_tasks(LONG).configurations}
     for path in (None, SECOND):
-        assert not long & {tuple(q) for _, q in load_puma_tasks(path).configurations}
+        assert not long & {tuple(q) for _, q in load_arm_tasks(path).configurations}
 
 
 def test_every_long_move_has_a_joint_travelling_at_least_1_5_rad():
-    for task in load_puma_tasks(LONG).tasks:
+    for task in load_arm_tasks(LONG).tasks:
         assert np.abs(task.displacement_rad).max() >= 1.5, task.name
 
 
 def test_the_long_set_stays_a_quarter_radian_inside_the_limits():
     lo, hi = (np.array(v) for v in puma_model().position_limits_rad)
-    for name, position in load_puma_tasks(LONG).configurations:
+    for name, position in load_arm_tasks(LONG).configurations:
         assert np.all(np.array(position) >= lo + 0.25), name
         assert np.all(np.array(position) <= hi - 0.25), name

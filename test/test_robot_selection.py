@@ -16,7 +16,7 @@ from cell_controller.core.fine_motion import FineMotionController, FineMotionGai
 from cell_controller.core.fine_motion_laws import law_of, make_fine_motion, make_gains, resolve_law
 from cell_controller.nodes.task_planner import load_tasks
 from cell_controller.offline.closed_loop import fine_motion_gains_from_nodes_config
-from cell_tables.arm import load_puma_tasks
+from cell_tables.arm import load_arm_tasks
 from cell_tables.errors import ConfigError, TableFileError
 from cell_tables.models import DoubleIntegrator, Pendulum
 from cell_tables.pipeline.cells import SparseCellGrid
@@ -77,7 +77,7 @@ def test_the_pumas_law_holds_it_at_rest_with_gravity_only():
 
 def test_the_puma_tour_file_is_the_task_sets_moves():
     joints, settle, tasks = load_tasks(tasks_file("puma560"))
-    task_set = load_puma_tasks(tasks_file("puma560"))
+    task_set = load_arm_tasks(tasks_file("puma560"))
     assert joints == list(puma_model().joint_names) and settle
     assert [t["name"] for t in tasks] == [t.name for t in task_set.tasks]
     for task, move in zip(tasks, task_set.tasks):

@@ -178,14 +178,14 @@ def test_toppra_line_keeps_the_velocity_limit():
 
 
 def test_ur5_configs():
-    from cell_tables.arm import load_puma_tasks
-    from cell_tables.arm.compile import load_puma_compile_config
+    from cell_tables.arm import load_arm_tasks
+    from cell_tables.arm.compile import load_arm_compile_config
 
-    config = load_puma_compile_config(CONFIG / "ur5.yaml")
+    config = load_arm_compile_config(CONFIG / "ur5.yaml")
     shipped = model_from_file("robots/ur5.yaml")
     assert config.model.with_params(evaluation="closed_form").params() == shipped.params()
     assert config.moves and config.moves_velocity_fraction < 1.0
-    tasks = load_puma_tasks(config.tasks_file, config.model.position_limits_rad)
+    tasks = load_arm_tasks(config.tasks_file, config.model.position_limits_rad)
     assert len(tasks.configurations) == 4 and len(tasks.tasks) == 12 and tasks.is_tour
     nodes = yaml.safe_load((CONFIG / "ur5_nodes.yaml").read_text())
     plant = nodes["sim_plant"]["ros__parameters"]
@@ -208,8 +208,8 @@ def _example_robot_data_urdf(name):
 def test_another_arm_is_a_config_and_a_task_file(tmp_path):
     """A UR10 from example-robot-data: the UR5's files with the URDF and the configurations
     changed, nothing else; limits from its URDF, a closed form equal to Pinocchio."""
-    from cell_tables.arm import load_puma_tasks
-    from cell_tables.arm.compile import load_puma_compile_config
+    from cell_tables.arm import load_arm_tasks
+    from cell_tables.arm.compile import load_arm_compile_config
 
     urdf = _example_robot_data_urdf("ur10_robot.urdf")
     doc = yaml.safe_load((CONFIG / "ur5.yaml").read_text())
@@ -220,7 +220,7 @@ def test_another_arm_is_a_config_and_a_task_file(tmp_path):
     (tmp_path / "ur10.yaml").write_text(yaml.safe_dump(doc))
     tasks = yaml.safe_load((CONFIG / "ur5_tasks.yaml").read_text())
     (tmp_path / "ur10_tasks.yaml").write_text(yaml.safe_dump(tasks))
-    config = load_puma_compile_config(tmp_path / "ur10.yaml")
+    config = load_arm_compile_config(tmp_path / "ur10.yaml")
     model = config.model
     assert model.effort_limits.tolist() == [330.0, 330.0, 150.0]   # the UR10's <limit>
     assert model.velocity_limits.tolist() == [2.16, 2.16, 3.15]
@@ -230,7 +230,7 @@ def test_another_arm_is_a_config_and_a_task_file(tmp_path):
     tau = rng.uniform(-1, 1, (20, 3)) * model.effort_limits
     assert np.allclose(model.acceleration(q, qd, tau), reference.acceleration(q, qd, tau),
                        rtol=1e-10, atol=1e-10)
-    assert len(load_puma_tasks(config.tasks_file, model.position_limits_rad).tasks) == 12
+    assert len(load_arm_tasks(config.tasks_file, model.position_limits_rad).tasks) == 12
 
 
 def test_bringup_and_benchmark_take_the_arm_from_its_tables(tmp_path):

@@ -32,7 +32,7 @@ def lost_moves(tables_path, tasks_files=(None,), *, window_s: float = 2.0) -> di
     """``{task set: {plant: {"moves", "lost", "settled", "losses": [...]}} or {"skipped"}}``."""
     from cell_controller.offline.closed_loop import CellMappingLoop, LoopSettings, run_tasks
     from cell_controller.offline.puma_benchmark import moves_of
-    from cell_tables.arm import load_puma_tasks
+    from cell_tables.arm import load_arm_tasks
     from cell_tables.pipeline.tablefile import open_tables
     from cell_tables.resources import benchmark_mismatch
 
@@ -45,7 +45,7 @@ def lost_moves(tables_path, tasks_files=(None,), *, window_s: float = 2.0) -> di
     report = {}
     for tasks_file in tasks_files:
         label = str(tasks_file) if tasks_file is not None else "shipped"
-        moves = moves_of(load_puma_tasks(tasks_file, model.position_limits_rad))
+        moves = moves_of(load_arm_tasks(tasks_file, model.position_limits_rad))
         foreign = [m.name for m in moves if not np.any(
             np.all(np.isclose(compiled, m.target_state, atol=1e-9), axis=1))]
         if foreign:

@@ -50,7 +50,7 @@ PEERS = ("toppra", "rollout_servo", "time_optimal_servo", "computed_torque")
 
 @dataclasses.dataclass(frozen=True)
 class Move:
-    """One rest-to-rest move: ``start_state``/``target_state`` (6,) [q (rad), q̇ (rad/s)]."""
+    """One rest-to-rest move: ``start_state``/``target_state`` (2n,) [q (rad), q̇ (rad/s)]."""
 
     name: str
     start_state: tuple
@@ -58,10 +58,9 @@ class Move:
 
 
 def moves_of(task_set) -> list:
-    """The moves of a :class:`cell_tables.arm.tasks.PumaTaskSet`, each from rest to rest."""
-    rest = (0.0,) * 3
-    return [Move(t.name, tuple(t.start_rad) + rest, tuple(t.target_rad) + rest)
-            for t in task_set.tasks]
+    """The moves of a :class:`cell_tables.arm.tasks.ArmTaskSet`, each from rest to rest."""
+    return [Move(t.name, tuple(t.start_rad) + (0.0,) * len(t.start_rad),
+                 tuple(t.target_rad) + (0.0,) * len(t.target_rad)) for t in task_set.tasks]
 
 
 class FineMotionOnly:
@@ -86,7 +85,8 @@ def optimal_times(model, moves, *, with_switches: bool = False) -> list:
     ``with_switches``: (T*, the optimum's sign changes per joint) per move."""
     from cell_controller.offline.analysis import continuous_optimum
 
-    return [continuous_optimum(model, m.start_state[:3], m.target_state[:3],
+    n = model.n_joints
+    return [continuous_optimum(model, m.start_state[:n], m.target_state[:n],
                                with_switches=with_switches) for m in moves]
 
 
@@ -251,7 +251,8 @@ def tune_computed_torque(model, moves, optimum, settings) -> tuple:
 
 def computed_torque_factory(model, omega):
     """Saturated computed torque straight to the target (Kp = ω², Kd = 2ω), no cells."""
-    gains = make_gains("computed_torque", kp=(omega ** 2,) * 3, kd=(2 * omega,) * 3)
+    n = model.n_joints
+    gains = make_gains("computed_torque", kp=(omega ** 2,) * n, kd=(2 * omega,) * n)
     return lambda: FineMotionOnly(model, gains)
 
 
@@ -374,7 +375,7 @@ def bench_puma(tables_path, *, tasks_file=None, window_s=2.0, json_out=None, pee
     unknown = sorted(set(peers) - set(PEERS))
     if unknown:
         raise ConfigError(f"peers: unknown {unknown}; expected some of {list(PEERS)}")
-    from cell_tables.arm import load_puma_tasks
+    from cell_tables.arm import load_arm_tasks
     from cell_tables.pipeline.tablefile import open_tables
     from cell_tables.resources import benchmark_mismatch, robot_name
 
@@ -383,7 +384,7 @@ def bench_puma(tables_path, *, tasks_file=None, window_s=2.0, json_out=None, pee
     robot = robot_name(model.kind, model.params())
     nodes_file, compiled_tasks = compiled_with(tables)
     tasks_file = tasks_file or compiled_tasks
-    moves = moves_of(load_puma_tasks(tasks_file, model.position_limits_rad))
+    moves = moves_of(load_arm_tasks(tasks_file, model.position_limits_rad))
     compiled = np.asarray(tables.target_states, float)
     foreign = [m.name for m in moves
                if not np.any(np.all(np.isclose(compiled, m.target_state, atol=1e-9), axis=1))]
@@ -409,7 +410,7 @@ def bench_puma(tables_path, *, tasks_file=None, window_s=2.0, json_out=None, pee
                  f"{tables.grid.n_cells} cells",
                  f"{timings['load_best_s'] * 1e3:.1f} ms best, median "
                  f"{timings['load_median_s'] * 1e3:.1f} ms", "≤ 100 ms"))
-    rows.append((f"{robot} decision (CellController.decide, 6-D, "
+    rows.append((f"{robot} decision (CellController.decide, {2 * model.n_joints}-D, "
                  f"{timings['decide_states']} seeded swath states)",
                  f"median {timings['decide_median_us']:.1f} µs, p90 "
                  f"{timings['decide_p90_us']:.1f} µs", "≤ 10 µs median"))

@@ -10,6 +10,6 @@ The PUMA itself is data: ``config/robots/puma560.urdf`` and the model section of
   lazily) on the model's generated closed form, re-simulated with Pinocchio.
 """
 
-from .tasks import PumaTask, PumaTaskSet, load_puma_tasks
+from .tasks import ArmTask, ArmTaskSet, load_arm_tasks
 
-__all__ = ["PumaTask", "PumaTaskSet", "load_puma_tasks"]
+__all__ = ["ArmTask", "ArmTaskSet", "load_arm_tasks"]

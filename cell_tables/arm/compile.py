@@ -1,4 +1,5 @@
-"""Compile the PUMA 560's 6-D tables: OCP trajectories → sparse swath → transitions → schedules.
+"""Compile an arm's tables (n active joints, a 2n-D state; the PUMA 560's joints 1–3, the UR5's):
+OCP trajectories → sparse swath → transitions → schedules.
 
 ``compile_tables --config config/puma560.yaml --out-dir build/puma``
 (``--scheduler tcp://host:8786`` runs the chunks on a Dask cluster). That command is
@@ -31,7 +32,7 @@ from ..pipeline.moves import compile_moves
 from ..pipeline.pipeline import SparseCompileOptions, compile_sparse_tables
 from ..pipeline.tablefile import save_sparse_tables
 from ..resources import check_keys, robot_name
-from .tasks import load_puma_tasks
+from .tasks import load_arm_tasks
 
 _log = logging.getLogger(__name__)
 
@@ -63,7 +64,7 @@ _OPTIONAL = {
                 "moves": (bool, False), "moves_slack": (float, 0.005),
                 "moves_velocity_fraction": (float, 1.0),
                 "moves_effort_margin": (float, 0.0)},
-    "cells": {"rest_split_levels": (list, [0, 0, 0]),
+    "cells": {"rest_split_levels": ((list, type(None)), None),
               "rest_velocity_split_levels": ((list, type(None)), None)},
     "transitions": {"max_dwell_steps": (int, 1)},
     "schedules": {"target_braking_accel_rad_s2": ((list, type(None)), None),
@@ -76,7 +77,7 @@ _SEEDS = ("min_time", "bang_bang")
 
 
 @dataclasses.dataclass(frozen=True)
-class PumaCompileConfig:
+class ArmCompileConfig:
     """The parsed ``config/puma560.yaml``: the model, the task file, the swath spec, the
     compile options (without where chunks run) and the OCP settings."""
 
@@ -116,14 +117,26 @@ def _check(section, value, schema, where, optional=None):
     if not ok:
         raise ConfigError(f"{where}: expected {getattr(schema, '__name__', schema)} instead of "
                           f"{value!r}")
-    if schema is list and (len(value) != 3 or not all(
+    # A per-joint list: its length is checked against the model's joints once it is built.
+    if schema is list and not (value and all(
             isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x) and x >= 0
             for x in value)):
-        raise ConfigError(f"{where}: expected 3 finite numbers ≥ 0 (joints 1–3) instead of "
-                          f"{value!r}")
+        raise ConfigError(f"{where}: expected finite numbers ≥ 0, one per active joint, "
+                          f"instead of {value!r}")
 
 
-def load_puma_compile_config(path) -> PumaCompileConfig:
+def _per_joint_keys():
+    """(section, key) of every per-joint list of the schema, required or optional."""
+    for section, keys in _SCHEMA.items():
+        if not isinstance(keys, dict):
+            continue
+        optional = {key: kind for key, (kind, _) in _OPTIONAL.get(section, {}).items()}
+        for key, kind in {**keys, **optional}.items():
+            if kind is list or (isinstance(kind, tuple) and list in kind):
+                yield section, key
+
+
+def load_arm_compile_config(path) -> ArmCompileConfig:
     """Read and check ``path`` (see ``config/puma560.yaml``)."""
     path = Path(path)
     try:
@@ -136,10 +149,18 @@ def load_puma_compile_config(path) -> PumaCompileConfig:
             **doc["model"]["params"], "evaluation": doc["model"]["evaluation"]})
     except ConfigError as exc:
         raise ConfigError(f"{path}: model: {exc}") from None
+    n_joints = model.n_joints
+    if doc["cells"]["rest_split_levels"] is None:       # left out: no split
+        doc["cells"]["rest_split_levels"] = [0] * n_joints
+    for key in ("rest_split_levels", "rest_velocity_split_levels"):
+        if doc["cells"][key] is not None:
+            _check(key, doc["cells"][key], list, f"{path}.cells.{key}")
+    for section, key in _per_joint_keys():
+        value = doc[section].get(key)
+        if isinstance(value, list) and len(value) != n_joints:
+            raise ConfigError(f"{path}: {section}.{key}: expected {n_joints} numbers, one per "
+                              f"active joint of {model.kind}, instead of {value!r}")
     velocity_levels = doc["cells"]["rest_velocity_split_levels"]
-    if velocity_levels is not None:
-        _check("rest_velocity_split_levels", velocity_levels, list,
-               f"{path}.cells.rest_velocity_split_levels")
     cells = {k: tuple(float(x) for x in v) for k, v in doc["cells"].items()
              if k != "rest_velocity_split_levels"}
     levels = {"rest_split_levels": cells.pop("rest_split_levels"),
@@ -215,7 +236,7 @@ def load_puma_compile_config(path) -> PumaCompileConfig:
         raise ConfigError(f"{path}: growth.rounds and growth.perturbed_starts must be ≥ 0 and "
                           f"growth.max_steps ≥ 1 and max_outside_steps ≥ 0, got "
                           f"{doc['growth']}")
-    return PumaCompileConfig(model=model, tasks_file=path.parent / doc["tasks_file"],
+    return ArmCompileConfig(model=model, tasks_file=path.parent / doc["tasks_file"],
                              n_intervals=doc["optimum"]["n_intervals"],
                              sample_step_s=float(doc["optimum"]["sample_step_s"]),
                              spec=spec, options=options,
@@ -267,7 +288,7 @@ def _margin_move_law(model, task, config):
 
 
 def _solve_tasks(job, start: int, stop: int) -> list:
-    """[(name, T* s, [samples (K, 6)], move law (N, 3) N·m or None)] of tasks ``start …
+    """[(name, T* s, [samples (K, 2n)], move law (N, n) N·m or None)] of tasks ``start …
     stop − 1`` of ``job = (config, tasks)`` (see :func:`optimal_trajectories`)."""
     from .ocp import solve_bang_bang_seed, solve_task
 
@@ -300,16 +321,16 @@ def _solve_tasks(job, start: int, stop: int) -> list:
     return out
 
 
-def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None, *, scheduler=None,
+def optimal_trajectories(config: ArmCompileConfig, tasks, cache_dir=None, *, scheduler=None,
                          workers=None):
-    """(samples (K, 6), T* per task name, move laws): the plain minimum-time OCPs (torque,
+    """(samples (K, 2n), T* per task name, move laws): the plain minimum-time OCPs (torque,
     position and velocity limits: :func:`.ocp.solve_min_time`), re-integrated densely.
 
     With ``config.seeds == "bang_bang"`` the samples are those of
     :func:`.ocp.solve_bang_bang_seed` instead (the move redone on the cells' Δt grid in
     (1 + bang_bang_slack)·T*, as near full effort as the ends allow); T* stays the plain
     optimum's. With ``config.moves`` each task's law on the grid (:func:`_move_law`) is
-    returned too, name → efforts (N, 3) N·m, and its trajectory is added to the samples, so
+    returned too, name → efforts (N, n) N·m, and its trajectory is added to the samples, so
     the swath holds every step of it; without, the laws are ``{}``. With
     ``config.moves_effort_margin`` > 0 the laws are :func:`_margin_move_law`'s.
 
@@ -365,7 +386,7 @@ def optimal_trajectories(config: PumaCompileConfig, tasks, cache_dir=None, *, sc
     return samples, t_star, laws
 
 
-def compile_puma_tables(config: PumaCompileConfig, *, scheduler=None, workers=None,
+def compile_arm_tables(config: ArmCompileConfig, *, scheduler=None, workers=None,
                         progress=True, cache_dir=None, handover_law=None):
     """(CellMapTables, report) for the configuration's task set.
 
@@ -380,13 +401,14 @@ def compile_puma_tables(config: PumaCompileConfig, *, scheduler=None, workers=No
         raise ConfigError(f"{config.source}: schedules.handover_fine_motion needs the "
                           f"fine-motion law of {config.handover_nodes_file}: compile with "
                           f"compile_tables (cell_controller.offline.compile)")
-    task_set = load_puma_tasks(config.tasks_file, config.model.position_limits_rad)
+    task_set = load_arm_tasks(config.tasks_file, config.model.position_limits_rad)
     samples, t_star, laws = optimal_trajectories(config, task_set.tasks, cache_dir,
                                                  scheduler=scheduler, workers=workers)
-    rest = np.array([list(q) + [0.0, 0.0, 0.0] for _, q in task_set.configurations])
+    at_rest = [0.0] * config.model.n_joints
+    rest = np.array([list(q) + at_rest for _, q in task_set.configurations])
     # The closed loop's starts for growth: every task's start at rest, towards its target.
     names = [name for name, _ in task_set.configurations]
-    starts = np.array([list(t.start_rad) + [0.0, 0.0, 0.0] for t in task_set.tasks])
+    starts = np.array([list(t.start_rad) + at_rest for t in task_set.tasks])
     slots = np.array([names.index(t.target_name) for t in task_set.tasks], np.int64)
     options = dataclasses.replace(config.options, scheduler=scheduler, progress=progress,
                                   workers=config.options.workers if workers is None
@@ -425,7 +447,7 @@ def _compiled_moves(tables, tasks, laws, options):
             cell = int(grid.nearest_cells(np.asarray(state, float)[None], halo)[0])
         return cell
 
-    rest = (0.0,) * 3
+    rest = (0.0,) * tables.model.n_joints
     entries = []
     for task in tasks:
         target = tuple(task.target_rad) + rest
@@ -441,7 +463,7 @@ def _compiled_moves(tables, tasks, laws, options):
 
 
 def main(argv=None, *, handover_law=None, prog="python -m cell_tables.arm.compile") -> int:
-    """The command line; ``handover_law`` as :func:`compile_puma_tables` takes it."""
+    """The command line; ``handover_law`` as :func:`compile_arm_tables` takes it."""
     parser = argparse.ArgumentParser(
         prog=prog, description="Compile an arm's sparse cell-mapping tables.")
     parser.add_argument("--config", required=True, help="compile configuration (YAML)")
@@ -457,7 +479,7 @@ def main(argv=None, *, handover_law=None, prog="python -m cell_tables.arm.compil
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
-        config = load_puma_compile_config(args.config)
+        config = load_arm_compile_config(args.config)
         if args.tasks is not None:
             if not args.tasks.is_file():
                 raise ConfigError(f"--tasks: no such file {args.tasks}")
@@ -465,7 +487,7 @@ def main(argv=None, *, handover_law=None, prog="python -m cell_tables.arm.compil
         out_dir = Path(args.out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
         started = time.perf_counter()
-        tables, report = compile_puma_tables(config, scheduler=args.scheduler,
+        tables, report = compile_arm_tables(config, scheduler=args.scheduler,
                                              workers=args.workers,
                                              progress=not args.no_progress, cache_dir=out_dir,
                                              handover_law=handover_law)

@@ -1,9 +1,10 @@
-"""The continuous optimum of a PUMA rest-to-rest move: a minimum-time OCP through CasADi + IPOPT.
+"""The continuous optimum of an arm's rest-to-rest move: a minimum-time OCP through CasADi + IPOPT.
 
 Direct multiple shooting: N equal intervals of length h = T/N with T free, piecewise-constant
 joint efforts (one per interval, within the model's effort limits), the state at each node a
 decision variable, each interval integrated by ``substeps`` classic RK4 steps, joint positions
-within the model's joint limits at every node, rest at both ends; minimise T.
+within the model's joint limits at every node, rest at both ends; minimise T. Any number n of
+active joints (state (2n,): q then q̇; efforts (n,)).
 
 The OCP's dynamics are the model's generated closed form as a CasADi expression
 (:meth:`cell_tables.serial_arm.SerialArm.casadi_acceleration`), which :func:`ocp_dynamics_error` checks against
@@ -33,7 +34,7 @@ _IPOPT = {"print_level": 0, "tol": 1e-9, "acceptable_tol": 1e-7, "max_iter": 300
 
 
 def velocity_bounds(model, velocity_limits_rad_s=None, fraction: float = 1.0):
-    """(3,) float64 rad/s, or None: the |q̇| bound of the OCPs.
+    """(n,) float64 rad/s, or None: the |q̇| bound of the OCPs.
 
     ``velocity_limits_rad_s`` None: the model's velocity limits (its URDF's ``<limit>`` or
     their override), times ``fraction`` (< 1 keeps a move's law a margin under them). None
@@ -44,18 +45,19 @@ def velocity_bounds(model, velocity_limits_rad_s=None, fraction: float = 1.0):
         else velocity_limits_rad_s
     if limits is None:
         return None
-    limits = np.broadcast_to(np.asarray(limits, float), (3,)) * float(fraction)
+    limits = np.broadcast_to(np.asarray(limits, float), (model.n_joints,)) * float(fraction)
     return None if not np.isfinite(limits).any() else limits
 
 
 def _bound_states(opti, X, lo, hi, velocity_limits, n):
     """Joint positions within ``lo``, ``hi`` and, if not None, |q̇| ≤ ``velocity_limits``
     at all ``n + 1`` nodes (infinite entries bound nothing)."""
-    opti.subject_to(opti.bounded(np.tile(lo[:, None], n + 1), X[:3, :],
+    joints = lo.size
+    opti.subject_to(opti.bounded(np.tile(lo[:, None], n + 1), X[:joints, :],
                                  np.tile(hi[:, None], n + 1)))
     if velocity_limits is not None:
         v = np.tile(np.asarray(velocity_limits, float)[:, None], n + 1)
-        opti.subject_to(opti.bounded(-v, X[3:, :], v))
+        opti.subject_to(opti.bounded(-v, X[joints:, :], v))
 
 
 def _rk4(f, x, u, duration, substeps):
@@ -79,16 +81,16 @@ class MinTimeSolution:
     task_name: the task's name ("" if none).
     final_time_s: T* (s), the OCP's optimal final time.
     time_s: (N + 1,) float64, s: the node times k·T*/N.
-    states: (N + 1, 6) float64, [q (rad), q̇ (rad/s)] at the nodes, as the OCP found them.
-    efforts: (N, 3) float64, N·m: the effort held on [time_s[k], time_s[k + 1]).
-    resim_states: (N + 1, 6) float64: the nodes re-simulated with the Pinocchio model under
+    states: (N + 1, 2n) float64, [q (rad), q̇ (rad/s)] at the nodes, as the OCP found them.
+    efforts: (N, n) float64, N·m: the effort held on [time_s[k], time_s[k + 1]).
+    resim_states: (N + 1, 2n) float64: the nodes re-simulated with the Pinocchio model under
     ``efforts`` (RK4, ``resim_substeps`` steps per interval), from the start state.
     resim_final_error: ‖resim_states[-1] − target state‖∞ (rad and rad/s).
     resim_max_deviation: max over nodes of ‖resim_states − states‖∞.
     lower_bound_s: :func:`min_time_lower_bound` of the move.
     success: IPOPT reported an optimal (or acceptable) point; ``solver_status`` its words.
     iterations, solve_time_s (wall clock), n_intervals, substeps, resim_substeps.
-    effort_limits_nm: (3,) float64, the model's effort limits the OCP used.
+    effort_limits_nm: (n,) float64, the model's effort limits the OCP used.
     n_starts: warm starts tried; n_agreed: how many of them succeeded with this T* (to 1e-6
     relative).
     """
@@ -115,51 +117,92 @@ class MinTimeSolution:
 
     @property
     def peak_velocity_rad_s(self) -> np.ndarray:
-        """(3,) float64: the largest |q̇| per joint at the nodes."""
-        return np.abs(self.states[:, 3:]).max(axis=0)
+        """(n,) float64: the largest |q̇| per joint at the nodes."""
+        return np.abs(self.states[:, self.states.shape[1] // 2:]).max(axis=0)
 
     @property
     def peak_effort_fraction(self) -> np.ndarray:
-        """(3,) float64: the largest |τ| per joint over its limit (≤ 1 + IPOPT's tolerance)."""
+        """(n,) float64: the largest |τ| per joint over its limit (≤ 1 + IPOPT's tolerance)."""
         return np.abs(self.efforts).max(axis=0) / self.effort_limits_nm
 
 
 def casadi_dynamics(model):
-    """The CasADi Function ``f(x (6,), u (3,)) → ẋ (6,)`` of ``model`` (SX, closed form)."""
+    """The CasADi Function ``f(x (2n,), u (n,)) → ẋ (2n,)`` of ``model`` (SX, closed form)."""
     import casadi as ca
 
-    x, u = ca.SX.sym("x", 6), ca.SX.sym("u", 3)
-    qdd = model.casadi_acceleration(x[:3], x[3:], u)
-    return ca.Function("puma_dynamics", [x, u], [ca.vertcat(x[3:], qdd)], ["x", "u"], ["xdot"])
+    n = model.n_joints
+    x, u = ca.SX.sym("x", 2 * n), ca.SX.sym("u", n)
+    qdd = model.casadi_acceleration(x[:n], x[n:], u)
+    return ca.Function("arm_dynamics", [x, u], [ca.vertcat(x[n:], qdd)], ["x", "u"], ["xdot"])
 
 
 def ocp_dynamics_error(model, n_states=256, seed=1) -> float:
     """Largest relative error of the OCP's q̈ against Pinocchio's ABA at random states.
 
-    States: q ∈ [−π, π]³, q̇ ∈ [−4, 4]³ rad/s, τ within ± the effort limits, from ``seed``;
+    States: q ∈ [−π, π]ⁿ, q̇ ∈ [−4, 4]ⁿ rad/s, τ within ± the effort limits, from ``seed``;
     relative to max(‖q̈‖∞, 1).
     """
     rng = np.random.default_rng(seed)
-    q = rng.uniform(-np.pi, np.pi, (n_states, 3))
-    qd = rng.uniform(-4.0, 4.0, (n_states, 3))
-    tau = rng.uniform(-1.0, 1.0, (n_states, 3)) * model.effort_limits
+    n = model.n_joints
+    q = rng.uniform(-np.pi, np.pi, (n_states, n))
+    qd = rng.uniform(-4.0, 4.0, (n_states, n))
+    tau = rng.uniform(-1.0, 1.0, (n_states, n)) * model.effort_limits
     f = casadi_dynamics(model).map(n_states)
-    ocp = np.asarray(f(np.concatenate([q, qd], 1).T, tau.T)).T[:, 3:]
+    ocp = np.asarray(f(np.concatenate([q, qd], 1).T, tau.T)).T[:, n:]
     reference = model.with_params(evaluation="pinocchio").acceleration(q, qd, tau)
     scale = np.maximum(np.abs(reference).max(axis=1), 1.0)
     return float(np.max(np.abs(ocp - reference).max(axis=1) / scale))
 
 
-def max_rest_acceleration(model, grid_points=61) -> np.ndarray:
-    """(3,) float64 rad/s²: per joint, the largest |q̈ⱼ| at rest over the joint limits.
-
-    |q̈ⱼ| ≤ Σₖ |(M⁻¹)ⱼₖ| τmaxₖ + |(M⁻¹g)ⱼ| at q̇ = 0, maximised over a ``grid_points``² grid of
-    (q₂, q₃) spanning the joint limits (M and g do not depend on q₁).
-    """
+def _finite_limits(model):
+    """(lo, hi), each (n,) float64 rad: the joint limits, a continuous joint's as ±π."""
     lo, hi = (np.asarray(v, float) for v in model.position_limits_rad)
-    q2, q3 = np.meshgrid(np.linspace(lo[1], hi[1], grid_points),
-                         np.linspace(lo[2], hi[2], grid_points), indexing="ij")
-    q = np.stack([np.zeros(q2.size), q2.ravel(), q3.ravel()], axis=-1)
+    return np.where(np.isfinite(lo), lo, -np.pi), np.where(np.isfinite(hi), hi, np.pi)
+
+
+def varying_joints(model, n_states=4, seed=0) -> tuple:
+    """The joints (0-based, ascending) that M(q) or g(q) depend on: turned by a random angle
+    at ``n_states`` random configurations, a joint that changes either by more than 1e-10 of
+    its largest entry. An arm's first axis, when vertical, is not one (the PUMA's, a UR's)."""
+    rng = np.random.default_rng(seed)
+    lo, hi = _finite_limits(model)
+    q = rng.uniform(lo, hi, (n_states, model.n_joints))
+    mass, gravity = model.mass_matrix(q), model.gravity_effort(q)
+    varying = []
+    for j in range(model.n_joints):
+        turned = q.copy()
+        turned[:, j] += rng.uniform(0.5, 2.5, n_states)
+        if (np.abs(model.mass_matrix(turned) - mass).max() > 1e-10 * np.abs(mass).max()
+                or np.abs(model.gravity_effort(turned) - gravity).max()
+                > 1e-10 * max(np.abs(gravity).max(), 1e-300)):
+            varying.append(j)
+    return tuple(varying)
+
+
+def _configurations(model, joints, grid_points, lo, hi, seed=0) -> np.ndarray:
+    """(K, n) configurations: a ``grid_points``-per-axis grid over ``joints`` (at most two)
+    within ``lo``…``hi``, the other joints at 0 (or their nearest limit); over more joints,
+    ``grid_points``² seeded uniform draws of all of them."""
+    n = model.n_joints
+    if len(joints) > 2:
+        return np.random.default_rng(seed).uniform(lo, hi, (grid_points ** 2, n))
+    axes = np.meshgrid(*[np.linspace(lo[j], hi[j], grid_points) for j in joints],
+                       indexing="ij")
+    q = np.tile(np.clip(0.0, lo, hi), (axes[0].size if axes else 1, 1))
+    for j, axis in zip(joints, axes):
+        q[:, j] = axis.ravel()
+    return q
+
+
+def max_rest_acceleration(model, grid_points=61) -> np.ndarray:
+    """(n,) float64 rad/s²: per joint, the largest |q̈ⱼ| at rest over the joint limits.
+
+    |q̈ⱼ| ≤ Σₖ |(M⁻¹)ⱼₖ| τmaxₖ + |(M⁻¹g)ⱼ| at q̇ = 0, maximised over a ``grid_points``-per-axis
+    grid of the joints M and g depend on (:func:`varying_joints`; the PUMA's q₂, q₃) spanning
+    the joint limits.
+    """
+    lo, hi = _finite_limits(model)
+    q = _configurations(model, varying_joints(model), grid_points, lo, hi)
     inverse = np.linalg.inv(model.mass_matrix(q))
     bound = (np.abs(inverse) @ model.effort_limits
              + np.abs(np.einsum("nij,nj->ni", inverse, model.gravity_effort(q))))
@@ -172,7 +215,7 @@ def min_time_lower_bound(model, start_rad, target_rad, accel_bound=None,
 
     Joint j, from rest to rest over |Δqⱼ| with |q̈ⱼ| ≤ aⱼ, needs at least 2·sqrt(|Δqⱼ|/aⱼ),
     and with |q̇ⱼ| ≤ vⱼ (``velocity_limits_rad_s``, where finite) at least
-    |Δqⱼ|/vⱼ + vⱼ/aⱼ once |Δqⱼ| > vⱼ²/aⱼ (accelerate, cruise, brake); ``accel_bound`` (3,)
+    |Δqⱼ|/vⱼ + vⱼ/aⱼ once |Δqⱼ| > vⱼ²/aⱼ (accelerate, cruise, brake); ``accel_bound`` (n,)
     defaults to :func:`max_rest_acceleration` (a rest bound: Coriolis terms, which need
     speed, are not in it).
     """
@@ -187,9 +230,9 @@ def min_time_lower_bound(model, start_rad, target_rad, accel_bound=None,
 
 
 def _path_guess(model, q, duration_s):
-    """A warm start from joint positions ``q`` (N + 1, 3) rad at equal times over ``duration_s``
+    """A warm start from joint positions ``q`` (N + 1, n) rad at equal times over ``duration_s``
     (s): velocities and accelerations by finite differences (rest at both ends), efforts the
-    model's inverse dynamics clipped to its limits. Returns (states (N + 1, 6), efforts (N, 3),
+    model's inverse dynamics clipped to its limits. Returns (states (N + 1, 2n), efforts (N, n),
     T)."""
     n = q.shape[0] - 1
     times = np.linspace(0.0, duration_s, n + 1)
@@ -198,6 +241,11 @@ def _path_guess(model, q, duration_s):
     qdd = np.gradient(qd, times, axis=0)
     tau = model.saturate(model.inverse_dynamics(q, qd, qdd))
     return np.concatenate([q, qd], 1), tau[:n], float(duration_s)
+
+
+#: The random warm starts' bump amplitudes per joint (rad): the PUMA's waist, shoulder and
+#: elbow, then 1 rad for any further joint.
+_BUMP_RAD = np.concatenate([[0.3, 1.0, 1.5], np.ones(16)])
 
 
 def _warm_starts(model, start, target, n, lower_bound, n_starts):
@@ -212,6 +260,7 @@ def _warm_starts(model, start, target, n, lower_bound, n_starts):
     durations. Every guess is clipped to the joint limits.
     """
     lo, hi = (np.asarray(v, float) for v in model.position_limits_rad)
+    n_joints = model.n_joints
     s = np.linspace(0.0, 1.0, n + 1)
     blend = 3 * s**2 - 2 * s**3
     travel = target - start
@@ -230,11 +279,14 @@ def _warm_starts(model, start, target, n, lower_bound, n_starts):
         share = np.clip(s[:, None] * own.max() / np.maximum(own, 1e-12), 0.0, 1.0)
         profile = np.where(share < 0.5, 2 * share**2, 1 - 2 * (1 - share)**2)
         starts.append(("bang_bang", _path_guess(model, start + profile * travel, t_bb)))
-    if n_starts > 2:   # 2: shoulder and elbow via the reachable least-waist-inertia pose
+    if n_starts > 2 and 2 <= model.n_joints <= 3:
+        # 2: the joints after the first via the reachable pose of least first-joint inertia
+        # (the PUMA's shoulder and elbow folding the arm in for its waist)
         grid = 31
-        q2, q3 = np.meshgrid(np.linspace(lo[1] + 0.05, hi[1] - 0.05, grid),
-                             np.linspace(lo[2] + 0.05, hi[2] - 0.05, grid), indexing="ij")
-        via = np.stack([np.zeros(q2.size), q2.ravel(), q3.ravel()], -1)
+        finite_lo, finite_hi = _finite_limits(model)
+        via = _configurations(model, tuple(range(1, model.n_joints)), grid, finite_lo + 0.05,
+                              finite_hi - 0.05)
+        via[:, 0] = 0.0
         # double-integrator time of start → via → target per joint (each leg from rest)
         legs = (2 * np.sqrt(np.abs(via[:, 1:] - start[1:]) / accel[1:])
                 + 2 * np.sqrt(np.abs(target[1:] - via[:, 1:]) / accel[1:]))
@@ -256,7 +308,7 @@ def _warm_starts(model, start, target, n, lower_bound, n_starts):
         centre = rng.uniform(0.3, 0.7)
         bump = np.exp(-((s - centre) / 0.25) ** 2)
         bump -= bump[0] * (1 - s) + bump[-1] * s          # zero at both ends
-        amplitude = rng.uniform(-1.0, 1.0, 3) * np.array([0.3, 1.0, 1.5])   # rad
+        amplitude = rng.uniform(-1.0, 1.0, n_joints) * _BUMP_RAD[:n_joints]
         q = np.clip(line + bump[:, None] * amplitude, lo, hi)
         starts.append((f"random_{k}", _path_guess(model, q, rng.uniform(1.2, 1.8) * lower_bound)))
     return starts
@@ -265,9 +317,9 @@ def _warm_starts(model, start, target, n, lower_bound, n_starts):
 def solve_min_time(model, start_rad, target_rad, *, n_intervals=40, substeps=2,
                    resim_substeps=8, velocity_limits_rad_s=None, task_name="",
                    ipopt_options=None, n_starts=6) -> MinTimeSolution:
-    """Minimum-time rest-to-rest move of ``model`` from ``start_rad`` to ``target_rad`` (3,).
+    """Minimum-time rest-to-rest move of ``model`` from ``start_rad`` to ``target_rad`` (n,).
 
-    ``velocity_limits_rad_s`` (3,) bounds |q̇| at the nodes; None (the default): the model's
+    ``velocity_limits_rad_s`` (n,) bounds |q̇| at the nodes; None (the default): the model's
     velocity limits, state constraints as the tables' (:func:`velocity_bounds`; ``np.inf``
     drops them); ``ipopt_options`` update the defaults. A failed solve is a
     result with ``success`` False, not an exception.
@@ -284,27 +336,28 @@ def solve_min_time(model, start_rad, target_rad, *, n_intervals=40, substeps=2,
 
     start = np.asarray(start_rad, dtype=float)
     target = np.asarray(target_rad, dtype=float)
+    joints = model.n_joints
     for name, value in (("start_rad", start), ("target_rad", target)):
-        if value.shape != (3,):
-            raise DimensionError(f"{name}: expected shape (3,) instead of {value.shape}")
+        if value.shape != (joints,):
+            raise DimensionError(f"{name}: expected shape ({joints},) instead of {value.shape}")
     if int(n_starts) < 1:
         raise ConfigError(f"n_starts: expected at least 1 instead of {n_starts}")
     n = int(n_intervals)
     limits = model.effort_limits
     lo, hi = (np.asarray(v, float) for v in model.position_limits_rad)
-    x0 = np.concatenate([start, np.zeros(3)])
-    xf = np.concatenate([target, np.zeros(3)])
+    x0 = np.concatenate([start, np.zeros(joints)])
+    xf = np.concatenate([target, np.zeros(joints)])
     velocity_limits = velocity_bounds(model, velocity_limits_rad_s)
     lower_bound = min_time_lower_bound(model, start, target,
                                        velocity_limits_rad_s=velocity_limits)
 
     f = casadi_dynamics(model)
-    x, u, h = ca.SX.sym("x", 6), ca.SX.sym("u", 3), ca.SX.sym("h")
+    x, u, h = ca.SX.sym("x", 2 * joints), ca.SX.sym("u", joints), ca.SX.sym("h")
     interval = ca.Function("interval", [x, u, h], [_rk4(f, x, u, h, substeps)])
 
     opti = ca.Opti()
-    X = opti.variable(6, n + 1)
-    U = opti.variable(3, n)
+    X = opti.variable(2 * joints, n + 1)
+    U = opti.variable(joints, n)
     T = opti.variable()
     opti.minimize(T)
     opti.subject_to(X[:, 1:] == interval.map(n)(X[:, :n], U, T / n))
@@ -346,8 +399,8 @@ def solve_min_time(model, start_rad, target_rad, *, n_intervals=40, substeps=2,
     # starts that found the same optimum (to 1e-6 relative): a confidence measure
     agreed = sum(abs(o[4] - final_time) <= 1e-6 * final_time for o in succeeded)
 
-    states = states.T.reshape(n + 1, 6)
-    efforts = efforts.T.reshape(n, 3)
+    states = states.T.reshape(n + 1, 2 * joints)
+    efforts = efforts.T.reshape(n, joints)
     resim = resimulate(model, x0, efforts, final_time / n, resim_substeps)
     _log.info("%s: T* = %.4f s from start %s (%s, %d iterations; %d of %d starts agree, "
               "%.2f s), re-simulation error %.2e", task_name or "move", final_time, label,
@@ -368,7 +421,7 @@ def solve_min_time(model, start_rad, target_rad, *, n_intervals=40, substeps=2,
 
 
 def resimulate(model, initial_state, efforts, interval_s, substeps) -> np.ndarray:
-    """(N + 1, 6) states under piecewise-constant ``efforts`` (N, 3), Pinocchio's ABA, RK4.
+    """(N + 1, 2n) states under piecewise-constant ``efforts`` (N, n), Pinocchio's ABA, RK4.
 
     Each effort is held for ``interval_s`` (s), integrated in ``substeps`` equal RK4 steps, and
     saturated at the model's limits first (the OCP's solution is within them to IPOPT's
@@ -387,7 +440,7 @@ def resimulate(model, initial_state, efforts, interval_s, substeps) -> np.ndarra
 
 
 def solve_task(model, task, **options) -> MinTimeSolution:
-    """:func:`solve_min_time` for a :class:`cell_tables.arm.tasks.PumaTask`."""
+    """:func:`solve_min_time` for a :class:`cell_tables.arm.tasks.ArmTask`."""
     return solve_min_time(model, task.start_rad, task.target_rad, task_name=task.name,
                           **options)
 
@@ -398,10 +451,11 @@ class BangBangSeed:
 
     task_name: the task's name ("" if none).
     interval_s: Δt (s), every effort is held this long (the controller period).
-    states: (N + 1, 6) float64, [q (rad), q̇ (rad/s)] at the steps k·Δt, as the solve found them.
-    efforts: (N, 3) float64, N·m, within the limits.
+    states: (N + 1, 2n) float64, [q (rad), q̇ (rad/s)] at the steps k·Δt, as the solve found
+    them.
+    efforts: (N, n) float64, N·m, within the limits.
     final_time_s: N·Δt (s), at least (1 + slack)·T*.
-    saturated_share: share of the N·3 joint-steps with |τ| ≥ 0.99·τmax.
+    saturated_share: share of the N·n joint-steps with |τ| ≥ 0.99·τmax.
     success, solver_status: IPOPT's verdict (a failed solve is a result, not an exception).
     """
 
@@ -455,12 +509,13 @@ def solve_bang_bang_seed(model, solution: MinTimeSolution, interval_s: float, *,
     x0 = np.asarray(solution.states[0], float)
     xf = np.asarray(solution.states[-1], float)
     f = casadi_dynamics(model)
-    x, u = ca.SX.sym("x", 6), ca.SX.sym("u", 3)
+    joints = model.n_joints
+    x, u = ca.SX.sym("x", 2 * joints), ca.SX.sym("u", joints)
     interval = ca.Function("interval", [x, u], [_rk4(f, x, u, interval_s, substeps)])
 
     opti = ca.Opti()
-    X = opti.variable(6, n + 1)
-    U = opti.variable(3, n)
+    X = opti.variable(2 * joints, n + 1)
+    U = opti.variable(joints, n)
     scaled = U / np.tile(limits[:, None], n)
     s_old = np.linspace(0.0, 1.0, solution.n_intervals + 1)
     s_new = np.linspace(0.0, 1.0, n + 1)
@@ -478,8 +533,9 @@ def solve_bang_bang_seed(model, solution: MinTimeSolution, interval_s: float, *,
     _bound_states(opti, X, lo, hi, velocity_bounds(model, fraction=velocity_fraction), n)
     # Warm start: the minimum-time solution stretched onto the longer Δt grid, its efforts
     # pushed to the nearer limit for bang-bang (the objective's optimum is at the bounds).
-    states = np.stack([np.interp(s_new, s_old, solution.states[:, a]) for a in range(6)], 1)
-    states[:, 3:] *= solution.final_time_s / (n * interval_s)
+    states = np.stack([np.interp(s_new, s_old, solution.states[:, a])
+                       for a in range(2 * joints)], 1)
+    states[:, joints:] *= solution.final_time_s / (n * interval_s)
     opti.set_initial(X, states.T)
     opti.set_initial(U, (0.9 * np.sign(solution.efforts[index]) * limits).T
                      if objective == "bang_bang" else solution.efforts[index].T)
@@ -492,8 +548,8 @@ def solve_bang_bang_seed(model, solution: MinTimeSolution, interval_s: float, *,
         values, stats = opti.debug.value, opti.stats()
     status = str(stats.get("return_status", "unknown"))
     success = bool(stats.get("success", False)) or status == "Solved_To_Acceptable_Level"
-    efforts = np.asarray(values(U), dtype=float).T.reshape(n, 3)
-    states = np.asarray(values(X), dtype=float).T.reshape(n + 1, 6)
+    efforts = np.asarray(values(U), dtype=float).T.reshape(n, joints)
+    states = np.asarray(values(X), dtype=float).T.reshape(n + 1, 2 * joints)
     share = float(np.mean(np.abs(efforts) >= 0.99 * limits))
     _log.info("%s: %s on the Δt grid in %d × %.3f s (%.3f T*), %.0f %% of joint-steps "
               "saturated (%s)", solution.task_name or "move", objective, n, interval_s,

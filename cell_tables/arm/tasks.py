@@ -1,9 +1,12 @@
-"""The PUMA 560 task set: named rest configurations and rest-to-rest moves between them.
+"""A task file: named rest configurations of a robot's active joints and rest-to-rest moves
+between them.
 
-Read from ``config/puma560_tasks.yaml`` (documented there). The loader rejects unknown or
-missing keys, configurations outside the joint limits, moves between unknown or equal
-configurations, duplicate moves, and moves whose per-joint travel leaves ``move_range_rad``;
-every message names the file and the key.
+The format is documented in ``config/puma560_tasks.yaml``; a configuration has one position
+per active joint, however many the robot has (one for the pendulum, three for the PUMA's
+joints 1–3). The loader rejects unknown or missing keys, configurations of the wrong length
+or outside the joint limits, moves between unknown or equal configurations, duplicate moves,
+and moves whose per-joint travel leaves ``move_range_rad``; every message names the file and
+the key.
 """
 
 from __future__ import annotations
@@ -19,12 +22,11 @@ from ..resources import check_keys, read_yaml_mapping
 _KEYS = ("configurations", "move_range_rad", "moves")
 #: Keys task_planner reads from the same file (it runs the moves as a tour); not checked here.
 _PLANNER_KEYS = ("joints", "settle", "timeout_s")
-N_JOINTS = 3
 
 
 @dataclasses.dataclass(frozen=True)
-class PumaTask:
-    """One rest-to-rest move. Positions are (3,) tuples of float, rad, joints 1–3."""
+class ArmTask:
+    """One rest-to-rest move. Positions are (n,) tuples of float, rad, one per active joint."""
 
     name: str
     start_name: str
@@ -39,7 +41,7 @@ class PumaTask:
 
 
 @dataclasses.dataclass(frozen=True)
-class PumaTaskSet:
+class ArmTaskSet:
     """Configurations as ``((name, (q1, q2, q3)), …)`` in file order, tasks in tour order."""
 
     configurations: tuple
@@ -48,14 +50,14 @@ class PumaTaskSet:
     source: str = ""
 
     def configuration(self, name) -> tuple:
-        """The (3,) rest position (rad) of configuration ``name``; unknown names raise."""
+        """The (n,) rest position (rad) of configuration ``name``; unknown names raise."""
         for candidate, position in self.configurations:
             if candidate == name:
                 return position
         raise ConfigError(f"{self.source}: no configuration {name!r}; expected one of "
                           f"{[c for c, _ in self.configurations]}")
 
-    def task(self, name) -> PumaTask:
+    def task(self, name) -> ArmTask:
         """The task called ``name``; unknown names raise."""
         for task in self.tasks:
             if task.name == name:
@@ -70,22 +72,25 @@ class PumaTaskSet:
 
 
 def default_tasks_file() -> Path:
-    """``config/puma560_tasks.yaml`` of the checkout or the install space."""
+    """``config/puma560_tasks.yaml`` of the checkout or the install space: the default of
+    :func:`load_arm_tasks`, with the PUMA's joint limits."""
     from ..resources import config_dir
     return config_dir() / "puma560_tasks.yaml"
 
 
-def load_puma_tasks(path=None, position_limits_rad=None) -> PumaTaskSet:
+def load_arm_tasks(path=None, position_limits_rad=None) -> ArmTaskSet:
     """Read and check a task file (default: :func:`default_tasks_file`).
 
-    ``position_limits_rad``: ``(lo, hi)`` per joint (rad) every configuration must lie within;
-    default the joint limits of the PUMA's model (``config/puma560.yaml``).
+    ``position_limits_rad``: ``(lo, hi)``, each (n,) rad, the limits every configuration
+    must lie within; their length is the number of positions a configuration has. Default:
+    the joint limits of the PUMA's model (``config/puma560.yaml``).
     """
     path = Path(path) if path is not None else default_tasks_file()
     if position_limits_rad is None:
         from ..models import model_from_file
         position_limits_rad = model_from_file("puma560.yaml").position_limits_rad
     lo_limits, hi_limits = (tuple(float(x) for x in v) for v in position_limits_rad)
+    n_joints = len(lo_limits)
     doc = read_yaml_mapping(path, "a task file")
     check_keys(doc, _KEYS, str(path), _PLANNER_KEYS)
 
@@ -96,12 +101,12 @@ def load_puma_tasks(path=None, position_limits_rad=None) -> PumaTaskSet:
 
     configurations = doc["configurations"]
     if not isinstance(configurations, dict) or not configurations:
-        raise ConfigError(f"{path}: configurations must be a non-empty mapping name: [q1, q2, "
-                          f"q3], got {configurations!r}")
+        raise ConfigError(f"{path}: configurations must be a non-empty mapping name: "
+                          f"[{n_joints} positions (rad)], got {configurations!r}")
     positions = {}
     for name, value in configurations.items():
         where = f"{path}: configurations.{name}"
-        position = _numbers(value, N_JOINTS, where)
+        position = _numbers(value, n_joints, where)
         for j, (q, lo, hi) in enumerate(zip(position, lo_limits, hi_limits)):
             if not lo <= q <= hi:
                 raise ConfigError(f"{where}: joint {j + 1} at {q:.6g} rad is outside its limits "
@@ -128,14 +133,14 @@ def load_puma_tasks(path=None, position_limits_rad=None) -> PumaTaskSet:
         if (start, target) in seen:
             raise ConfigError(f"{where}: duplicate move {start!r} → {target!r}")
         seen.add((start, target))
-        task = PumaTask(f"{start}_to_{target}", start, target, positions[start], positions[target])
+        task = ArmTask(f"{start}_to_{target}", start, target, positions[start], positions[target])
         for j, travel in enumerate(task.displacement_rad):
             if not move_range[0] <= abs(travel) <= move_range[1]:
                 raise ConfigError(f"{where}: joint {j + 1} travels {abs(travel):.6g} rad, "
                                   f"outside move_range_rad [{move_range[0]:g}, "
                                   f"{move_range[1]:g}]")
         tasks.append(task)
-    return PumaTaskSet(configurations=tuple(positions.items()), tasks=tuple(tasks),
+    return ArmTaskSet(configurations=tuple(positions.items()), tasks=tuple(tasks),
                        move_range_rad=move_range, source=str(path))
 
 
