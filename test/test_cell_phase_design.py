@@ -82,6 +82,10 @@ def test_optional_config_keys_default_to_the_old_behaviour(tmp_path):
     assert shipped.options.target_braking_accel_rad_s2 == (19.0, 27.0, 85.0)
     assert shipped.handover_nodes_file.name == "puma560_nodes.yaml"
     assert shipped.options.handover_max_steps == 60
+    from cell_tables.pipeline.schedules import HORIZON_STEPS
+    assert config.options.horizon_steps == HORIZON_STEPS        # left out: 10 s at 10 ms
+    horizon = _with_key(tmp_path, "schedules", "horizon_s", 2.5)
+    assert load_arm_compile_config(horizon).options.horizon_steps == pytest.approx(250.0)
     braking = _with_key(tmp_path, "schedules", "target_braking_accel_rad_s2", [18, 18.0, 73.0])
     assert load_arm_compile_config(braking).options.target_braking_accel_rad_s2 == (
         18.0, 18.0, 73.0)
@@ -89,6 +93,7 @@ def test_optional_config_keys_default_to_the_old_behaviour(tmp_path):
                               for value in ([0.0, 27.0, 85.0], [19.0, 27.0], "fast")] + [
             ("transitions", "max_dwell_steps", value) for value in (0, 1.5)] + [
             ("schedules", "handover_max_steps", value) for value in (0, 2.5, True)] + [
+            ("schedules", "horizon_s", value) for value in (0.0, -1.0, "long")] + [
             ("schedules", "handover_fine_motion", value) for value in ("no_such.yaml", 3)]:
         with pytest.raises(ConfigError, match=key):
             load_arm_compile_config(_with_key(tmp_path, section, key, bad))

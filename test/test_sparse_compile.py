@@ -273,6 +273,32 @@ def test_a_loop_no_input_leaves_is_unreachable_and_the_rest_converges(caplog):
     np.testing.assert_allclose(steps[[1, 2, 3, 4, 8]], [4, 3, 2, 1, 2])
 
 
+@pytest.mark.parametrize("horizon_steps", [None, 250.0, 150.0])
+def test_a_leaky_loop_is_reachable_within_the_horizon_only(horizon_steps):
+    """Oracle: cells 1 ⇄ 2, from 2 a share p = 0.01 of the samples reaches the target (3):
+    E₁ = 1 + E₂, E₂ = 1 + (1 − p) E₁, so E₁ = 200 and E₂ = 199 steps (closed form). Within
+    the horizon (the default 1000 steps, or 250) they are those; past it (150), no way."""
+    from cell_tables.pipeline.transitions import TransitionTable
+    p = 0.01
+    image = np.array([[0], [2], [1], [3]], np.int32)
+    gen = np.array([[[0, 0]], [[2, 0]], [[1, 3]], [[3, 0]]], np.int32)
+    prob = np.array([[[1, 0]], [[1, 0]], [[1 - p, p]], [[1, 0]]], np.float32)
+    table = TransitionTable(image=image, nominal_share=prob[:, :, 0], gen_images=gen,
+                            gen_probs=prob)
+    horizon = {} if horizon_steps is None else {"horizon_steps": horizon_steps}
+    schedules = compile_exit_cost_schedules(table, np.zeros((4, 1, 1), np.float32), [[3]],
+                                            **horizon)
+    best, steps = schedules.best_input[0], schedules.expected_steps[0]
+    if horizon_steps == 150.0:
+        assert best[[1, 2]].tolist() == [UNREACHABLE] * 2
+    else:
+        assert best[[1, 2]].tolist() == [0, 0]
+        # The iteration stops when a sweep changes no value by 10⁻³ step; from below, with
+        # this loop's contraction 0.99 a sweep, it is then ~0.2 step short (0.1 %).
+        assert np.all(steps[[1, 2]] <= [200.0, 199.0])
+        np.testing.assert_allclose(steps[[1, 2]], [200.0, 199.0], rtol=2e-3)
+
+
 def _mapping(model, grid, **halo):
     return compute_transitions(
         model, grid, dt_cell_s=OPTIONS.dt_cell_s, integration_step_s=OPTIONS.integration_step_s,

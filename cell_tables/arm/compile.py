@@ -69,7 +69,8 @@ _OPTIONAL = {
     "transitions": {"max_dwell_steps": (int, 1)},
     "schedules": {"target_braking_accel_rad_s2": ((list, type(None)), None),
                   "handover_fine_motion": ((str, type(None)), None),
-                  "handover_max_steps": (int, 60)},
+                  "handover_max_steps": (int, 60),
+                  "horizon_s": ((float, type(None)), None)},
 }
 
 #: optimum.seeds: the swath's trajectories.
@@ -198,6 +199,9 @@ def load_arm_compile_config(path) -> ArmCompileConfig:
         if min(braking) <= 0:
             raise ConfigError(f"{path}: schedules.target_braking_accel_rad_s2 must be > 0, "
                               f"got {braking}")
+    horizon_s = sched["horizon_s"]
+    if horizon_s is not None and not horizon_s > 0:
+        raise ConfigError(f"{path}: schedules.horizon_s must be > 0, got {horizon_s}")
     if sched["handover_max_steps"] < 1:
         raise ConfigError(f"{path}: schedules.handover_max_steps must be ≥ 1, got "
                           f"{sched['handover_max_steps']}")
@@ -220,6 +224,8 @@ def load_arm_compile_config(path) -> ArmCompileConfig:
         exit_penalty_steps=float(sched["exit_penalty_steps"]),
         exit_halo_cells=float(sched["exit_halo_cells"]),
         halo_penalty_steps=float(sched["halo_penalty_steps"]),
+        **({} if horizon_s is None else
+           {"horizon_steps": float(horizon_s) / float(doc["timing"]["dt_cell_s"])}),
         refine_passes=doc["refinement"]["passes"],
         split_fraction=float(doc["refinement"]["split_fraction"]),
         growth_rounds=doc["growth"]["rounds"],

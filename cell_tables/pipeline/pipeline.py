@@ -26,7 +26,7 @@ from .design import (SwathSpec, design_swath, flag_cells, refine_edges, state_li
                      swath_grid)
 from .growth import perturbed_starts, rollout_policy
 from .handover import settle_steps
-from .schedules import compile_exit_cost_schedules
+from .schedules import HORIZON_STEPS, compile_exit_cost_schedules
 from .tables import CellMapTables
 from .transitions import compute_transitions, unique_image_share
 
@@ -52,7 +52,9 @@ class SparseCompileOptions:
     exit_accel_rad_s2, exit_penalty_steps: the swath's boundary cost
     (:func:`.transitions.exit_cost_steps`); exit_halo_cells, halo_penalty_steps: samples
     leaving the swath this close to a cell land in it at this cost
-    (:func:`.transitions.compute_transitions`); refine_passes, split_fraction,
+    (:func:`.transitions.compute_transitions`); horizon_steps: a cell expected to need more
+    Δt steps than this to a target has no way to it (:data:`.schedules.HORIZON_STEPS`);
+    refine_passes, split_fraction,
     min_width: refinement; growth_rounds, growth_perturbed_starts, growth_perturb_fraction,
     growth_max_steps, growth_max_outside_steps, growth_seed: closed-loop growth
     (:mod:`.growth`: rounds, perturbed starts per start, their spread as a share of the start
@@ -75,6 +77,7 @@ class SparseCompileOptions:
     exit_penalty_steps: float = 10.0
     exit_halo_cells: float = 0.0
     halo_penalty_steps: float = 0.0
+    horizon_steps: float = HORIZON_STEPS
     refine_passes: int = 1
     split_fraction: float = 0.25
     min_width: tuple | None = None
@@ -191,7 +194,8 @@ def compile_sparse_tables(model, samples, rest_states, spec: SwathSpec,
         handover = handover_steps(model, grid, rest_states, sets, options)
         schedules = compile_exit_cost_schedules(transitions, exit_cost, sets,
                                                 dwell_steps=dwell_steps,
-                                                handover_steps=handover)
+                                                handover_steps=handover,
+                                                horizon_steps=options.horizon_steps)
         done = time.perf_counter()
         reachable = [float(np.mean(schedules.reachable(s)[1:])) for s in range(len(sets))]
         passes.append({"pass": refinement, "n_cells": grid.n_cells, "counts": list(grid.counts),
