@@ -83,6 +83,11 @@ schedules:
   # then minimise arrival plus hand-over. null: 0 in every target cell (the time to the set).
   handover_fine_motion: puma560_nodes.yaml
   handover_max_steps: 60
+  # A cell expected to need more than this to its target has no way there (the pipeline's
+  # default: 10 s). 3 s is over four times the longest move's T* (0.67 s, the long set):
+  # the long set's value iteration then stops in 491/450 sweeps, not 1224/1392, with the
+  # same results; the shipped set's tables are the same arrays (its values stay ≤ 123 steps).
+  horizon_s: 3.0
   exit_accel_rad_s2: [19.0, 27.0, 85.0]  # leaving the swath: per-joint double-integrator bound
   exit_penalty_steps: 20.0               # … plus this many Δt steps
   exit_halo_cells: 1.5           # > 0: a sample leaving the swath within this many cell sides

@@ -82,6 +82,7 @@ def test_optional_config_keys_default_to_the_old_behaviour(tmp_path):
     assert shipped.options.target_braking_accel_rad_s2 == (19.0, 27.0, 85.0)
     assert shipped.handover_nodes_file.name == "puma560_nodes.yaml"
     assert shipped.options.handover_max_steps == 60
+    assert shipped.options.horizon_steps == pytest.approx(300.0)  # 3 s at Δt = 10 ms
     from cell_tables.pipeline.schedules import HORIZON_STEPS
     assert config.options.horizon_steps == HORIZON_STEPS        # left out: 10 s at 10 ms
     horizon = _with_key(tmp_path, "schedules", "horizon_s", 2.5)
