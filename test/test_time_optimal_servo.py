@@ -265,22 +265,48 @@ def _assert_fused_is_the_numpy_path(plant, gains, *, seed, n_states):
     assert saturated.any() and (~saturated).any()
 
 
-def test_the_fused_kernel_serves_any_three_joint_arm():
+@pytest.mark.parametrize("velocity_limits", [None, (np.inf,) * 3, (3.15, np.inf, 2.0)])
+def test_the_fused_kernel_serves_any_three_joint_arm(velocity_limits):
     # The UR5 (its vendored URDF, the wrist locked): a closed form nobody here wrote, fused
-    # the same way; oracle as above, the numpy path. Its velocity limits overridden to none:
-    # the kernel has no velocity guard, so a model with limits takes the numpy path (below).
+    # the same way; oracle as above, the numpy path. With its URDF's velocity limits
+    # (3.15 rad/s, None), none, and some joints without: the seeded states reach 4 rad/s, so
+    # the reference speed's saturation, the velocity guard and the scaled saturation all act.
     from cell_tables.models import model_from_file
-    ur5 = model_from_file("robots/ur5.yaml").with_params(**FRICTION,
-                                                         velocity_limits_rads=(np.inf,) * 3)
-    _assert_fused_is_the_numpy_path(ur5, TimeOptimalServoGains(), seed=22, n_states=200)
+    overrides = {} if velocity_limits is None else {"velocity_limits_rads": velocity_limits}
+    ur5 = model_from_file("robots/ur5.yaml").with_params(**FRICTION, **overrides)
+    _assert_fused_is_the_numpy_path(ur5, TimeOptimalServoGains(), seed=22, n_states=300)
 
 
-def test_velocity_limits_take_the_numpy_path():
+def test_the_velocity_guard_acts_in_the_fused_kernel():
+    """Invariant: from a joint at its velocity limit and driven on by a far target, the fused
+    effort keeps one period within the guard (as the numpy path's limit_velocity): the
+    next state's speed, on the model, is within the limit."""
+    from cell_tables.model_base import simulate
     from cell_tables.models import model_from_file
     ur5 = model_from_file("robots/ur5.yaml")
-    assert not TimeOptimalServoController(ur5).fused
+    servo = TimeOptimalServoController(ur5, TimeOptimalServoGains(period_s=0.01))
+    assert servo.fused
+    limits = np.asarray(ur5.velocity_limits)
+    for joint in range(3):
+        state = np.array([0.0, -1.6, 1.3, 0.0, 0.0, 0.0])
+        state[3 + joint] = limits[joint]                 # at the limit, the target far ahead
+        target = state.copy()
+        target[joint] += 2.0
+        target[3:] = 0.0
+        effort = servo.effort(state, target)
+        assert np.all(np.abs(effort) <= np.asarray(ur5.effort_limits) + 1e-9)
+        after = simulate(ur5, state[None], effort[None], 0.01, 0.001)[0]   # one held period
+        assert np.all(np.abs(after[3:]) <= limits * 1.001), (joint, after[3:], limits)
+
+
+def test_velocity_limits_keep_the_rollout_servo_on_numpy():
+    from cell_tables.models import model_from_file
+    from cell_controller.core.rollout_servo import RolloutServoController
+    ur5 = model_from_file("robots/ur5.yaml")
+    assert TimeOptimalServoController(ur5).fused
+    assert not RolloutServoController(ur5).fused
     with pytest.raises(ConfigError, match="velocity limits"):
-        TimeOptimalServoController(ur5, fused=True)
+        RolloutServoController(ur5, fused=True)
 
 
 def test_only_the_closed_form_with_coupling_none_is_fused(arm):

@@ -68,6 +68,9 @@ class RolloutServoController(TimeOptimalServoController):
     #: effort and efforts_many call decide_many; best_candidates compiles choose_many on its
     #: first call (it is no decision of the law's).
     _kernel_entries = ("decide_many",)
+    #: The rollouts' kernels have no velocity guard nor the numpy path's rule that a rollout
+    #: beyond a limit loses: a model with velocity limits keeps the numpy path.
+    _kernels_honour_velocity_limits = False
 
     def __init__(self, model, gains: RolloutServoGains = RolloutServoGains(), *,
                  fused: bool | None = None):

@@ -11,7 +11,10 @@ saturation) and the RK4 steps of the forward dynamics, for every candidate.
 It exists for 3-joint arms with a closed form numba can compile: a
 :class:`cell_tables.serial_arm.SerialArm` of 3 joints (the PUMA 560, the UR5's arm) and its
 generated :attr:`~cell_tables.closed_form.ClosedFormDynamics.source`. :func:`fused_kernels`
-returns None for any other model, and the controllers keep their numpy path.
+returns None for any other model, and the controllers keep their numpy path. The servo's
+kernel also honours velocity limits as the numpy path does (the reference speed saturated,
+the velocity guard, M q̈ scaled as a whole into the effort limits), so a URDF arm's limits
+keep it; the rollouts' kernels do not, and the rollout servo keeps numpy on such a model.
 
 The kernels repeat the numpy path's arithmetic operation by operation (the same order of
 additions and products, the same generated closed-form statements that the model's numba
@@ -53,10 +56,14 @@ _KP, _KD, _K1K2, _TWO_ALPHA, _LIMITS, _FIXED, _VISCOUS, _COULOMB_POS, _COULOMB_N
 _TOLERANCE = 27
 _MARGIN = 33
 _MIN_ACCEL = 34
-_N_FLOATS = 35
+# The velocity limits (rad/s), the guard's share of them, the period (s): the servo only.
+_VELOCITY_LIMITS = 35
+_GUARD_LIMITS = 38
+_PERIOD = 41
+_N_FLOATS = 42
 # Layout of the packed integer flags.
-_HAS_FIXED, _HAS_VISCOUS, _HAS_COULOMB, _HAS_FRICTION = range(4)
-_N_FLAGS = 4
+_HAS_FIXED, _HAS_VISCOUS, _HAS_COULOMB, _HAS_FRICTION, _HAS_VELOCITY_LIMITS = range(5)
+_N_FLAGS = 5
 
 #: Closed-form source → :class:`FusedKernels`, or None where the source does not split
 #: (compiled once per process and parameter set).
@@ -140,13 +147,19 @@ def fused_kernels(model):
     return _KERNELS[source]
 
 
-def pack_parameters(model, gains, kp, kd, alpha, fixed_acceleration, min_acceleration):
-    """(floats (35,), flags (4,) int64): the servo's gains and the model's limits and friction
+def pack_parameters(model, gains, kp, kd, alpha, fixed_acceleration, min_acceleration,
+                    velocity_limits=None, guard_limits=None):
+    """(floats (42,), flags (5,) int64): the servo's gains and the model's limits and friction
     as the kernels read them.
 
     ``kp`` (1/s²), ``kd`` (1/s), ``alpha`` (dimensionless): per joint, as the controller
     holds them; ``fixed_acceleration`` (rad/s², per joint) or None (estimated per state);
-    ``min_acceleration`` (rad/s²): the floor of the estimate.
+    ``min_acceleration`` (rad/s²): the floor of the estimate. ``velocity_limits`` (rad/s, per
+    joint, inf where none) or None (no joint has one) and ``guard_limits`` (rad/s: the share
+    of them the velocity guard keeps, as the controller forms it): the servo's reference
+    speed saturates at the limits and one period at its acceleration stays within the guard
+    (the rollouts do not read them: :class:`RolloutServoController` keeps its numpy path
+    where there are limits).
     """
     floats = np.zeros(_N_FLOATS)
     floats[_KP:_KP + 3] = kp
@@ -164,7 +177,12 @@ def pack_parameters(model, gains, kp, kd, alpha, fixed_acceleration, min_acceler
     floats[_TOLERANCE + 3:_TOLERANCE + 6] = gains.settle_velocity_tol_rads
     floats[_MARGIN] = gains.acceleration_margin
     floats[_MIN_ACCEL] = min_acceleration
+    floats[_PERIOD] = gains.period_s
+    if velocity_limits is not None:
+        floats[_VELOCITY_LIMITS:_VELOCITY_LIMITS + 3] = velocity_limits
+        floats[_GUARD_LIMITS:_GUARD_LIMITS + 3] = guard_limits
     flags = np.zeros(_N_FLAGS, np.int64)
+    flags[_HAS_VELOCITY_LIMITS] = velocity_limits is not None
     flags[_HAS_FIXED] = fixed_acceleration is not None
     # As SerialArm.friction_effort: each term only where its parameters are non-zero.
     flags[_HAS_VISCOUS] = any(model.viscous_friction_nms)
@@ -281,9 +299,11 @@ def _build(terms_py, solve_py):
                      floats[_TOLERANCE + 3], floats[_TOLERANCE + 4], floats[_TOLERANCE + 5])
         params = (three(_KP), three(_KD), three(_K1K2), three(_TWO_ALPHA), three(_LIMITS),
                   three(_FIXED), three(_VISCOUS), three(_COULOMB_POS), three(_COULOMB_NEG),
-                  tolerance, floats[_MARGIN], floats[_MIN_ACCEL])
+                  tolerance, floats[_MARGIN], floats[_MIN_ACCEL], three(_VELOCITY_LIMITS),
+                  three(_GUARD_LIMITS), floats[_PERIOD])
         switches = (flags[_HAS_FIXED] != 0, flags[_HAS_VISCOUS] != 0,
-                    flags[_HAS_COULOMB] != 0, flags[_HAS_FRICTION] != 0)
+                    flags[_HAS_COULOMB] != 0, flags[_HAS_FRICTION] != 0,
+                    flags[_HAS_VELOCITY_LIMITS] != 0)
         return params, switches
 
     @njit
@@ -310,8 +330,10 @@ def _build(terms_py, solve_py):
 
     @njit
     def joint_acceleration(error, velocity, h, diagonal, kp, kd, k1k2, two_alpha, limit,
-                           fixed, margin, min_accel, has_fixed):
-        """q̈_des of one joint (rad/s²): usable_accelerations, then desired_acceleration."""
+                           fixed, margin, min_accel, has_fixed, speed, speed_limit, guard,
+                           period, has_speed_limits):
+        """q̈_des of one joint (rad/s²): usable_accelerations, desired_acceleration, then
+        (``has_speed_limits``) limit_velocity at the joint's speed q̇ ``speed``."""
         if has_fixed:
             up = fixed
             down = fixed
@@ -330,7 +352,24 @@ def _build(terms_py, solve_py):
         else:
             curve = math.sqrt(two_alpha * braking * magnitude) - braking / kd
         sign = 1.0 if error > 0.0 else (-1.0 if error < 0.0 else 0.0)
-        return min(max(kd * (sign * curve - velocity), -down), up)
+        reference = sign * curve
+        if has_speed_limits:
+            # The reference speed saturated at the limit (np.clip: max, then min).
+            reference = min(max(reference, -speed_limit), speed_limit)
+        qdd = min(max(kd * (reference - velocity), -down), up)
+        if has_speed_limits:
+            # One period at q̈ keeps |q̇| within the guard.
+            qdd = min(max(qdd, (-guard - speed) / period), (guard - speed) / period)
+        return qdd
+
+    @njit
+    def room(push, bias, limit):
+        """The largest scale of ``push`` (M q̈) within ±``limit`` over ``bias`` (h), or inf."""
+        if push > 0.0:
+            return (limit - bias) / push
+        if push < 0.0:
+            return (-limit - bias) / push
+        return math.inf
 
     @njit
     def saturate(u, limits):
@@ -347,19 +386,27 @@ def _build(terms_py, solve_py):
         kp, kd, k1k2, two_alpha, limits, fixed = (params[0], params[1], params[2], params[3],
                                                   params[4], params[5])
         margin, min_accel, has_fixed = params[10], params[11], switches[0]
+        speeds, guards, period, has_speeds = params[12], params[13], params[14], switches[4]
         a0 = joint_acceleration(r[0] - x[0], x[3] - r[3], h0, m00, kp[0], kd[0], k1k2[0],
                                 two_alpha[0], limits[0], fixed[0], margin, min_accel,
-                                has_fixed)
+                                has_fixed, x[3], speeds[0], guards[0], period, has_speeds)
         a1 = joint_acceleration(r[1] - x[1], x[4] - r[4], h1, m11, kp[1], kd[1], k1k2[1],
                                 two_alpha[1], limits[1], fixed[1], margin, min_accel,
-                                has_fixed)
+                                has_fixed, x[4], speeds[1], guards[1], period, has_speeds)
         a2 = joint_acceleration(r[2] - x[2], x[5] - r[5], h2, m22, kp[2], kd[2], k1k2[2],
                                 two_alpha[2], limits[2], fixed[2], margin, min_accel,
-                                has_fixed)
+                                has_fixed, x[5], speeds[2], guards[2], period, has_speeds)
         # The products summed in einsum's order, then h.
-        return saturate((m00 * a0 + m01 * a1 + m02 * a2 + h0,
-                         m01 * a0 + m11 * a1 + m12 * a2 + h1,
-                         m02 * a0 + m12 * a1 + m22 * a2 + h2), limits)
+        p0 = m00 * a0 + m01 * a1 + m02 * a2
+        p1 = m01 * a0 + m11 * a1 + m12 * a2
+        p2 = m02 * a0 + m12 * a1 + m22 * a2
+        if not has_speeds:
+            return saturate((p0 + h0, p1 + h1, p2 + h2), limits)
+        # TimeOptimalServoController._saturated with velocity limits: M q̈ scaled as a whole
+        # into the limits (a joint clipped alone would move the others through M).
+        scale = min(room(p0, h0, limits[0]), room(p1, h1, limits[1]), room(p2, h2, limits[2]))
+        scale = min(max(scale, 0.0), 1.0)
+        return saturate((h0 + scale * p0, h1 + scale * p1, h2 + scale * p2), limits)
 
     @njit
     def derivative(x, t, u, params, switches):

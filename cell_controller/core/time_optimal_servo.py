@@ -36,10 +36,11 @@ settled/T* median 1.40 alone from the start, against 1.20 without it, plant = mo
 
 Each joint settles on its own; arrivals are not coordinated (not needed for a rest target).
 
-On a model with a fused kernel (the PUMA's closed form under numba,
-:mod:`cell_controller.core.servo_kernels`) the single-state :meth:`~TimeOptimalServoController.
-effort` runs compiled, the same arithmetic as the numpy path (equal to rounding, tested to
-1e-9); batches (:meth:`~TimeOptimalServoController.efforts`) stay on numpy.
+On a model with a fused kernel (a 3-joint arm's closed form under numba,
+:mod:`cell_controller.core.servo_kernels`: the PUMA, the UR5, with or without velocity
+limits) the single-state :meth:`~TimeOptimalServoController.effort` runs compiled, the same
+arithmetic as the numpy path (equal to rounding, tested to 1e-9); batches
+(:meth:`~TimeOptimalServoController.efforts`) stay on numpy.
 """
 
 from __future__ import annotations
@@ -171,6 +172,9 @@ class TimeOptimalServoController(FineMotionController):
     #: The kernels of :class:`~cell_controller.core.servo_kernels.FusedKernels` this law's
     #: decisions call (compiled at construction).
     _kernel_entries = ("servo",)
+    #: Whether those kernels honour the model's velocity limits (the servo's do; a law
+    #: whose kernels do not keeps its numpy path on a model with limits).
+    _kernels_honour_velocity_limits = True
 
     def _kernel_model(self):
         """The model the fused kernel must reproduce: the one the numpy path evaluates."""
@@ -181,8 +185,7 @@ class TimeOptimalServoController(FineMotionController):
         self._kernels = None
         if self._fused_request is False:
             return
-        if self._velocity_limits is not None:
-            # The fused kernel has no velocity guard (:meth:`limit_velocity`): the numpy path.
+        if self._velocity_limits is not None and not self._kernels_honour_velocity_limits:
             if self._fused_request:
                 raise ConfigError(f"{type(self).__name__}: fused: the fused kernel has no "
                                   f"velocity limits; the model has "
@@ -198,9 +201,12 @@ class TimeOptimalServoController(FineMotionController):
                                   f"{self.gains.coupling_bound!r} (needs the PUMA closed "
                                   f"form, numba and coupling_bound 'none')")
             return
+        guard = (None if self._velocity_limits is None else
+                 (1.0 - self.VELOCITY_GUARD_MARGIN) * self._velocity_limits)  # as limit_velocity
         self._kernel_floats, self._kernel_flags = pack_parameters(
             kernel_model, self.gains, self._kp, self._kd, self._alpha,
-            self._fixed_acceleration, MIN_USABLE_ACCELERATION_RADS2)
+            self._fixed_acceleration, MIN_USABLE_ACCELERATION_RADS2, self._velocity_limits,
+            guard)
         # Compiled here, not in the first decision.
         self._kernels = kernels.compile(*self._kernel_entries)
 
