@@ -33,25 +33,27 @@ def config_path(path) -> Path:
     return path if path.is_absolute() else config_dir() / path
 
 
-#: Shipped per robot (``config/``): the node parameters file and the default tasks file.
-ROBOT_FILES = {"pendulum": ("nodes.yaml", "tasks.yaml"),
-               "puma560": ("puma560_nodes.yaml", "puma560_tasks.yaml")}
-
-
-#: robot → its benchmarks' and soak's mismatched plant: a payload (kg) and a friction file
-#: (config/), both unmodelled by every controller.
-ROBOT_MISMATCH = {"puma560": (2.0, "robots/puma560_published_friction.yaml")}
+#: The files a robot's name finds in ``config/`` (no list of robots: a robot is its files).
+#: ``<robot>_nodes.yaml``, ``<robot>_tasks.yaml``: its node parameters and default tasks (a
+#: robot without them gets the generic ``nodes.yaml`` and ``tasks.yaml``, the pendulum's);
+#: ``robots/<robot>_mismatch.yaml``: its benchmarks' and soak's mismatched plant.
+GENERIC_FILES = ("nodes.yaml", "tasks.yaml")
 
 
 def benchmark_mismatch(robot: str) -> dict:
     """The model overrides (:meth:`Model.with_params`) of ``robot``'s mismatched plant, or {}
-    for a robot without one: for the PUMA a 2 kg payload and the published friction."""
-    if robot not in ROBOT_MISMATCH:
+    for a robot without one: ``config/robots/<robot>_mismatch.yaml``, model parameters
+    unmodelled by every controller, where ``friction_file`` names a file of friction
+    parameters beside it (the PUMA: a 2 kg payload and the published friction)."""
+    path = config_dir() / "robots" / f"{robot}_mismatch.yaml"
+    if not path.is_file():
         return {}
-    payload_kg, friction_file = ROBOT_MISMATCH[robot]
-    friction = read_yaml_mapping(config_path(friction_file), "model parameters")
-    return {"payload_kg": payload_kg,
-            **{k: tuple(v) if isinstance(v, list) else v for k, v in friction.items()}}
+    overrides = dict(read_yaml_mapping(path, "a mismatched plant's model parameters"))
+    friction_file = overrides.pop("friction_file", None)
+    if friction_file is not None:
+        overrides = {**read_yaml_mapping(path.parent / friction_file, "model parameters"),
+                     **overrides}
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}
 
 
 def read_yaml_mapping(path, what: str):
@@ -95,11 +97,18 @@ def robot_name(model_kind: str, model_params: dict | None = None) -> str:
 
 
 def nodes_params_file(robot: str = "pendulum") -> Path:
-    """The shipped node parameters file for ``robot`` (:func:`robot_name`; the pendulum's for
-    a robot without one of its own, e.g. the double integrator of the tests)."""
-    return config_dir() / ROBOT_FILES.get(robot, ROBOT_FILES["pendulum"])[0]
+    """The shipped node parameters file for ``robot`` (:func:`robot_name`):
+    ``config/<robot>_nodes.yaml``, else the generic ``nodes.yaml`` (the pendulum's; e.g. for
+    the double integrator of the tests)."""
+    return _robot_file(robot, "nodes", GENERIC_FILES[0])
 
 
 def tasks_file(robot: str = "pendulum") -> Path:
-    """The shipped default tasks file for ``robot`` (as :func:`nodes_params_file`)."""
-    return config_dir() / ROBOT_FILES.get(robot, ROBOT_FILES["pendulum"])[1]
+    """The shipped default tasks file for ``robot``: ``config/<robot>_tasks.yaml``, else the
+    generic ``tasks.yaml`` (as :func:`nodes_params_file`)."""
+    return _robot_file(robot, "tasks", GENERIC_FILES[1])
+
+
+def _robot_file(robot: str, what: str, generic: str) -> Path:
+    own = config_dir() / f"{robot}_{what}.yaml"
+    return own if own.is_file() else config_dir() / generic

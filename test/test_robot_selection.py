@@ -132,6 +132,33 @@ def test_shipped_files_exist_for_every_robot():
     for kind in ("pendulum", "puma560"):
         assert nodes_params_file(kind).is_file() and tasks_file(kind).is_file()
     assert nodes_params_file("pendulum").parent == config_dir()
+    assert (nodes_params_file("puma560").name, tasks_file("puma560").name) == (
+        "puma560_nodes.yaml", "puma560_tasks.yaml")
+    assert (nodes_params_file("pendulum").name, tasks_file("pendulum").name) == (
+        "nodes.yaml", "tasks.yaml")
+
+
+def test_a_robots_files_are_found_by_its_name(tmp_path, monkeypatch):
+    """No list of robots: a new robot's ``<robot>_nodes.yaml``, ``<robot>_tasks.yaml`` and
+    ``robots/<robot>_mismatch.yaml`` in the config folder are its own; without them, the
+    generic files and no mismatch."""
+    import cell_tables.resources as resources
+    from cell_tables.resources import benchmark_mismatch
+    (tmp_path / "robots").mkdir()
+    for name in ("nodes.yaml", "tasks.yaml", "my_arm_nodes.yaml", "my_arm_tasks.yaml"):
+        (tmp_path / name).write_text("{}\n")
+    (tmp_path / "robots" / "my_arm_friction.yaml").write_text(
+        "viscous_friction_nms: [1.0, 2.0]\ncoulomb_friction_pos_nm: [0.5, 0.5]\n")
+    (tmp_path / "robots" / "my_arm_mismatch.yaml").write_text(
+        "payload_kg: 1.5\nfriction_file: my_arm_friction.yaml\n")
+    monkeypatch.setattr(resources, "config_dir", lambda: tmp_path)
+    assert nodes_params_file("my_arm") == tmp_path / "my_arm_nodes.yaml"
+    assert tasks_file("my_arm") == tmp_path / "my_arm_tasks.yaml"
+    assert benchmark_mismatch("my_arm") == {"payload_kg": 1.5, "viscous_friction_nms": (1.0, 2.0),
+                                            "coulomb_friction_pos_nm": (0.5, 0.5)}
+    assert nodes_params_file("other_arm") == tmp_path / "nodes.yaml"
+    assert tasks_file("other_arm") == tmp_path / "tasks.yaml"
+    assert benchmark_mismatch("other_arm") == {}
 
 
 def test_puma_benchmark_times_loads_and_decisions_of_a_table_file(small_puma_tables):

@@ -364,3 +364,6 @@ def test_the_benchmark_mismatch_is_a_payload_and_the_published_friction():
     assert mismatch["viscous_friction_nms"][0] == pytest.approx(62.6111 ** 2 * 1.48e-3)
     assert mismatch["coulomb_friction_pos_nm"][0] == pytest.approx(62.6111 * 0.395)
     assert benchmark_mismatch("pendulum") == {}
+    assert benchmark_mismatch("ur5_robot") == {}                   # the UR5: none shipped
+    assert set(mismatch) == {"payload_kg", "viscous_friction_nms", "coulomb_friction_pos_nm",
+                             "coulomb_friction_neg_nm"}
