@@ -55,7 +55,7 @@ def node_run(ros_context, default_tables, tmp_path):
 
 
 def test_nodes_give_the_core_times(node_run, default_tables):
-    from cell_controller.offline.analysis import analyse
+    from cell_controller.offline.analysis import RunData, analyse
     from cell_controller.offline.closed_loop import (LoopSettings, PlannerSettings,
                                                      cell_mapping_factory,
                                                      fine_motion_gains_from_nodes_config,
@@ -73,7 +73,7 @@ def test_nodes_give_the_core_times(node_run, default_tables):
                             planner=PlannerSettings(timeout_s=4.0),
                             end_ns=_ns(recorded.time_s[-1]))
     assert [t.status for t in sequence.tasks] == ["succeeded"] * len(TASKS)
-    core = sequence.run_data()
+    core = RunData.of_sequence(sequence)
     # The planner's stated activation times are the same plant times ...
     assert [_ns(a) for a in recorded.target_activation_s] == \
         [t.activation_ns for t in sequence.tasks]

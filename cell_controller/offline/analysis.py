@@ -65,6 +65,23 @@ class RunData:
     target_activation_s: list = dataclasses.field(default_factory=list)
     # per target: the plant time at which it takes effect (its header stamp; 0: at once)
 
+    @classmethod
+    def of_sequence(cls, sequence) -> "RunData":
+        """A :class:`~cell_controller.offline.closed_loop.SequenceRun` (the nodes run in
+        process) as :func:`load_run` reads a recording of the same run."""
+        n = len(sequence.joint_names)
+        return cls(
+            joint_names=list(sequence.joint_names), time_s=sequence.stamps_ns * 1e-9,
+            position=sequence.states[:, :n].copy(), velocity=sequence.states[:, n:].copy(),
+            applied_effort=sequence.applied.copy(),
+            commands=np.array([effort for _, effort in sequence.commands],
+                              float).reshape(-1, n),
+            statuses=list(sequence.statuses), fine_statuses=list(sequence.fine_statuses),
+            targets=[(t.target_id, list(t.target_state[:n]), list(t.target_state[n:]))
+                     for t in sequence.tasks],
+            handoffs=[(owner, after_ns * 1e-9) for owner, after_ns in sequence.handoffs],
+            results=[], target_activation_s=[t.activation_ns * 1e-9 for t in sequence.tasks])
+
 
 def load_run(path) -> RunData:
     states, commands, statuses, fine, targets, handoffs, results = [], [], [], [], [], [], []

@@ -646,22 +646,6 @@ class SequenceRun:
     handoffs: list
     commands: list
 
-    def run_data(self):
-        """The run as :func:`cell_controller.offline.analysis.load_run` reads a recording."""
-        from cell_controller.offline.analysis import RunData
-
-        n = len(self.joint_names)
-        return RunData(
-            joint_names=list(self.joint_names), time_s=self.stamps_ns * 1e-9,
-            position=self.states[:, :n].copy(), velocity=self.states[:, n:].copy(),
-            applied_effort=self.applied.copy(),
-            commands=np.array([effort for _, effort in self.commands], float).reshape(-1, n),
-            statuses=list(self.statuses), fine_statuses=list(self.fine_statuses),
-            targets=[(t.target_id, list(t.target_state[:n]), list(t.target_state[n:]))
-                     for t in self.tasks],
-            handoffs=[(owner, after_ns * 1e-9) for owner, after_ns in self.handoffs],
-            results=[], target_activation_s=[t.activation_ns * 1e-9 for t in self.tasks])
-
 
 _FAILED_PHASES = {"unreachable": "failed", "outside_swath": "failed", "preempted": "failed",
                   "stopped": "failed", "rejected": "rejected", "superseded": "rejected"}
