@@ -1,8 +1,10 @@
-"""The offline core's import graph has no circles (issue 17: ``models.py`` ↔
-``puma/dynamics.py`` was one).
+"""The package's import graph has no circles (issue 17: ``models.py`` ↔ ``puma/dynamics.py``
+was one; ``closed_loop`` ↔ ``analysis``, through a lazy import, another), and the offline
+core imports neither the online controller nor the ROS side.
 
 Drawn from the source, as a newcomer would draw it: every ``import`` and ``from … import`` of
-each module of ``cell_tables``, lazy ones inside functions included (a lazy import hides a
+each module of ``cell_tables``, ``cell_controller`` and ``sim_plant``, lazy ones inside
+functions included (a lazy import hides a
 circle from the interpreter, not from a reader). A module importing its own parent package
 is not an edge (Python runs the parent first in any case).
 """
@@ -11,12 +13,12 @@ import ast
 
 from conftest import REPO
 
-PACKAGE = "cell_tables"
+PACKAGES = ("cell_tables", "cell_controller", "sim_plant")
 
 
 def _modules():
     modules = {}
-    for path in (REPO / PACKAGE).rglob("*.py"):
+    for path in (p for package in PACKAGES for p in (REPO / package).rglob("*.py")):
         parts = path.relative_to(REPO).with_suffix("").parts
         name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
         modules[name] = path
@@ -101,7 +103,15 @@ def test_the_circle_finder_finds_a_circle():
     assert circles({"a": {"b"}, "b": set()}) == []
 
 
-def test_cell_tables_has_no_import_circles():
+def test_the_package_has_no_import_circles():
     graph = import_graph()
     assert "cell_tables.serial_arm" in graph["cell_tables.models"]     # the graph is read
+    assert "cell_controller.offline.closed_loop" in graph["cell_controller.offline.analysis"]
     assert circles(graph) == []
+
+
+def test_the_offline_core_imports_no_controller_and_no_node():
+    graph = import_graph()
+    outward = {module: sorted(m for m in imported if not m.startswith("cell_tables"))
+               for module, imported in graph.items() if module.startswith("cell_tables")}
+    assert {m: out for m, out in outward.items() if out} == {}
