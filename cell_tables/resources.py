@@ -40,20 +40,39 @@ def config_path(path) -> Path:
 GENERIC_FILES = ("nodes.yaml", "tasks.yaml")
 
 
-def benchmark_mismatch(robot: str) -> dict:
+#: A mismatch file's optional key: the words the benchmarks label its plant with.
+MISMATCH_DESCRIPTION_KEY = "description"
+
+
+def mismatch_file(robot: str, config_folder=None) -> Path | None:
+    """``robots/<robot>_mismatch.yaml``: in ``config_folder`` (a user's compile config's
+    folder, where their robot's other files are) if it is there, else in the package's
+    ``config/``; None where neither has one."""
+    folders = ([Path(config_folder)] if config_folder is not None else []) + [config_dir()]
+    for folder in folders:
+        path = folder / "robots" / f"{robot}_mismatch.yaml"
+        if path.is_file():
+            return path
+    return None
+
+
+def benchmark_mismatch(robot: str, config_folder=None, *, with_description: bool = False):
     """The model overrides (:meth:`Model.with_params`) of ``robot``'s mismatched plant, or {}
-    for a robot without one: ``config/robots/<robot>_mismatch.yaml``, model parameters
-    unmodelled by every controller, where ``friction_file`` names a file of friction
-    parameters beside it (the PUMA: a 2 kg payload and the published friction)."""
-    path = config_dir() / "robots" / f"{robot}_mismatch.yaml"
-    if not path.is_file():
-        return {}
+    for a robot without one (:func:`mismatch_file`): model parameters unmodelled by every
+    controller, where ``friction_file`` names a file of friction parameters beside it (the
+    PUMA: a 2 kg payload and the published friction). ``with_description``: (overrides,
+    the file's ``description``, else "<file name>, unmodelled"; "" without a file)."""
+    path = mismatch_file(robot, config_folder)
+    if path is None:
+        return ({}, "") if with_description else {}
     overrides = dict(read_yaml_mapping(path, "a mismatched plant's model parameters"))
+    description = str(overrides.pop(MISMATCH_DESCRIPTION_KEY, f"{path.name}, unmodelled"))
     friction_file = overrides.pop("friction_file", None)
     if friction_file is not None:
         overrides = {**read_yaml_mapping(path.parent / friction_file, "model parameters"),
                      **overrides}
-    return {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}
+    overrides = {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}
+    return (overrides, description) if with_description else overrides
 
 
 def read_yaml_mapping(path, what: str):

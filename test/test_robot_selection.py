@@ -156,9 +156,26 @@ def test_a_robots_files_are_found_by_its_name(tmp_path, monkeypatch):
     assert tasks_file("my_arm") == tmp_path / "my_arm_tasks.yaml"
     assert benchmark_mismatch("my_arm") == {"payload_kg": 1.5, "viscous_friction_nms": (1.0, 2.0),
                                             "coulomb_friction_pos_nm": (0.5, 0.5)}
+    assert benchmark_mismatch("my_arm", with_description=True)[1] == (
+        "my_arm_mismatch.yaml, unmodelled")                    # no description: its file
     assert nodes_params_file("other_arm") == tmp_path / "nodes.yaml"
     assert tasks_file("other_arm") == tmp_path / "tasks.yaml"
     assert benchmark_mismatch("other_arm") == {}
+
+
+def test_a_users_mismatch_beside_their_compile_config_comes_first(tmp_path):
+    """A mismatch file in the folder of a user's compile config (``robots/`` there) is found
+    before the package's, with its description; the shipped PUMA's is found without one."""
+    from cell_tables.resources import benchmark_mismatch
+    (tmp_path / "robots").mkdir()
+    (tmp_path / "robots" / "puma560_mismatch.yaml").write_text(
+        "description: a 5 kg tool\npayload_kg: 5.0\n")
+    assert benchmark_mismatch("puma560", tmp_path, with_description=True) == (
+        {"payload_kg": 5.0}, "a 5 kg tool")
+    shipped, description = benchmark_mismatch("puma560", with_description=True)
+    assert shipped["payload_kg"] == 2.0 and "coulomb_friction_pos_nm" in shipped
+    assert description == "2 kg payload + published friction, unmodelled"
+    assert benchmark_mismatch("my_arm", tmp_path, with_description=True) == ({}, "")
 
 
 def test_puma_benchmark_times_loads_and_decisions_of_a_table_file(small_puma_tables):

@@ -198,8 +198,8 @@ class TimeOptimalServoController(FineMotionController):
             if self._fused_request:
                 raise ConfigError(f"{type(self).__name__}: fused: no fused kernel for "
                                   f"{type(kernel_model).__name__} with coupling_bound "
-                                  f"{self.gains.coupling_bound!r} (needs the PUMA closed "
-                                  f"form, numba and coupling_bound 'none')")
+                                  f"{self.gains.coupling_bound!r} (needs a three-joint "
+                                  f"closed form, numba and coupling_bound 'none')")
             return
         guard = (None if self._velocity_limits is None else
                  (1.0 - self.VELOCITY_GUARD_MARGIN) * self._velocity_limits)  # as limit_velocity

@@ -265,16 +265,23 @@ def servo_factory(model, law, settings):
     return lambda: FineMotionOnly(model, gains)
 
 
+def compile_config_folder(tables):
+    """The folder of the compile config the arm's ``tables`` name (``info["source"]``), a
+    Path, or None where they name none: a robot's own files are found there."""
+    from pathlib import Path
+
+    source = (tables.info or {}).get("source")
+    return Path(source).parent if source else None
+
+
 def compiled_with(tables) -> tuple:
     """(node parameters file, task file) the arm's ``tables`` were compiled with, each a
     Path or None: the hand-over's nodes file and the tasks file, both beside the compile
     config the tables name (``info``: ``source``, ``handover.nodes_file``, ``tasks_file``).
     A robot is its config and task file: its node parameters come from where it was
     compiled, not from a list of robots."""
-    from pathlib import Path
-
     info = tables.info or {}
-    folder = Path(info["source"]).parent if info.get("source") else None
+    folder = compile_config_folder(tables)
 
     def beside(name):
         path = None if folder is None or not name else folder / name
@@ -399,9 +406,11 @@ def bench_puma(tables_path, *, tasks_file=None, window_s=2.0, json_out=None, pee
     switches = [solved[i][1] for i in usable]
     settings = LoopSettings(window_s=window_s)
     plants = {"plant = model": model}
-    if mismatch and benchmark_mismatch(robot):       # a robot without one: the model alone
-        plants["2 kg payload + published friction, unmodelled"] = model.with_params(
-            **benchmark_mismatch(robot))
+    # The mismatch beside the compile config the tables name (a user's arm), else shipped.
+    overrides, description = benchmark_mismatch(robot, compile_config_folder(tables),
+                                                with_description=True)
+    if mismatch and overrides:                       # a robot without one: the model alone
+        plants[description] = model.with_params(**overrides)
     rows, details = [], {"tasks": [m.name for m in moves], "t_star_s": optimum,
                          "optimum_switches": [w.tolist() for w in switches]}
     timings = table_timings(tables_path, tables)
