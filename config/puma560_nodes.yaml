@@ -25,12 +25,20 @@ cell_controller:
     # deviation (move_deviation: cells) switch on the cells' sides and hand over moving;
     # under the mismatch that settled later (median 1.49 against 1.38).
     move_deviation: fine_motion
-    # Track the compiled moves (cell_controller.core.move_tracking: computed torque towards
-    # each step's reference state, in a tube of 0.3 rad / 4 rad/s; needs tables of format 6).
-    # Off (0): under the mismatch it lowered the second set's median (1.481 → 1.366) and
-    # every worst, but tied on the shipped set (1.382 against 1.380) and lost 0.01 on the
-    # long one, so the nodes keep the open-loop moves (docs/puma560.md, "Tracked moves").
-    move_tracking_omega_rads: 0.0
+    # Track the compiled moves (cell_controller.core.move_tracking: step k's effort
+    # corrected by computed torque, ω = 25 rad/s, towards its reference state, the move going
+    # on step by step in time while every joint is within the tube; needs tables of format
+    # 6). Under the mismatch (2 kg payload + published friction, unmodelled) the arm lags the
+    # reference by up to 1–1.5 rad on the long moves, and a move handed to fine motion at a
+    # narrower tube settles later: settled/T* median shipped / second / long 1.392 / 1.366 /
+    # 1.485 with this tube, 1.382 / 1.366 / 1.544 at 0.3 rad / 4 rad/s, 1.380 / 1.481 / 1.526
+    # open loop (0); the time-optimal servo alone, the best peer, 1.412 / 1.457 / 1.536.
+    # Plant = model: the same as open loop (no move leaves its cells). A state outside the
+    # swath still ends the move (docs/puma560.md, "Tracked moves"). backend: c follows the
+    # moves open loop: it needs move_tracking_omega_rads: 0.
+    move_tracking_omega_rads: 25.0
+    move_tracking_tube_position_rad: 1.5
+    move_tracking_tube_velocity_rads: 20.0
 fine_motion:
   ros__parameters:
     # A proximate time-optimal servo per joint through the inverse dynamics (the braking

@@ -109,7 +109,8 @@ def test_a_move_outside_the_swath_is_left_to_the_cells(followed):
 
 def test_the_controller_follows_the_move_step_by_step_then_hands_over(followed):
     model, tables, start, target, applied, _ = followed
-    loop = cell_mapping_factory(tables, "generalized")()
+    # Open loop, as compiled (the PUMA's nodes file tracks moves; these carry no references).
+    loop = cell_mapping_factory(tables, "generalized", move_tracking=None)()
     outcome, = run_tasks(lambda: loop, model, [Move("kick", tuple(start), tuple(target))],
                          LoopSettings(window_s=0.4))
     n = len(applied)
@@ -135,7 +136,8 @@ def test_a_deviation_replans_through_the_cells():
     moves = compile_moves(model, tables.grid.cell_of,
                           [("kick", start, tables.slot_for_target(target), law)], STEP_S, DT_S)
     tables = dataclasses.replace(tables, moves=moves)
-    loop = cell_mapping_factory(tables, "generalized", move_deviation="cells")()
+    loop = cell_mapping_factory(tables, "generalized", move_deviation="cells",
+                                move_tracking=None)()
     heavy = model.with_params(payload_kg=8.0)
     outcome, = run_tasks(lambda: loop, heavy, [Move("kick", tuple(start), tuple(target))],
                          LoopSettings(window_s=0.5))

@@ -5,10 +5,9 @@ hold) on the task set of ``config/puma560_tasks.yaml``, every move from rest at 
 
 - this package: the sparse tables through :class:`~.closed_loop.InProcessNodes` (the node's
   supervisor and fine motion's handoff rules, the law and gains of
-  ``config/puma560_nodes.yaml``); on tables whose moves carry reference states, and while
-  that file does not track them, also the same with the moves tracked
-  (:class:`~cell_controller.core.move_tracking.MoveTracking` defaults), as the nodes run it
-  with ``move_tracking_omega_rads`` > 0;
+  ``config/puma560_nodes.yaml``, its moves tracked); on tables whose moves carry reference
+  states also the same with the moves the other way: open loop where that file tracks them,
+  tracked (:class:`~cell_controller.core.move_tracking.MoveTracking` defaults) where not;
 - the peers a user would pick instead: the straight joint-space line timed by TOPP-RA and
   tracked by computed torque with its feed-forward (:mod:`.toppra_peer`, what a MoveIt user
   runs), and, straight to the target with no path: saturated computed torque (tuned: the
@@ -305,15 +304,21 @@ def puma_peer_runs(tables, moves, optimum, switches, plants, settings, *, peers=
     factories = [("cell mapping (this package)",
                   cell_mapping_factory(tables, "generalized", nodes_file=nodes_file))
                  ] if cells else []
-    if cells and tables.moves is not None and tables.moves.has_reference \
-            and move_tracking_from_nodes_config(nodes_file, model=model) is None:
-        # The variant the nodes run with move_tracking_omega_rads > 0, beside their default.
-        tracking = MoveTracking()
-        factories.append((f"cell mapping, moves tracked (ω = {tracking.omega_rads:g}, tube "
-                          f"{tracking.tube_position_rad:g} rad / "
-                          f"{tracking.tube_velocity_rads:g} rad/s)",
-                          cell_mapping_factory(tables, "generalized", nodes_file=nodes_file,
-                                               move_tracking=tracking)))
+    if cells and tables.moves is not None and tables.moves.has_reference:
+        # Beside the nodes' own: the moves the other way (tracked if the nodes run them open
+        # loop, with MoveTracking's defaults; open loop if the nodes track them).
+        nodes_tracking = move_tracking_from_nodes_config(nodes_file, model=model)
+        if nodes_tracking is None:
+            tracking = MoveTracking()
+            factories.append((f"cell mapping, moves tracked (ω = {tracking.omega_rads:g}, "
+                              f"tube {tracking.tube_position_rad:g} rad / "
+                              f"{tracking.tube_velocity_rads:g} rad/s)",
+                              cell_mapping_factory(tables, "generalized", nodes_file=nodes_file,
+                                                   move_tracking=tracking)))
+        else:
+            factories.append(("cell mapping, moves open loop (move_tracking_omega_rads 0)",
+                              cell_mapping_factory(tables, "generalized", nodes_file=nodes_file,
+                                                   move_tracking=None)))
     if "toppra" in peers:
         # Two torque margins, as a user would tune it: none (the fastest plan, best when the
         # model is exact) and the documented default (best under the mismatch).

@@ -3,7 +3,7 @@
 Usage::
 
     resimulate run.mcap --tables T.npz [--policy generalized] [--controller-period-s 0.01]
-               [--namespace /arm1]
+               [--namespace /arm1] [--params-file NODES.yaml]
 
 A regression harness for table, controller or supervisor changes: the recorded targets,
 joint states and fine motion's handoffs go, in the order they were recorded, into a fresh
@@ -53,19 +53,31 @@ def _decision(payload) -> dict | None:
 
 
 def resimulate(recording, tables, policy="generalized", controller_period_s=0.01,
-               namespace="/", backend="python", tables_file=None) -> ResimulationResult:
+               namespace="/", backend="python", tables_file=None,
+               params_file=None) -> ResimulationResult:
     """Feed a recording's states, targets and handoffs to a fresh supervisor and compare its
     decisions with the recorded ones. ``backend`` ``"c"``: the decisions of the C runtime built
-    from ``tables`` (``tables_file``, the file they were loaded from, keys its build cache)."""
+    from ``tables`` (``tables_file``, the file they were loaded from, keys its build cache).
+    ``params_file``: the node parameters the run used (cell_controller's ``on_lost``,
+    ``move_deviation``, move tracking); None: those shipped for the tables' robot."""
     from cell_controller.c_runtime.binding import controller_for_backend
+    from cell_controller.offline.closed_loop import (move_deviation_from_nodes_config,
+                                                     move_tracking_from_nodes_config,
+                                                     on_lost_from_nodes_config)
 
     prefix = "/" + namespace.strip("/") + "/" if namespace.strip("/") else "/"
     topics = {prefix + "joint_states": "state", prefix + "cell_controller/status": "status",
               prefix + "cell_controller/joint_trajectory": "target",
               prefix + "cell_mapping/handoff": "handoff"}
-    supervisor = Supervisor(controller_for_backend(backend, tables, tables_file, policy),
+    model = tables.model
+    tracking = move_tracking_from_nodes_config(params_file, model=model)
+    supervisor = Supervisor(controller_for_backend(backend, tables, tables_file, policy,
+                                                   move_tracking=tracking),
                             StateLimits.from_tables(tables), controller_period_s,
-                            state_timeout_s=float("inf"))
+                            state_timeout_s=float("inf"),
+                            on_lost=on_lost_from_nodes_config(params_file, model=model),
+                            move_deviation=move_deviation_from_nodes_config(params_file,
+                                                                            model=model))
     joints = tables.joint_names
     recorded, mine = [], []
     for topic, log_time_ns, msg in read_messages(recording, topics=list(topics)):
@@ -130,10 +142,14 @@ def main(argv=None) -> int:
     parser.add_argument("--backend", choices=["python", "c"], default="python",
                         help="who re-takes the decisions: the Python core or the C runtime "
                              "(export_c's tables, built with the system gcc)")
+    parser.add_argument("--params-file", default=None,
+                        help="the node parameters the run used (default: those shipped for "
+                             "the tables' robot)")
     args = parser.parse_args(argv)
     try:
         result = resimulate(args.recording, open_tables(args.tables), args.policy,
-                            args.controller_period_s, args.namespace, args.backend, args.tables)
+                            args.controller_period_s, args.namespace, args.backend, args.tables,
+                            args.params_file)
     except CellMappingError as exc:       # e.g. a policy the tables have no schedules for
         print(f"resimulate: error: {exc}", file=sys.stderr)
         return 2
