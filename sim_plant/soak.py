@@ -57,9 +57,6 @@ FUZZ_MARK = "fuzz"                    # frame_id of fuzzed states; dim label of 
 LEFT, RIGHT = (-1.2, -0.9, -0.6, -0.3), (0.3, 0.6, 0.9, 1.2)
 #: ``--robot`` (a robot name, :func:`cell_tables.resources.robot_name`) → the compile config
 #: used without ``--tables``.
-ROBOTS = {"pendulum": "pendulum.yaml", "puma560": "puma560.yaml"}
-
-
 def mismatch_params(robot: str) -> dict:
     """The plant's ``model.<field>`` overrides of the soak's mismatch for ``robot`` (empty:
     none defined): the benchmark's mismatched plant
@@ -870,11 +867,12 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="soak", description=__doc__.split("\n\n")[0])
     parser.add_argument("--plant-hours", type=float, default=1.0,
                         help="plant time to run (hours; default 1)")
-    parser.add_argument("--robot", choices=sorted(ROBOTS), default=None,
+    parser.add_argument("--robot", default=None,
                         help="the robot (default: the tables', else pendulum); without "
-                             "--tables its shipped compile config is compiled into --out-dir")
+                             "--tables its shipped compile config, config/<robot>.yaml, is "
+                             "compiled into --out-dir")
     parser.add_argument("--tables", type=Path, default=None,
-                        help="table file (default: compile the robot's config, "
+                        help="table file (default: compile the robot's config, e.g. "
                              "config/pendulum.yaml or config/puma560.yaml)")
     parser.add_argument("--out-dir", type=Path, default=Path("build/soak"),
                         help="recordings, logs and the task file go here")
@@ -906,21 +904,18 @@ def main(argv=None) -> int:
         if held != args.robot:
             parser.error(f"--robot {args.robot}: expected tables of that robot; {tables} "
                          f"holds {held!r}")
-    if tables is None and args.robot == "puma560":
-        from cell_tables.resources import config_dir
+    if tables is None:
+        # The one compile command, on the robot's shipped config (a robot is its files).
+        from cell_tables.resources import config_dir, read_yaml_mapping
+        robot = args.robot or "pendulum"
+        config = config_dir() / f"{robot}.yaml"
+        if not config.is_file():
+            parser.error(f"--robot {robot}: no compile config {config}")
         args.out_dir.mkdir(parents=True, exist_ok=True)
         subprocess.run([str(Path(sys.executable).parent / "compile_tables"), "--config",
-                        str(config_dir() / ROBOTS["puma560"]), "--out-dir",
-                        str(args.out_dir)], check=True)
-        tables = args.out_dir / "puma560_tables.npz"
-    if tables is None:
-        from cell_tables.compile import compile_tables
-        from cell_tables.config import load_compile_config
-        from cell_tables.pipeline.tablefile import save_sparse_tables
-        from cell_tables.resources import config_dir
-        args.out_dir.mkdir(parents=True, exist_ok=True)
-        compiled, _ = compile_tables(load_compile_config(config_dir() / "pendulum.yaml"))
-        tables = save_sparse_tables(compiled, args.out_dir / "pendulum_tables.npz")
+                        str(config), "--out-dir", str(args.out_dir)], check=True)
+        tables = args.out_dir / read_yaml_mapping(config, "a compile config")["output"][
+            "table_file"]
     report = run_soak(tables, plant_hours=args.plant_hours, out_dir=args.out_dir,
                       seed=args.seed, fuzz_fraction=args.fuzz_fraction,
                       restart_every_s=args.restart_every_s, record=not args.no_record,

@@ -198,3 +198,48 @@ def test_the_c_backend_refuses_move_tracking(tracked, tmp_path):
     with pytest.raises(ConfigError, match="move_tracking_omega_rads"):
         controller_for_backend("c", tables, tmp_path / "unused.npz",
                                move_tracking=MoveTracking())
+
+
+@pytest.mark.slow
+def test_a_tracked_run_through_the_nodes_resimulates_with_its_own_parameters(ros_context,
+                                                                             tracked, tmp_path):
+    """A 3 kg payload, unmodelled, through the real nodes on the PUMA's shipped parameters
+    (its moves tracked), recorded: the move runs to its end, every recorded decision
+    re-simulates equal with those parameters, and with the moves open loop (a params file
+    with ``move_tracking_omega_rads: 0``) the re-simulation diverges within the move."""
+    import yaml
+
+    from cell_controller.offline.resimulate import resimulate
+    from cell_tables.resources import nodes_params_file
+    from sim_plant.bringup import build_nodes, run_until_done
+
+    model, tables, start, target, applied, _ = tracked
+    path = save_sparse_tables(tables, tmp_path / "tracked.npz")
+    tasks = tmp_path / "tasks.yaml"
+    tasks.write_text("joints: [puma_joint_1, puma_joint_2, puma_joint_3]\ntimeout_s: 2.0\n"
+                     f"settle: true\ntasks:\n  - {{name: kick, position: {target[:3].tolist()}}}\n")
+    recording = tmp_path / "tracked.mcap"
+    nodes = build_nodes(path, tasks, record=recording, context=ros_context,
+                        plant_overrides={"initial_position": [float(x) for x in start[:3]],
+                                         "model.payload_kg": 3.0})
+    try:
+        assert run_until_done(nodes, 120, context=ros_context)
+        core = nodes["cell_controller"].supervisor.core
+        assert core.move_tracking is not None                   # config/puma560_nodes.yaml
+        assert (core.moves_started, core.move_deviations) == (1, 0)
+    finally:
+        for node in reversed(list(nodes.values())):
+            node.destroy_node()
+    result = resimulate(recording, tables)
+    assert result.agrees, result.divergence
+    assert result.decisions >= len(applied)
+    doc = yaml.safe_load(nodes_params_file("puma560").read_text())
+    doc["cell_controller"]["ros__parameters"]["move_tracking_omega_rads"] = 0.0
+    open_loop = tmp_path / "open_loop.yaml"
+    open_loop.write_text(yaml.safe_dump(doc))
+    other = resimulate(recording, tables, params_file=open_loop)
+    assert not other.agrees
+    # The open-loop controller re-synchronises the heavier arm's move by its cells (another
+    # step to go, then a deviation), where the tracked one went on step by step in time.
+    assert other.divergence["recorded"] != other.divergence["resimulated"]
+    assert 1 < other.decisions <= len(applied)
