@@ -156,6 +156,31 @@ def test_a_restarted_state_clock_is_followed(controller_side, ros_context, defau
     assert h.spin_until(lambda: len(h.commands) == 7) and node.active
 
 
+def test_bad_old_states_do_not_restart_the_clock(controller_side, ros_context,
+                                                default_tables):
+    """Seen in the PUMA soak: ten fuzzed states stamped in the past restarted fine motion's
+    clock, and the zero efforts answering the stale ones that followed each took a lockstep
+    plant step: the hold went unstable. Unreadable or implausible old states are dropped and
+    do not count; the held arm gets one command per real state."""
+    from cell_controller.core.supervisor import CLOCK_RESTART_STATES
+
+    h = controller_side
+    _, path, _ = default_tables
+    node = _start_fine(h, ros_context, path)
+    for k in range(1, 6):
+        h.send_state(5_000_000_000 + k * 10_000_000, [JOINT], [0.6], [0.0])
+        assert h.spin_until(lambda: len(h.commands) == k)
+    for k in range(3 * CLOCK_RESTART_STATES):
+        bad = ([JOINT], [1e308], [0.0]) if k % 2 else (["not_a_joint"], [0.6], [0.0])
+        h.send_state(4_000_000_000 + k * 10_000_000, *bad)
+        assert h.spin_until(lambda: node.received["state"] == 6 + k)
+    h.spin_for(0.05)
+    assert len(h.commands) == 5
+    assert not any(s.get("event") == "clock_restarted" for s in h.fine)
+    h.send_state(5_060_000_000, [JOINT], [0.6], [0.0])             # the next real state
+    assert h.spin_until(lambda: len(h.commands) == 6) and node.active
+
+
 def test_a_status_sent_before_the_handoff_does_not_take_control_back(controller_side,
                                                                      ros_context,
                                                                      default_tables):

@@ -297,6 +297,33 @@ def test_a_restarted_state_clock_is_followed_after_ten_older_states(lattice):
     assert loop.run_until(lambda: "arrived" in loop.events("t"))
 
 
+def test_bad_old_states_never_restart_the_clock(lattice):
+    """Seen in the PUMA soak: stray bad states stamped in the past (fuzz), ten and more in a
+    row, restarted the clock; then each was answered, an extra plant step in lockstep. Bad
+    old states are dropped and do not count (nor reset the count of readable ones)."""
+    from cell_controller.core.supervisor import CLOCK_RESTART_STATES
+    loop = Loop(lattice)
+    loop.stamp_ns = 100 * 1_000_000_000
+    loop.target(12 * LATTICE_H_X, "t")
+    assert loop.run_until(lambda: len(loop.events("t")) >= 4)
+    newest, commands = loop.sup.gate.last_stamp_ns, len(loop.of(Command))
+    for k in range(3 * CLOCK_RESTART_STATES):
+        loop.feed(loop.sup.on_state(newest - (k + 1) * 1_000_000, loop.state, loop.now_s,
+                                    error="non-finite value in state [nan, 0.0]"))
+        loop.feed(loop.sup.on_state(newest - (k + 1) * 1_000_000,
+                                    (1e308, loop.state[1]), loop.now_s))      # implausible
+    assert "clock_restarted" not in loop.events()
+    assert len(loop.of(Command)) == commands and loop.sup.gate.last_stamp_ns == newest
+    # Readable old states still restart it, bad ones between them notwithstanding.
+    loop.stamp_ns = 0
+    for _ in range(CLOCK_RESTART_STATES - 1):
+        loop.step(state=loop.state)
+        loop.feed(loop.sup.on_state(1, loop.state, loop.now_s, error="expected 1 position"))
+    assert "clock_restarted" not in loop.events()
+    loop.step(state=loop.state)
+    assert "clock_restarted" in loop.events()[-3:]
+
+
 def test_policy_changes_only_between_targets(lattice):
     loop = Loop(lattice)
     loop.sup.set_policy("generalized")

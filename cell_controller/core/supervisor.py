@@ -301,7 +301,10 @@ class Supervisor:
         payload = _BadState(error) if error is not None else tuple(state)
         arrival = self.gate.arrive(stamp_ns, payload)
         if arrival is Arrival.OUT_OF_ORDER:
-            self._older_in_a_row += 1
+            # Only a readable state counts towards a restarted clock: stray bad old states
+            # (seen in the PUMA soak: fuzz, ten in a row) would otherwise restart it, and
+            # every one answered after it is an extra plant step in lockstep.
+            self._older_in_a_row += error is None
             if self._older_in_a_row < CLOCK_RESTART_STATES:
                 self._status(out, StatusEvent.OUT_OF_ORDER, self._active_phase(), "warn",
                              f"state stamp {stamp_ns} ns older than {self.gate.last_stamp_ns}"

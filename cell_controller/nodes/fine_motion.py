@@ -387,7 +387,10 @@ class FineMotionNode(Node):
             payload = exc
         arrival = self.gate.arrive(stamp_ns, payload)
         if arrival is Arrival.OUT_OF_ORDER:
-            self._older_in_a_row += 1
+            # As the supervisor: only a readable state counts towards a restarted clock (the
+            # PUMA soak: ten bad old states in a row restarted it, and the zero efforts that
+            # answered the stale ones each took a lockstep plant step: the hold went unstable).
+            self._older_in_a_row += not isinstance(payload, StateError)
             if self._older_in_a_row < CLOCK_RESTART_STATES:
                 return                                  # a stray old state: dropped
             # As cell_controller's supervisor: the stream's clock went back (a restarted
