@@ -133,6 +133,17 @@ def test_a_controller_claiming_the_plant_makes_fine_motion_give_way(controller_s
     assert len(h.commands) == 1                    # it did not command the claimed state
 
 
+def _holding_five_states(h, ros_context, default_tables):
+    """Fine motion started and holding, commanded once for each of five states stamped
+    5.01–5.05 s."""
+    _, path, _ = default_tables
+    node = _start_fine(h, ros_context, path)
+    for k in range(1, 6):
+        h.send_state(5_000_000_000 + k * 10_000_000, [JOINT], [0.6], [0.0])
+        assert h.spin_until(lambda: len(h.commands) == k)
+    return node
+
+
 def test_a_restarted_state_clock_is_followed(controller_side, ros_context, default_tables):
     """A plant restarted from t = 0 while fine motion holds: its states were all dropped as
     out of order, so nobody commanded the arm. Ten older states in a row (as cell_controller's
@@ -140,11 +151,7 @@ def test_a_restarted_state_clock_is_followed(controller_side, ros_context, defau
     from cell_controller.core.supervisor import CLOCK_RESTART_STATES
 
     h = controller_side
-    _, path, _ = default_tables
-    node = _start_fine(h, ros_context, path)
-    for k in range(1, 6):
-        h.send_state(5_000_000_000 + k * 10_000_000, [JOINT], [0.6], [0.0])
-        assert h.spin_until(lambda: len(h.commands) == k)
+    node = _holding_five_states(h, ros_context, default_tables)
     for k in range(CLOCK_RESTART_STATES):
         h.send_state(k * 10_000_000, [JOINT], [0.6], [0.0])
         assert h.spin_until(lambda: node.received["state"] == 6 + k)
@@ -165,11 +172,7 @@ def test_bad_old_states_do_not_restart_the_clock(controller_side, ros_context,
     from cell_controller.core.supervisor import CLOCK_RESTART_STATES
 
     h = controller_side
-    _, path, _ = default_tables
-    node = _start_fine(h, ros_context, path)
-    for k in range(1, 6):
-        h.send_state(5_000_000_000 + k * 10_000_000, [JOINT], [0.6], [0.0])
-        assert h.spin_until(lambda: len(h.commands) == k)
+    node = _holding_five_states(h, ros_context, default_tables)
     for k in range(3 * CLOCK_RESTART_STATES):
         bad = ([JOINT], [1e308], [0.0]) if k % 2 else (["not_a_joint"], [0.6], [0.0])
         h.send_state(4_000_000_000 + k * 10_000_000, *bad)
