@@ -55,8 +55,8 @@ REPO = Path(__file__).resolve().parents[1]
 FUZZ_MARK = "fuzz"                    # frame_id of fuzzed states; dim label of fuzzed commands
 #: The rest positions of the default task set: tasks alternate between the two sides.
 LEFT, RIGHT = (-1.2, -0.9, -0.6, -0.3), (0.3, 0.6, 0.9, 1.2)
-#: ``--robot`` (a robot name, :func:`cell_tables.resources.robot_name`) → the compile config
-#: used without ``--tables``.
+
+
 def mismatch_params(robot: str) -> dict:
     """The plant's ``model.<field>`` overrides of the soak's mismatch for ``robot`` (empty:
     none defined): the benchmark's mismatched plant
