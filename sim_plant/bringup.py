@@ -138,7 +138,7 @@ def run_until_done(nodes, wall_timeout_s: float, context=None, executor: str = "
 def _activity(nodes) -> tuple:
     """Counters that move whenever a message of the run is taken (for draining)."""
     plant, recorder = nodes.get("sim_plant"), nodes.get("recorder")
-    return (plant.commands_received + plant.commands_rejected if plant else 0,
+    return (plant.commands_seen if plant else 0,
             sum(recorder.counts.values()) if recorder else 0,
             len(nodes["task_planner"].results) if "task_planner" in nodes else 0)
 

@@ -9,7 +9,12 @@ parameter (``model.mass_kg``, ``model.viscous_friction_nms``, …). Two time mod
   plant waits for one command, then integrates one period and publishes the next state — runs
   are deterministic and as fast as the controllers answer. If no command comes within
   ``lockstep_timeout_s`` (wall time) the state is sent again, and after
-  ``lockstep_max_retries`` the plant steps with zero effort (control lost).
+  ``lockstep_max_retries`` the plant steps with zero effort (control lost). A command that says
+  which state it answers (:func:`cell_controller.ros.common.effort_command`; this package's
+  controllers all do) is taken only for the state awaited: a late answer, or a second answer to
+  a state sent again, is dropped (``stale_commands``) rather than taken for the next state's,
+  which would put every later command a period behind its state. A command that does not say
+  (another controller) is taken for whichever state is awaited.
 
 Loss-free to listeners in other processes (a recorder): the state and clock publishers keep a
 deep history (``history_depth``), so a sample a slow reader missed can still be sent again,
@@ -159,6 +164,7 @@ class SimPlant(Node):
         self.steps = 0
         self.commands_received = 0
         self.commands_rejected = 0
+        self.stale_commands = 0              # lockstep: answers to a state no longer awaited
         self.zero_effort_steps = 0
         self.states_published = 0
         self._last_command_wall = -math.inf
@@ -244,12 +250,24 @@ class SimPlant(Node):
             self.get_logger().error("command with non-finite values dropped",
                                     throttle_duration_sec=1.0)
             return
+        if self.lockstep and self._is_stale(rc.answered_stamp_ns(msg)):
+            self.stale_commands += 1
+            return
         self.commands_received += 1
         # Saturated here too: the plant never applies more than the actuator can.
         self.effort = self.model.saturate(effort)
         self._last_command_wall = time.monotonic()
         if self.lockstep and self._awaiting:
             self._step_and_publish()
+
+    @property
+    def commands_seen(self) -> int:
+        """Every command message taken from the topic: applied, refused or stale."""
+        return self.commands_received + self.commands_rejected + self.stale_commands
+
+    def _is_stale(self, answered_ns) -> bool:
+        """Lockstep: a command that answers a state other than the one awaited."""
+        return answered_ns is not None and not (self._awaiting and answered_ns == self.time_ns)
 
     def stop(self) -> None:
         """Stop stepping and publishing (the end of a run); commands are still counted."""
@@ -360,7 +378,8 @@ class SimPlant(Node):
     def destroy_node(self):
         self.get_logger().info(
             f"published {self.states_published} states in {self.steps} steps; commands "
-            f"{self.commands_received} accepted, {self.commands_rejected} dropped; "
+            f"{self.commands_received} accepted, {self.commands_rejected} dropped, "
+            f"{self.stale_commands} answering a state no longer awaited; "
             f"{self.zero_effort_steps} zero-effort steps; {self.ack_timeouts} ack time-outs")
         return super().destroy_node()
 

@@ -472,9 +472,11 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
     ``watchdog_s``: the wall-clock time-outs of the lockstep loop (the plant's
     ``lockstep_timeout_s``, the controllers' ``state_timeout_s``, cell_controller's
     ``release_retry_s``). On a loaded machine a node starved for longer than these fires
-    them, and each firing is an extra, unstamped command that the lockstep plant takes as the
-    next state's: from then on every command lands a period late (the PUMA's servo, with
-    kd = 120/s, does not hold with that delay). Raise it on a loaded machine.
+    them: the plant sends a state again and the controllers answer it twice, or a controller
+    commands zero. Every command says which state it answers, and the lockstep plant drops
+    those that answer a state it no longer awaits, so the loop stays in step (before, the
+    second answer was taken for the next state's and from then on every command landed a
+    period late: a CI run's pendulum left the swath); each firing still costs wall time.
     """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -886,9 +888,8 @@ def main(argv=None) -> int:
     parser.add_argument("--domain-id", type=int, default=None)
     parser.add_argument("--wall-limit-s", type=float, default=None)
     parser.add_argument("--watchdog-s", type=float, default=0.5,
-                        help="wall-clock time-outs of the lockstep loop (s; raise it on a "
-                             "loaded machine: a starved node fires them, and each firing "
-                             "shifts the loop by a period)")
+                        help="wall-clock time-outs of the lockstep loop (s; a starved node "
+                             "fires them: a state sent again, a zero command)")
     parser.add_argument("--mismatch-share", type=float, default=None,
                         help="the last share of the plant time on a mismatched plant (the "
                              "PUMA: 2 kg payload + published friction; default 0.5 for the "

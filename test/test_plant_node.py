@@ -58,6 +58,48 @@ def test_published_effort_is_the_applied_zero_after_the_command_timeout(harness,
     assert efforts == sorted(efforts, reverse=True)       # 5 while fresh, then only 0
 
 
+def test_lockstep_never_takes_a_late_answer_for_the_next_state(harness, ros_context):
+    """A controller slower than ``lockstep_timeout_s`` (a starved process; the CI's soak): the
+    plant sends the state again, and the controller answers both copies, the second as a
+    resend (as this package's controllers do: the first answer may have been lost). Taken
+    for the next state's, that second answer put every later command a period behind its
+    state for good. Each state's applied effort must be the answer to the state before it."""
+    from sensor_msgs.msg import JointState
+
+    period_ns = 10_000_000
+    plant = _plant(harness, ros_context, lockstep=True, wait_for_subscribers=1,
+                   start_delay_s=0.0, lockstep_timeout_s=0.04, lockstep_max_retries=1000,
+                   initial_position=[0.3])
+    pub = _command_pub(harness)
+    seen = []
+
+    def answer_for(stamp_ns):                   # a distinct effort per state, within limits
+        return float((stamp_ns // period_ns) % 7 - 3)
+
+    def answer_late(msg):
+        seen.append(msg)
+        stamp_ns = harness.rc.stamp_to_ns(msg.header.stamp)
+        timer = None
+
+        def fire():
+            timer.cancel()
+            pub.publish(harness.rc.effort_command([answer_for(stamp_ns)], stamp_ns))
+        timer = harness.probe.create_timer(0.1, fire)   # after the plant has sent it again
+
+    harness.probe.create_subscription(JointState, harness.rc.JOINT_STATES, answer_late,
+                                      harness.rc.STREAM_QOS)
+    assert harness.spin_until(lambda: plant.steps >= 8, 30)
+    assert plant.stale_commands >= 4            # not vacuous: states were sent again
+    first_copy = {}
+    for msg in seen:
+        first_copy.setdefault(harness.rc.stamp_to_ns(msg.header.stamp), msg)
+    stamps = sorted(first_copy)
+    assert len(stamps) >= 8 and all(b - a == period_ns for a, b in zip(stamps, stamps[1:]))
+    applied = [first_copy[s].effort[0] for s in stamps[1:]]
+    assert applied == [answer_for(s) for s in stamps[:-1]]
+    assert plant.zero_effort_steps == 0 and plant.steps == plant.commands_received
+
+
 def test_parameters_are_honoured_or_refused_with_a_reason(harness, ros_context):
     plant = _plant(harness, ros_context, lockstep=True, wait_for_subscribers=5)
     for name, value, attribute in [("command_timeout_s", 0.3, "command_timeout_s"),

@@ -324,8 +324,7 @@ def test_recorded_default_run_counts_resimulation_and_analysis(ros_context, defa
     # Counted on both sides: what the plant and the planner sent is what the file holds.
     run = load_run(recording)
     assert recorder.counts["/joint_states"] == plant.states_published
-    assert recorder.counts["/effort_controller/commands"] == (plant.commands_received
-                                                              + plant.commands_rejected)
+    assert recorder.counts["/effort_controller/commands"] == plant.commands_seen
     assert recorder.counts["/task_planner/result"] == len(results) + 1
     assert len(run.time_s) == plant.states_published       # no resends in this run
     assert resimulate(recording, tables).agrees

@@ -195,7 +195,7 @@ class CellControllerNode(Node):
     def _emit(self, actions):
         for action in actions:
             if type(action) is Command:
-                self.command_pub.publish(Float64MultiArray(data=list(action.effort)))
+                self.command_pub.publish(rc.effort_command(action.effort, action.stamp_ns))
             elif type(action) is Status:
                 self._publish_status(action.payload)
             elif type(action) is Handoff:

@@ -437,7 +437,7 @@ class FineMotionNode(Node):
                                     throttle_duration_sec=1.0)
             effort = list(self._zero)
         self.effort = effort
-        self.command_pub.publish(Float64MultiArray(data=self.effort))
+        self.command_pub.publish(rc.effort_command(self.effort, stamp_ns))
         self.gate.commanded(stamp_ns)
 
     def _control(self, stamp_ns, state):

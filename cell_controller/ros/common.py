@@ -14,7 +14,7 @@ import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from std_msgs.msg import String
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout, String
 
 from cell_controller.core.period_budget import freeze_heap
 from cell_tables.errors import CellMappingError, ConfigError
@@ -31,6 +31,12 @@ FINE_STATUS = "fine_motion/status"
 TASK_RESULT = "task_planner/result"
 DIAGNOSTICS = "diagnostics"
 CLOCK = "/clock"
+
+#: The label of an effort command's one layout dimension, followed by the stamp (ns) of the
+#: state the command answers. Consumers that take the plain array (forward_command_controller)
+#: ignore the layout; a lockstep sim_plant steps only on the answer to the state it awaits, so
+#: a late answer, or a second answer to a state sent again, is never taken for the next state's.
+ANSWERS_STAMP_LABEL = "answers_stamp_ns="
 
 CELL_CONTROLLER = "cell_controller"
 FINE_MOTION = "fine_motion"
@@ -302,3 +308,23 @@ def run_node(node_factory, args=None, until=None, usage: str | None = None) -> i
         node.destroy_node()
         rclpy.try_shutdown()
     return getattr(node, "exit_status", 0)
+
+
+def effort_command(effort, stamp_ns: int) -> Float64MultiArray:
+    """An effort command (one value per joint, N·m) answering the state stamped ``stamp_ns``."""
+    data = [float(x) for x in effort]
+    label = f"{ANSWERS_STAMP_LABEL}{int(stamp_ns)}"
+    return Float64MultiArray(layout=MultiArrayLayout(dim=[MultiArrayDimension(
+        label=label, size=len(data), stride=len(data))]), data=data)
+
+
+def answered_stamp_ns(msg) -> int | None:
+    """The stamp (ns) of the state an effort command answers; None when it does not say (a
+    controller other than this package's) or says it unreadably."""
+    for dim in msg.layout.dim:
+        if dim.label.startswith(ANSWERS_STAMP_LABEL):
+            try:
+                return int(dim.label[len(ANSWERS_STAMP_LABEL):])
+            except ValueError:
+                return None
+    return None
