@@ -896,6 +896,15 @@ def main(argv=None) -> int:
                              "PUMA, 0 for the pendulum, which has none)")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
+    from cell_tables.errors import CellMappingError
+    try:
+        return _soak_command(parser, args)
+    except CellMappingError as exc:         # bad tables or config: say why, no traceback
+        print(f"soak: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _soak_command(parser, args) -> int:
     tables = args.tables
     if tables is not None and args.robot is not None:
         from cell_tables.pipeline.tablefile import table_meta

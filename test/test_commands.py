@@ -103,9 +103,12 @@ def _listen_while(env, topic, command, timeout_s=120):
     return arrived, proc
 
 
-def test_bringup_refuses_a_broken_table_file(tmp_path):
+@pytest.mark.parametrize("module, extra", [("sim_plant.bringup", ()),
+                                           ("sim_plant.soak", ("--out-dir", "{tmp}/out"))])
+def test_commands_refuse_a_broken_table_file(tmp_path, module, extra):
     broken = tmp_path / "broken.npz"
     broken.write_bytes(b"not a table file")
-    run = _run("sim_plant.bringup", "--tables", broken,
+    run = _run(module, "--tables", broken, *(a.format(tmp=tmp_path) for a in extra),
                env=ros_process_env(ROS_AUTOMATIC_DISCOVERY_RANGE="OFF"), timeout=60)
-    assert run.returncode == 2 and "broken.npz" in run.stderr
+    assert run.returncode == 2 and "broken.npz" in run.stderr, run.stderr
+    assert "Traceback" not in run.stderr, run.stderr
