@@ -732,6 +732,12 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
                            for r in clean if r["status"] != "succeeded"],
         "published_counted": published, "recorded": recorded, "recordings": recordings,
         "plant_states_published": plant_states,
+        # The states this process checked over those the plants logged publishing (capped at
+        # 1: a SIGKILLed plant logs no count). Under MONITOR_HEARD_SHARE the monitor went
+        # deaf and the run's checks are incomplete: seen once, at a plant restart after a
+        # SIGKILL, while the recorder and the counter heard everything (Fast DDS's
+        # shared-memory transport, eProsima/Fast-DDS#5469, suspected).
+        "monitor_heard_share": min(1.0, monitor.states / max(1, plant_states)),
         "robot": robot, "mismatch": mismatch if mismatch_started_s is not None else {},
         "mismatch_from_plant_s": mismatch_started_s, "by_plant": halves,
         "moves_started": sum(1 for r in results if r["status"] != "rejected"),
@@ -744,6 +750,7 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
     report["ok"] = (not exits and report["bad_efforts"] == 0
                     and report["non_finite_states"] == 0
                     and report["success_rate_not_hit"] >= 0.99
+                    and report["monitor_heard_share"] >= MONITOR_HEARD_SHARE
                     and not interrupted)
     return report
 
@@ -788,6 +795,8 @@ def _restart(proc, name, sig, monitor, executor, out_dir, k, why="round robin"):
     return record
 
 
+#: A run passes only if the monitor checked at least this share of the published states.
+MONITOR_HEARD_SHARE = 0.9
 #: Nodes whose return the monitor hears (a state, a controller or fine-motion status). The
 #: recorder's restart takes nothing from the control loop: only the task in flight is hit.
 _HEARD_FROM = ("sim_plant", "cell_controller", "fine_motion")
@@ -820,7 +829,9 @@ def format_report(report) -> str:
         + (f" {report['node_exits']}" if report["node_exits"] else ""),
         f"efforts checked {report['efforts_checked']}: non-finite or over the limit "
         f"{report['bad_efforts']}; states checked {report['states_checked']}: non-finite "
-        f"{report['non_finite_states']}",
+        f"{report['non_finite_states']}; the monitor heard "
+        f"{100 * report['monitor_heard_share']:.1f} % of the states the plants logged "
+        f"publishing (≥ {100 * MONITOR_HEARD_SHARE:.0f} %)",
         f"fuzzed {sum(report['fuzzed'].values())} messages {report['fuzzed']} = "
         f"{100 * report['fuzzed_fraction']:.1f} % of the incoming ones",
         f"restarts {len(report['restarts'])}: " + ", ".join(

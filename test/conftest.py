@@ -197,8 +197,12 @@ class Harness:
                                   rc.EVENT_QOS)
         probe.create_subscription(String, rc.FINE_STATUS,
                                   lambda m: self.fine.append(json.loads(m.data)), rc.EVENT_QOS)
-        probe.create_subscription(Float64MultiArray, rc.EFFORT_COMMANDS,
-                                  lambda m: self.commands.append(list(m.data)), rc.STREAM_QOS)
+        self.answered = []            # per command, the stamp (ns) of the state it answers
+
+        def command(msg):
+            self.commands.append(list(msg.data))
+            self.answered.append(rc.answered_stamp_ns(msg))
+        probe.create_subscription(Float64MultiArray, rc.EFFORT_COMMANDS, command, rc.STREAM_QOS)
         probe.create_subscription(JointState, rc.HANDOFF, self.handoffs.append, rc.EVENT_QOS)
         probe.create_subscription(Header, rc.RELEASE_REQUEST, self.releases.append,
                                   rc.EVENT_QOS)

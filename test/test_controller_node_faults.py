@@ -50,6 +50,8 @@ def _take_over(harness, context, path, **controller_params):
     assert harness.spin_until(lambda: controller.gate.owner)
     harness.send_state(20_000_000, J, [-0.6], [0.0])
     assert harness.spin_until(lambda: len(harness.commands) == 2)
+    # Each node's command says which state it answers (a lockstep plant checks it).
+    assert harness.answered == [10_000_000, 20_000_000]
     return controller
 
 

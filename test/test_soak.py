@@ -13,6 +13,8 @@ import pytest
 
 from conftest import REPO, ros_process_env, unique_domain_id
 
+from sim_plant.soak import MONITOR_HEARD_SHARE
+
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 VENV_BIN = Path(sys.executable).parent
 
@@ -20,18 +22,28 @@ VENV_BIN = Path(sys.executable).parent
 @pytest.mark.timeout(900)       # its subprocess may take 600 s on a loaded machine
 def test_short_soak_with_fuzz_and_restarts(default_tables, tmp_path):
     _, tables, _ = default_tables
-    report_path = tmp_path / "soak.json"
     # 20 s of plant time: the planner's first target comes ~2 s in, and a task whose handoff
     # falls in fine motion's outage times out after 5 s (hit by the restart, allowed); with
     # 13 s one CI run had room for 2 tasks only.
-    run = subprocess.run(
-        [str(VENV_BIN / "soak"), "--plant-hours", str(20 / 3600), "--tables", str(tables),
-         "--out-dir", str(tmp_path / "soak"), "--restart-every-s", "3", "--fuzz-fraction",
-         "0.1", "--seed", "3", "--domain-id", unique_domain_id(), "--json",
-         str(report_path)],
-        cwd=tmp_path, env=ros_process_env(), capture_output=True, text=True, timeout=600)
-    report = json.loads(report_path.read_text())
+    def soak(attempt):
+        report_path = tmp_path / f"soak_{attempt}.json"
+        run = subprocess.run(
+            [str(VENV_BIN / "soak"), "--plant-hours", str(20 / 3600), "--tables", str(tables),
+             "--out-dir", str(tmp_path / f"soak_{attempt}"), "--restart-every-s", "3",
+             "--fuzz-fraction", "0.1", "--seed", "3", "--domain-id", unique_domain_id(),
+             "--json", str(report_path)],
+            cwd=tmp_path, env=ros_process_env(), capture_output=True, text=True, timeout=600)
+        return json.loads(report_path.read_text()), run, tmp_path / f"soak_{attempt}"
+
+    report, run, out_dir = soak(0)
+    if report["monitor_heard_share"] < MONITOR_HEARD_SHARE:
+        # This process's monitor went deaf (the run's checks are incomplete, not failed):
+        # once in a dozen runs here, at a plant restart after a SIGKILL, the recorder and the
+        # counter hearing everything (Fast DDS's shared memory, eProsima/Fast-DDS#5469,
+        # suspected). Run it again; a second deaf run fails below.
+        report, run, out_dir = soak(1)
     summary = run.stdout[-3000:] + run.stderr[-2000:]
+    assert report["monitor_heard_share"] >= MONITOR_HEARD_SHARE, summary
     assert report["node_exits"] == [], summary
     assert report["bad_efforts"] == 0, summary
     # Not vacuous: most plant states were answered by a checked effort. Restarts of the two
@@ -53,7 +65,7 @@ def test_short_soak_with_fuzz_and_restarts(default_tables, tmp_path):
     assert report["max_excursion_outside_swath_rad"] < 0.5
     assert run.returncode == 0, summary
     assert "OK" in run.stdout
-    assert (tmp_path / "soak").is_dir() and not list(REPO.glob("soak_*.mcap"))
+    assert out_dir.is_dir() and not list(REPO.glob("soak_*.mcap"))
 
 
 @pytest.mark.timeout(600)
