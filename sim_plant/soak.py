@@ -214,7 +214,7 @@ class Monitor:
 
     def __init__(self, node, tables, *, fuzz_fraction, rng, kinds=KINDS):
         from sensor_msgs.msg import JointState
-        from std_msgs.msg import Float64MultiArray, String
+        from std_msgs.msg import Float64MultiArray, Header, String
         from trajectory_msgs.msg import JointTrajectory
 
         from cell_controller.core.limits import StateLimits
@@ -236,6 +236,10 @@ class Monitor:
         self.fuzzed = {"state": 0, "command": 0, "target": 0, "handoff": 0}
         self.results, self.result_wall, self.planner_done = [], [], False
         self.result_plant_s = []             # plant time at each result
+        #: The planner's newest target (its id, the plant time it was heard) and the last
+        #: controller status naming it: what a task left in flight at the end had got to.
+        self.in_flight = {"target_id": None, "heard_plant_s": None, "controller": None}
+        self.release_requests = 0
         self.losses, self.deferrals = [], []  # the controller's lost / deferred statuses
         self._seen_events = set()
         #: Restarted nodes not heard from since (name → its restart record, which gets the
@@ -247,6 +251,10 @@ class Monitor:
         node.create_subscription(String, rc.CONTROLLER_STATUS, self._on_controller_status,
                                  _deep_qos(rc.EVENT_QOS))
         node.create_subscription(Float64MultiArray, rc.EFFORT_COMMANDS, self._on_command, deep)
+        node.create_subscription(JointTrajectory, rc.TARGET, self._on_target,
+                                 rc.LATCHED_READER_QOS)
+        node.create_subscription(Header, rc.RELEASE_REQUEST, self._on_release,
+                                 _deep_qos(rc.EVENT_QOS))
         node.create_subscription(String, rc.FINE_STATUS,
                                  lambda _msg: self._heard("fine_motion"), rc.EVENT_QOS)
         self.pubs = {
@@ -294,8 +302,22 @@ class Monitor:
             self.result_wall.append(time.monotonic())
             self.result_plant_s.append(self.plant_time_s)
 
+    def _on_target(self, msg):
+        if not msg.header.frame_id.startswith(FUZZ_MARK):
+            self.in_flight.update(target_id=msg.header.frame_id,
+                                  heard_plant_s=self.plant_time_s, controller=None)
+
+    def _on_release(self, _msg):
+        self.release_requests += 1
+
     def _on_controller_status(self, msg):
         self._heard("cell_controller")
+        target_id = self.in_flight["target_id"]
+        if target_id is not None and f'"{target_id}"' in msg.data:
+            status = json.loads(msg.data)
+            if status.get("target_id") == target_id:
+                self.in_flight["controller"] = {k: status.get(k) for k in (
+                    "event", "phase", "stamp_ns", "message")}
         # One status per Δt decision: parsed only when it can be a loss or a deferral.
         if '"lost"' not in msg.data and '"deferred"' not in msg.data:
             return
@@ -745,6 +767,8 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
         "deferrals": monitor.deferrals,
         "deferred_tasks": [{"index": r["index"], "status": r["status"],
                             "deferred": r["deferred"]} for r in deferred_tasks],
+        "release_requests": monitor.release_requests,
+        "task_in_flight": _task_in_flight(monitor, plant_time_s),
     }
     # An interrupted run reports what it saw, but it has not passed: it did not run its time.
     report["ok"] = (not exits and report["bad_efforts"] == 0
@@ -753,6 +777,23 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
                     and report["monitor_heard_share"] >= MONITOR_HEARD_SHARE
                     and not interrupted)
     return report
+
+
+def _task_in_flight(monitor, plant_time_s):
+    """The task the planner had not finished when the run ended (None if it was done): its
+    index, the plant time since the previous result, and what the monitor heard of it (its
+    target, the controller's last status naming it). A soak that ends on one long task
+    says here how far that task got."""
+    if monitor.planner_done:
+        return None
+    index = len(monitor.results)
+    heard = monitor.in_flight
+    is_it = heard["target_id"] is not None and heard["target_id"].split(":")[0] == str(index)
+    return {"index": index,
+            "plant_s_since_previous_result": plant_time_s - (
+                monitor.result_plant_s[-1] if monitor.result_plant_s else 0.0),
+            "target_heard_plant_s": heard["heard_plant_s"] if is_it else None,
+            "controller_last_status": heard["controller"] if is_it else None}
 
 
 def _stop_spinning(proc, executor, sig=signal.SIGINT):
@@ -861,6 +902,14 @@ def format_report(report) -> str:
     deferred = report.get("deferred_tasks", [])
     lines.append(f"targets deferred {len(report.get('deferrals', []))}; tasks deferred "
                  f"{len(deferred)}, succeeded {sum(t['status'] == 'succeeded' for t in deferred)}")
+    flight = report.get("task_in_flight")
+    if flight is not None:
+        lines.append(f"task in flight at the end: #{flight['index']}, "
+                     f"{flight['plant_s_since_previous_result']:.1f} s of plant time after the "
+                     f"previous result; its target heard at "
+                     f"{flight['target_heard_plant_s']} s; the controller's last status on it: "
+                     f"{flight['controller_last_status']}; release requests in the run "
+                     f"{report.get('release_requests')}")
     if report["recorded"] or report["recordings"]:
         published, recorded = report["published_counted"], report["recorded"]
         lines.append("messages recorded / counted by an independent subscriber:")

@@ -250,6 +250,29 @@ def test_targets_from_a_volatile_publisher_and_a_late_latched_one(harness, ros_c
         == ["latched", "cli", "planner"]
 
 
+def test_a_late_controller_gets_the_planners_target_beside_another_latched_publisher(
+        harness, ros_context, default_tables):
+    """A controller restarted after a SIGKILL mid-move came up idle: its target reader kept one
+    sample, and the last one of a second latched publisher on the topic (the soak's fuzzer;
+    any other planner) took the planner's place in it before the first was taken. Nobody was
+    in charge for a minute. Each latched publisher's last target now reaches a late joiner;
+    the bad one is refused and the planner's is taken."""
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    rc = harness.rc
+    _, path, _ = default_tables
+    other = harness.probe.create_publisher(JointTrajectory, rc.TARGET, rc.LATCHED_QOS)
+    harness.send_target(J, [0.6], "planner")                 # before the controller exists
+    bad = JointTrajectory(joint_names=["not_a_joint"],
+                          points=[JointTrajectoryPoint(positions=[0.0])])
+    bad.header.frame_id = "other"
+    other.publish(bad)                                       # after the planner's
+    harness.spin_for(0.1)
+    harness.add(_node(CellControllerNode, ros_context, tables_file=str(path)))
+    assert harness.spin_until(lambda: _status(harness, "planner", "target_received")
+                              and _status(harness, "other", "rejected"))
+
+
 def test_parameters_are_honoured_or_refused_with_a_reason(ros_context, lattice_tables,
                                                          tmp_path):
     controller = _node(CellControllerNode, ros_context, tables_file=str(lattice_tables),
@@ -447,3 +470,46 @@ def test_planner_first_target_waits_for_its_listeners(harness, ros_context, tmp_
     assert harness.spin_until(lambda: len(received) == 2)
     assert planner.index == 0 and received[0].header.frame_id == "0:a"
     assert planner.describe_parameter("wait_for_subscribers").read_only
+
+
+def test_a_task_never_started_times_out_on_the_plant_clock(harness, ros_context, tmp_path):
+    """A controller that heard no target (it died holding it, or its restart missed it) never
+    reports a start: the planner waited on its 60 s wall guard alone, and a soak's task list
+    stalled while the plant ran. Now the task times out ``timeout_s`` of plant time after its
+    target took effect, on the clock of fine motion's statuses, and the next task goes out."""
+    import json
+
+    from std_msgs.msg import String
+    from trajectory_msgs.msg import JointTrajectory
+
+    rc = harness.rc
+    tasks = tmp_path / "tasks.yaml"
+    tasks.write_text("joints: [pendulum_joint]\ntimeout_s: 0.5\ntasks:\n"
+                     "  - {name: a, position: [0.9]}\n  - {name: b, position: [-0.9]}\n")
+    planner = harness.add(_node(TaskPlanner, ros_context, tasks_file=str(tasks),
+                                first_activation_s=1.0))
+    status_pub = harness.probe.create_publisher(String, rc.CONTROLLER_STATUS, rc.EVENT_QOS)
+    fine_pub = harness.probe.create_publisher(String, rc.FINE_STATUS, rc.EVENT_QOS)
+    targets, results = [], []
+    harness.probe.create_subscription(JointTrajectory, rc.TARGET, targets.append,
+                                      rc.LATCHED_QOS)
+    harness.probe.create_subscription(String, rc.TASK_RESULT,
+                                      lambda m: results.append(json.loads(m.data)), rc.EVENT_QOS)
+    harness.spin_for(0.2)
+    status_pub.publish(rc.json_message({"event": "idle", "phase": "idle", "stamp_ns": 0}))
+    assert harness.spin_until(lambda: len(targets) == 1)
+    activation_ns = rc.stamp_to_ns(targets[0].header.stamp)
+    assert activation_ns == 1_000_000_000
+
+    def hold(stamp_ns):
+        fine_pub.publish(rc.json_message({"stamp_ns": stamp_ns, "active": True,
+                                          "target": [-0.6, 0.0], "settled": True}))
+        harness.spin_for(0.05)
+
+    for stamp_ns in range(0, activation_ns + 500_000_000, 100_000_000):
+        hold(stamp_ns)                     # up to 0.5 s after the activation: still waiting
+    assert results == [] and planner.index == 0
+    hold(activation_ns + 600_000_000)
+    assert harness.spin_until(lambda: len(results) == 1 and len(targets) == 2)
+    assert results[0]["status"] == "timeout" and "not started" in results[0]["reason"]
+    assert targets[1].header.frame_id == "1:b"

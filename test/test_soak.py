@@ -19,6 +19,18 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 VENV_BIN = Path(sys.executable).parent
 
 
+def _log_tails(out_dir, lines=12):
+    """The last lines of the planner's and the effort nodes' logs: a failure in CI, where
+    the run's folder is gone, says what the nodes last did."""
+    tails = []
+    for pattern in ("task_planner_*.log", "cell_controller_*.log", "fine_motion_*.log",
+                    "sim_plant_*.log"):
+        for log in sorted(Path(out_dir).glob(pattern)):
+            text = log.read_text(errors="replace").splitlines()[-lines:]
+            tails.append(f"--- {log.name}\n" + "\n".join(line[:300] for line in text))
+    return "\n" + "\n".join(tails)
+
+
 @pytest.mark.timeout(900)       # its subprocess may take 600 s on a loaded machine
 def test_short_soak_with_fuzz_and_restarts(default_tables, tmp_path):
     _, tables, _ = default_tables
@@ -42,7 +54,7 @@ def test_short_soak_with_fuzz_and_restarts(default_tables, tmp_path):
         # counter hearing everything (Fast DDS's shared memory, eProsima/Fast-DDS#5469,
         # suspected). Run it again; a second deaf run fails below.
         report, run, out_dir = soak(1)
-    summary = run.stdout[-3000:] + run.stderr[-2000:]
+    summary = run.stdout[-3000:] + run.stderr[-2000:] + _log_tails(out_dir)
     assert report["monitor_heard_share"] >= MONITOR_HEARD_SHARE, summary
     assert report["node_exits"] == [], summary
     assert report["bad_efforts"] == 0, summary

@@ -149,7 +149,8 @@ class CellControllerNode(Node):
                                  lambda msg: self._on_target(msg, _VOLATILE),
                                  rc.TARGET_VOLATILE_QOS)
         self.create_subscription(JointTrajectory, rc.TARGET,
-                                 lambda msg: self._on_target(msg, _LATCHED), rc.LATCHED_QOS,
+                                 lambda msg: self._on_target(msg, _LATCHED),
+                                 rc.LATCHED_READER_QOS,
                                  event_callbacks=SubscriptionEventCallbacks(
                                      incompatible_qos=self._on_incompatible_target_qos))
         # Volatile: a restarted controller must not act on fine motion's old handoffs. A

@@ -7,7 +7,9 @@ previous task settled (``first_activation_s`` for the first), so that a lockstep
 same every time. A task
 succeeds when the controller reports arrival and (``settle: true``) fine motion reports the
 state settled at the target; it fails when the target is rejected or lost, or when
-``timeout_s`` of plant time passes. A lost move that the controller hands to fine motion
+``timeout_s`` of plant time passes from the move's start (from the target's activation while
+the controller has not started it: a controller that never heard the target, or died holding
+it, does not stall the list; the plant time comes from either node's status). A lost move that the controller hands to fine motion
 towards the target (its ``on_lost: target``, phase ``recovering``) succeeds when fine motion
 settles there, with ``recovered: true`` and no arrival time in its result. A target the
 controller defers (the arm is where no move to it can start yet) is waited for, and its
@@ -169,7 +171,7 @@ class TaskPlanner(Node):
         task = self.tasks[self.index]
         task_id = f"{self.index}:{task['name']}"
         self._current = {"task": task, "id": task_id, "started_ns": None, "arrived": None,
-                         "latest_ns": None, "wall": time.monotonic()}
+                         "latest_ns": None, "wall": time.monotonic(), "phase": None}
         msg = JointTrajectory(joint_names=list(self.joints), points=[JointTrajectoryPoint(
             positions=task["position"], velocities=task["velocity"])])
         msg.header.frame_id = task_id
@@ -178,6 +180,7 @@ class TaskPlanner(Node):
                          if self.index == 0 else
                          (after_ns if after_ns is not None else self.latest_plant_ns) + lead_ns)
         msg.header.stamp = rc.ns_to_stamp(activation_ns, Time)
+        self._current["activation_ns"] = activation_ns
         self.target_pub.publish(msg)
         self.get_logger().info(f"task {task_id}: target {task['position']}")
 
@@ -212,12 +215,22 @@ class TaskPlanner(Node):
             self._finish("timeout", f"no result within {self.wall_timeout_s} s of wall time")
 
     def _plant_time_check(self, stamp_ns):
+        """Time the task out on the plant clock: ``timeout_s`` from the move's start, or, for a
+        task the controller has not started (it never heard the target, or it died holding
+        it), from the target's activation: no task waits on the wall-clock guard alone while
+        the plant runs."""
         current = self._current
         current["latest_ns"] = stamp_ns
         self.latest_plant_ns = max(self.latest_plant_ns, stamp_ns)
-        if current["started_ns"] is not None and \
-                (stamp_ns - current["started_ns"]) * 1e-9 > current["task"]["timeout_s"]:
-            self._finish("timeout", f"{current['task']['timeout_s']} s of plant time passed")
+        timeout_s = current["task"]["timeout_s"]
+        if current["started_ns"] is not None:
+            if (stamp_ns - current["started_ns"]) * 1e-9 > timeout_s:
+                self._finish("timeout", f"{timeout_s} s of plant time passed")
+                return True
+        elif (stamp_ns - current["activation_ns"]) * 1e-9 > timeout_s:
+            self._finish("timeout", f"not started {timeout_s} s of plant time after the target "
+                                    f"took effect (the controller's last phase for it: "
+                                    f"{current['phase']})")
             return True
         return False
 
@@ -231,10 +244,10 @@ class TaskPlanner(Node):
             return
         if status.get("target_started_ns") is not None and current["started_ns"] is None:
             current["started_ns"] = status["target_started_ns"]
+        # Every status names its own target's phase (a received target is "pending").
+        phase = current["phase"] = status.get("phase")
         if self._plant_time_check(status["stamp_ns"]):
             return
-        # Every status names its own target's phase (a received target is "pending").
-        phase = status.get("phase")
         if phase in _NEVER_IN_EFFECT:
             self._finish("rejected", status["message"])
         elif phase in _FAILED or (phase == _RECOVERING and not self.settle):
@@ -253,9 +266,13 @@ class TaskPlanner(Node):
         status = json.loads(msg.data)
         self.latest_plant_ns = max(self.latest_plant_ns, status.get("stamp_ns", 0))
         current = self._current
-        if current is None or current["arrived"] is None or "settled" not in status:
+        if current is None or "stamp_ns" not in status:
             return
+        # Fine motion's clock times the task out too (it holds the arm while the controller
+        # is silent, e.g. restarting).
         if self._plant_time_check(status["stamp_ns"]):
+            return
+        if current["arrived"] is None or "settled" not in status:
             return
         target = list(current["task"]["position"]) + list(current["task"]["velocity"])
         same_target = len(status["target"]) == len(target) and all(

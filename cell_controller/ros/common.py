@@ -49,6 +49,13 @@ STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: A latched target subscription keeps more than one sample: a late joiner is sent the last
+#: target of every latched publisher on the topic at once, and with depth 1 the one that landed
+#: last (another planner's, a bad one) took the place of the rest before they were read. Depth
+#: is not part of QoS matching: the publishers keep theirs.
+LATCHED_READER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                                reliability=ReliabilityPolicy.RELIABLE,
+                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: Targets from a volatile publisher (``ros2 topic pub``'s default), as
 #: joint_trajectory_controller subscribes: the system default QoS, depth 10.
 TARGET_VOLATILE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
