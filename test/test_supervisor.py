@@ -389,6 +389,32 @@ def test_ownership_gate_classifies_and_hands_over():
     assert gate.take(5) is None                 # 20 was commanded here: never twice
 
 
+@pytest.mark.parametrize("interleaved", ["none", "unreadable", "resend"])
+def test_ownership_gate_restarts_its_clock_after_ten_readable_older_states(interleaved):
+    """The one place of the rule both controllers follow: the 10th readable state in a row
+    older than the newest is NEW, after a clock restart that keeps the owner; unreadable old
+    states do not count, and a newer or resent state starts the count again."""
+    from cell_controller.core.handoff import CLOCK_RESTART_STATES
+
+    gate = OwnershipGate(owner=False)
+    gate.take(-1)
+    assert gate.arrive(5_000, "x") is Arrival.NEW
+    gate.commanded(5_000)
+    for k in range(CLOCK_RESTART_STATES - 1):
+        assert gate.arrive(k, "old") is Arrival.OUT_OF_ORDER and gate.restarted_from_ns is None
+        if interleaved == "unreadable":
+            assert gate.arrive(1, None, readable=False) is Arrival.OUT_OF_ORDER
+    if interleaved == "resend":
+        assert gate.arrive(5_000, "x") is Arrival.RESEND       # the count starts again
+        for k in range(CLOCK_RESTART_STATES - 1):
+            assert gate.arrive(k, "old") is Arrival.OUT_OF_ORDER
+    assert gate.arrive(100, "new clock") is Arrival.NEW
+    assert gate.restarted_from_ns == 5_000 and gate.latest == (100, "new clock")
+    assert gate.owns(100) and gate.last_commanded_ns == -1
+    assert gate.arrive(110, "next") is Arrival.NEW and gate.restarted_from_ns is None
+    assert gate.arrive(50, "stray") is Arrival.OUT_OF_ORDER
+
+
 def test_joint_io_orders_names_and_refuses_bad_fields():
     assert state_from_named(["b", "a"], [2.0, 1.0], [], ["a", "b"]) == (1.0, 2.0, 0.0, 0.0)
     assert state_from_named(["a"], [1.0], [3.0], ["a"]) == (1.0, 3.0)

@@ -11,6 +11,13 @@ from __future__ import annotations
 import enum
 
 
+#: Readable states in a row older than the newest after which the stream's clock is taken to
+#: have gone back (a restarted plant, or one state stamped far ahead) and is followed from there.
+#: Only readable states count: stray bad old ones (the PUMA soak's fuzz, ten in a row) restarted
+#: it, and every zero effort that answered a stale state was an extra lockstep plant step.
+CLOCK_RESTART_STATES = 10
+
+
 class Arrival(enum.Enum):
     NEW = "new"              # a newer state: command it if we own it
     RESEND = "resend"        # the same stamp again: the plant is still waiting
@@ -26,20 +33,35 @@ class OwnershipGate:
         self.last_stamp_ns = -1
         self.last_commanded_ns = -1
         self.latest = None            # (stamp_ns, payload) of the newest state
+        self.older_in_a_row = 0       # readable states older than the newest, in a row
+        #: At the arrival that restarted the clock: the newest stamp before it (else None).
+        self.restarted_from_ns = None
 
-    def arrive(self, stamp_ns: int, payload) -> Arrival:
-        """Classify an incoming state and remember it if newer."""
+    def arrive(self, stamp_ns: int, payload, readable: bool = True) -> Arrival:
+        """Classify an incoming state and remember it if newer. The
+        :data:`CLOCK_RESTART_STATES`-th ``readable`` state in a row older than the newest
+        restarts the clock (:meth:`restart_clock`) and is NEW; ``restarted_from_ns`` then
+        holds the newest stamp before it, for the caller to report."""
+        self.restarted_from_ns = None
+        if stamp_ns < self.last_stamp_ns:
+            self.older_in_a_row += bool(readable)
+            if self.older_in_a_row < CLOCK_RESTART_STATES:
+                return Arrival.OUT_OF_ORDER
+            self.restarted_from_ns = self.last_stamp_ns
+            self.restart_clock()
+        self.older_in_a_row = 0
         if stamp_ns > self.last_stamp_ns:
             self.last_stamp_ns = stamp_ns
             self.latest = (stamp_ns, payload)
             return Arrival.NEW
-        return Arrival.RESEND if stamp_ns == self.last_stamp_ns else Arrival.OUT_OF_ORDER
+        return Arrival.RESEND
 
     def restart_clock(self) -> None:
         """The state stream's clock went back (a restarted plant): forget every stamp; an
         owner stays owner, for every state from now on."""
         self.after_ns = self.last_stamp_ns = self.last_commanded_ns = -1
         self.latest = None
+        self.older_in_a_row = 0
 
     def owns(self, stamp_ns: int) -> bool:
         return self.owner and stamp_ns > self.after_ns

@@ -31,7 +31,7 @@ import typing
 import numpy as np
 
 from cell_controller.core.controller import CellController, Event, Phase, StartStatus, TargetStatus
-from cell_controller.core.handoff import Arrival, OwnershipGate
+from cell_controller.core.handoff import CLOCK_RESTART_STATES, Arrival, OwnershipGate
 from cell_controller.core.limits import StateLimits
 from cell_tables.errors import ConfigError
 from cell_tables.pipeline.cells import SINK
@@ -79,9 +79,6 @@ class StatusPhase(enum.Enum):
     PREEMPTED = "preempted"              # terminal: replaced while in effect
     STOPPED = "stopped"                  # terminal: the controller shut down or faulted
 
-
-#: This many states in a row older than the newest one: the state clock restarted.
-CLOCK_RESTART_STATES = 10
 
 #: Phases after which a target gets no further status.
 TERMINAL_PHASES = frozenset({StatusPhase.ARRIVED, StatusPhase.UNREACHABLE,
@@ -238,7 +235,6 @@ class Supervisor:
         # in the callback of a loss, where the last bang-bang input would be held meanwhile.
         self._rest_positions, self._rest_scale = self._rest_cells()
         self._reported_bad = None                  # last bad-state reason reported unowned
-        self._older_in_a_row = 0
         self.last_status: dict = {}
 
     @classmethod
@@ -299,27 +295,20 @@ class Supervisor:
             if reason is not None:
                 error = f"implausible state: {reason}"
         payload = _BadState(error) if error is not None else tuple(state)
-        arrival = self.gate.arrive(stamp_ns, payload)
+        arrival = self.gate.arrive(stamp_ns, payload, readable=error is None)
         if arrival is Arrival.OUT_OF_ORDER:
-            # Only a readable state counts towards a restarted clock: stray bad old states
-            # (seen in the PUMA soak: fuzz, ten in a row) would otherwise restart it, and
-            # every one answered after it is an extra plant step in lockstep.
-            self._older_in_a_row += error is None
-            if self._older_in_a_row < CLOCK_RESTART_STATES:
-                self._status(out, StatusEvent.OUT_OF_ORDER, self._active_phase(), "warn",
-                             f"state stamp {stamp_ns} ns older than {self.gate.last_stamp_ns}"
-                             f" ns: dropped", stamp_ns=stamp_ns)
-                return out
+            self._status(out, StatusEvent.OUT_OF_ORDER, self._active_phase(), "warn",
+                         f"state stamp {stamp_ns} ns older than {self.gate.last_stamp_ns}"
+                         f" ns: dropped", stamp_ns=stamp_ns)
+            return out
+        if self.gate.restarted_from_ns is not None:
             # Not a stray message: the stream's clock went back (a restarted plant), or one
             # state was stamped far ahead. Start again from this state.
             self._status(out, StatusEvent.CLOCK_RESTARTED, self._active_phase(), "warn",
                          f"{CLOCK_RESTART_STATES} states in a row older than "
-                         f"{self.gate.last_stamp_ns} ns: the state clock restarted at "
+                         f"{self.gate.restarted_from_ns} ns: the state clock restarted at "
                          f"{stamp_ns} ns", stamp_ns=stamp_ns)
-            self.gate.restart_clock()
             self.last_decision_ns = None
-            arrival = self.gate.arrive(stamp_ns, payload)
-        self._older_in_a_row = 0
         if arrival is Arrival.RESEND:
             if self.gate.owns(stamp_ns):
                 self._command(out, self.effort, stamp_ns)   # the plant did not get it: again

@@ -51,11 +51,10 @@ from cell_controller.core.fine_motion import FineMotionController
 from cell_controller.core.fine_motion_laws import (LAW_CHOICES, default_gains, handover_mismatch,
                                                    make_fine_motion, make_gains, reset_law,
                                                    resolve_law, with_period)
-from cell_controller.core.handoff import Arrival, OwnershipGate
+from cell_controller.core.handoff import CLOCK_RESTART_STATES, Arrival, OwnershipGate
 from cell_controller.core.joint_io import StateError, state_from_named
 from cell_controller.core.limits import StateLimits
 from cell_controller.core.period_budget import PeriodBudget
-from cell_controller.core.supervisor import CLOCK_RESTART_STATES
 from cell_controller.ros import common as rc
 from cell_tables.errors import DimensionError, TableFileError
 from cell_tables.pipeline.tablefile import open_tables
@@ -141,7 +140,6 @@ class FineMotionNode(Node):
         self._zero = [0.0] * n
         self.effort = list(self._zero)
         self.state_lost = False
-        self._older_in_a_row = 0
         self._last_state_wall = time.monotonic()
         self.counts = {"bad_state": 0, "target_refused": 0, "target_clamped": 0,
                        "state_lost": 0, "unsafe_effort": 0}
@@ -385,23 +383,17 @@ class FineMotionNode(Node):
                 payload = StateError(f"implausible state: {reason}")
         except StateError as exc:
             payload = exc
-        arrival = self.gate.arrive(stamp_ns, payload)
+        arrival = self.gate.arrive(stamp_ns, payload,
+                                   readable=not isinstance(payload, StateError))
         if arrival is Arrival.OUT_OF_ORDER:
-            # As the supervisor: only a readable state counts towards a restarted clock (the
-            # PUMA soak: ten bad old states in a row restarted it, and the zero efforts that
-            # answered the stale ones each took a lockstep plant step: the hold went unstable).
-            self._older_in_a_row += not isinstance(payload, StateError)
-            if self._older_in_a_row < CLOCK_RESTART_STATES:
-                return                                  # a stray old state: dropped
+            return                                      # a stray old state: dropped
+        if self.gate.restarted_from_ns is not None:
             # As cell_controller's supervisor: the stream's clock went back (a restarted
-            # plant). Follow it from this state on.
+            # plant). Followed from this state on.
             self._publish_event("clock_restarted", "warn",
                                 f"{CLOCK_RESTART_STATES} states in a row older than "
-                                f"{self.gate.last_stamp_ns} ns: the state clock restarted at "
-                                f"{stamp_ns} ns")
-            self.gate.restart_clock()
-            arrival = self.gate.arrive(stamp_ns, payload)
-        self._older_in_a_row = 0
+                                f"{self.gate.restarted_from_ns} ns: the state clock restarted "
+                                f"at {stamp_ns} ns")
         if self.state_lost:
             self.state_lost = False
             self._publish_event("state_restored", "ok", "joint states are back")
