@@ -4,16 +4,15 @@ Each task is published as a one-point ``trajectory_msgs/JointTrajectory`` (latch
 ``header.frame_id`` = ``"<index>:<name>"``, the id the controller's status echoes, and
 ``header.stamp`` = the plant time at which it takes effect: ``activation_lead_s`` after the
 previous task settled (``first_activation_s`` for the first), so that a lockstep run is the
-same every time. A task
-succeeds when the controller reports arrival and (``settle: true``) fine motion reports the
-state settled at the target; it fails when the target is rejected or lost, or when
-``timeout_s`` of plant time passes from the move's start (from the target's activation while
-the controller has not started it: a controller that never heard the target, or died holding
-it, does not stall the list; the plant time comes from either node's status). A lost move that the controller hands to fine motion
-towards the target (its ``on_lost: target``, phase ``recovering``) succeeds when fine motion
-settles there, with ``recovered: true`` and no arrival time in its result. A target the
-controller defers (the arm is where no move to it can start yet) is waited for, and its
-result lists the reasons (``deferred``). Results go to
+same every time. A task succeeds when the controller reports arrival and (``settle: true``)
+fine motion reports the state settled at the target; it fails when the target is rejected or
+lost, or when ``timeout_s`` of plant time passes from the move's start (from the target's
+activation while the controller has not started it: a controller that never heard the target,
+or died holding it, does not stall the list; the plant time comes from either node's status). A
+lost move that the controller hands to fine motion towards the target (its ``on_lost: target``,
+phase ``recovering``) succeeds when fine motion settles there, with ``recovered: true`` and no
+arrival time in its result. A target the controller defers (the arm is where no move to it can
+start yet) is waited for, and its result lists the reasons (``deferred``). Results go to
 ``/task_planner/result`` (JSON) and the log.
 
 A tasks file lists ``tasks`` (each a ``position``, optionally ``name``, ``velocity``,
