@@ -40,6 +40,7 @@ holds.
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import math
 import os
@@ -504,6 +505,7 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
+    from cell_controller.ros import common as rc
     from cell_tables.pipeline.tablefile import open_tables, table_meta
     from cell_tables.resources import nodes_params_file, robot_name
 
@@ -534,9 +536,15 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
     start = _tasks_file(tasks_path, int(plant_s / 0.25) + 10, rng, timeout_s=5.0,
                         tables=tables, robot=robot)
 
-    # The plant starts once every state listener is there: both controllers, the counter,
-    # this monitor and the recorder.
-    plant_params = {"lockstep": True, "wait_for_subscribers": 4 + bool(record),
+    # Who listens, in one place: the plant starts once every state listener is there, and
+    # the planner's first target waits for every target listener, since a latched topic
+    # gives a listener matched late only the last target (a monitor's subscription added
+    # without counting it let a CI run's recorder match after the first target and miss it).
+    state_listeners = {"cell_controller": 1, "fine_motion": 1, "message_counter": 1,
+                       "soak_monitor": 1, "recorder": int(record)}
+    target_listeners = {"cell_controller": 2, "message_counter": 1, "soak_monitor": 1,
+                        "recorder": int(record)}
+    plant_params = {"lockstep": True, "wait_for_subscribers": sum(state_listeners.values()),
                     "start_delay_s": 2.0,       # the other nodes' discovery settles too
                     "initial_position": start,
                     "initial_velocity": [0.0] * len(start), "lockstep_timeout_s": watchdog_s,
@@ -556,8 +564,6 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
                                    out_dir, params_file=params_file),
     }
     if record:
-        from cell_controller.ros import common as rc
-
         # Every publisher of the run matched before the recorder listens to the plant, which
         # starts once it does (see the recorder's wait_for_publishers).
         waits_for = {rc.EFFORT_COMMANDS: 2, rc.CONTROLLER_STATUS: 1, rc.FINE_STATUS: 1,
@@ -588,12 +594,10 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
     monitor = Monitor(driver, tables, fuzz_fraction=fuzz_fraction, rng=rng, kinds=fuzz_kinds)
     executor = SingleThreadedExecutor()
     executor.add_node(driver)
-    # The planner's first target waits for every target listener in another process (the
-    # controller's two subscriptions, the counter, the recorder): it starts late, and a
-    # latched topic gives a listener matched late only the last target.
     planner = NodeProcess("task_planner", "cell_controller.nodes.task_planner",
                           {"tasks_file": str(tasks_path), "wall_timeout_s": 60.0,
-                           "exit_when_done": True, "wait_for_subscribers": 3 + bool(record)},
+                           "exit_when_done": True,
+                           "wait_for_subscribers": sum(target_listeners.values())},
                           env, out_dir, params_file=params_file)
     # The planner starts at the plant's first state: a target sent while the nodes still
     # start up (the PUMA's fine motion compiles its kernels first) would time out on the
@@ -681,6 +685,10 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
     finally:
         wall_s = time.monotonic() - t0
         plant_time_s = monitor.plant_time_s
+        # Checks the listener counts above against the graph (exact in a run without
+        # restarts: a killed node's endpoints stay in the graph until its lease ends).
+        listeners_at_end = collections.Counter(
+            info.node_name for info in driver.get_subscriptions_info_by_topic(rc.TARGET))
         # The plant first (no more states), then the rest once the last messages landed;
         # the recorder and the counter last, so they see everything.
         codes = {"sim_plant": _stop_spinning(nodes["sim_plant"], executor)}
@@ -769,6 +777,8 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
                             "deferred": r["deferred"]} for r in deferred_tasks],
         "release_requests": monitor.release_requests,
         "task_in_flight": _task_in_flight(monitor, plant_time_s),
+        "target_listeners": {"waited_for": {k: n for k, n in target_listeners.items() if n},
+                             "matched_at_end": dict(sorted(listeners_at_end.items()))},
     }
     # An interrupted run reports what it saw, but it has not passed: it did not run its time.
     report["ok"] = (not exits and report["bad_efforts"] == 0

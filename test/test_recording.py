@@ -417,6 +417,10 @@ def test_multi_process_runs_lose_no_message(soak_tables, tmp_path):
                        counter_times=True)
         assert report["node_exits"] == [], report["node_exits"]
         assert report["recordings"][0]["complete"]
+        # The planner's first target waited for every target listener the graph shows (a
+        # CI run's recorder matched after the first target when one was not counted).
+        listeners = report["target_listeners"]
+        assert listeners["matched_at_end"] == listeners["waited_for"], listeners
         recorded, counted = _run_counts(out / "soak_0.mcap", out / "counter.json.times.json")
         assert counted["/joint_states"] == report["plant_states_published"] >= 600
         differ = {t: (recorded.get(t), counted.get(t)) for t in set(counted) | set(recorded)
