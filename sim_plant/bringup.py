@@ -49,7 +49,7 @@ _NODE_NAMES = {"SimPlant": "sim_plant", "CellControllerNode": "cell_controller",
 
 #: Wall-clock time-outs relaxed in single-process lockstep runs (see build_nodes).
 _LOCKSTEP_WATCHDOGS = {"cell_controller": {"state_timeout_s": 60.0, "release_retry_s": 60.0},
-                       "fine_motion": {"state_timeout_s": 60.0},
+                       "fine_motion": {"state_timeout_s": 60.0, "takeover_timeout_s": 60.0},
                        "sim_plant": {"lockstep_timeout_s": 60.0}}
 
 

@@ -560,7 +560,8 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
                                         "release_retry_s": watchdog_s}, env, out_dir,
                                        params_file=params_file),
         "fine_motion": NodeProcess("fine_motion", "cell_controller.nodes.fine_motion",
-                                   {"tables_file": str(tables_path), **watchdogs}, env,
+                                   {"tables_file": str(tables_path), **watchdogs,
+                                    "takeover_timeout_s": watchdog_s}, env,
                                    out_dir, params_file=params_file),
     }
     if record:

@@ -165,8 +165,12 @@ def test_every_parameter_is_honoured_or_read_only(harness, ros_context, default_
 
     _, path, _ = default_tables
     node = _fine(harness, ros_context, path)
-    honoured = set(_GAIN_PARAMETERS) | {"state_timeout_s"}
+    honoured = set(_GAIN_PARAMETERS) | {"state_timeout_s", "takeover_timeout_s"}
     for name in node._parameters:
         if name == "use_sim_time":
             continue
         assert node.describe_parameter(name).read_only or name in honoured, name
+    assert node.set_parameters([Parameter("takeover_timeout_s", value=2.5)])[0].successful
+    assert node.answers.timeout_s == 2.5
+    assert not node.set_parameters([Parameter("takeover_timeout_s", value=-1.0)])[0].successful
+    assert node.answers.timeout_s == 2.5

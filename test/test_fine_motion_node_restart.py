@@ -204,3 +204,91 @@ def test_a_status_sent_before_the_handoff_does_not_take_control_back(controller_
     assert h.spin_until(lambda: len(h.commands) >= 1)
     h.spin_for(0.1)
     assert node.active and not any(s.get("event") == "yielded" for s in h.fine)
+
+
+def _answer(h, stamp_ns):
+    """The probe, as cell_controller, commands the state stamped ``stamp_ns``."""
+    h.command_pub.publish(h.rc.effort_command([0.5], stamp_ns))
+
+
+@pytest.fixture
+def owner_side(controller_side, ros_context, default_tables):
+    """Fine motion passive beside an owner (the probe) that has answered states 10–100 ms;
+    takeover_timeout_s 0.3 s."""
+    from std_msgs.msg import Float64MultiArray
+
+    h = controller_side
+    rc = h.rc
+    h.command_pub = h.probe.create_publisher(Float64MultiArray, rc.EFFORT_COMMANDS,
+                                             rc.STREAM_QOS)
+    _, path, _ = default_tables
+    _status(h, 0, owner=True)
+    node = h.add(FineMotionNode(context=ros_context, parameter_overrides=[
+        Parameter("tables_file", value=str(path)),
+        Parameter("takeover_timeout_s", value=0.3)]))
+    h.spin_for(0.3)
+    for k in range(1, 11):
+        h.send_state(k * 10_000_000, [JOINT], [0.6], [0.0])
+        h.spin_for(0.03)
+        _answer(h, k * 10_000_000)
+        h.spin_for(0.03)
+    return h, node
+
+
+def _events(h, event):
+    return [s for s in h.fine if s.get("event") == event]
+
+
+@pytest.mark.parametrize("stream", ["advancing", "resent"])
+def test_an_owner_gone_silent_fine_motion_takes_the_arm(owner_side, stream):
+    """A SIGKILLed cell_controller left nobody commanding the arm until its successor was up
+    (seconds), and, for a target that is not sent again, for good. While states keep coming
+    (a real-time plant's new ones, or a lockstep plant's resend) and no command answers them
+    for takeover_timeout_s, fine motion takes the arm, holds where it is, and gives it back
+    on a release request as after any hold."""
+    import time
+
+    h, node = owner_side
+    assert not node.active and not _events(h, "took_over")       # answered: passive
+    assert len(h.commands) == 10                                 # the owner's only
+    silent_from = time.monotonic()
+    k = 11
+    while not node.active and time.monotonic() - silent_from < 3.0:
+        stamp_ns = (k if stream == "advancing" else 11) * 10_000_000
+        h.send_state(stamp_ns, [JOINT], [0.7], [0.0])
+        h.spin_for(0.05)
+        k += 1
+    took_after_s = time.monotonic() - silent_from
+    assert node.active and 0.3 <= took_after_s < 1.5, took_after_s
+    assert h.spin_until(lambda: len(_events(h, "took_over")) == 1)
+    assert h.spin_until(lambda: len(h.commands) == 11)
+    newest_ns = (k - 1 if stream == "advancing" else 11) * 10_000_000
+    assert h.answered[-1] == newest_ns                   # the newest state, at once
+    assert node.target == (0.7, 0.0)                     # held where the arm is
+    _release(h, newest_ns)                               # a successor asks for it back
+    assert h.spin_until(lambda: any(m.header.frame_id == "cell_controller"
+                                    for m in h.handoffs))
+    assert not node.active
+
+
+def test_answered_states_and_a_plant_never_commanded_keep_fine_motion_passive(
+        owner_side, ros_context, default_tables):
+    """No takeover while every state is answered, however long the run, nor for a plant that
+    no controller has commanded yet (fine motion started with hold_on_start false)."""
+    h, node = owner_side
+    for k in range(11, 41):                                      # 1.2 s, 4 × the time-out
+        h.send_state(k * 10_000_000, [JOINT], [0.6], [0.0])
+        h.spin_for(0.02)
+        _answer(h, k * 10_000_000)
+        h.spin_for(0.02)
+    assert not node.active and not _events(h, "took_over")
+    h.remove(node)
+    _, path, _ = default_tables
+    idle = h.add(FineMotionNode(context=ros_context, parameter_overrides=[
+        Parameter("tables_file", value=str(path)), Parameter("hold_on_start", value=False),
+        Parameter("takeover_timeout_s", value=0.3)]))
+    h.spin_for(0.3)
+    for k in range(41, 61):                                      # 1 s of unanswered states
+        h.send_state(k * 10_000_000, [JOINT], [0.6], [0.0])
+        h.spin_for(0.05)
+    assert not idle.active and not idle.counts["took_over"]

@@ -415,6 +415,34 @@ def test_ownership_gate_restarts_its_clock_after_ten_readable_older_states(inter
     assert gate.arrive(50, "stray") is Arrival.OUT_OF_ORDER
 
 
+def test_answer_watch_reports_states_left_unanswered_past_its_time_out():
+    """Fine motion's takeover rule: silence is the newest state waiting for an answer longer
+    than the time-out, counted from when that state first came unanswered; only once some
+    command was seen; never with a time-out of 0; a restart of the count starts it afresh."""
+    from cell_controller.core.handoff import AnswerWatch
+
+    watch = AnswerWatch(0.5)
+    watch.state(10, now_s=0.0)
+    assert watch.silent_for_s(9.0) is None                 # nobody has commanded yet
+    watch.command(10)
+    watch.state(20, now_s=1.0)
+    watch.state(20, now_s=1.4)                             # a resend: still from 1.0
+    assert watch.silent_for_s(1.5) is None and watch.silent_for_s(1.6) == pytest.approx(0.6)
+    watch.command(10)                                      # an old answer: still waiting
+    assert watch.silent_for_s(1.6) == pytest.approx(0.6)
+    watch.command(None)                                    # unstamped: answers the newest
+    assert watch.silent_for_s(5.0) is None
+    watch.state(30, now_s=5.0)
+    watch.restart(now_s=5.3)                               # control changed hands at 5.3
+    assert watch.silent_for_s(5.7) is None and watch.silent_for_s(5.9) == pytest.approx(0.6)
+    watch.restart()                                        # the state clock went back
+    assert watch.silent_for_s(99.0) is None
+    watch.state(1, now_s=6.0)
+    assert watch.armed and watch.silent_for_s(6.6) == pytest.approx(0.6)
+    watch.timeout_s = 0.0
+    assert watch.silent_for_s(99.0) is None
+
+
 def test_joint_io_orders_names_and_refuses_bad_fields():
     assert state_from_named(["b", "a"], [2.0, 1.0], [], ["a", "b"]) == (1.0, 2.0, 0.0, 0.0)
     assert state_from_named(["a"], [1.0], [3.0], ["a"]) == (1.0, 3.0)

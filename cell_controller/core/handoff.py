@@ -84,3 +84,55 @@ class OwnershipGate:
 
     def commanded(self, stamp_ns: int) -> None:
         self.last_commanded_ns = max(self.last_commanded_ns, stamp_ns)
+
+
+class AnswerWatch:
+    """Is anyone commanding the plant? Fine motion, while it is not in charge, watches the
+    state stream and the effort commands that answer it: states newer than every command
+    seen, for longer than ``timeout_s`` of wall time, mean the owner is gone (killed, or
+    hung) and nobody would command the arm until a successor is up, or, for a target from a
+    volatile publisher that is not sent again, ever.
+
+    Armed by the first command seen: a plant nobody has commanded yet has no owner to miss
+    (fine motion started with ``hold_on_start`` false). Stamps are the plant's (ns); times
+    are wall seconds (any monotonic clock). ``timeout_s`` 0 never reports silence."""
+
+    def __init__(self, timeout_s: float):
+        self.timeout_s = float(timeout_s)
+        self.armed = False
+        self.newest_state_ns = -1
+        self.newest_answer_ns = -1
+        self.unanswered_since_s = None   # when the newest state was first seen unanswered
+
+    def state(self, stamp_ns: int, now_s: float) -> None:
+        """A readable state arrived (a resend of the newest too: the plant still waits)."""
+        self.newest_state_ns = max(self.newest_state_ns, stamp_ns)
+        if self.unanswered_since_s is None and self.newest_state_ns > self.newest_answer_ns:
+            self.unanswered_since_s = now_s
+
+    def command(self, answers_ns: int | None) -> None:
+        """An effort command arrived answering the state stamped ``answers_ns`` (None: it
+        does not say, as another package's controller: taken as answering the newest)."""
+        self.armed = True
+        answered = self.newest_state_ns if answers_ns is None else int(answers_ns)
+        self.newest_answer_ns = max(self.newest_answer_ns, answered)
+        if self.newest_answer_ns >= self.newest_state_ns:
+            self.unanswered_since_s = None
+
+    def silent_for_s(self, now_s: float) -> float | None:
+        """How long the newest state has waited unanswered, once that is past ``timeout_s``
+        (else None)."""
+        if not self.armed or self.timeout_s <= 0.0 or self.unanswered_since_s is None:
+            return None
+        waited_s = now_s - self.unanswered_since_s
+        return waited_s if waited_s > self.timeout_s else None
+
+    def restart(self, now_s: float | None = None) -> None:
+        """Start the count again: the state clock went back (every stamp forgotten), or
+        control just changed hands (``now_s``: the newest state counts as unanswered from
+        then on)."""
+        if now_s is None:
+            self.newest_state_ns = self.newest_answer_ns = -1
+            self.unanswered_since_s = None
+        elif self.unanswered_since_s is not None:
+            self.unanswered_since_s = now_s

@@ -17,7 +17,13 @@ Safety (every command it publishes is finite and within the model's effort limit
   refused (``target_refused``) and the last safe hold stays in force;
 - a stale state stream (no state for ``state_timeout_s``, wall clock) while in charge gives
   zero effort and a ``state_lost`` status; the next state gives ``state_restored`` and control
-  resumes.
+  resumes;
+- while not in charge, it watches the effort commands answering the states: states that no
+  command has answered for ``takeover_timeout_s`` (wall clock, once some command was seen),
+  while they keep coming, mean the owner is gone (cell_controller killed or hung), and
+  nobody would command the arm until a successor is up, or ever for a target that is not
+  sent again. It then takes the arm and holds where it is (``took_over``); a successor asks
+  for it back with a release request as after any hold.
 
 Restarted mid-task, it does not trust the latched history it is sent on start-up (handoffs
 and release requests addressed to the fine motion before it): at the first state it decides
@@ -28,7 +34,8 @@ claims the plant too makes it give way (``yielded``): never two controllers for 
 
 Status (JSON on ``fine_motion/status``): ``stamp_ns``, ``active``, ``target``, ``released``,
 ``event`` (``control``, ``released``, ``bad_state``, ``target_clamped``, ``target_refused``,
-``state_lost``, ``state_restored``, ``yielded``, ``clock_restarted``, ``fault``), ``level``,
+``state_lost``, ``state_restored``, ``yielded``, ``took_over``, ``clock_restarted``,
+``fault``), ``level``,
 ``message``; a ``control`` status also has ``position_error``, ``velocity_error``, ``settled``
 and ``effort``.
 """
@@ -51,7 +58,8 @@ from cell_controller.core.fine_motion import FineMotionController
 from cell_controller.core.fine_motion_laws import (LAW_CHOICES, default_gains, handover_mismatch,
                                                    make_fine_motion, make_gains, reset_law,
                                                    resolve_law, with_period)
-from cell_controller.core.handoff import CLOCK_RESTART_STATES, Arrival, OwnershipGate
+from cell_controller.core.handoff import (CLOCK_RESTART_STATES, AnswerWatch, Arrival,
+                                          OwnershipGate)
 from cell_controller.core.joint_io import StateError, state_from_named
 from cell_controller.core.limits import StateLimits
 from cell_controller.core.period_budget import PeriodBudget
@@ -127,6 +135,10 @@ class FineMotionNode(Node):
                                           "charge = state lost: zero effort",
                                           range_=(0.001, 60.0))
         self.hold_on_start = hold
+        self.answers = AnswerWatch(rc.declare(
+            self, "takeover_timeout_s", 1.0, "while not in charge: states that no effort "
+            "command answered for this long (wall, s), while they keep coming, mean the "
+            "owner is gone: take the arm and hold it (0: never)", range_=(0.0, 60.0)))
         # Until the first state, hold nothing: the start-up decision needs it (see docstring).
         self.gate = OwnershipGate(owner=False)
         self.hold_pending = False
@@ -142,7 +154,7 @@ class FineMotionNode(Node):
         self.state_lost = False
         self._last_state_wall = time.monotonic()
         self.counts = {"bad_state": 0, "target_refused": 0, "target_clamped": 0,
-                       "state_lost": 0, "unsafe_effort": 0}
+                       "state_lost": 0, "unsafe_effort": 0, "took_over": 0}
         self.received = {"state": 0, "handoff": 0, "release": 0}
         self.budget = PeriodBudget(self.dt_cell_s)
         self._period_ns = int(round(self.dt_cell_s * 1e9))
@@ -163,6 +175,9 @@ class FineMotionNode(Node):
                                  rc.EVENT_QOS)
         self.create_subscription(String, rc.CONTROLLER_STATUS,
                                  subscribed(self._on_controller_status), rc.EVENT_QOS)
+        # Every controller's commands, its own included: the takeover watch (AnswerWatch).
+        self.create_subscription(Float64MultiArray, rc.EFFORT_COMMANDS,
+                                 subscribed(self._on_command), rc.STREAM_QOS)
         watchdog = self._guarded(self._watchdog)
         self._watchdog_timer = self.create_timer(
             self._watchdog_period(), lambda: watchdog(None, None),
@@ -195,16 +210,20 @@ class FineMotionNode(Node):
             if self.has_parameter(name):
                 values[name] = self.get_parameter(name).value
         timeout = self.state_timeout_s
+        takeover_s = self.answers.timeout_s
         for param in params:
             if param.name in _GAIN_PARAMETERS:
                 values[param.name] = param.value
             elif param.name == "state_timeout_s":
                 timeout = float(param.value)
+            elif param.name == "takeover_timeout_s":
+                takeover_s = float(param.value)
         try:
             controller = self._make_controller(values)
         except (DimensionError, TypeError, ValueError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         self.controller = controller
+        self.answers.timeout_s = takeover_s
         if timeout != self.state_timeout_s:
             self.state_timeout_s = timeout
             self._watchdog_timer.timer_period_ns = int(self._watchdog_period() * 1e9)
@@ -309,6 +328,7 @@ class FineMotionNode(Node):
                 and status.get("stamp_ns", -1) > self.gate.after_ns:
             self.gate.give_up()
             self.yield_at_ns = None
+            self.answers.restart(time.monotonic())     # the claimant's commands come next
             self._publish_event("yielded", "warn",
                                 f"cell_controller commands state {status.get('stamp_ns')} "
                                 f"too: giving way")
@@ -358,6 +378,7 @@ class FineMotionNode(Node):
         handoff = JointState()
         handoff.header.stamp = rc.ns_to_stamp(self.gate.give_up(), Time)
         handoff.header.frame_id = rc.CELL_CONTROLLER
+        self.answers.restart(time.monotonic())         # cell_controller's answers come next
         self.hold_pending = False
         self.handoff_pub.publish(handoff)
         self._publish_status(None, released=was_active)
@@ -388,12 +409,14 @@ class FineMotionNode(Node):
         if arrival is Arrival.OUT_OF_ORDER:
             return                                      # a stray old state: dropped
         if self.gate.restarted_from_ns is not None:
+            self.answers.restart()
             # As cell_controller's supervisor: the stream's clock went back (a restarted
             # plant). Followed from this state on.
             self._publish_event("clock_restarted", "warn",
                                 f"{CLOCK_RESTART_STATES} states in a row older than "
                                 f"{self.gate.restarted_from_ns} ns: the state clock restarted "
                                 f"at {stamp_ns} ns")
+        self.answers.state(stamp_ns, self._last_state_wall)
         if self.state_lost:
             self.state_lost = False
             self._publish_event("state_restored", "ok", "joint states are back")
@@ -406,8 +429,42 @@ class FineMotionNode(Node):
         elif arrival is Arrival.NEW and self.gate.owns(stamp_ns):
             self._control(stamp_ns, payload)
 
+    def _on_command(self, msg: Float64MultiArray, info=None):
+        # A stamp beyond the newest state seen here (a bogus one, or a command that overtook
+        # its state) answers that newest state only: one bad stamp must not blind the watch.
+        answers_ns = rc.answered_stamp_ns(msg)
+        self.answers.command(None if answers_ns is None
+                             else min(answers_ns, self.answers.newest_state_ns))
+
+    def _take_over_if_unanswered(self):
+        """Not in charge: take the arm if nobody has answered the states for
+        ``takeover_timeout_s`` while they keep coming (see the module docstring)."""
+        now_s = time.monotonic()
+        if not self._startup_decided or now_s - self._last_state_wall > self.state_timeout_s:
+            return                            # no states coming: nothing to command
+        waited_s = self.answers.silent_for_s(now_s)
+        if waited_s is None:
+            return
+        self.counts["took_over"] += 1
+        self.yield_at_ns = None
+        self.hold_pending = True              # where the arm is now, not an old target
+        self._owner_since_ns = time.time_ns()
+        reset_law(self.controller)
+        self.answers.restart(now_s)
+        self._publish_event("took_over", "error",
+                            f"no effort command answered the states for {waited_s:.2f} s "
+                            f"(newest state {self.answers.newest_state_ns} ns, newest "
+                            f"answered {self.answers.newest_answer_ns} ns): the owner is "
+                            f"gone, holding the arm")
+        pending = self.gate.take(self.answers.newest_answer_ns)
+        if pending is not None:
+            self._control(*pending)
+
     def _watchdog(self, _msg=None, _info=None):
-        if self.state_lost or not self.gate.owner:
+        if not self.gate.owner:
+            self._take_over_if_unanswered()
+            return
+        if self.state_lost:
             return
         if time.monotonic() - self._last_state_wall > self.state_timeout_s:
             self.state_lost = True
