@@ -1,11 +1,13 @@
 """cell_controller as its own process (run_node, loopback discovery, a unique domain).
 
 A volatile target from another process (what ``ros2 topic pub`` sends) is taken, and SIGTERM
-mid-task leaves fine motion a hold and every target a final status, under the EventsExecutor.
+mid-task leaves fine motion a hold and every target a final status, under the EventsExecutor;
+after a SIGKILL mid-move fine motion takes the arm.
 """
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -105,3 +107,84 @@ def test_sigterm_mid_task_hands_fine_motion_a_hold_and_ends_every_status(
     hold = [h for h in handoffs if h.header.frame_id == "fine_motion"][-1]
     assert list(hold.position) == [-0.6] and list(hold.velocity) == [0.0]
     assert "Traceback" not in output, output
+
+
+def test_a_sigkilled_owner_leaves_the_arm_to_fine_motion(loopback_context, default_tables):
+    """Known limit until 2026-12-24: a SIGKILLed cell_controller left nobody commanding the
+    arm, and for a target from a volatile publisher, which is not sent again, for good. Here
+    the plant runs in real time beside fine motion, the controller in its own process is
+    killed mid-move, and fine motion takes the arm after takeover_timeout_s of unanswered
+    states and commands every state from then on, within the limits."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from std_msgs.msg import Float64MultiArray, String
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from cell_controller.nodes.fine_motion import FineMotionNode
+    from cell_controller.ros import common as rc
+    from sim_plant.plant import SimPlant
+
+    context, env = loopback_context
+    _, path, _ = default_tables
+    child = subprocess.Popen(
+        [sys.executable, "-m", "cell_controller.nodes.cell_controller", "--ros-args", "-p",
+         f"tables_file:={path}"],
+        cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    spinner = SingleThreadedExecutor(context=context)
+    plant = SimPlant(context=context, parameter_overrides=[
+        Parameter("lockstep", value=False), Parameter("initial_position", value=[-1.2])])
+    fine = FineMotionNode(context=context, parameter_overrides=[
+        Parameter("tables_file", value=str(path)), Parameter("takeover_timeout_s", value=0.3)])
+    probe = Node("probe", context=context)
+    statuses, fine_statuses, commands = [], [], []
+    probe.create_subscription(String, rc.CONTROLLER_STATUS,
+                              lambda m: statuses.append(json.loads(m.data)), rc.EVENT_QOS)
+    probe.create_subscription(String, rc.FINE_STATUS,
+                              lambda m: fine_statuses.append(json.loads(m.data)), rc.EVENT_QOS)
+    probe.create_subscription(
+        Float64MultiArray, rc.EFFORT_COMMANDS,
+        lambda m: commands.append((time.monotonic(), list(m.data))), rc.STREAM_QOS)
+    target_pub = probe.create_publisher(JointTrajectory, rc.TARGET, 10)     # volatile
+    for node in (plant, fine, probe):
+        spinner.add_node(node)
+
+    def spin_until(predicate, timeout_s=30.0):
+        deadline = time.monotonic() + timeout_s
+        while not predicate() and time.monotonic() < deadline:
+            spinner.spin_once(timeout_sec=0.01)
+        return predicate()
+
+    try:
+        assert spin_until(lambda: any(s["event"] == "none" for s in statuses)
+                          and target_pub.get_subscription_count() >= 1)
+        target = JointTrajectory(joint_names=["pendulum_joint"],
+                                 points=[JointTrajectoryPoint(positions=[1.2])])
+        target.header.frame_id = "cli"
+        target_pub.publish(target)
+        assert spin_until(lambda: any(s.get("owner") and s["phase"] == "moving"
+                                      for s in statuses), 20)
+        child.kill()                                    # mid-move, holding the arm
+        killed_at = time.monotonic()
+        child.wait(timeout=10)
+        assert not fine.active
+        assert spin_until(lambda: fine.active, 10)
+        took_after_s = time.monotonic() - killed_at
+        spin_until(lambda: False, 1.0)                  # a second of holding
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+        output = child.stdout.read()
+        spinner.shutdown()
+        for node in (plant, fine, probe):
+            node.destroy_node()
+    assert statuses[-1]["phase"] == "moving", output    # it died with the arm
+    took = [s for s in fine_statuses if s["event"] == "took_over"]
+    assert len(took) == 1 and took_after_s < 3.0, (took, took_after_s)
+    # Counted from the first state left unanswered (it may have come just before the kill).
+    waited_s = float(re.search(r"for ([0-9.]+) s", took[0]["message"]).group(1))
+    assert waited_s >= 0.3, took
+    holding = [effort for t, effort in commands if t > killed_at + took_after_s]
+    assert len(holding) >= 50                           # every period of the last second
+    assert all(abs(e) <= 15.0 for effort in holding for e in effort)
