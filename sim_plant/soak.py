@@ -241,6 +241,7 @@ class Monitor:
         #: controller status naming it: what a task left in flight at the end had got to.
         self.in_flight = {"target_id": None, "heard_plant_s": None, "controller": None}
         self.release_requests = 0
+        self.takeovers = []                   # plant times (s) fine motion took the arm
         self.losses, self.deferrals = [], []  # the controller's lost / deferred statuses
         self._seen_events = set()
         #: Restarted nodes not heard from since (name → its restart record, which gets the
@@ -256,8 +257,7 @@ class Monitor:
                                  rc.LATCHED_READER_QOS)
         node.create_subscription(Header, rc.RELEASE_REQUEST, self._on_release,
                                  _deep_qos(rc.EVENT_QOS))
-        node.create_subscription(String, rc.FINE_STATUS,
-                                 lambda _msg: self._heard("fine_motion"), rc.EVENT_QOS)
+        node.create_subscription(String, rc.FINE_STATUS, self._on_fine_status, rc.EVENT_QOS)
         self.pubs = {
             "state": node.create_publisher(JointState, rc.JOINT_STATES, rc.STREAM_QOS),
             "command": node.create_publisher(Float64MultiArray, rc.EFFORT_COMMANDS,
@@ -307,6 +307,11 @@ class Monitor:
         if not msg.header.frame_id.startswith(FUZZ_MARK):
             self.in_flight.update(target_id=msg.header.frame_id,
                                   heard_plant_s=self.plant_time_s, controller=None)
+
+    def _on_fine_status(self, msg):
+        self._heard("fine_motion")
+        if '"took_over"' in msg.data:          # a substring test: 100 statuses a second
+            self.takeovers.append(self.plant_time_s)
 
     def _on_release(self, _msg):
         self.release_requests += 1
@@ -494,12 +499,13 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
     plant restart (SIGINT) at its start unless a scheduled plant restart falls there.
     ``watchdog_s``: the wall-clock time-outs of the lockstep loop (the plant's
     ``lockstep_timeout_s``, the controllers' ``state_timeout_s``, cell_controller's
-    ``release_retry_s``). On a loaded machine a node starved for longer than these fires
-    them: the plant sends a state again and the controllers answer it twice, or a controller
-    commands zero. Every command says which state it answers, and the lockstep plant drops
-    those that answer a state it no longer awaits, so the loop stays in step (before, the
-    second answer was taken for the next state's and from then on every command landed a
-    period late: a CI run's pendulum left the swath); each firing still costs wall time.
+    ``release_retry_s``; fine motion's ``takeover_timeout_s`` is twice it). On a loaded
+    machine a node starved for longer than these fires them: the plant sends a state again
+    and the controllers answer it twice, or a controller commands zero. Every command says
+    which state it answers, and the lockstep plant drops those that answer a state it no
+    longer awaits, so the loop stays in step (before, the second answer was taken for the
+    next state's and from then on every command landed a period late: a CI run's pendulum
+    left the swath); each firing still costs wall time.
     """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -561,7 +567,10 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
                                        params_file=params_file),
         "fine_motion": NodeProcess("fine_motion", "cell_controller.nodes.fine_motion",
                                    {"tables_file": str(tables_path), **watchdogs,
-                                    "takeover_timeout_s": watchdog_s}, env,
+                                    # Above the watchdogs a starved controller trips (a
+                                    # needless takeover is two owners until the next
+                                    # status), below a SIGKILLed one's successor (1.5–4 s)
+                                    "takeover_timeout_s": 2 * watchdog_s}, env,
                                    out_dir, params_file=params_file),
     }
     if record:
@@ -777,6 +786,7 @@ def run_soak(tables_path, *, plant_hours=1.0, out_dir, seed=1, fuzz_fraction=0.1
         "deferred_tasks": [{"index": r["index"], "status": r["status"],
                             "deferred": r["deferred"]} for r in deferred_tasks],
         "release_requests": monitor.release_requests,
+        "fine_motion_takeovers_plant_s": monitor.takeovers,
         "task_in_flight": _task_in_flight(monitor, plant_time_s),
         "target_listeners": {"waited_for": {k: n for k, n in target_listeners.items() if n},
                              "matched_at_end": dict(sorted(listeners_at_end.items()))},
@@ -888,6 +898,9 @@ def format_report(report) -> str:
         f"{100 * report['fuzzed_fraction']:.1f} % of the incoming ones",
         f"restarts {len(report['restarts'])}: " + ", ".join(
             f"{r['node']}/{r['signal']}@{r['plant_time_s']:.0f}s" for r in report["restarts"]),
+        f"fine motion took the arm from a silent owner "
+        f"{len(report['fine_motion_takeovers_plant_s'])} times" + "".join(
+            f" @{t:.0f}s" for t in report["fine_motion_takeovers_plant_s"]),
         f"tasks {report['tasks']}: not hit by a restart {report['tasks_not_hit']}, succeeded "
         f"{report['tasks_not_hit_succeeded']} ({100 * report['success_rate_not_hit']:.2f} %)",
         f"tasks hit by a restart {len(report['tasks_hit_by_restart'])}: " + ", ".join(
