@@ -239,13 +239,15 @@ def _events(h, event):
     return [s for s in h.fine if s.get("event") == event]
 
 
-@pytest.mark.parametrize("stream", ["advancing", "resent"])
+@pytest.mark.parametrize("stream", ["advancing", "resent", "answered_with_nan"])
 def test_an_owner_gone_silent_fine_motion_takes_the_arm(owner_side, stream):
     """A SIGKILLed cell_controller left nobody commanding the arm until its successor was up
     (seconds), and, for a target that is not sent again, for good. While states keep coming
     (a real-time plant's new ones, or a lockstep plant's resend) and no command answers them
     for takeover_timeout_s, fine motion takes the arm, holds where it is, and gives it back
-    on a release request as after any hold."""
+    on a release request as after any hold. A command the plant drops (non-finite) is no
+    answer."""
+    import math
     import time
 
     h, node = owner_side
@@ -254,16 +256,22 @@ def test_an_owner_gone_silent_fine_motion_takes_the_arm(owner_side, stream):
     silent_from = time.monotonic()
     k = 11
     while not node.active and time.monotonic() - silent_from < 3.0:
-        stamp_ns = (k if stream == "advancing" else 11) * 10_000_000
+        stamp_ns = (11 if stream == "resent" else k) * 10_000_000
         h.send_state(stamp_ns, [JOINT], [0.7], [0.0])
+        if stream == "answered_with_nan":
+            h.command_pub.publish(h.rc.effort_command([math.nan], stamp_ns))
         h.spin_for(0.05)
         k += 1
     took_after_s = time.monotonic() - silent_from
     assert node.active and 0.3 <= took_after_s < 1.5, took_after_s
     assert h.spin_until(lambda: len(_events(h, "took_over")) == 1)
-    assert h.spin_until(lambda: len(h.commands) == 11)
-    newest_ns = (k - 1 if stream == "advancing" else 11) * 10_000_000
-    assert h.answered[-1] == newest_ns                   # the newest state, at once
+
+    def fine_answers():
+        return [stamp for stamp, effort in zip(h.answered, h.commands)
+                if math.isfinite(effort[0])][10:]
+    assert h.spin_until(lambda: len(fine_answers()) == 1)
+    newest_ns = (11 if stream == "resent" else k - 1) * 10_000_000
+    assert fine_answers() == [newest_ns]                 # the newest state, at once
     assert node.target == (0.7, 0.0)                     # held where the arm is
     _release(h, newest_ns)                               # a successor asks for it back
     assert h.spin_until(lambda: any(m.header.frame_id == "cell_controller"

@@ -430,8 +430,12 @@ class FineMotionNode(Node):
             self._control(stamp_ns, payload)
 
     def _on_command(self, msg: Float64MultiArray, info=None):
-        # A stamp beyond the newest state seen here (a bogus one, or a command that overtook
-        # its state) answers that newest state only: one bad stamp must not blind the watch.
+        # Only what the plant would apply answers a state (it drops the wrong size and the
+        # non-finite). A stamp beyond the newest state seen here (a bogus one, or a command
+        # that overtook its state) answers that newest state only: one bad stamp must not
+        # blind the watch.
+        if len(msg.data) != len(self._zero) or not all(map(math.isfinite, msg.data)):
+            return
         answers_ns = rc.answered_stamp_ns(msg)
         self.answers.command(None if answers_ns is None
                              else min(answers_ns, self.answers.newest_state_ns))
