@@ -35,9 +35,8 @@ claims the plant too makes it give way (``yielded``): never two controllers for 
 Status (JSON on ``fine_motion/status``): ``stamp_ns``, ``active``, ``target``, ``released``,
 ``event`` (``control``, ``released``, ``bad_state``, ``target_clamped``, ``target_refused``,
 ``state_lost``, ``state_restored``, ``yielded``, ``took_over``, ``clock_restarted``,
-``fault``), ``level``,
-``message``; a ``control`` status also has ``position_error``, ``velocity_error``, ``settled``
-and ``effort``.
+``fault``), ``level``, ``message``; a ``control`` status also has ``position_error``,
+``velocity_error``, ``settled`` and ``effort``.
 """
 
 from __future__ import annotations
