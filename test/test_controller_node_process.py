@@ -39,6 +39,18 @@ def loopback_context():
             os.environ[key] = value
 
 
+def _reap(child, spinner, nodes) -> str:
+    """Kill the child if it still runs, stop spinning, destroy ``nodes``; the child's output."""
+    if child.poll() is None:
+        child.kill()
+        child.wait()
+    output = child.stdout.read()
+    spinner.shutdown()
+    for node in nodes:
+        node.destroy_node()
+    return output
+
+
 @pytest.mark.parametrize("executor", ["events", "single_threaded"])
 def test_sigterm_mid_task_hands_fine_motion_a_hold_and_ends_every_status(
         loopback_context, default_tables, executor):
@@ -96,12 +108,7 @@ def test_sigterm_mid_task_hands_fine_motion_a_hold_and_ends_every_status(
                           and handoffs, 20)
         assert child.wait(timeout=20) == 0
     finally:
-        if child.poll() is None:
-            child.kill()
-            child.wait()
-        output = child.stdout.read()
-        spinner.shutdown()
-        probe.destroy_node()
+        output = _reap(child, spinner, [probe])
     final = [s for s in statuses if s["target_id"] == "cli"][-1]
     assert final["event"] == "shutdown" and final["phase"] == "stopped", output
     hold = [h for h in handoffs if h.header.frame_id == "fine_motion"][-1]
@@ -172,13 +179,7 @@ def test_a_sigkilled_owner_leaves_the_arm_to_fine_motion(loopback_context, defau
         took_after_s = time.monotonic() - killed_at
         spin_until(lambda: False, 1.0)                  # a second of holding
     finally:
-        if child.poll() is None:
-            child.kill()
-            child.wait()
-        output = child.stdout.read()
-        spinner.shutdown()
-        for node in (plant, fine, probe):
-            node.destroy_node()
+        output = _reap(child, spinner, [plant, fine, probe])
     assert statuses[-1]["phase"] == "moving", output    # it died with the arm
     took = [s for s in fine_statuses if s["event"] == "took_over"]
     assert len(took) == 1 and took_after_s < 3.0, (took, took_after_s)
