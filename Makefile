@@ -4,6 +4,9 @@ VENV   ?= .venv
 PY      = $(VENV)/bin/python
 OUT    ?= build/demo
 PYTEST_ARGS ?=
+# The suite on both cores (pytest-xdist; each worker has its own ROS domains): TEST_WORKERS=0
+# runs it in one process.
+TEST_WORKERS ?= 2
 
 .PHONY: venv demo test test-quick compile paper benchmark lock clean
 
@@ -21,10 +24,10 @@ demo: venv
 	bash scripts/run_demo $(OUT)
 
 test: venv
-	bash scripts/run_tests $(PYTEST_ARGS)
+	bash scripts/run_tests -n $(TEST_WORKERS) --dist worksteal $(PYTEST_ARGS)
 
 test-quick: venv
-	bash scripts/run_tests -m "not slow" $(PYTEST_ARGS)
+	bash scripts/run_tests -n $(TEST_WORKERS) --dist worksteal -m "not slow" $(PYTEST_ARGS)
 
 compile: venv
 	$(VENV)/bin/compile_tables --config config/pendulum.yaml --out-dir $(OUT)/tables

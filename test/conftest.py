@@ -137,8 +137,14 @@ _DOMAINS = itertools.count()
 
 
 def unique_domain_id() -> str:
-    """A domain id unique to this test in this run (0–232 is valid; 100–199 used here)."""
-    return str(100 + (os.getpid() * 7 + next(_DOMAINS)) % 100)
+    """A domain id unique to this test in this run (0–232 is valid; 100–199 used here).
+
+    Under pytest-xdist (``make test`` runs ``-n 2``) each worker draws from its own share of
+    the range, so two tests running at once never meet on one domain."""
+    workers = max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
+    worker = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0)
+    share = 100 // workers
+    return str(100 + worker * share + (os.getpid() * 7 + next(_DOMAINS)) % share)
 
 
 def ros_process_env(**extra) -> dict:

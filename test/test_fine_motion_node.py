@@ -138,6 +138,8 @@ def test_parameters_are_honoured_or_refused_with_a_reason(harness, ros_context,
     node = _fine(harness, ros_context, path)
     _state(harness, node, 10_000_000, [0.5], [0.0])
     _state(harness, node, 20_000_000, [0.4], [0.0])
+    # Taken is not yet answered: under load the command to 0.4 can lag the state's receipt.
+    assert harness.spin_until(lambda: len(harness.commands) == 2)
     before = harness.commands[-1][0]
     kp_default = node.get_parameter("kp").value[0]
     assert node.set_parameters([Parameter("kp", value=[10.0])])[0].successful

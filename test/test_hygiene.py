@@ -67,3 +67,21 @@ def test_commands_leave_the_checkout_clean(tmp_path):
     assert after - before == set(), f"the commands left {sorted(after - before)}"
     if not before:
         assert after == set()
+
+
+@pytest.mark.parametrize("workers", [1, 2, 3])
+def test_parallel_workers_draw_domain_ids_from_disjoint_shares(workers, monkeypatch):
+    """Under pytest-xdist two tests run at once: each worker's ROS domain ids lie in its own
+    share of 100–199, so loopback discovery never joins two tests' nodes."""
+    from conftest import unique_domain_id
+
+    seen = []
+    for worker in range(workers):
+        monkeypatch.setenv("PYTEST_XDIST_WORKER_COUNT", str(workers))
+        monkeypatch.setenv("PYTEST_XDIST_WORKER", f"gw{worker}")
+        seen.append({int(unique_domain_id()) for _ in range(120)})
+    share = 100 // workers
+    for worker, ids in enumerate(seen):
+        assert min(ids) >= 100 + worker * share and max(ids) < 100 + (worker + 1) * share
+        assert len(ids) == share              # every id of the share, before any repeats
+    assert all(a.isdisjoint(b) for i, a in enumerate(seen) for b in seen[i + 1:])
