@@ -82,6 +82,7 @@ def test_two_joints_compile_into_a_4d_swath_with_every_move(two_joint_tables):
 def test_two_joints_settle_near_the_ocp_optimum_in_the_core_loop(two_joint_tables):
     """Against an independent reference: T* of each move from the CasADi OCP (velocity
     limits included), the closed loop on the model (RK4, 10 ms hold)."""
+    from cell_controller.offline.analysis import continuous_optima
     from cell_controller.offline.closed_loop import LoopSettings
     from cell_controller.offline.puma_benchmark import (moves_of, optimal_times,
                                                          puma_peer_runs)
@@ -90,8 +91,13 @@ def test_two_joints_settle_near_the_ocp_optimum_in_the_core_loop(two_joint_table
     _, tables, tasks, nodes = two_joint_tables
     model = tables.model
     moves = moves_of(load_arm_tasks(tasks, model.position_limits_rad))
-    solved = optimal_times(model, moves, with_switches=True)
+    solved = optimal_times(model, moves, with_switches=True)     # on a process pool
     assert all(t is not None for t, _ in solved)
+    # The pool's answers are the in-process ones, in the moves' order.
+    alone = continuous_optima(model, [(m.start_state[:2], m.target_state[:2]) for m in moves],
+                              with_switches=True, workers=0)
+    assert [t for t, _ in alone] == [t for t, _ in solved]
+    assert [w.tolist() for _, w in alone] == [w.tolist() for _, w in solved]
     run, = puma_peer_runs(tables, moves, [t for t, _ in solved], [w for _, w in solved],
                           {"model": model}, LoopSettings(window_s=1.5), peers=(),
                           nodes_file=nodes)[:1]

@@ -251,21 +251,55 @@ class RunReport:
         return dataclasses.asdict(self)
 
 
-def _optimum_at_start(model, run, start_s, q_ref):
-    """(start state, T*, the optimum's switches per joint) for a task whose target took
-    effect at ``start_s``: the continuous rest-to-rest minimum time from the position there
-    to ``q_ref``, by an independent solver (:func:`continuous_optimum`); T* None without a
-    model or one that no solver covers."""
-    if start_s is None or run.time_s.size == 0:
-        return None, None, None
-    k = min(int(np.searchsorted(run.time_s, start_s - 1e-9)), run.time_s.size - 1)
-    start_state = run.position[k].tolist() + run.velocity[k].tolist()
-    if model is None:
-        return start_state, None, None
-    optimum, switches = continuous_optimum(model, run.position[k], q_ref, with_switches=True)
-    if not (optimum and optimum > 0):
-        return start_state, None, None
-    return start_state, optimum, switches.tolist()
+def _optima_at_starts(model, run, requests) -> list:
+    """[(start state, T*, the optimum's switches per joint)] for each (start_s, q_ref) of
+    ``requests``: a task whose target took effect at ``start_s``, the continuous rest-to-rest
+    minimum time from the position there to ``q_ref``, by an independent solver
+    (:func:`continuous_optima`); T* None without a model or one that no solver covers."""
+    starts = []
+    for start_s, _ in requests:
+        if start_s is None or run.time_s.size == 0:
+            starts.append(None)
+            continue
+        k = min(int(np.searchsorted(run.time_s, start_s - 1e-9)), run.time_s.size - 1)
+        starts.append(k)
+    solve = [i for i, k in enumerate(starts) if k is not None and model is not None]
+    solved = dict(zip(solve, continuous_optima(
+        model, [(run.position[starts[i]], requests[i][1]) for i in solve], with_switches=True)))
+    out = []
+    for i, k in enumerate(starts):
+        if k is None:
+            out.append((None, None, None))
+            continue
+        start_state = run.position[k].tolist() + run.velocity[k].tolist()
+        optimum, switches = solved.get(i, (None, None))
+        if not (optimum and optimum > 0):
+            out.append((start_state, None, None))
+        else:
+            out.append((start_state, optimum, switches.tolist()))
+    return out
+
+
+def _optima_chunk(job, start, stop) -> list:
+    model, with_switches, pairs = job
+    return [continuous_optimum(model, a, b, with_switches=with_switches)
+            for a, b in pairs[start:stop]]
+
+
+def continuous_optima(model, pairs, *, with_switches: bool = False, workers=None) -> list:
+    """:func:`continuous_optimum` for each (start_rad, target_rad) of ``pairs``, in order.
+
+    An arm's OCPs (about 10 s each on the PUMA, six warm starts) are independent: they are
+    solved one a chunk on a local process pool of ``workers`` processes
+    (:func:`cell_tables.pipeline.executor.run_chunks`; default every core, 0 in this
+    process). The one-joint quadrature is instant and runs here."""
+    from cell_tables.pipeline.executor import run_chunks
+
+    pairs = [(np.asarray(a, float), np.asarray(b, float)) for a, b in pairs]
+    in_process = len(pairs) <= 1 or getattr(model, "n_joints", 1) == 1
+    return [result for chunk in run_chunks(
+        _optima_chunk, (model, with_switches, pairs), [(k, k + 1) for k in range(len(pairs))],
+        workers=0 if in_process else workers, progress=False, label="T*") for result in chunk]
 
 
 def continuous_optimum(model, start_rad, target_rad, *, with_switches: bool = False):
@@ -348,6 +382,8 @@ def analyse(run: RunData, effort_limits, *, settle_position_tol_rad=0.03,
         tid = status.get("target_id")
         if tid in target_of and status.get("target_started_ns") is not None:
             starts.setdefault(tid, status["target_started_ns"] * 1e-9)
+    optima = _optima_at_starts(model, run, [(starts.get(tid), target_of[tid][1])
+                                            for tid in target_ids])
     tasks = []
     for k, tid in enumerate(target_ids):
         mine = [s for s in run.statuses if s.get("target_id") == tid]
@@ -385,7 +421,7 @@ def analyse(run: RunData, effort_limits, *, settle_position_tol_rad=0.03,
         peak = (np.abs(run.applied_effort[window]).max(axis=0).tolist() if window.any()
                 else [0.0] * len(limits))
         arrival_time = None if arrival is None or start is None else arrival - start
-        start_state, optimum, switches = _optimum_at_start(model, run, start, q_ref)
+        start_state, optimum, switches = optima[k]
         changes = None
         if start is not None and handed is not None:
             # The effort stamped at a state was applied over the period before it.

@@ -82,11 +82,11 @@ def optimal_times(model, moves, *, with_switches: bool = False) -> list:
     """T* (s) per move: the minimum-time OCP (torque and joint limits), None if it fails
     (:func:`cell_controller.offline.analysis.continuous_optimum`, as the run analysis);
     ``with_switches``: (T*, the optimum's sign changes per joint) per move."""
-    from cell_controller.offline.analysis import continuous_optimum
+    from cell_controller.offline.analysis import continuous_optima
 
     n = model.n_joints
-    return [continuous_optimum(model, m.start_state[:n], m.target_state[:n],
-                               with_switches=with_switches) for m in moves]
+    return continuous_optima(model, [(m.start_state[:n], m.target_state[:n]) for m in moves],
+                             with_switches=with_switches)
 
 
 def _summaries(outcomes, optimum_s):
