@@ -46,3 +46,49 @@ def test_a_wrong_state_is_refused():
     step = puma_model().small_batch_model().period_integrator(0.01, 0.001)
     with pytest.raises(DimensionError, match=r"expected \(6,\)"):
         step(np.zeros(4), np.zeros(3))
+
+
+_KERNEL_PROBE = """
+import json, sys
+import numpy as np
+from cell_tables import closed_form
+from cell_tables.models import model_from_file
+model = model_from_file("pendulum.yaml").small_batch_model()
+step = model.period_integrator(0.01, 0.001)
+out = step(np.array([0.4, -1.0]), np.array([7.5])).tolist()
+mass = model.closed_form.mass_matrix(np.linspace(-3, 3, 1000)[:, None], numba=True)
+stats = [k.stats for k in closed_form._NUMBA_KERNELS.values()]
+print(json.dumps({"out": out, "mass": float(mass.sum()),
+                  "hits": sum(sum(s.cache_hits.values()) for s in stats),
+                  "misses": sum(sum(s.cache_misses.values()) for s in stats)}))
+"""
+
+
+@pytest.mark.slow
+def test_generated_kernels_are_kept_on_disk_and_reloaded_unchanged(tmp_path):
+    """A process compiles the generated kernels once and keeps them in the kernel cache; the
+    next one loads numba's machine code from there (cache hits, no compile), and both give
+    the results of kernels compiled with no cache at all, to the bit."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from conftest import REPO
+
+    def probe(cache):
+        env = dict(os.environ, CELL_MAPPING_KERNEL_CACHE=str(cache), PYTHONPATH=str(REPO))
+        run = subprocess.run([sys.executable, "-c", _KERNEL_PROBE], env=env, cwd=tmp_path,
+                             capture_output=True, text=True, timeout=300)
+        assert run.returncode == 0, run.stderr[-3000:]
+        return json.loads(run.stdout.strip().splitlines()[-1])
+
+    first, second = probe(tmp_path / "kernels"), probe(tmp_path / "kernels")
+    alone = probe("off")
+    assert first["misses"] >= 2 and first["hits"] == 0          # compiled, then stored
+    assert second["hits"] >= 2 and second["misses"] == 0         # loaded, not compiled
+    assert alone["hits"] == 0                                    # no cache: plain JIT
+    assert first["out"] == second["out"] == alone["out"]
+    assert first["mass"] == second["mass"] == alone["mass"]
+    stored = sorted(p.name for p in (tmp_path / "kernels").glob("*.py"))
+    assert len(stored) == 2 and all(n.startswith(("period_rk4_1_", "mass_1")) for n in stored)
