@@ -33,8 +33,10 @@ states against the numpy path). Two rearrangements, neither of which changes a v
 
 Each kernel is compiled once per closed-form source and process (:data:`_KERNELS`), when a
 controller that needs it is built (:meth:`FusedKernels.compile`; a few seconds each). numba's
-on-disk cache is not used: the dynamics are generated source (``exec``), which it can
-neither locate nor key by content.
+on-disk cache is not used here yet: these kernels are closures over the generated source
+(``exec``), which it can neither locate nor key by content. The closed form's own kernels
+are kept on disk (:func:`cell_tables.closed_form.kernel_cache_dir`: a content-named module
+file); the same would take these kernels written out as one such module per closed form.
 """
 
 from __future__ import annotations
