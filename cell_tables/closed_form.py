@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ClosedFormError, DimensionError, readonly
+from .resources import user_cache_dir
 
 _log = logging.getLogger(__name__)
 
@@ -347,9 +348,7 @@ def kernel_cache_dir() -> Path | None:
     setting = os.environ.get(KERNEL_CACHE_ENV, "")
     if setting.lower() == "off":
         return None
-    folder = Path(setting) if setting else (
-        Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-        / "cell_mapping_control" / "kernels")
+    folder = Path(setting) if setting else user_cache_dir("kernels")
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -11,6 +11,13 @@ PACKAGE = "cell_mapping_control"
 _CHECKOUT_CONFIG = Path(__file__).resolve().parent.parent / "config"
 
 
+def user_cache_dir(kind: str) -> Path:
+    """``$XDG_CACHE_HOME/cell_mapping_control/<kind>`` (``~/.cache`` without it): where the
+    package keeps what it builds for this machine (the C runtime's libraries, numba kernels);
+    not created here."""
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / PACKAGE / kind
+
+
 def config_dir() -> Path:
     """The ``config/`` folder: the checkout's, else the install space's share folder."""
     if (_CHECKOUT_CONFIG / "nodes.yaml").is_file():

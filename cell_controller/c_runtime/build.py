@@ -17,6 +17,7 @@ import tempfile
 from pathlib import Path
 
 from cell_tables.errors import CellMappingError
+from cell_tables.resources import user_cache_dir
 
 from . import BATCH_FILE, runtime_source_dir
 
@@ -70,8 +71,7 @@ def _sources_digest() -> str:
 
 def default_cache_dir() -> Path:
     """``$XDG_CACHE_HOME/cell_mapping_control/c_runtime`` (``~/.cache`` by default)."""
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "cell_mapping_control" / "c_runtime"
+    return user_cache_dir("c_runtime")
 
 
 def build_shared_library(tables, checksum: str, cache_dir=None) -> tuple:
