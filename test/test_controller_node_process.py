@@ -177,7 +177,9 @@ def test_a_sigkilled_owner_leaves_the_arm_to_fine_motion(loopback_context, defau
         assert not fine.active
         assert spin_until(lambda: fine.active, 10)
         took_after_s = time.monotonic() - killed_at
+        states_at_take = plant.states_published
         spin_until(lambda: False, 1.0)                  # a second of holding
+        states_held = plant.states_published - states_at_take
     finally:
         output = _reap(child, spinner, [plant, fine, probe])
     assert statuses[-1]["phase"] == "moving", output    # it died with the arm
@@ -187,5 +189,8 @@ def test_a_sigkilled_owner_leaves_the_arm_to_fine_motion(loopback_context, defau
     waited_s = float(re.search(r"for ([0-9.]+) s", took[0]["message"]).group(1))
     assert waited_s >= 0.3, took
     holding = [effort for t, effort in commands if t > killed_at + took_after_s]
-    assert len(holding) >= 50                           # every period of the last second
+    # Every state of that second answered (one may be in flight at either end). Counted
+    # against the states the plant published, not the clock: under load (the suite's other
+    # worker busy) one executor spinning plant, fine motion and probe publishes fewer.
+    assert states_held >= 10 and len(holding) >= states_held - 2, (len(holding), states_held)
     assert all(abs(e) <= 15.0 for effort in holding for e in effort)
