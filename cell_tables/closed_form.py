@@ -363,17 +363,22 @@ def _load_generated(text_of, stem: str) -> dict:
     by its content's hash there, so numba can locate it and key its machine code by it (an
     ``exec``'d text it can do neither); without one, the text is ``exec``'d uncached."""
     folder = kernel_cache_dir()
-    if folder is None:
+    text = text_of(True)
+    name = f"{stem}_{hashlib.sha256(text.encode()).hexdigest()[:24]}"
+    path = None if folder is None else folder / f"{name}.py"
+    if path is not None and not path.is_file():
+        partial = folder / f"{name}.{os.getpid()}.tmp"
+        try:
+            partial.write_text(text)
+            os.replace(partial, path)   # atomic: a concurrent process sees all of it or none
+        except OSError as exc:          # a full disk, say: a cache is never a reason to fail
+            _log.info("kernel cache not written (%s): compiling in this process", exc)
+            partial.unlink(missing_ok=True)
+            path = None
+    if path is None:
         namespace = {}
         exec(compile(text_of(False), f"<generated {stem}>", "exec"), namespace)  # noqa: S102
         return namespace
-    text = text_of(True)
-    name = f"{stem}_{hashlib.sha256(text.encode()).hexdigest()[:24]}"
-    path = folder / f"{name}.py"
-    if not path.is_file():
-        partial = folder / f"{name}.{os.getpid()}.tmp"
-        partial.write_text(text)
-        os.replace(partial, path)       # atomic: a concurrent process sees all of it or none
     module_name = f"cell_mapping_kernel_{name}"
     if module_name not in sys.modules:
         spec = importlib.util.spec_from_file_location(module_name, path)

@@ -92,3 +92,20 @@ def test_generated_kernels_are_kept_on_disk_and_reloaded_unchanged(tmp_path):
     assert first["mass"] == second["mass"] == alone["mass"]
     stored = sorted(p.name for p in (tmp_path / "kernels").glob("*.py"))
     assert len(stored) == 2 and all(n.startswith(("period_rk4_1_", "mass_1")) for n in stored)
+
+
+def test_a_kernel_cache_that_cannot_be_written_falls_back_to_compiling(tmp_path, monkeypatch):
+    """A full disk (say) under the kernel cache: the kernel is compiled in this process
+    instead, and nothing is left behind."""
+    from cell_tables import closed_form
+
+    def refuse(self, *args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setenv(closed_form.KERNEL_CACHE_ENV, str(tmp_path))
+    monkeypatch.setattr(closed_form.Path, "write_text", refuse)
+    namespace = closed_form._load_generated(
+        lambda cache: f"import numba\n_CACHE = {cache}\n\n\n@numba.njit(cache=_CACHE)\n"
+                      f"def twice(x):\n    return 2.0 * x\n", "probe")
+    assert namespace["twice"](1.5) == 3.0
+    assert list(tmp_path.iterdir()) == []
