@@ -28,6 +28,12 @@ from ..models import rk4_step
 
 _log = logging.getLogger(__name__)
 
+#: The NLP as CasADi calls IPOPT with. Not expanded into one SX graph: the intervals stay one
+#: mapped SX function whose derivatives CasADi builds once, instead of a Hessian over every
+#: interval's copy of the closed form. The same optima (T* to 1e-15 on the long set) at half
+#: the compile's OCP time: the expanded graph took ~4.6 s to build per NLP (2026-12-24).
+_NLP_OPTIONS = {"expand": False, "print_time": False}
+
 #: Default IPOPT settings: quiet, tight, bounded effort.
 _IPOPT = {"print_level": 0, "tol": 1e-9, "acceptable_tol": 1e-7, "max_iter": 3000,
           "sb": "yes"}
@@ -366,7 +372,7 @@ def solve_min_time(model, start_rad, target_rad, *, n_intervals=40, substeps=2,
     opti.subject_to(opti.bounded(-np.tile(limits[:, None], n), U, np.tile(limits[:, None], n)))
     _bound_states(opti, X, lo, hi, velocity_limits, n)
     opti.subject_to(T >= 0.5 * lower_bound)
-    opti.solver("ipopt", {"expand": True, "print_time": False},
+    opti.solver("ipopt", _NLP_OPTIONS,
                 {**_IPOPT, **(ipopt_options or {})})
 
     # Every start reuses the one NLP (CasADi builds IPOPT's problem once: most of a single
@@ -539,7 +545,7 @@ def solve_bang_bang_seed(model, solution: MinTimeSolution, interval_s: float, *,
     opti.set_initial(X, states.T)
     opti.set_initial(U, (0.9 * np.sign(solution.efforts[index]) * limits).T
                      if objective == "bang_bang" else solution.efforts[index].T)
-    opti.solver("ipopt", {"expand": True, "print_time": False},
+    opti.solver("ipopt", _NLP_OPTIONS,
                 {**_IPOPT, **(ipopt_options or {})})
     try:
         result = opti.solve()
