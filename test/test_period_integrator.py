@@ -104,8 +104,8 @@ def test_a_kernel_cache_that_cannot_be_written_falls_back_to_compiling(tmp_path,
 
     monkeypatch.setenv(closed_form.KERNEL_CACHE_ENV, str(tmp_path))
     monkeypatch.setattr(closed_form.Path, "write_text", refuse)
-    namespace = closed_form._load_generated(
-        lambda cache: f"import numba\n_CACHE = {cache}\n\n\n@numba.njit(cache=_CACHE)\n"
-                      f"def twice(x):\n    return 2.0 * x\n", "probe")
+    namespace = closed_form.load_generated(
+        "probe", "import numba\n",
+        "@numba.njit(cache=_CACHE)\ndef twice(x):\n    return 2.0 * x\n")
     assert namespace["twice"](1.5) == 3.0
     assert list(tmp_path.iterdir()) == []

@@ -212,3 +212,52 @@ def test_without_a_fused_kernel_it_keeps_the_numpy_path_and_fused_pickles(arm):
     state = TARGET + np.array([0.1, -0.1, 0.05, 1.0, -1.0, 0.5])
     assert copy.fused
     np.testing.assert_array_equal(copy.effort(state, TARGET), fused.effort(state, TARGET))
+
+
+
+_KERNEL_PROBE = """
+import json, sys
+sys.path.insert(0, sys.argv[1])
+from conftest import puma_model
+from test_rollout_servo import BOX, TARGET, _equality_states
+from cell_controller.core.rollout_servo import RolloutServoController, RolloutServoGains
+fused = RolloutServoController(puma_model(), RolloutServoGains(**BOX))
+efforts, index = fused.decisions(_equality_states(16, 60), TARGET)
+kernels = (fused._kernels.decide_many,)   # the one kernel a decision runs
+print(json.dumps({"efforts": efforts.tolist(), "index": index.tolist(),
+                  "hits": sum(sum(k.stats.cache_hits.values()) for k in kernels),
+                  "misses": sum(sum(k.stats.cache_misses.values()) for k in kernels)}))
+"""
+
+
+@pytest.mark.slow
+def test_fused_kernels_are_kept_on_disk_and_reloaded_unchanged(tmp_path, fused_and_numpy):
+    """The fused kernels go through the kernel cache as the closed form's own do: a first
+    process compiles and stores them (cache misses), the next loads their machine code
+    (hits, no compile), and both decide as the numpy path does."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from conftest import REPO
+
+    cache = tmp_path / "kernels"
+
+    def probe():
+        env = dict(os.environ, CELL_MAPPING_KERNEL_CACHE=str(cache), PYTHONPATH=str(REPO))
+        run = subprocess.run([sys.executable, "-c", _KERNEL_PROBE, str(REPO / "test")],
+                             env=env, cwd=tmp_path, capture_output=True, text=True,
+                             timeout=300)
+        assert run.returncode == 0, run.stderr[-3000:]
+        return json.loads(run.stdout.strip().splitlines()[-1])
+
+    first, second = probe(), probe()
+    assert first["misses"] == 1 and first["hits"] == 0           # compiled, then stored
+    assert second["hits"] == 1 and second["misses"] == 0          # loaded, not compiled
+    assert first["efforts"] == second["efforts"] and first["index"] == second["index"]
+    assert len(list(cache.glob("fused_servo_*.py"))) == 1
+    # Oracle: the numpy path, in this process.
+    expected, expected_index = fused_and_numpy[1].decisions(_equality_states(16, 60), TARGET)
+    np.testing.assert_array_equal(second["index"], expected_index)
+    np.testing.assert_allclose(second["efforts"], expected, rtol=0.0, atol=1e-9)
