@@ -2,6 +2,7 @@
 
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,12 @@ DEFAULT_CONFIG = REPO / "config" / "pendulum.yaml"
 os.environ.pop("ROS_LOCALHOST_ONLY", None)
 if os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") not in ("LOCALHOST", "OFF"):
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+
+# Hypothesis keeps its example database and constants cache in ./.hypothesis by default: the
+# suite would write into the checkout (test_hygiene). One folder per user in the temporary
+# directory instead, shared by the xdist workers and kept between runs, as the default is.
+os.environ.setdefault("HYPOTHESIS_STORAGE_DIRECTORY", str(
+    Path(tempfile.gettempdir()) / f"cell_mapping_control-hypothesis-{os.getuid()}"))
 
 
 @pytest.fixture(scope="session")

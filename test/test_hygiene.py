@@ -21,10 +21,10 @@ def _git_status():
     run = subprocess.run(["git", "status", "--porcelain", "--ignored", "--untracked-files=all"],
                          cwd=REPO, capture_output=True, text=True, timeout=60)
     assert run.returncode == 0, run.stderr
-    # Bytecode caches are Python's, not the commands' output; .hypothesis/ is the test
-    # framework's, written by another xdist worker's property tests while these commands run.
+    # Bytecode caches are Python's, not the commands' output. (Hypothesis, run by another
+    # xdist worker meanwhile, writes outside the checkout: conftest.)
     return {line for line in run.stdout.splitlines()
-            if "__pycache__" not in line and not line[3:].startswith((".venv", ".hypothesis/"))}
+            if "__pycache__" not in line and not line[3:].startswith(".venv")}
 
 
 def _in_git_checkout():
