@@ -335,8 +335,18 @@ def test_status_and_diagnostics_carry_the_same_closed_set_of_events(harness, ros
     harness.probe.create_subscription(DiagnosticArray, rc.DIAGNOSTICS, diagnostics.append,
                                       rc.STREAM_QOS)
     _take_over(harness, ros_context, path)
-    harness.send_state(30_000_000, J, [-0.59], [0.1])
-    assert harness.spin_until(lambda: len(harness.statuses) >= 4 and len(diagnostics) >= 4)
+    # Twenty decisions as fast as the probe can send states: a status each, and diagnostics
+    # as diagnostic_updater sends them, at 1 Hz and on a change of level, not one per status.
+    for k in range(20):
+        sent = len(harness.statuses)
+        harness.send_state(30_000_000 + 10_000_000 * k, J, [-0.59 + 0.002 * k], [0.1])
+        assert harness.spin_until(lambda: len(harness.statuses) > sent)
+    assert all(s["level"] == "ok" for s in harness.statuses)
+    assert 1 <= len(diagnostics) < len(harness.statuses) - 10, (len(diagnostics),
+                                                               len(harness.statuses))
+    # The next once-a-second array carries the latest status.
+    seen = len(diagnostics)
+    assert harness.spin_until(lambda: len(diagnostics) > seen, timeout_s=3.0)
     events = {e.value for e in StatusEvent}
     assert {s["event"] for s in harness.statuses} <= events
     last = diagnostics[-1].status[0]

@@ -18,9 +18,11 @@ yield on ``fine_motion/release`` (``header.stamp``: the target's activation time
 every newer target and every ``release_retry_s`` until fine motion answers; fine motion hands
 over at the first state from then on. Every hold handed to fine motion lies in the swath.
 
-Status: JSON on ``cell_controller/status`` (events: the closed set
-:class:`~cell_controller.core.supervisor.StatusEvent`), and the same fields as
-``diagnostic_msgs`` key-values on ``diagnostics`` for ``ros2 topic echo`` and standard tools.
+Status: JSON on ``cell_controller/status``, one per decision and event (the closed set
+:class:`~cell_controller.core.supervisor.StatusEvent`), and the latest one's fields as
+``diagnostic_msgs`` key-values on ``diagnostics`` for ``ros2 topic echo`` and standard tools,
+as ``diagnostic_updater`` sends them: once a second, and at once when the level changes (an
+error, a warning, the return to OK).
 """
 
 from __future__ import annotations
@@ -138,6 +140,7 @@ class CellControllerNode(Node):
         self.status_pub = self.create_publisher(String, rc.CONTROLLER_STATUS, rc.EVENT_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, rc.DIAGNOSTICS,
                                               rc.deep_history(rc.STREAM_QOS))
+        self._diagnosed_level = None          # the level of the last diagnostics sent
         self.handoff_pub = self.create_publisher(JointState, rc.HANDOFF, rc.EVENT_QOS)
         self.release_pub = self.create_publisher(Header, rc.RELEASE_REQUEST, rc.EVENT_QOS)
         self.create_subscription(JointState, rc.JOINT_STATES, self._on_state, rc.STREAM_QOS)
@@ -212,7 +215,10 @@ class CellControllerNode(Node):
 
     def _publish_status(self, payload):
         self.status_pub.publish(rc.json_message(payload))
-        self._publish_diagnostics(payload)
+        # Not at the controller's rate: an array of some thirty key-values per decision cost
+        # about 15 % of the PUMA lockstep's CPU (2026-12-24), and /diagnostics is read at 1 Hz.
+        if payload["level"] != self._diagnosed_level:
+            self._publish_diagnostics(payload)
         # One call site per severity: rclpy refuses a severity change at one call site.
         level = payload["level"]
         if level == "error":
@@ -233,6 +239,7 @@ class CellControllerNode(Node):
             values=[KeyValue(key=k, value=_text(s.get(k))) for k in STATUS_KEYS]),
             rc.period_diagnostics(self, self.budget)]
         self.diag_pub.publish(msg)
+        self._diagnosed_level = s["level"]
 
     # ----------------------------------------------------------------- callbacks
     def _guarded(self, call, *args):
