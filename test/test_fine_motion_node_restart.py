@@ -269,9 +269,13 @@ def test_an_owner_gone_silent_fine_motion_takes_the_arm(owner_side, stream):
     def fine_answers():
         return [stamp for stamp, effort in zip(h.answered, h.commands)
                 if math.isfinite(effort[0])][10:]
-    assert h.spin_until(lambda: len(fine_answers()) == 1)
+    assert h.spin_until(lambda: len(fine_answers()) >= 1)
     newest_ns = (11 if stream == "resent" else k - 1) * 10_000_000
-    assert fine_answers() == [newest_ns]                 # the newest state, at once
+    # The newest state it has, at once: the newest sent, or (a loaded machine: the state
+    # before it was still queued when the probe sent it, CI 2026-12-24) the one before, and
+    # the newest then too. Never an older state of the silence.
+    assert fine_answers()[0] >= newest_ns - 10_000_000, (fine_answers(), newest_ns)
+    assert h.spin_until(lambda: newest_ns in fine_answers()), (fine_answers(), newest_ns)
     assert node.target == (0.7, 0.0)                     # held where the arm is
     _release(h, newest_ns)                               # a successor asks for it back
     assert h.spin_until(lambda: any(m.header.frame_id == "cell_controller"
