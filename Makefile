@@ -15,9 +15,7 @@ venv: $(VENV)/.installed
 $(VENV)/.installed: requirements.txt setup.py package.xml
 	@test -x $(PY) || $$(scripts/find_python312) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	@# --no-compile: the bytecode of the ~6000 modules pip would compile up front (over a minute
-	@# here) is written on first import instead, for the few hundred the commands import.
-	$(PY) -m pip install --quiet --no-compile -r requirements.txt
+	$(PY) -m pip install --quiet -r requirements.txt
 	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
 	@touch $(VENV)/COLCON_IGNORE  # its share/*/package.xml are not ours to build
 	@touch $@
