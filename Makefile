@@ -15,7 +15,12 @@ venv: $(VENV)/.installed
 $(VENV)/.installed: requirements.txt setup.py package.xml
 	@test -x $(PY) || $$(scripts/find_python312) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -r requirements.txt
+	@# pip compiles every installed module's bytecode one file after another; compileall does
+	@# it on every core (the venv 122 -> 101 s here, 2026-12-24). Not left to first import:
+	@# under PYTHONDONTWRITEBYTECODE it would never be written, and every process would
+	@# compile its imports from source again (a node's start 1.2 -> 2.6-3.9 s).
+	$(PY) -m pip install --quiet --no-compile -r requirements.txt
+	$(PY) -m compileall -q -j 0 "$$($(PY) -c 'import sysconfig; print(sysconfig.get_path("purelib"))')" > /dev/null
 	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
 	@touch $(VENV)/COLCON_IGNORE  # its share/*/package.xml are not ours to build
 	@touch $@
