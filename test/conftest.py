@@ -120,6 +120,19 @@ def write_puma_compile_config(tmp_path, cells=None, *, without_optional=False, *
     return path
 
 
+def kernel_probe(code, cache, cwd, *args) -> dict:
+    """The last line of ``python -c code *args``, parsed as JSON: a fresh process with the
+    kernel cache at ``cache`` (a folder, or "off") and the checkout on its path."""
+    import json
+    import subprocess
+
+    env = dict(os.environ, CELL_MAPPING_KERNEL_CACHE=str(cache), PYTHONPATH=str(REPO))
+    run = subprocess.run([sys.executable, "-c", code, *map(str, args)], env=env, cwd=cwd,
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-3000:]
+    return json.loads(run.stdout.strip().splitlines()[-1])
+
+
 @pytest.fixture(scope="session")
 def small_puma_tables(tmp_path_factory):
     """(path, tables): sparse PUMA tables of about a thousand 6-D cells around the straight

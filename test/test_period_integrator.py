@@ -69,19 +69,10 @@ def test_generated_kernels_are_kept_on_disk_and_reloaded_unchanged(tmp_path):
     """A process compiles the generated kernels once and keeps them in the kernel cache; the
     next one loads numba's machine code from there (cache hits, no compile), and both give
     the results of kernels compiled with no cache at all, to the bit."""
-    import json
-    import os
-    import subprocess
-    import sys
-
-    from conftest import REPO
+    from conftest import kernel_probe
 
     def probe(cache):
-        env = dict(os.environ, CELL_MAPPING_KERNEL_CACHE=str(cache), PYTHONPATH=str(REPO))
-        run = subprocess.run([sys.executable, "-c", _KERNEL_PROBE], env=env, cwd=tmp_path,
-                             capture_output=True, text=True, timeout=300)
-        assert run.returncode == 0, run.stderr[-3000:]
-        return json.loads(run.stdout.strip().splitlines()[-1])
+        return kernel_probe(_KERNEL_PROBE, cache, tmp_path)
 
     first, second = probe(tmp_path / "kernels"), probe(tmp_path / "kernels")
     alone = probe("off")

@@ -214,7 +214,6 @@ def test_without_a_fused_kernel_it_keeps_the_numpy_path_and_fused_pickles(arm):
     np.testing.assert_array_equal(copy.effort(state, TARGET), fused.effort(state, TARGET))
 
 
-
 _KERNEL_PROBE = """
 import json, sys
 sys.path.insert(0, sys.argv[1])
@@ -235,24 +234,11 @@ def test_fused_kernels_are_kept_on_disk_and_reloaded_unchanged(tmp_path, fused_a
     """The fused kernels go through the kernel cache as the closed form's own do: a first
     process compiles and stores them (cache misses), the next loads their machine code
     (hits, no compile), and both decide as the numpy path does."""
-    import json
-    import os
-    import subprocess
-    import sys
-
-    from conftest import REPO
+    from conftest import REPO, kernel_probe
 
     cache = tmp_path / "kernels"
-
-    def probe():
-        env = dict(os.environ, CELL_MAPPING_KERNEL_CACHE=str(cache), PYTHONPATH=str(REPO))
-        run = subprocess.run([sys.executable, "-c", _KERNEL_PROBE, str(REPO / "test")],
-                             env=env, cwd=tmp_path, capture_output=True, text=True,
-                             timeout=300)
-        assert run.returncode == 0, run.stderr[-3000:]
-        return json.loads(run.stdout.strip().splitlines()[-1])
-
-    first, second = probe(), probe()
+    first, second = (kernel_probe(_KERNEL_PROBE, cache, tmp_path, REPO / "test")
+                     for _ in range(2))
     assert first["misses"] == 1 and first["hits"] == 0           # compiled, then stored
     assert second["hits"] == 1 and second["misses"] == 0          # loaded, not compiled
     assert first["efforts"] == second["efforts"] and first["index"] == second["index"]

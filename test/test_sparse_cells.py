@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from cell_tables import SINK, ConfigError, DimensionError
+from cell_tables import SINK, DimensionError
 from cell_tables.pipeline import SparseCellGrid
 from cell_tables.pipeline.design import (SwathSpec, design_swath, flag_cells, refine_edges,
                                          swath_grid)
@@ -145,34 +145,60 @@ def test_flag_cells_marks_spread_images():
     assert flag_cells(table, best).tolist() == [False, True, False]
 
 
-@pytest.mark.parametrize("seed", range(3))
-def test_nearest_cells_equal_a_brute_force_search(seed):
-    """Nearest centre in the max norm over axes scaled by the swath cells' median side;
-    SINK beyond the bound."""
-    rng = np.random.default_rng(seed)
-    grid = SparseCellGrid.from_edges(*_random_box(rng, 4, 0.3))
+def _nearest_oracle(grid, states, bound=np.inf):
+    """By brute force over every centre: the lowest-id nearest in the scaled max norm, SINK
+    where none is nearer than ``bound``; the nearest distances; how many centres are at it."""
     scale = np.median(grid.widths()[1:], axis=0)
-    centres = grid.centres()[1:] / scale
-    states = rng.uniform(-4, 4, size=(300, 4))
-    distance = np.max(np.abs(states[:, None, :] / scale - centres[None]), axis=-1)
+    distance = np.max(np.abs(states[:, None, :] / scale - grid.centres()[1:] / scale), axis=-1)
+    nearest = distance.min(axis=1)
+    lowest = np.argmax(distance <= nearest[:, None], axis=1) + 1
+    at_nearest = (distance <= nearest[:, None]).sum(axis=1)
+    return np.where(nearest < bound, lowest, SINK), nearest, at_nearest
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("lattice", [False, True], ids=["random_edges", "lattice"])
+def test_nearest_cells_equal_a_brute_force_search(seed, lattice):
+    """Nearest centre in the max norm over axes scaled by the swath cells' median side, the
+    lowest id of equally near ones; SINK beyond the bound (strictly). On a lattice with
+    states on half steps, most states tie (as outside the PUMA's 6-D swath)."""
+    rng = np.random.default_rng(seed)
+    if lattice:
+        edges = [np.arange(0.0, 7.0) * (axis + 1) for axis in range(5)]
+        grid = SparseCellGrid.from_edges(edges, rng.random((6,) * 5) < 0.2)
+        states = rng.integers(-2, 15, size=(300, 5)) * 0.5 * np.arange(1, 6)
+    else:
+        grid = SparseCellGrid.from_edges(*_random_box(rng, 4, 0.3))
+        states = rng.uniform(-4, 4, size=(300, 4))
+    lowest, nearest, at_nearest = _nearest_oracle(grid, states)
     found = grid.nearest_cells(states)
-    np.testing.assert_allclose(distance[np.arange(300), found - 1], distance.min(axis=1))
-    # The stated tie rule: of the equally near centres, the lowest id.
-    lowest = np.argmax(distance <= distance.min(axis=1, keepdims=True), axis=1) + 1
     np.testing.assert_array_equal(found, lowest)
-    # "any": one of the nearest, whichever the tree finds first.
-    fast = grid.nearest_cells(states, ties="any")
-    np.testing.assert_allclose(distance[np.arange(300), fast - 1], distance.min(axis=1))
-    with pytest.raises(ConfigError, match="ties"):
-        grid.nearest_cells(states, ties="random")
-    nearest = np.sort(distance.min(axis=1))
-    bound = 0.5 * float(nearest[150] + nearest[151])          # between two distances
-    limited = grid.nearest_cells(states, bound)
-    far = distance.min(axis=1) > bound
-    assert np.all(limited[far] == SINK) and np.all(limited[~far] != SINK)
-    rows = np.flatnonzero(~far)                               # ties: any of the nearest
-    np.testing.assert_allclose(distance[rows, limited[rows] - 1], distance.min(axis=1)[rows])
-    assert grid.nearest_cells(np.zeros((0, 4))).shape == (0,)
+    if lattice:
+        assert np.sum(at_nearest > 1) > 150                     # ties are exercised
+    for bound in (0.5 * float(np.sort(nearest)[150] + np.sort(nearest)[151]),  # between two
+                  float(np.median(nearest))):                                # at one: strict
+        np.testing.assert_array_equal(grid.nearest_cells(states, bound),
+                                      _nearest_oracle(grid, states, bound)[0])
+    assert grid.nearest_cells(np.zeros((0, states.shape[1]))).shape == (0,)
+    assert grid.nearest_cells(np.full((1, states.shape[1]), np.nan)).tolist() == [SINK]
+
+
+def test_the_nearest_cell_search_is_the_same_without_numba():
+    """The search's plain function (what runs where numba is missing) and its compiled
+    kernel give the same ids."""
+    from cell_tables.pipeline import cells
+
+    rng = np.random.default_rng(7)
+    grid = SparseCellGrid.from_edges(*_random_box(rng, 4, 0.3))
+    states = rng.uniform(-4, 4, size=(100, 4))
+    compiled = grid.nearest_cells(states, 1.0)
+    _, scale, centres, offsets, strides = grid._halo_index
+    plain = np.empty(len(states), np.int32)
+    cells._nearest_lowest_id(states / scale, centres, offsets, strides, grid.keys, 1.0,
+                             int(max(grid.counts)), plain)
+    assert cells._nearest_kernel() is not cells._nearest_lowest_id       # numba is installed
+    np.testing.assert_array_equal(plain, compiled)
+    assert np.any(compiled != SINK) and np.any(compiled == SINK)
 
 
 def test_thin_slices_do_not_shrink_the_nearest_cell_unit():

@@ -215,12 +215,12 @@ class CellControllerNode(Node):
 
     def _publish_status(self, payload):
         self.status_pub.publish(rc.json_message(payload))
+        level = payload["level"]
         # Not at the controller's rate: an array of some thirty key-values per decision cost
         # about 15 % of the PUMA lockstep's CPU (2026-12-24), and /diagnostics is read at 1 Hz.
-        if payload["level"] != self._diagnosed_level:
+        if level != self._diagnosed_level:
             self._publish_diagnostics(payload)
         # One call site per severity: rclpy refuses a severity change at one call site.
-        level = payload["level"]
         if level == "error":
             self.get_logger().error(payload["message"], throttle_duration_sec=1.0)
         elif level == "warn":

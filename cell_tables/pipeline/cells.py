@@ -18,10 +18,16 @@ from __future__ import annotations
 
 import bisect
 import dataclasses
+import functools
+import importlib.util
+import inspect
+import logging
 
 import numpy as np
 
-from ..errors import ConfigError, DimensionError, expect_shape, readonly
+from ..errors import DimensionError, expect_shape, readonly
+
+_log = logging.getLogger(__name__)
 
 #: The cell id of every state outside the swath (and of non-finite states).
 SINK = 0
@@ -68,7 +74,7 @@ class SparseCellGrid:
                                                     (e.tolist() for e in edges),
                                                     counts, strides)))
         object.__setattr__(self, "_key_list", None)
-        object.__setattr__(self, "_tree", None)
+        object.__setattr__(self, "_halo_index", None)
 
     # ----------------------------------------------------------------- constructors
     @classmethod
@@ -197,44 +203,37 @@ class SparseCellGrid:
             found &= inside
         return np.where(found, rank + 1, SINK).astype(np.int32)
 
-    def nearest_cells(self, states, max_distance=np.inf, ties: str = "lowest_id") -> np.ndarray:
+    def nearest_cells(self, states, max_distance=np.inf) -> np.ndarray:
         """Cell ids (k,) int32 of the cells whose centres are nearest to states (k, d), in
         the max norm over the axes each scaled by the median side of the swath's cells;
-        ``SINK`` where the nearest is farther than ``max_distance`` (in those units). For
-        states outside the swath (growth, and the compile's halo); the k-d tree is built on
-        first use. The median is over the cells, not the edge intervals: thin slices (a
-        nest of target cells, a refinement) would otherwise shrink the unit, and the halo.
-        Of equally near centres (``ties``): the lowest id (``"lowest_id"``, a stated rule, so
-        that any implementation finds the same cell: the online halo and the moves' anticipated
-        cells); or (``"any"``) the one the tree finds first, repeatable for a given scipy and
-        3–4× faster in 6-D, where most states outside the swath have hundreds of equally near
-        centres in the max norm (the compile's bulk halo of leaving samples)."""
-        if ties not in ("lowest_id", "any"):
-            raise ConfigError(f"ties: expected 'lowest_id' or 'any' instead of {ties!r}")
-        if self._tree is None:
-            from scipy.spatial import cKDTree
+        ``SINK`` where none is nearer than ``max_distance`` (in those units, strictly) and
+        for non-finite states. For states outside the swath (growth, the compile's halo,
+        the online halo). The median is over the cells, not the edge intervals: thin slices
+        (a nest of target cells, a refinement) would otherwise shrink the unit, and the halo.
+        Of equally near centres, the lowest id: a stated rule, so that any implementation
+        (the C runtime's ``halo_cell_of``) finds the same cell. Common in the max norm: cells
+        side by side share their centre on the other axes, and in 6-D most states outside
+        the swath have hundreds of equally near centres.
 
-            scale = (np.median(self.widths()[1:], axis=0) if self.n_cells
-                     else np.ones(self.n_dims))
-            object.__setattr__(self, "_tree", (cKDTree(self.centres()[1:] / scale), scale))
-        tree, scale = self._tree
+        A search of the sorted keys as a trie, one axis per level
+        (:func:`_nearest_lowest_id`, under numba): about 3 µs a state on the PUMA's swath,
+        3× a k-d tree that picks any of the equally near (the compile's bulk halo, ~10⁵
+        leaving samples per chunk). The index is made on first use."""
         states = np.asarray(states, np.float64).reshape(-1, self.n_dims)
         if self.n_cells == 0 or states.shape[0] == 0:
             return np.zeros(states.shape[0], np.int32)
-        scaled = states / scale
-        k = 1 if ties == "any" else min(2, self.n_cells)
-        distance, index = tree.query(scaled, k=k, p=np.inf, distance_upper_bound=max_distance)
-        distance, index = distance.reshape(len(states), -1), index.reshape(len(states), -1)
-        nearest = index[:, 0].copy()
-        # With "lowest_id", equally near centres (common in the max norm: cells side by side
-        # share their centre on the other axes) go to the lowest id, a stated rule rather
-        # than the tree's traversal order, so that the C runtime (issue 18) finds the same.
-        tied = np.flatnonzero(np.isfinite(distance[:, 0]) & (distance[:, -1] == distance[:, 0])
-                              if distance.shape[1] > 1 else np.zeros(len(states), bool))
-        if tied.size:
-            nearest[tied] = [min(ball) for ball in tree.query_ball_point(
-                scaled[tied], r=distance[tied, 0], p=np.inf)]
-        return np.where(np.isfinite(distance[:, 0]), nearest + 1, SINK).astype(np.int32)
+        if self._halo_index is None:
+            scale = np.median(self.widths()[1:], axis=0)
+            centres = np.concatenate([0.5 * (e[:-1] + e[1:]) / scale[axis]
+                                      for axis, e in enumerate(self.edges)])
+            offsets = np.cumsum([0] + list(self.counts)).astype(np.int64)
+            object.__setattr__(self, "_halo_index", (
+                _nearest_kernel(), scale, centres, offsets, np.asarray(self.strides, np.int64)))
+        kernel, scale, centres, offsets, strides = self._halo_index
+        out = np.empty(states.shape[0], np.int32)
+        kernel(np.ascontiguousarray(states / scale), centres, offsets, strides, self.keys,
+               float(max_distance), int(max(self.counts)), out)
+        return out
 
     def same_as(self, other: "SparseCellGrid") -> bool:
         return (len(self.edges) == len(other.edges)
@@ -250,3 +249,116 @@ class SparseCellGrid:
     def nbytes(self) -> int:
         """Bytes held by the arrays (edges and keys)."""
         return int(self.keys.nbytes + sum(e.nbytes for e in self.edges))
+
+
+# ----------------------------------------------------------------------------- nearest cell
+def _lower_bound(keys, lo, hi, key):
+    """The first index in ``lo … hi`` of sorted ``keys`` whose key is ≥ ``key`` (``hi`` if
+    none)."""
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if keys[mid] < key:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+def _nearest_lowest_id(scaled, centres, offsets, strides, keys, max_distance, width, out):
+    """:meth:`SparseCellGrid.nearest_cells` of ``scaled`` (n, d) states (divided by the unit):
+    ``centres`` the scaled interval centres of every axis, concatenated (axis a's at
+    ``offsets[a] … offsets[a + 1]``), ``width`` the most intervals of an axis; the ids into
+    ``out`` (n,) int32.
+
+    Depth first over the axes in key order, so a level is a run of the sorted keys (found by
+    bisection within its parent's run) and an empty run prunes its subtree. On each axis the
+    intervals within the bound are visited nearest first: the first cell found bounds the
+    rest, and an axis's farther intervals are cut as soon as one is farther than the best.
+    A cell equally near as the best replaces it only with a lower id, and a run whose lowest
+    id is above the best's is not entered at the best's distance: the lowest id wins, in
+    any visiting order."""
+    n, d = scaled.shape
+    order = np.empty((d, width), np.int64)     # per axis: the candidate intervals, nearest first
+    gap = np.empty((d, width))                 # and their distances along the axis
+    n_candidates = np.empty(d, np.int64)
+    position = np.empty(d, np.int64)
+    prefix = np.empty(d, np.int64)
+    run_lo = np.empty(d, np.int64)
+    run_hi = np.empty(d, np.int64)
+    reach = np.empty(d)                        # the distance over the axes above
+    for s in range(n):
+        out[s] = 0
+        finite = True
+        for a in range(d):
+            x = scaled[s, a]
+            if not np.isfinite(x):
+                finite = False
+                break
+            c = centres[offsets[a]:offsets[a + 1]]
+            right = np.searchsorted(c, x)
+            left = right - 1
+            m = 0
+            while m < c.shape[0]:
+                to_left = abs(x - c[left]) if left >= 0 else np.inf
+                to_right = abs(x - c[right]) if right < c.shape[0] else np.inf
+                if to_left <= to_right:
+                    if not to_left < max_distance:
+                        break
+                    order[a, m], gap[a, m] = left, to_left
+                    left -= 1
+                else:
+                    if not to_right < max_distance:
+                        break
+                    order[a, m], gap[a, m] = right, to_right
+                    right += 1
+                m += 1
+            n_candidates[a] = m
+            if m == 0:
+                finite = False
+                break
+        if not finite:
+            continue
+        best, found = max_distance, 0
+        a = 0
+        prefix[0], run_lo[0], run_hi[0], reach[0], position[0] = 0, 0, keys.shape[0], 0.0, -1
+        while a >= 0:
+            position[a] += 1
+            if position[a] >= n_candidates[a]:
+                a -= 1
+                continue
+            distance = max(reach[a], gap[a, position[a]])
+            if distance > best or (found == 0 and distance >= best):
+                a -= 1                         # this axis's other intervals are farther still
+                continue
+            base = prefix[a] + order[a, position[a]] * strides[a]
+            lo = _lower_bound(keys, run_lo[a], run_hi[a], base)
+            if distance == best and lo + 1 > found:
+                continue                       # as near as the best, and no lower id in it
+            hi = _lower_bound(keys, lo, run_hi[a], base + strides[a])
+            if lo == hi:
+                continue                       # no cell of the swath in this run
+            if a == d - 1:
+                best, found = distance, lo + 1
+                continue
+            a += 1
+            prefix[a], run_lo[a], run_hi[a], reach[a], position[a] = base, lo, hi, distance, -1
+        out[s] = found
+
+
+@functools.cache
+def _nearest_kernel():
+    """:func:`_nearest_lowest_id` under numba, compiled once per process or loaded from the
+    kernel cache (:func:`cell_tables.closed_form.load_generated`); the plain function, with
+    a warning, where numba is missing (the same ids, ~100× slower)."""
+    if importlib.util.find_spec("numba") is None:
+        _log.warning("numba is not installed: nearest cells are searched in pure Python")
+        return _nearest_lowest_id
+    from ..closed_form import load_generated
+
+    header = ("# Generated by cell_tables.pipeline.cells: the nearest-cell search.\n"
+              "import numba\nimport numpy as np\n")
+    body = "\n\n".join([inspect.getsource(_lower_bound), inspect.getsource(_nearest_lowest_id),
+                         "_lower_bound = numba.njit(cache=_CACHE, nogil=True)(_lower_bound)\n"
+                         "_nearest_lowest_id = numba.njit(cache=_CACHE, nogil=True)("
+                         "_nearest_lowest_id)\n"])
+    return load_generated("nearest_cells", header, body)["_nearest_lowest_id"]

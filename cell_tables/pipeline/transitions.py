@@ -283,8 +283,7 @@ def map_chunk(job: MappingJob, start: int, stop: int) -> ChunkMapping:
         # limit: the tube does not go on there.
         where = np.nonzero((cells[:, :, 1:] == SINK) & ~forbidden)
         if where[0].size:
-            near = grid.nearest_cells(end[:, :, 1:][where], job.exit_halo_cells,
-                                     ties="any")
+            near = grid.nearest_cells(end[:, :, 1:][where], job.exit_halo_cells)
             samples_end = cells[:, :, 1:]                               # a view: written
             samples_end[where] = near
             np.add.at(n_halo, (where[0], where[1]), near != SINK)
