@@ -145,80 +145,102 @@ static double scaled_centre(const cmc_tables *t, int32_t axis, int64_t k)
     return (0.5 * (edges[k] + edges[k + 1])) / t->halo_scale[axis];
 }
 
-/* Axes whose box indices halo_cell_of walks as an odometer: each combination is one run of
- * consecutive ids (the keys are in C order), so only cells near the state on these axes
- * are visited. */
-#define CMC_HALO_PREFIX_AXES 3
+/* The first index in lo .. hi of the sorted keys whose key is >= key (hi if none). */
+static int32_t lower_bound_in(const cmc_tables *t, int32_t lo, int32_t hi, int64_t key)
+{
+    while (lo < hi) {
+        const int32_t mid = lo + (hi - lo) / 2;
+        if (key_at(t, mid) < key)
+            lo = mid + 1;
+        else
+            hi = mid;
+    }
+    return lo;
+}
 
-/* SparseCellGrid.nearest_cells(state, halo_cells): the cell whose centre is nearest in the
- * scaled max norm, if nearer than halo_cells (strictly, as scipy's distance_upper_bound);
- * among equally near ones the lowest id. The runs are visited in increasing id order and a
- * cell replaces the best only if strictly nearer, so the lowest id wins a tie. */
+/* SparseCellGrid.nearest_cells(state, halo_cells), as its _nearest_lowest_id: the cell whose
+ * centre is nearest in the scaled max norm, if nearer than halo_cells (strictly); among
+ * equally near ones the lowest id. Depth first over the axes in key order, so a level is a
+ * run of the sorted keys; on each axis the box indices nearest first (two cursors walking
+ * out from the state), an axis left as soon as one is farther than the best. A cell as
+ * near as the best replaces it only with a lower id. Stack only: O(n_dims) state. */
 static int32_t halo_cell_of(const cmc_tables *t, const double *state)
 {
-    double x[CMC_MAX_DIMS], best = t->halo_cells;
-    int32_t k_lo[CMC_MAX_DIMS], k_hi[CMC_MAX_DIMS], k[CMC_MAX_DIMS];
-    int32_t axis, i, found = CMC_SINK;
-    const int32_t n_prefix = t->n_dims - 1 < CMC_HALO_PREFIX_AXES ? t->n_dims - 1
-                                                                  : CMC_HALO_PREFIX_AXES;
+    double x[CMC_MAX_DIMS], reach[CMC_MAX_DIMS], best = t->halo_cells;
+    int64_t prefix[CMC_MAX_DIMS];
+    int32_t first_right[CMC_MAX_DIMS], left[CMC_MAX_DIMS], right[CMC_MAX_DIMS];
+    int32_t run_lo[CMC_MAX_DIMS], run_hi[CMC_MAX_DIMS];
+    int32_t axis, found = CMC_SINK;
     for (axis = 0; axis < t->n_dims; ++axis) {
-        int32_t j;
+        int32_t lo = 0, hi = t->counts[axis];
         if (!is_finite(state[axis]))
             return CMC_SINK;
         x[axis] = state[axis] / t->halo_scale[axis];
-        /* The box indices whose centre is within the halo on this axis: contiguous, as
-         * the centres increase along it. */
-        k_lo[axis] = -1;
-        k_hi[axis] = -2;
-        for (j = 0; j < t->counts[axis]; ++j) {
-            if (abs_of(x[axis] - scaled_centre(t, axis, j)) < best) {
-                if (k_lo[axis] < 0)
-                    k_lo[axis] = j;
-                k_hi[axis] = j;
-            }
+        while (lo < hi) {       /* the first index whose centre is >= x (np.searchsorted) */
+            const int32_t mid = lo + (hi - lo) / 2;
+            if (scaled_centre(t, axis, mid) < x[axis])
+                lo = mid + 1;
+            else
+                hi = mid;
         }
-        if (k_lo[axis] < 0)
-            return CMC_SINK;
-        k[axis] = k_lo[axis];
+        first_right[axis] = lo;
     }
-    for (;;) {
-        int64_t prefix = 0;
-        int32_t first, last;
-        for (axis = 0; axis < n_prefix; ++axis)
-            prefix += (int64_t)k[axis] * t->strides[axis];
-        first = lower_bound_key(t, prefix);
-        last = lower_bound_key(t, prefix + (n_prefix > 0 ? t->strides[n_prefix - 1]
-                                                          : (int64_t)1 << 62));
-        for (i = first; i < last; ++i) {
-            const int64_t key = key_at(t, i);
-            double d = 0.0;
-            for (axis = n_prefix; axis < t->n_dims && d < best; ++axis) {
-                const int64_t kk = (key / t->strides[axis]) % t->counts[axis];
-                const double e = abs_of(x[axis] - scaled_centre(t, axis, kk));
-                if (e > d)
-                    d = e;
-            }
-            for (axis = 0; axis < n_prefix && d < best; ++axis) {
-                const double e = abs_of(x[axis] - scaled_centre(t, axis, k[axis]));
-                if (e > d)
-                    d = e;
-            }
-            if (d < best) {
-                best = d;
-                found = i + 1;
-            }
+    axis = 0;
+    prefix[0] = 0;
+    run_lo[0] = 0;
+    run_hi[0] = t->n_cells;
+    reach[0] = 0.0;
+    left[0] = first_right[0] - 1;
+    right[0] = first_right[0];
+    while (axis >= 0) {
+        const int has_left = left[axis] >= 0, has_right = right[axis] < t->counts[axis];
+        double gap = 0.0, distance, to_left = 0.0, to_right = 0.0;
+        int32_t k, lo, hi;
+        int64_t base;
+        if (!has_left && !has_right) {
+            --axis;
+            continue;
         }
-        /* The next prefix, last axis fastest (increasing keys). */
-        for (axis = n_prefix - 1; axis >= 0; --axis) {
-            if (k[axis] < k_hi[axis]) {
-                ++k[axis];
-                break;
-            }
-            k[axis] = k_lo[axis];
+        if (has_left)
+            to_left = abs_of(x[axis] - scaled_centre(t, axis, left[axis]));
+        if (has_right)
+            to_right = abs_of(x[axis] - scaled_centre(t, axis, right[axis]));
+        if (has_left && (!has_right || to_left <= to_right)) {
+            k = left[axis]--;
+            gap = to_left;
+        } else {
+            k = right[axis]++;
+            gap = to_right;
         }
-        if (axis < 0)
-            return found;
+        /* The nearest index left is beyond the halo, or farther than the best: the rest
+         * of this axis is farther still. */
+        distance = reach[axis] > gap ? reach[axis] : gap;
+        if (!(gap < t->halo_cells) || distance > best
+                || (found == CMC_SINK && distance >= best)) {
+            --axis;
+            continue;
+        }
+        base = prefix[axis] + (int64_t)k * t->strides[axis];
+        lo = lower_bound_in(t, run_lo[axis], run_hi[axis], base);
+        if (distance == best && lo + 1 > found)
+            continue;           /* as near as the best, and no lower id in it */
+        hi = lower_bound_in(t, lo, run_hi[axis], base + t->strides[axis]);
+        if (lo == hi)
+            continue;           /* no cell of the swath in this run */
+        if (axis == t->n_dims - 1) {
+            best = distance;
+            found = lo + 1;
+            continue;
+        }
+        ++axis;
+        prefix[axis] = base;
+        run_lo[axis] = lo;
+        run_hi[axis] = hi;
+        reach[axis] = distance;
+        left[axis] = first_right[axis] - 1;
+        right[axis] = first_right[axis];
     }
+    return found;
 }
 
 int32_t cmc_cell_of(const cmc_tables *t, const double *state)
