@@ -293,7 +293,11 @@ def test_replay_keeps_the_recorded_timing_and_selects_topics(harness, ros_contex
     assert [a[1] for a in arrivals] == [float(k) for k in range(30)]
     gaps = np.diff([a[0] for a in arrivals])
     assert np.median(gaps) == pytest.approx(spacing_ns * 1e-9 / 2, abs=0.004)
-    assert arrivals[-1][0] - arrivals[0][0] == pytest.approx(29 * 0.01, abs=0.08)
+    # The span: never shorter than the recording's at rate 2 (less the first arrival's own
+    # delay); longer only by a stall of this process's executor, which under a loaded
+    # two-worker run delayed the last arrival by 0.11 s (the median gap is the rate check).
+    span_s = arrivals[-1][0] - arrivals[0][0]
+    assert 29 * 0.01 - 0.04 <= span_s <= 29 * 0.01 + 0.2, span_s
     assert statuses == []                                  # not selected
     assert harness.spin_until(lambda: len(clocks) >= 30)
     assert clocks[0].clock.sec == 1000                     # the recording's time
