@@ -50,6 +50,36 @@ def test_reference_states_are_the_compiles_integration_to_the_ticks(tracked):
     np.testing.assert_allclose(reference[0], start, atol=1e-12)
 
 
+def test_a_compiled_move_guides_the_ocp_of_its_task_and_only_of_its_task(tracked):
+    """The run analysis's T* guide (compiled_move_guides): the move's reference states, then
+    its target, its efforts and its time, with the compile's T* of its task; none for a
+    task farther than the tolerance, for tables whose moves do not map onto their tasks'
+    T*, or for moves without references."""
+    from cell_controller.offline.analysis import MOVE_GUIDE_TOLERANCE_RAD, compiled_move_guides
+
+    model, tables, start, target, applied, _ = tracked
+    duration_s = len(applied) * DT_S
+    tables = dataclasses.replace(tables, info={**tables.info, "tasks": ["kick"],
+                                               "t_star_s": {"kick": 0.9 * duration_s}})
+    near = start[:3] + 0.5 * MOVE_GUIDE_TOLERANCE_RAD
+    far = start[:3] + 2.0 * MOVE_GUIDE_TOLERANCE_RAD
+    guide, close, away = compiled_move_guides(
+        tables, [(start[:3], target[:3]), (near, target[:3]), (far, target[:3])])
+    assert away is None and close is not None
+    assert guide.duration_s == pytest.approx(duration_s)
+    assert guide.t_star_s == pytest.approx(0.9 * duration_s)
+    np.testing.assert_allclose(guide.states[:-1], tables.moves.reference_states(0))
+    np.testing.assert_allclose(guide.states[-1], tables.target_states[tables.moves.target_slots[0]])
+    np.testing.assert_allclose(guide.efforts, tables.moves.efforts_nm(0, model.effort_limits))
+    pair = [(start[:3], target[:3])]
+    longer = dataclasses.replace(tables, info={**tables.info, "t_star_s": {"kick": 2 * duration_s}})
+    unmapped = dataclasses.replace(tables, info={**tables.info, "tasks": ["kick", "other"]})
+    bare = dataclasses.replace(tables, moves=dataclasses.replace(tables.moves,
+                                                                 reference_ticks=None))
+    for other in (longer, unmapped, bare):
+        assert compiled_move_guides(other, pair) == [None]
+
+
 def test_reference_survives_the_file_and_moves_without_one_say_so(tracked, tmp_path):
     _, tables, *_ = tracked
     loaded = load_sparse_tables(save_sparse_tables(tables, tmp_path / "t.npz"))

@@ -82,7 +82,36 @@ def test_multi_start_is_deterministic_and_never_worse_than_the_straight_line():
     assert first.final_time_s <= 0.5517 * 1.002
 
 
-def test_n_starts_must_be_positive():
-    from cell_tables.errors import ConfigError
+@pytest.mark.slow
+def test_a_guess_keeps_its_basin_and_a_guide_that_lost_it_runs_the_six_starts():
+    """How the run analysis re-solves T* from a compiled move (MoveGuide): from a start
+    2e-4 rad away, a guess of the optimum's states and efforts keeps its basin, which the
+    line alone misses; a guide into the line's basin is caught against the six starts' T*
+    and the six run."""
+    from cell_controller.offline.analysis import MoveGuide, continuous_optimum
+
+    model = puma_model()
+    start, target = np.array([-0.5, 1.8, -0.4]), np.array([1.5, -0.2, -1.8])
+    best = solve_min_time(model, start, target, n_intervals=40)
+    line = solve_min_time(model, start, target, n_intervals=40, n_starts=1)
+    assert best.final_time_s < line.final_time_s - 1e-3           # two basins
+    nearby = start + np.array([2e-4, -2e-4, 1e-4])
+    guided = solve_min_time(model, nearby, target, n_intervals=40, n_starts=1,
+                            guesses=[("best", best.states, best.efforts, best.final_time_s)])
+    assert guided.success and guided.n_starts == 2
+    assert guided.final_time_s == pytest.approx(best.final_time_s, rel=1e-3)
+    lost = MoveGuide("line", line.states, line.efforts, line.final_time_s, best.final_time_s)
+    t_star, _ = continuous_optimum(model, nearby, target, with_switches=True, guide=lost)
+    assert t_star == pytest.approx(best.final_time_s, rel=1e-3)   # the six starts ran
+
+
+def test_n_starts_must_be_positive_and_guesses_well_formed():
+    from cell_tables.errors import ConfigError, DimensionError
     with pytest.raises(ConfigError):
         solve_min_time(puma_model(), np.zeros(3), np.ones(3), n_starts=0)
+    with pytest.raises(DimensionError, match="guess"):
+        solve_min_time(puma_model(), np.zeros(3), np.ones(3),
+                       guesses=[("g", np.zeros((5, 6)), np.zeros((5, 3)), 1.0)])
+    with pytest.raises(ConfigError, match="duration"):
+        solve_min_time(puma_model(), np.zeros(3), np.ones(3),
+                       guesses=[("g", np.zeros((5, 6)), np.zeros((4, 3)), 0.0)])

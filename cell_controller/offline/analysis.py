@@ -23,6 +23,7 @@ import dataclasses
 import json
 import logging
 import sys
+import typing
 from pathlib import Path
 
 import numpy as np
@@ -251,11 +252,13 @@ class RunReport:
         return dataclasses.asdict(self)
 
 
-def _optima_at_starts(model, run, requests) -> list:
+def _optima_at_starts(model, run, requests, tables=None) -> list:
     """[(start state, T*, the optimum's switches per joint)] for each (start_s, q_ref) of
     ``requests``: a task whose target took effect at ``start_s``, the continuous rest-to-rest
     minimum time from the position there to ``q_ref``, by an independent solver
-    (:func:`continuous_optima`); T* None without a model or one that no solver covers."""
+    (:func:`continuous_optima`, guided by ``tables``' compiled moves where they hold the
+    task: :func:`compiled_move_guides`); T* None without a model or one that no solver
+    covers."""
     starts = []
     for start_s, _ in requests:
         if start_s is None or run.time_s.size == 0:
@@ -264,8 +267,10 @@ def _optima_at_starts(model, run, requests) -> list:
         k = min(int(np.searchsorted(run.time_s, start_s - 1e-9)), run.time_s.size - 1)
         starts.append(k)
     solve = [i for i, k in enumerate(starts) if k is not None and model is not None]
+    pairs = [(run.position[starts[i]], requests[i][1]) for i in solve]
     solved = dict(zip(solve, continuous_optima(
-        model, [(run.position[starts[i]], requests[i][1]) for i in solve], with_switches=True)))
+        model, pairs, with_switches=True,
+        guides=None if tables is None else compiled_move_guides(tables, pairs))))
     out = []
     for i, k in enumerate(starts):
         if k is None:
@@ -280,29 +285,85 @@ def _optima_at_starts(model, run, requests) -> list:
     return out
 
 
+#: A compiled move guides T*'s OCP for a task whose measured start and target each lie
+#: within this of the move's (rad, every joint): a move that arrived through the cells.
+MOVE_GUIDE_TOLERANCE_RAD = 1e-3
+#: A guided T* is kept only within this (relative) of the compile's T* for that move, whose
+#: OCP ran all six starts; beyond it (another basin, or a start that matters) the six run.
+MOVE_GUIDE_T_STAR_RELATIVE = 1e-3
+
+
+class MoveGuide(typing.NamedTuple):
+    """A compiled move as a warm start for T*'s OCP (:func:`compiled_move_guides`)."""
+    label: str
+    states: np.ndarray          # (N + 1, 2n) [rad, rad/s]: the reference, then the target
+    efforts: np.ndarray         # (N, n) N·m: the move's held efforts
+    duration_s: float           # N Δt
+    t_star_s: float             # the compile's T* of the move's task (six starts)
+
+
+def compiled_move_guides(tables, pairs) -> list:
+    """For each (start_rad, target_rad) of ``pairs``: a :class:`MoveGuide` from the
+    compiled move of ``tables`` whose start and target are nearest, if both lie within
+    :data:`MOVE_GUIDE_TOLERANCE_RAD`; else None. None throughout for tables whose moves do
+    not carry references, or do not map one to one onto the compile's tasks and their T*
+    (``info["tasks"]``, ``info["t_star_s"]``: every task compiled, in order)."""
+    moves, info = getattr(tables, "moves", None), getattr(tables, "info", None) or {}
+    names, t_star = info.get("tasks") or [], info.get("t_star_s") or {}
+    if (moves is None or not moves.has_reference or tables.target_states is None
+            or moves.n_moves != len(names) or not all(t_star.get(m) for m in names)):
+        return [None] * len(pairs)
+    n, dt_s = tables.model.n_joints, tables.dt_cell_s
+    starts = np.asarray(moves.start_states, float)[:, :n]
+    ends = np.asarray(tables.target_states, float)[np.asarray(moves.target_slots)]
+    guides = []
+    for start, target in pairs:
+        error = np.maximum(np.abs(starts - np.asarray(start, float)).max(axis=1),
+                           np.abs(ends[:, :n] - np.asarray(target, float)).max(axis=1))
+        m = int(np.argmin(error))
+        steps = moves.steps_of(m)[0].shape[0]
+        if not (error[m] <= MOVE_GUIDE_TOLERANCE_RAD and steps * dt_s >= t_star[names[m]]):
+            guides.append(None)       # (a move shorter than its T* is not that task's)
+            continue
+        guides.append(MoveGuide(f"move {names[m]}", np.vstack([moves.reference_states(m),
+                                                               ends[m]]),
+                                moves.efforts_nm(m, tables.model.effort_limits),
+                                steps * dt_s, float(t_star[names[m]])))
+    return guides
+
+
 def _optima_chunk(job, start, stop) -> list:
-    model, with_switches, pairs = job
-    return [continuous_optimum(model, a, b, with_switches=with_switches)
-            for a, b in pairs[start:stop]]
+    model, with_switches, pairs, guides = job
+    return [continuous_optimum(model, a, b, with_switches=with_switches, guide=g)
+            for (a, b), g in zip(pairs[start:stop], guides[start:stop])]
 
 
-def continuous_optima(model, pairs, *, with_switches: bool = False, workers=None) -> list:
-    """:func:`continuous_optimum` for each (start_rad, target_rad) of ``pairs``, in order.
+def continuous_optima(model, pairs, *, with_switches: bool = False, workers=None,
+                      guides=None) -> list:
+    """:func:`continuous_optimum` for each (start_rad, target_rad) of ``pairs``, in order;
+    ``guides``: a :class:`MoveGuide` or None for each pair (:func:`compiled_move_guides`).
 
-    An arm's OCPs (about 10 s each on the PUMA, six warm starts) are independent: they are
-    solved one a chunk on a local process pool of ``workers`` processes
-    (:func:`cell_tables.pipeline.executor.run_chunks`; default every core, 0 in this
-    process). The one-joint quadrature is instant and runs here."""
+    An arm's OCPs (about 10 s each on the PUMA with six warm starts, 3 s guided by a move)
+    are independent: they are solved one a chunk on a local process pool of ``workers``
+    processes (:func:`cell_tables.pipeline.executor.run_chunks`; default every core, 0 in
+    this process). The one-joint quadrature is instant and runs here."""
+    from cell_tables.errors import DimensionError
     from cell_tables.pipeline.executor import run_chunks
 
     pairs = [(np.asarray(a, float), np.asarray(b, float)) for a, b in pairs]
+    guides = list(guides) if guides is not None else [None] * len(pairs)
+    if len(guides) != len(pairs):
+        raise DimensionError(f"guides: expected one per pair ({len(pairs)}) instead of "
+                             f"{len(guides)}")
     in_process = len(pairs) <= 1 or getattr(model, "n_joints", 1) == 1
     return [result for chunk in run_chunks(
-        _optima_chunk, (model, with_switches, pairs), [(k, k + 1) for k in range(len(pairs))],
+        _optima_chunk, (model, with_switches, pairs, guides),
+        [(k, k + 1) for k in range(len(pairs))],
         workers=0 if in_process else workers, progress=False, label="T*") for result in chunk]
 
 
-def continuous_optimum(model, start_rad, target_rad, *, with_switches: bool = False):
+def continuous_optimum(model, start_rad, target_rad, *, with_switches: bool = False,
+                       guide: MoveGuide | None = None):
     """Rest-to-rest minimum time (s) from ``start_rad`` to ``target_rad``: for one joint by
     quadrature (:mod:`cell_tables.optimum`), for the PUMA by the CasADi minimum-time OCP
     (:mod:`cell_tables.arm.ocp`, torque and joint limits). None where neither applies or the
@@ -310,7 +371,12 @@ def continuous_optimum(model, start_rad, target_rad, *, with_switches: bool = Fa
 
     ``with_switches``: (T*, switches) instead, ``switches`` (n,) int the optimum's sign
     changes per joint (one for the one-joint optimum's single switch; the OCP's efforts
-    counted by :func:`~cell_controller.offline.closed_loop.sign_changes`), or (None, None)."""
+    counted by :func:`~cell_controller.offline.closed_loop.sign_changes`), or (None, None).
+
+    ``guide``: the arm's OCP starts from the compiled move and the straight line only, and
+    keeps that T* if it is within :data:`MOVE_GUIDE_T_STAR_RELATIVE` of the compile's (which
+    ran the six starts); otherwise, and without a guide, it runs its six starts
+    (:func:`cell_tables.arm.ocp.solve_min_time`)."""
     from cell_tables.errors import CellMappingError
 
     nothing = (None, None) if with_switches else None
@@ -324,8 +390,19 @@ def continuous_optimum(model, start_rad, target_rad, *, with_switches: bool = Fa
             return (t_star, np.array([1])) if with_switches else t_star
         if model.kind == "serial_arm":
             from cell_tables.arm.ocp import solve_min_time
-            solution = solve_min_time(model, tuple(float(x) for x in start_rad),
-                                      tuple(float(x) for x in target_rad))
+            ends = (tuple(float(x) for x in start_rad), tuple(float(x) for x in target_rad))
+            solution = None
+            if guide is not None:
+                solution = solve_min_time(model, *ends, n_starts=1,
+                                          guesses=[(guide.label, guide.states, guide.efforts,
+                                                    guide.duration_s)])
+                bound_s = guide.t_star_s * (1.0 + MOVE_GUIDE_T_STAR_RELATIVE)
+                if not (solution.success and solution.final_time_s <= bound_s):
+                    _log.info(f"T* guided by {guide.label}: {solution.final_time_s:.6f} s "
+                              f"against the compile's {guide.t_star_s:.6f} s; six starts")
+                    solution = None
+            if solution is None:
+                solution = solve_min_time(model, *ends)
             if not solution.success:
                 _log.warning(f"no T* from {list(start_rad)} to {list(target_rad)}: the OCP "
                              f"failed ({solution.solver_status})")
@@ -367,8 +444,9 @@ def settled_from(time_s, position, velocity, q_ref, qd_ref, arrival_s, position_
 
 
 def analyse(run: RunData, effort_limits, *, settle_position_tol_rad=0.03,
-            settle_velocity_tol_rads=0.05, model=None) -> RunReport:
-    """Per-task report of ``run``; with ``model`` (the tables' model) also the ratios to T*."""
+            settle_velocity_tol_rads=0.05, model=None, tables=None) -> RunReport:
+    """Per-task report of ``run``; with ``model`` (the tables' model) also the ratios to T*,
+    its OCPs guided by ``tables``' compiled moves where given (:func:`compiled_move_guides`)."""
     limits = np.asarray(effort_limits, dtype=float)
     target_of, activation_of = {}, {}
     for k, target in enumerate(run.targets):          # a target heard twice counts once
@@ -383,7 +461,7 @@ def analyse(run: RunData, effort_limits, *, settle_position_tol_rad=0.03,
         if tid in target_of and status.get("target_started_ns") is not None:
             starts.setdefault(tid, status["target_started_ns"] * 1e-9)
     optima = _optima_at_starts(model, run, [(starts.get(tid), target_of[tid][1])
-                                            for tid in target_ids])
+                                            for tid in target_ids], tables)
     tasks = []
     for k, tid in enumerate(target_ids):
         mine = [s for s in run.statuses if s.get("target_id") == tid]
@@ -561,7 +639,7 @@ def analyse_file(path, *, tables_path=None, plots_dir=None, settle_position_tol_
               else np.abs(run.applied_effort).max(axis=0).tolist())
     report = analyse(run, limits, settle_position_tol_rad=settle_position_tol_rad,
                      settle_velocity_tol_rads=settle_velocity_tol_rads,
-                     model=tables.model if tables is not None else None)
+                     model=tables.model if tables is not None else None, tables=tables)
     if plots_dir is not None:
         report.plots = [str(p) for p in plot_run(run, tables, plots_dir)]
     return report

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import time
 
 import numpy as np
@@ -249,6 +250,29 @@ def _path_guess(model, q, duration_s):
     return np.concatenate([q, qd], 1), tau[:n], float(duration_s)
 
 
+def _guided_start(states, efforts, duration_s, start, target, n):
+    """A warm start (states (n + 1, 2j), efforts (n, j), T) from a known move's ``states``
+    (K + 1, 2j) and held ``efforts`` (K, j) over ``duration_s``: the states interpolated at
+    the nodes, their positions shifted onto ``start`` and ``target`` (the end errors blended
+    out linearly) and at rest at both ends; each node interval the effort held at its
+    middle."""
+    joints = start.size
+    states, efforts = np.asarray(states, float), np.asarray(efforts, float)
+    k = efforts.shape[0] if efforts.ndim == 2 else -1
+    if k < 1 or efforts.shape[1] != joints or states.shape != (k + 1, 2 * joints):
+        raise DimensionError(f"guess: expected states (K + 1, {2 * joints}) and efforts "
+                             f"(K, {joints}) instead of {states.shape} and {efforts.shape}")
+    if not (math.isfinite(duration_s) and duration_s > 0):
+        raise ConfigError(f"guess: expected a duration > 0 s instead of {duration_s!r}")
+    s = np.linspace(0.0, 1.0, n + 1)
+    x = np.stack([np.interp(s, np.linspace(0.0, 1.0, k + 1), column) for column in states.T], 1)
+    x[:, :joints] += (1 - s)[:, None] * (start - x[0, :joints]) + s[:, None] * (target
+                                                                               - x[-1, :joints])
+    x[[0, -1], joints:] = 0.0
+    held = efforts[np.minimum(((np.arange(n) + 0.5) * k / n).astype(int), k - 1)]
+    return x, held, float(duration_s)
+
+
 #: The random warm starts' bump amplitudes per joint (rad): the PUMA's waist, shoulder and
 #: elbow, then 1 rad for any further joint.
 _BUMP_RAD = np.concatenate([[0.3, 1.0, 1.5], np.ones(16)])
@@ -322,7 +346,7 @@ def _warm_starts(model, start, target, n, lower_bound, n_starts):
 
 def solve_min_time(model, start_rad, target_rad, *, n_intervals=40, substeps=2,
                    resim_substeps=8, velocity_limits_rad_s=None, task_name="",
-                   ipopt_options=None, n_starts=6) -> MinTimeSolution:
+                   ipopt_options=None, n_starts=6, guesses=()) -> MinTimeSolution:
     """Minimum-time rest-to-rest move of ``model`` from ``start_rad`` to ``target_rad`` (n,).
 
     ``velocity_limits_rad_s`` (n,) bounds |q̇| at the nodes; None (the default): the model's
@@ -337,6 +361,13 @@ def solve_min_time(model, start_rad, target_rad, *, n_intervals=40, substeps=2,
     none succeeds). Deterministic: the starts and their order are fixed. ``solve_time_s`` is
     the wall clock of all the IPOPT runs; ``iterations`` and ``solver_status`` are the
     returned start's.
+
+    ``guesses``: further warm starts, tried before those, each ``(label, states, efforts,
+    duration_s)`` of a known move between about these ends (a compiled move, the solution
+    from a nearby start): ``states`` (K + 1, 2n) [rad, rad/s] and ``efforts`` (K, n) N·m at
+    equal times over ``duration_s``, resampled to the nodes (:func:`_guided_start`). The
+    efforts matter: on a long coupled move a guess of the optimum's positions and
+    velocities alone (efforts by inverse dynamics) ends in the straight line's basin.
     """
     import casadi as ca
 
@@ -379,8 +410,9 @@ def solve_min_time(model, start_rad, target_rad, *, n_intervals=40, substeps=2,
     # solve's wall time), so an extra start costs only its IPOPT iterations.
     zero_duals = np.zeros(opti.ng)
     outcomes, solve_time = [], 0.0
-    for label, (states0, efforts0, t0) in _warm_starts(model, start, target, n, lower_bound,
-                                                       int(n_starts)):
+    starts = [(guess[0], _guided_start(*guess[1:], start, target, n)) for guess in guesses]
+    for label, (states0, efforts0, t0) in starts + _warm_starts(model, start, target, n,
+                                                                lower_bound, int(n_starts)):
         opti.set_initial(X, states0.T)
         opti.set_initial(U, efforts0.T)
         opti.set_initial(T, t0)
