@@ -62,6 +62,29 @@ def test_the_halo_is_stored_in_the_table_file(tube, tmp_path):
     assert CellController(loaded).halo_cells == HALO_CELLS
 
 
+_LOAD_PROBE = """
+import json, sys
+from cell_controller.core.controller import CellController
+from cell_tables.pipeline import cells
+from cell_tables.pipeline.tablefile import load_sparse_tables
+tables = load_sparse_tables(sys.argv[1])
+before = cells._nearest_kernel.cache_info().currsize
+CellController(tables)
+print(json.dumps({"before": before, "compiled": len(cells._nearest_kernel().signatures)}))
+"""
+
+
+def test_the_nearest_cell_search_is_compiled_when_the_tables_load(tube, tmp_path):
+    """Found with the long PUMA set: the search's first call, in a decision, compiled it
+    (a 228 ms period). A fresh process: nothing before the controller, then the kernel's
+    one signature compiled by the controller alone."""
+    from conftest import kernel_probe
+
+    path = save_sparse_tables(tube[0], tmp_path / "halo.npz")
+    probe = kernel_probe(_LOAD_PROBE, tmp_path / "kernels", tmp_path, path)
+    assert probe == {"before": 0, "compiled": 1}
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_a_state_in_the_halo_is_decided_in_its_nearest_cell(tube, seed):
     tables, _, start, end = tube

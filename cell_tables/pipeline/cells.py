@@ -218,9 +218,10 @@ class SparseCellGrid:
         A search of the sorted keys as a trie, one axis per level
         (:func:`_nearest_lowest_id`, under numba): about 3 µs a state on the PUMA's swath,
         3× a k-d tree that picks any of the equally near (the compile's bulk halo, ~10⁵
-        leaving samples per chunk). The index is made on first use."""
+        leaving samples per chunk). The index (and the kernel) is made on first use, with
+        no states too: a controller makes it when it loads its tables, not in a decision."""
         states = np.asarray(states, np.float64).reshape(-1, self.n_dims)
-        if self.n_cells == 0 or states.shape[0] == 0:
+        if self.n_cells == 0:
             return np.zeros(states.shape[0], np.int32)
         if self._halo_index is None:
             scale = np.median(self.widths()[1:], axis=0)
@@ -231,6 +232,7 @@ class SparseCellGrid:
                 _nearest_kernel(), scale, centres, offsets, np.asarray(self.strides, np.int64)))
         kernel, scale, centres, offsets, strides = self._halo_index
         out = np.empty(states.shape[0], np.int32)
+        # Called with no states too: numba compiles (or loads) the kernel at its first call.
         kernel(np.ascontiguousarray(states / scale), centres, offsets, strides, self.keys,
                float(max_distance), int(max(self.counts)), out)
         return out
