@@ -145,15 +145,15 @@ def test_flag_cells_marks_spread_images():
     assert flag_cells(table, best).tolist() == [False, True, False]
 
 
-def _nearest_oracle(grid, states, bound=np.inf):
-    """By brute force over every centre: the lowest-id nearest in the scaled max norm, SINK
-    where none is nearer than ``bound``; the nearest distances; how many centres are at it."""
+def _nearest_oracle(grid, states):
+    """By brute force over every centre: the lowest-id nearest in the scaled max norm; the
+    nearest distances; how many centres are at it."""
     scale = np.median(grid.widths()[1:], axis=0)
     distance = np.max(np.abs(states[:, None, :] / scale - grid.centres()[1:] / scale), axis=-1)
     nearest = distance.min(axis=1)
     lowest = np.argmax(distance <= nearest[:, None], axis=1) + 1
     at_nearest = (distance <= nearest[:, None]).sum(axis=1)
-    return np.where(nearest < bound, lowest, SINK), nearest, at_nearest
+    return lowest, nearest, at_nearest
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -178,7 +178,7 @@ def test_nearest_cells_equal_a_brute_force_search(seed, lattice):
     for bound in (0.5 * float(np.sort(nearest)[150] + np.sort(nearest)[151]),  # between two
                   float(np.median(nearest))):                                # at one: strict
         np.testing.assert_array_equal(grid.nearest_cells(states, bound),
-                                      _nearest_oracle(grid, states, bound)[0])
+                                      np.where(nearest < bound, lowest, SINK))
     assert grid.nearest_cells(np.zeros((0, states.shape[1]))).shape == (0,)
     assert grid.nearest_cells(np.full((1, states.shape[1]), np.nan)).tolist() == [SINK]
 
@@ -192,10 +192,10 @@ def test_the_nearest_cell_search_is_the_same_without_numba():
     grid = SparseCellGrid.from_edges(*_random_box(rng, 4, 0.3))
     states = rng.uniform(-4, 4, size=(100, 4))
     compiled = grid.nearest_cells(states, 1.0)
-    _, scale, centres, offsets, strides = grid._halo_index
+    _, scale, centres, offsets, strides, width = grid._halo_index
     plain = np.empty(len(states), np.int32)
     cells._nearest_lowest_id(states / scale, centres, offsets, strides, grid.keys, 1.0,
-                             int(max(grid.counts)), plain)
+                             width, plain)
     assert cells._nearest_kernel() is not cells._nearest_lowest_id       # numba is installed
     np.testing.assert_array_equal(plain, compiled)
     assert np.any(compiled != SINK) and np.any(compiled == SINK)

@@ -229,12 +229,13 @@ class SparseCellGrid:
                                       for axis, e in enumerate(self.edges)])
             offsets = np.cumsum([0] + list(self.counts)).astype(np.int64)
             object.__setattr__(self, "_halo_index", (
-                _nearest_kernel(), scale, centres, offsets, np.asarray(self.strides, np.int64)))
-        kernel, scale, centres, offsets, strides = self._halo_index
+                _nearest_kernel(), scale, centres, offsets, np.asarray(self.strides, np.int64),
+                int(max(self.counts))))
+        kernel, scale, centres, offsets, strides, width = self._halo_index
         out = np.empty(states.shape[0], np.int32)
         # Called with no states too: numba compiles (or loads) the kernel at its first call.
         kernel(np.ascontiguousarray(states / scale), centres, offsets, strides, self.keys,
-               float(max_distance), int(max(self.counts)), out)
+               float(max_distance), width, out)
         return out
 
     def same_as(self, other: "SparseCellGrid") -> bool:
