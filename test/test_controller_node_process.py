@@ -79,15 +79,18 @@ def test_sigterm_mid_task_hands_fine_motion_a_hold_and_ends_every_status(
     state_pub = probe.create_publisher(JointState, rc.JOINT_STATES, rc.STREAM_QOS)
     target_pub = probe.create_publisher(JointTrajectory, rc.TARGET, 10)     # volatile
 
-    def spin_until(predicate, timeout_s=30.0, after_exit_s=2.0):
+    def spin_until(predicate, timeout_s=30.0, after_exit_s=2.0, resend=None):
         deadline = time.monotonic() + timeout_s
-        exited_at = None
+        exited_at, sent_at = None, time.monotonic()
         while not predicate() and time.monotonic() < deadline:
             if child.poll() is not None:
                 # What it sent before it went may still wait in our readers' queues.
                 exited_at = exited_at or time.monotonic()
                 if time.monotonic() - exited_at > after_exit_s:
                     break
+            if resend is not None and time.monotonic() - sent_at > 1.0:
+                resend()
+                sent_at = time.monotonic()
             spinner.spin_once(timeout_sec=0.05)
         return predicate()
 
@@ -97,18 +100,28 @@ def test_sigterm_mid_task_hands_fine_motion_a_hold_and_ends_every_status(
                           and state_pub.get_subscription_count() >= 1)
         state = JointState(name=["pendulum_joint"], position=[-0.6], velocity=[0.0])
         state.header.stamp = rc.ns_to_stamp(10_000_000, Time)
-        state_pub.publish(state)
         target = JointTrajectory(joint_names=["pendulum_joint"],
                                  points=[JointTrajectoryPoint(positions=[0.6])])
         target.header.frame_id = "cli"
-        target_pub.publish(target)
-        assert spin_until(lambda: releases)            # it asks fine motion (absent) to yield
+
+        def send():
+            # Again each second until answered, as `ros2 topic pub` does: our writers may be
+            # matched before the child's readers have matched them, and a volatile reader
+            # takes nothing sent before that (CI, 2026-12-25: no release in 30 s). The
+            # state's resend has the same stamp; the target goes until a status names it.
+            state_pub.publish(state)
+            if not any(s["target_id"] == "cli" for s in statuses):
+                target_pub.publish(target)
+
+        send()
+        assert spin_until(lambda: releases, resend=send)   # it asks fine motion (absent) to yield
         child.send_signal(signal.SIGTERM)
         assert spin_until(lambda: any(s["event"] == "shutdown" for s in statuses)
                           and handoffs, 20)
         assert child.wait(timeout=20) == 0
     finally:
         output = _reap(child, spinner, [probe])
+        print(output, file=sys.stderr)                 # shown when an assertion above fails
     final = [s for s in statuses if s["target_id"] == "cli"][-1]
     assert final["event"] == "shutdown" and final["phase"] == "stopped", output
     hold = [h for h in handoffs if h.header.frame_id == "fine_motion"][-1]

@@ -443,6 +443,46 @@ def test_answer_watch_reports_states_left_unanswered_past_its_time_out():
     assert watch.silent_for_s(99.0) is None
 
 
+@pytest.mark.parametrize("lag_periods", [1, 3, 20])
+def test_answer_watch_takes_answers_that_trail_the_newest_state_for_a_live_owner(lag_periods):
+    """CI, 2026-12-25: a live cell_controller's answers trailed the newest state by 3 periods
+    (six nodes in one executor, real time, under load). The newest state was never answered
+    when an answer came, and fine motion took the arm every second, so the move never
+    arrived. The wait is the oldest unanswered state's: a lag of under the time-out is
+    never silence; answers that stop are, counted from the first state left unanswered."""
+    from cell_controller.core.handoff import AnswerWatch
+
+    period_s, watch = 0.01, AnswerWatch(0.5)
+    for k in range(1, 400):                                 # 4 s of states at 100 Hz
+        watch.state(k, now_s=k * period_s)
+        if k > lag_periods:
+            watch.command(k - lag_periods)
+        assert watch.silent_for_s(k * period_s + 0.005) is None
+    last_answered = 399 - lag_periods
+    for k in range(400, 500):                               # the owner is gone
+        watch.state(k, now_s=k * period_s)
+    first_unanswered_s = (last_answered + 1) * period_s
+    assert watch.silent_for_s(first_unanswered_s + 0.49) is None
+    assert watch.silent_for_s(first_unanswered_s + 0.6) == pytest.approx(0.6)
+
+
+def test_answer_watch_past_its_memory_reports_a_wait_early_never_late():
+    from cell_controller.core.handoff import AnswerWatch
+
+    watch = AnswerWatch(0.5)
+    watch.command(0)
+    n = 4 * AnswerWatch.MAX_PENDING
+    for k in range(1, n + 1):
+        watch.state(k, now_s=k * 0.01)
+    assert len(watch._pending) == AnswerWatch.MAX_PENDING
+    watch.command(n // 2)                    # state n/2 + 1 has waited since (n/2 + 1)·10 ms
+    now_s = n * 0.01 + 1.0
+    true_wait_s = now_s - (n // 2 + 1) * 0.01
+    assert watch.silent_for_s(now_s) >= true_wait_s
+    watch.command(n)
+    assert watch.silent_for_s(now_s) is None
+
+
 def test_joint_io_orders_names_and_refuses_bad_fields():
     assert state_from_named(["b", "a"], [2.0, 1.0], [], ["a", "b"]) == (1.0, 2.0, 0.0, 0.0)
     assert state_from_named(["a"], [1.0], [3.0], ["a"]) == (1.0, 3.0)

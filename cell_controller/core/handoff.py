@@ -8,6 +8,7 @@ of a state it owns (the plant sends a state again when no command came).
 
 from __future__ import annotations
 
+import collections
 import enum
 
 
@@ -88,27 +89,43 @@ class OwnershipGate:
 
 class AnswerWatch:
     """Is anyone commanding the plant? Fine motion, while it is not in charge, watches the
-    state stream and the effort commands that answer it: states newer than every command
-    seen, for longer than ``timeout_s`` of wall time, mean the owner is gone (killed, or
-    hung) and nobody would command the arm until a successor is up, or, for a target from a
-    volatile publisher that is not sent again, ever.
+    state stream and the effort commands that answer it: a state left unanswered by every
+    command seen, for longer than ``timeout_s`` of wall time, means the owner is gone
+    (killed, or hung) and nobody would command the arm until a successor is up, or, for a
+    target from a volatile publisher that is not sent again, ever.
+
+    The wait is the oldest unanswered state's, from when it was first seen. A live owner's
+    answers may always trail the newest state (in real time, under load, the next state
+    arrives before the answer to the last): each state is still answered within a period or
+    two, so that is not silence.
 
     Armed by the first command seen: a plant nobody has commanded yet has no owner to miss
     (fine motion started with ``hold_on_start`` false). Stamps are the plant's (ns); times
     are wall seconds (any monotonic clock). ``timeout_s`` 0 never reports silence."""
+
+    #: Unanswered states remembered one by one; beyond this many, newer ones share the last
+    #: entry's first-seen time (a wait reported early, never late). 256 is 2.56 s at 100 Hz.
+    MAX_PENDING = 256
 
     def __init__(self, timeout_s: float):
         self.timeout_s = float(timeout_s)
         self.armed = False
         self.newest_state_ns = -1
         self.newest_answer_ns = -1
-        self.unanswered_since_s = None   # when the newest state was first seen unanswered
+        #: (stamp_ns, first seen s) of each state newer than every answer, oldest first.
+        self._pending = collections.deque()
 
     def state(self, stamp_ns: int, now_s: float) -> None:
         """A readable state arrived (a resend of the newest too: the plant still waits)."""
-        self.newest_state_ns = max(self.newest_state_ns, stamp_ns)
-        if self.unanswered_since_s is None and self.newest_state_ns > self.newest_answer_ns:
-            self.unanswered_since_s = now_s
+        if stamp_ns <= self.newest_state_ns:
+            return                                    # a resend or an older one: no news
+        self.newest_state_ns = stamp_ns
+        if stamp_ns <= self.newest_answer_ns:
+            return                                    # already answered (it overtook)
+        if len(self._pending) < self.MAX_PENDING:
+            self._pending.append((stamp_ns, now_s))
+        else:
+            self._pending[-1] = (stamp_ns, self._pending[-1][1])
 
     def command(self, answers_ns: int | None) -> None:
         """An effort command arrived answering the state stamped ``answers_ns`` (None: it
@@ -116,23 +133,24 @@ class AnswerWatch:
         self.armed = True
         answered = self.newest_state_ns if answers_ns is None else int(answers_ns)
         self.newest_answer_ns = max(self.newest_answer_ns, answered)
-        if self.newest_answer_ns >= self.newest_state_ns:
-            self.unanswered_since_s = None
+        while self._pending and self._pending[0][0] <= self.newest_answer_ns:
+            self._pending.popleft()
 
     def silent_for_s(self, now_s: float) -> float | None:
-        """How long the newest state has waited unanswered, once that is past ``timeout_s``
-        (else None)."""
-        if not self.armed or self.timeout_s <= 0.0 or self.unanswered_since_s is None:
+        """How long the oldest unanswered state has waited, once that is past
+        ``timeout_s`` (else None)."""
+        if not self.armed or self.timeout_s <= 0.0 or not self._pending:
             return None
-        waited_s = now_s - self.unanswered_since_s
+        waited_s = now_s - self._pending[0][1]
         return waited_s if waited_s > self.timeout_s else None
 
     def restart(self, now_s: float | None = None) -> None:
         """Start the count again: the state clock went back (every stamp forgotten), or
-        control just changed hands (``now_s``: the newest state counts as unanswered from
-        then on)."""
+        control just changed hands (``now_s``: the states still unanswered count as unanswered
+        from then on)."""
         if now_s is None:
             self.newest_state_ns = self.newest_answer_ns = -1
-            self.unanswered_since_s = None
-        elif self.unanswered_since_s is not None:
-            self.unanswered_since_s = now_s
+            self._pending.clear()
+        else:
+            self._pending = collections.deque((stamp_ns, now_s) for stamp_ns, _ in self._pending)
+
