@@ -118,18 +118,25 @@ def make_executor(kind: str = "single", context=None):
     return rc.make_executor(EXECUTORS[kind], context)
 
 
-def run_until_done(nodes, wall_timeout_s: float, context=None, executor: str = "single") -> bool:
-    """Spin the nodes in one executor until the planner is done; False on wall time-out."""
+def run_until_done(nodes, wall_timeout_s: float, context=None, executor: str = "single",
+                   timings: dict | None = None) -> bool:
+    """Spin the nodes in one executor until the planner is done; False on wall time-out.
+    ``timings``, if given, gets the wall seconds of the run (``loop_s``: until the planner
+    is done) and of the drain after it (``drain_s``: messages in flight reach the recorder)."""
     spinner = make_executor(executor, context)
     for node in nodes.values():
         spinner.add_node(node)
     planner = nodes["task_planner"]
-    deadline = time.monotonic() + wall_timeout_s
+    started = time.monotonic()
+    deadline = started + wall_timeout_s
     try:
         while not planner.done and time.monotonic() < deadline:
             spinner.spin_once(timeout_sec=0.1)
+        looped = time.monotonic()
         nodes["sim_plant"].stop()       # the run is over: no more states, so it goes quiet
         drain(spinner, nodes)
+        if timings is not None:
+            timings.update(loop_s=looped - started, drain_s=time.monotonic() - looped)
     finally:
         spinner.shutdown()
     return planner.done
@@ -264,9 +271,10 @@ def main(argv=None) -> int:
         return 2
     freeze_heap()              # as run_node does for a node on its own (period_budget)
     t0, cpu0 = time.monotonic(), time.process_time()
-    finished = False
+    finished, timings = False, {}
     try:
-        finished = run_until_done(nodes, args.wall_timeout_s, executor=args.executor)
+        finished = run_until_done(nodes, args.wall_timeout_s, executor=args.executor,
+                                  timings=timings)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -277,11 +285,15 @@ def main(argv=None) -> int:
     planner = nodes["task_planner"]
     print(format_summary(planner.results))
     plant = nodes["sim_plant"]
-    # The CPU time too: on a busy machine the wall time says more about the others.
-    print(f"plant time {plant.time_ns * 1e-9:.2f} s in {wall_s:.1f} s wall, {cpu_s:.1f} s CPU "
-          f"({plant.time_ns * 1e-9 / max(wall_s, 1e-9):.1f}× real time, "
-          f"{plant.time_ns * 1e-9 / max(cpu_s, 1e-9):.1f}× per CPU second, {args.executor} "
-          f"executor)"
+    # The CPU time too: on a busy machine the wall time says more about the others. The
+    # loop's rate apart: after it the plant is stopped, and the drain (at least 0.3 s quiet)
+    # and the recording's close are fixed costs, a quarter of a PUMA run's wall.
+    plant_s, loop_s = plant.time_ns * 1e-9, timings.get("loop_s", wall_s)
+    print(f"plant time {plant_s:.2f} s in {wall_s:.1f} s wall, {cpu_s:.1f} s CPU "
+          f"({plant_s / max(wall_s, 1e-9):.1f}× real time, "
+          f"{plant_s / max(cpu_s, 1e-9):.1f}× per CPU second, {args.executor} executor; "
+          f"the loop {loop_s:.1f} s, {plant_s / max(loop_s, 1e-9):.1f}× real time, "
+          f"then {wall_s - loop_s:.1f} s to drain and close)"
           + ("" if finished else "; STOPPED before the task list ended"))
     if args.record is not None:
         print(f"recording: {args.record}")

@@ -118,7 +118,10 @@ def test_two_joints_through_the_nodes_within_every_limit(ros_context, two_joint_
     nodes = build_nodes(path, tasks, params_file=nodes_file, record=recording,
                         context=ros_context)
     assert nodes["sim_plant"].model.params() == tables.model.params()
-    assert run_until_done(nodes, 60, context=ros_context)
+    timings = {}
+    assert run_until_done(nodes, 60, context=ros_context, timings=timings)
+    # bringup's loop rate leaves out the drain, which waits for 0.3 s of quiet.
+    assert timings["loop_s"] > 0.0 and timings["drain_s"] >= 0.3, timings
     results = nodes["task_planner"].results
     for node in nodes.values():
         node.destroy_node()
