@@ -35,6 +35,31 @@ def test_auto_law_is_computed_torque_for_an_arm_only(model, law):
                                 "computed_torque": ComputedTorqueController}[law]
 
 
+@pytest.mark.parametrize("law", ["pd_gravity", "computed_torque", "time_optimal_servo",
+                                 "rollout_servo"])
+def test_a_law_is_built_whole_before_its_first_period_and_the_warm_up_leaves_no_trace(
+        law, monkeypatch):
+    """Every demo's fine motion overran its first period (16-37 ms, 2026-12-25): the law's
+    first call generated the model's closed form. make_fine_motion calls it once and
+    resets it: then a period builds nothing on the model, and the efforts are a fresh law's."""
+    from cell_controller.core.fine_motion_laws import LAWS, with_period
+    from cell_tables.serial_arm import SerialArm
+
+    gains = with_period(make_gains(law), 0.01)
+    target = np.array([-0.2, 1.0, -1.2, 0.0, 0.0, 0.0])
+    states = [target + np.array([0.3, -0.2, 0.25, 1.0, -2.0, 0.5]) * (1.0 - k / 5)
+              for k in range(6)]
+    warmed = make_fine_motion(puma_model(), gains)
+    built, original = [], SerialArm._cached
+    monkeypatch.setattr(SerialArm, "_cached", lambda self, key, build: original(
+        self, key, lambda: built.append(key) or build()))
+    efforts = [warmed.effort(state, target) for state in states]
+    assert built == []
+    monkeypatch.undo()
+    fresh = LAWS[law][0](puma_model(), gains)            # built lazily, never called before
+    np.testing.assert_array_equal(efforts, [fresh.effort(state, target) for state in states])
+
+
 def test_law_names_and_gain_fields_are_checked():
     with pytest.raises(ConfigError, match="expected one of"):
         resolve_law(Pendulum(), "lqr")

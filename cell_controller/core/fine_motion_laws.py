@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
+
 from cell_controller.core.computed_torque import ComputedTorqueController, ComputedTorqueGains
 from cell_controller.core.fine_motion import FineMotionController, FineMotionGains
 from cell_controller.core.rollout_servo import RolloutServoController, RolloutServoGains
@@ -108,8 +110,15 @@ def reset_law(law) -> None:
 
 
 def make_fine_motion(model, gains) -> FineMotionController:
-    """The controller of the law ``gains`` belong to, on ``model``."""
-    return LAWS[law_of(gains)][0](model, gains)
+    """The controller of the law ``gains`` belong to, on ``model``, called once here (then
+    reset): a law's first call builds what it needs lazily, the model's closed form (33 ms on
+    the pendulum, 2026-12-25: every demo's fine motion overran its first period) or a
+    kernel, and that belongs to the start-up, not to the first period."""
+    law = LAWS[law_of(gains)][0](model, gains)
+    rest = np.zeros(2 * model.n_joints)
+    law.effort(rest, rest)
+    reset_law(law)
+    return law
 
 
 __all__ = ["LAWS", "LAW_CHOICES", "default_gains", "handover_mismatch", "law_of",

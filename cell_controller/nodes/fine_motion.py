@@ -182,6 +182,11 @@ class FineMotionNode(Node):
             self._watchdog_period(), lambda: watchdog(None, None),
             clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        # Also the process's first log call, if it is: rclpy looks up every logging call's
+        # caller through inspect, ~0.15 s the first time (in a callback: a missed period).
+        self.get_logger().info(f"law {self.law}, joints {self.joints}, Δt {self.dt_cell_s} s, "
+                               f"hold on start {self.hold_on_start}, takeover after "
+                               f"{self.answers.timeout_s} s unanswered")
 
     # ----------------------------------------------------------------- parameters
     def _make_controller(self, values) -> FineMotionController:
