@@ -467,6 +467,8 @@ def test_answer_watch_takes_answers_that_trail_the_newest_state_for_a_live_owner
 
 
 def test_answer_watch_past_its_memory_reports_a_wait_early_never_late():
+    """Beyond MAX_PENDING unanswered states the newer ones share the last entry's time: a
+    wait may be reported longer than it is (a takeover sooner), never shorter."""
     from cell_controller.core.handoff import AnswerWatch
 
     watch = AnswerWatch(0.5)

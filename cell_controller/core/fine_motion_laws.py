@@ -110,10 +110,10 @@ def reset_law(law) -> None:
 
 
 def make_fine_motion(model, gains) -> FineMotionController:
-    """The controller of the law ``gains`` belong to, on ``model``, called once here (then
-    reset): a law's first call builds what it needs lazily, the model's closed form (33 ms on
-    the pendulum, 2026-12-25: every demo's fine motion overran its first period) or a
-    kernel, and that belongs to the start-up, not to the first period."""
+    """The controller of the law ``gains`` belong to, on ``model``, called once and reset
+    before it is returned: a law builds some of what it needs at its first call (the model's
+    closed form, 33 ms on the pendulum, made every demo's fine motion overrun its first
+    period), and that belongs to the start-up."""
     law = LAWS[law_of(gains)][0](model, gains)
     rest = np.zeros(2 * model.n_joints)
     law.effort(rest, rest)

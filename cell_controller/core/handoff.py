@@ -153,4 +153,3 @@ class AnswerWatch:
             self._pending.clear()
         else:
             self._pending = collections.deque((stamp_ns, now_s) for stamp_ns, _ in self._pending)
-
