@@ -90,6 +90,13 @@ class Model(abc.ABC):
             return simulate(self, state, effort, duration_s, integration_step_s)
         return step
 
+    def period_kernel_with(self, stem: str, functions: str, name: str):
+        """``(kernel, friction)``: the numba function ``name`` of the module text ``functions``
+        compiled after this model's one-period RK4 (``rk4_in_place(x, tau, friction,
+        n_steps, h, stages)``, the same RK4 as :func:`simulate`, bit for bit), and the
+        ``friction`` (3, n) it takes; None where the model has none (then :func:`simulate`)."""
+        return None
+
     def derivative(self, state: np.ndarray, effort: np.ndarray) -> np.ndarray:
         """d(state)/dt for ``state`` (..., 2n) and ``effort`` (..., n)."""
         n = self.n_joints

@@ -304,8 +304,7 @@ class SerialArm(Model):
         n_steps = compute_n_steps(duration_s, integration_step_s,
                                   what="duration_s / integration_step_s")
         h = duration_s / n_steps
-        friction = np.array([self.viscous_friction_nms, self.coulomb_friction_pos_nm,
-                             self.coulomb_friction_neg_nm], dtype=float)
+        friction = self._friction_rows()
         size = 2 * self.n_joints
 
         def compiled_step(state, effort):
@@ -319,6 +318,19 @@ class SerialArm(Model):
 
         compiled_step(np.zeros(size), np.zeros(self.n_joints))     # compile now
         return compiled_step
+
+    def period_kernel_with(self, stem, functions, name):
+        # Only where the closed form already runs under numba: its scalar code is the batched
+        # kernels' (numpy's closed form, or Pinocchio, would round differently).
+        closed_form = self._closed_form_in_use
+        if not self._numba or closed_form is None or not self._numba_available():
+            return None
+        return closed_form.period_kernel_with(stem, functions, name), self._friction_rows()
+
+    def _friction_rows(self) -> np.ndarray:
+        """(3, n) float64: the viscous, Coulomb + and Coulomb − rows of the period kernel."""
+        return np.array([self.viscous_friction_nms, self.coulomb_friction_pos_nm,
+                         self.coulomb_friction_neg_nm], dtype=float)
 
     @staticmethod
     def _numba_available() -> bool:

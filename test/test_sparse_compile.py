@@ -9,7 +9,7 @@ import zipfile
 
 import numpy as np
 import pytest
-from conftest import puma_model
+from conftest import published_friction, puma_model
 
 from cell_tables import SINK
 from cell_tables.errors import ConfigError, TableFileError
@@ -158,6 +158,39 @@ def test_cell_exit_mapping_follows_each_point_until_it_leaves_its_cell(model, co
                 steps.append((grid.cell_of(state.tolist()), k))
             assert table.image[cell, u] == steps[0][0]
             assert dwell[cell, u] == pytest.approx(np.mean([k for _, k in steps[1:]]))
+
+
+@pytest.mark.parametrize("max_dwell_steps", [1, 6])
+@pytest.mark.parametrize("overrides", [{}, {"payload_kg": 2.0, **published_friction()}],
+                         ids=["nominal", "payload_and_friction"])
+def test_the_compiled_exit_mapping_gives_the_batched_one_bit_for_bit(compiled, max_dwell_steps,
+                                                                     overrides, monkeypatch):
+    """Oracle: the batched RK4 and look-ups (the path of every model without a compiled
+    period). The arm under numba maps each point in one compiled call, and every array of
+    the transitions is the same to the bit, the halo's and the exit costs' included."""
+    pytest.importorskip("numba")
+    from cell_tables.models import SerialArm
+    numba_model = puma_model(evaluation="closed_form_numba", **overrides)
+    grid = compiled[0].grid
+    kw = dict(dt_cell_s=OPTIONS.dt_cell_s, integration_step_s=OPTIONS.integration_step_s,
+              n_samples=OPTIONS.n_samples, seed=OPTIONS.seed, chunk_cells=OPTIONS.chunk_cells,
+              workers=0, progress=False, exit_targets=REST, exit_accel_rad_s2=(19.0,) * 3,
+              exit_penalty_steps=20.0, exit_halo_cells=1.5, halo_penalty_steps=2.0,
+              max_dwell_steps=max_dwell_steps)
+    compiled_calls, real = [], SerialArm.period_kernel_with
+    monkeypatch.setattr(SerialArm, "period_kernel_with",
+                        lambda self, *args: compiled_calls.append(real(self, *args))
+                        or compiled_calls[-1])
+    fused = compute_transitions(numba_model, grid, **kw)
+    assert compiled_calls and all(c is not None for c in compiled_calls)   # the compiled path
+    monkeypatch.setattr(SerialArm, "period_kernel_with", lambda self, *args: None)
+    batched = compute_transitions(numba_model, grid, **kw)
+    (fused_table, *fused_rest), (batched_table, *batched_rest) = fused, batched
+    for name in ("image", "nominal_share", "gen_images", "gen_probs"):
+        np.testing.assert_array_equal(getattr(fused_table, name), getattr(batched_table, name))
+    for mine, theirs in zip(fused_rest, batched_rest):
+        np.testing.assert_array_equal(mine, theirs)
+    assert np.any(fused_rest[0][1:] > 0)              # samples left the swath, some by the halo
 
 
 def test_local_pool_and_dask_cluster_give_the_same_bytes(model, tmp_path):

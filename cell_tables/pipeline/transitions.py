@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import inspect
 import logging
 from pathlib import Path
 
@@ -222,11 +223,76 @@ class ChunkMapping:
     dwell_steps: np.ndarray | None = None
 
 
+def _cell_id_of(x, edges, edge_offsets, strides, keys):
+    """The cell id of state ``x`` (d,) (:meth:`SparseCellGrid.cells_of`, one state, under
+    numba): ``edges`` every axis's edges concatenated (axis a's at ``edge_offsets[a] …
+    edge_offsets[a + 1]``); ``SINK`` (0) outside the box, off the swath or not finite."""
+    key = 0
+    for a in range(x.shape[0]):
+        e = edges[edge_offsets[a]:edge_offsets[a + 1]]
+        if not (x[a] >= e[0] and x[a] < e[e.shape[0] - 1]):     # NaN: False, the sink
+            return 0
+        key += (np.searchsorted(e, x[a], side="right") - 1) * strides[a]
+    i = np.searchsorted(keys, key)
+    return i + 1 if i < keys.shape[0] and keys[i] == key else 0
+
+
+def _exit_map(points, own, taus, friction, n_steps, h, max_dwell, edges, edge_offsets, strides,
+              keys, end, cells, dwell):
+    """:func:`_integrate_until_exit` in one compiled call: ``points`` (n, P, d) of the cells
+    ``own`` (n,), under each of ``taus`` (U, n_joints), one period (``n_steps`` RK4 steps of
+    ``h``) at a time until the state leaves its own cell, at most ``max_dwell`` periods; into
+    ``end`` (n, U, P, d), ``cells`` (n, U, P) int32 and ``dwell`` (n, U, P) int64."""
+    d = points.shape[2]
+    x = np.empty(d)
+    stages = np.empty((5, d))
+    for i in range(points.shape[0]):
+        for u in range(taus.shape[0]):
+            for p in range(points.shape[1]):
+                x[:] = points[i, p]
+                cell, steps = 0, 0
+                while steps < max_dwell:
+                    rk4_in_place(x, taus[u], friction, n_steps, h, stages)   # noqa: F821 (generated)
+                    steps += 1
+                    cell = _cell_id_of(x, edges, edge_offsets, strides, keys)
+                    if cell != own[i]:
+                        break
+                end[i, u, p] = x
+                cells[i, u, p] = cell
+                dwell[i, u, p] = steps
+
+
+#: The module text of the compiled cell-exit mapping (after the model's period RK4).
+_EXIT_MAP_SOURCE = "\n\n".join([
+    inspect.getsource(_cell_id_of), inspect.getsource(_exit_map),
+    "_cell_id_of = numba.njit(cache=_CACHE, nogil=True)(_cell_id_of)\n"
+    "_exit_map = numba.njit(cache=_CACHE, nogil=True)(_exit_map)\n"])
+
+
 def _integrate_until_exit(job: MappingJob, ids, points, inputs):
     """(end (n, U, 1 + M, d), cells (n, U, 1 + M), dwell (n, U, 1 + M) int): every point
     integrated Δt by Δt under its input until it leaves its own cell, at most
-    ``job.max_dwell_steps`` steps (one step for the one-Δt mapping)."""
+    ``job.max_dwell_steps`` steps (one step for the one-Δt mapping).
+
+    A model with a compiled period (:meth:`Model.period_kernel_with`) does it in one call
+    (:func:`_exit_map`): the same RK4 and look-ups bit for bit, without the batches' arrays
+    between the stages (a fifth of a PUMA chunk's time)."""
     grid, model = job.grid, job.model
+    n_steps = compute_n_steps(job.dt_cell_s, job.integration_step_s,
+                              what="dt_cell_s / integration_step_s")
+    compiled = model.period_kernel_with("cell_exit", _EXIT_MAP_SOURCE, "_exit_map")
+    if compiled is not None:
+        kernel, friction = compiled
+        shape = points.shape[:1] + inputs.shape[:1] + points.shape[1:]
+        end, cells, dwell = (np.empty(shape), np.empty(shape[:-1], np.int32),
+                             np.empty(shape[:-1], np.int64))
+        edges = np.concatenate(grid.edges)
+        edge_offsets = np.cumsum([0] + [e.size for e in grid.edges]).astype(np.int64)
+        kernel(np.ascontiguousarray(points, float), np.asarray(ids, np.int64),
+               np.ascontiguousarray(model.saturate(inputs), float), friction, n_steps,
+               job.dt_cell_s / n_steps, int(job.max_dwell_steps), edges, edge_offsets,
+               np.asarray(grid.strides, np.int64), grid.keys, end, cells, dwell)
+        return end, cells, dwell
     end = simulate(model, points[:, None, :, :], inputs[None, :, None, :], job.dt_cell_s,
                    job.integration_step_s)                              # (n, U, 1 + M, d)
     cells = grid.cells_of(end)
