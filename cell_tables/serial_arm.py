@@ -70,6 +70,14 @@ class SerialArm(Model):
     - ``effort_limits_nm``, ``velocity_limits_rads``, ``position_lo_rad``, ``position_hi_rad``:
       the URDF's ``<limit>`` when ``None`` (resolved at construction, so :meth:`params` shows
       the numbers), else overrides; a velocity limit may be ``inf`` (none);
+    - ``coulomb_smoothing_rads``: 0 (the default, the arm itself): the Coulomb term is the
+      step in q̇ below. w > 0: a controller's model of it, Tc⁺ max(t, 0) + Tc⁻ min(t, 0) with
+      t = tanh(q̇ / w), within 1 % of the step beyond |q̇| > 2.65 w and 0 at rest. A law that
+      feeds the step forward flips its effort by Tc⁺ + Tc⁻ whenever the held arm's q̇ changes
+      sign, and chatters about the target instead of settling (fine motion takes it,
+      :func:`cell_controller.core.fine_motion_laws.controller_model`). Not one of
+      :meth:`params` (a controller's approximation, not the arm's); the compiled period
+      kernels keep the step, so such a model simulates through :func:`simulate`;
     - ``evaluation``: "closed_form" (the generated closed form under numpy; default),
       "closed_form_numba" (the same source under numba, all cores) or "pinocchio"
       (``pin.abaInParallel`` over a ``pin.ModelPool``). The same dynamics to 1e-10, so it is
@@ -96,6 +104,7 @@ class SerialArm(Model):
     position_lo_rad: tuple = None
     position_hi_rad: tuple = None
     evaluation: str = "closed_form"
+    coulomb_smoothing_rads: float = 0.0
 
     kind = "serial_arm"
 
@@ -156,6 +165,11 @@ class SerialArm(Model):
         if not all(lo < hi for lo, hi in zip(self.position_lo_rad, self.position_hi_rad)):
             raise ConfigError(f"SerialArm: position_lo_rad {self.position_lo_rad} must be "
                               f"below position_hi_rad {self.position_hi_rad} joint by joint")
+        smoothing = float(self.coulomb_smoothing_rads)
+        if not (math.isfinite(smoothing) and smoothing >= 0.0):
+            raise ConfigError(f"SerialArm.coulomb_smoothing_rads must be finite and ≥ 0, got "
+                              f"{self.coulomb_smoothing_rads!r}")
+        object.__setattr__(self, "coulomb_smoothing_rads", smoothing)
         if not math.isfinite(self.payload_kg):
             raise ConfigError(f"SerialArm.payload_kg must be finite, got {self.payload_kg!r}")
         if (self.payload_kg or self.payload_link) and not rigid.existFrame(self.payload_link):
@@ -280,6 +294,7 @@ class SerialArm(Model):
     def params(self) -> dict:
         params = super().params()
         params.pop("evaluation")
+        params.pop("coulomb_smoothing_rads")
         params["locked_joints"] = dict(self.locked_joints)
         return params
 
@@ -298,7 +313,7 @@ class SerialArm(Model):
         compiled here, not at the first period."""
         step = super().period_integrator(duration_s, integration_step_s)
         closed_form = self._closed_form_in_use
-        if closed_form is None or not self._numba_available():
+        if closed_form is None or not self._numba_available() or self._smooth_coulomb:
             return step
         kernel = closed_form.period_kernel()
         n_steps = compute_n_steps(duration_s, integration_step_s,
@@ -323,7 +338,8 @@ class SerialArm(Model):
         # Only where the closed form already runs under numba: its scalar code is the batched
         # kernels' (numpy's closed form, or Pinocchio, would round differently).
         closed_form = self._closed_form_in_use
-        if not self._numba or closed_form is None or not self._numba_available():
+        if (not self._numba or closed_form is None or not self._numba_available()
+                or self._smooth_coulomb):
             return None
         return closed_form.period_kernel_with(stem, functions, name), self._friction_rows()
 
@@ -383,10 +399,25 @@ class SerialArm(Model):
         friction = np.zeros_like(qd)
         if any(self.viscous_friction_nms):
             friction += np.asarray(self.viscous_friction_nms) * qd
-        if any(self.coulomb_friction_pos_nm) or any(self.coulomb_friction_neg_nm):
-            friction += np.where(qd > 0.0, self.coulomb_friction_pos_nm, 0.0)
-            friction -= np.where(qd < 0.0, self.coulomb_friction_neg_nm, 0.0)
+        if self.has_coulomb:
+            if self._smooth_coulomb:
+                sign = np.tanh(qd / self.coulomb_smoothing_rads)
+                friction += np.asarray(self.coulomb_friction_pos_nm) * np.maximum(sign, 0.0)
+                friction += np.asarray(self.coulomb_friction_neg_nm) * np.minimum(sign, 0.0)
+            else:
+                friction += np.where(qd > 0.0, self.coulomb_friction_pos_nm, 0.0)
+                friction -= np.where(qd < 0.0, self.coulomb_friction_neg_nm, 0.0)
         return friction
+
+    @property
+    def has_coulomb(self) -> bool:
+        """Whether either Coulomb friction parameter is non-zero."""
+        return self._cached("has_coulomb", lambda: any(self.coulomb_friction_pos_nm)
+                            or any(self.coulomb_friction_neg_nm))
+
+    @property
+    def _smooth_coulomb(self) -> bool:
+        return self.coulomb_smoothing_rads > 0.0 and self.has_coulomb
 
     def mass_matrix(self, q) -> np.ndarray:
         """M(q) (..., n, n) kg·m², armature included."""
@@ -428,7 +459,8 @@ class SerialArm(Model):
     def casadi_acceleration(self, q, qd, effort):
         """q̈ as a CasADi (n, 1) expression, the same generated closed form and friction.
 
-        Coulomb friction enters as a step in q̇ (non-smooth): keep it 0 in an OCP's model.
+        Coulomb friction enters as a step in q̇ (non-smooth), or smoothed where
+        ``coulomb_smoothing_rads`` > 0.
         Raises :class:`ClosedFormError` without a closed form (the PyPI ``pin`` has no
         ``pinocchio.casadi`` to fall back on).
         """
@@ -436,9 +468,14 @@ class SerialArm(Model):
         if self.closed_form is None:
             raise ClosedFormError(f"{self.urdf_file}: no closed form, so no CasADi dynamics "
                                   f"(see the warning logged when it was generated)")
-        friction = (ca.DM(self.viscous_friction_nms) * qd
-                    + ca.DM(self.coulomb_friction_pos_nm) * (qd > 0)
-                    - ca.DM(self.coulomb_friction_neg_nm) * (qd < 0))
+        if self._smooth_coulomb:
+            sign = ca.tanh(qd / self.coulomb_smoothing_rads)
+            coulomb = (ca.DM(self.coulomb_friction_pos_nm) * ca.fmax(sign, 0)
+                       + ca.DM(self.coulomb_friction_neg_nm) * ca.fmin(sign, 0))
+        else:
+            coulomb = (ca.DM(self.coulomb_friction_pos_nm) * (qd > 0)
+                       - ca.DM(self.coulomb_friction_neg_nm) * (qd < 0))
+        friction = ca.DM(self.viscous_friction_nms) * qd + coulomb
         return self.closed_form.casadi_forward(q, qd, effort - friction)
 
     @property

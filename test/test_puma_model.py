@@ -148,3 +148,36 @@ def test_friction_is_viscous_at_the_joints():
     ours = np.array([reference_acceleration(*x, friction=(1.0, 2.0, 3.0))
                      for x in zip(q, qd, tau)])
     assert np.allclose(rubbed.acceleration(q, qd, tau), ours, rtol=1e-6, atol=1e-6)
+
+
+def test_a_smoothed_coulomb_term_is_tanh_of_the_speed_and_the_plant_keeps_the_step():
+    """Oracle: Tc⁺ max(t, 0) + Tc⁻ min(t, 0), t = tanh(q̇ / w), by hand; 0 at rest, within 1 %
+    of the step beyond 2.65 w. The smoothing is a controller's: not a parameter of the arm in
+    a table file, and a smoothed model simulates through the numpy RK4, not the step's
+    compiled period."""
+    from cell_tables.errors import ConfigError
+    from cell_tables.models import simulate
+
+    coulomb = dict(coulomb_friction_pos_nm=(20.0, 10.0, 5.0),
+                   coulomb_friction_neg_nm=(25.0, 8.0, 6.0))
+    arm = puma_model(viscous_friction_nms=(1.0, 2.0, 3.0), **coulomb)
+    smooth = arm.with_params(coulomb_smoothing_rads=0.05)
+    qd = np.array([[0.0, 0.0, 0.0], [0.01, -0.02, 0.04], [-0.2, 0.2, -1.0], [3.0, -3.0, 0.14]])
+    t = np.tanh(qd / 0.05)
+    expected = (np.array([1.0, 2.0, 3.0]) * qd + np.array([20.0, 10.0, 5.0]) * np.maximum(t, 0)
+                + np.array([25.0, 8.0, 6.0]) * np.minimum(t, 0))
+    np.testing.assert_allclose(smooth.friction_effort(qd), expected, rtol=1e-14, atol=0.0)
+    np.testing.assert_array_equal(smooth.friction_effort(np.zeros(3)), 0.0)
+    fast = np.abs(qd) > 2.65 * 0.05
+    step = arm.friction_effort(qd)
+    np.testing.assert_allclose(smooth.friction_effort(qd)[fast], step[fast], rtol=0.01)
+    assert np.any(np.abs(smooth.friction_effort(qd) - step)[~fast] > 1.0)   # not the step
+    assert "coulomb_smoothing_rads" not in smooth.params() and smooth.params() == arm.params()
+    numba_smooth = smooth.with_params(evaluation="closed_form_numba")
+    assert numba_smooth.period_kernel_with("cell_exit", "", "_exit_map") is None
+    state, effort = np.array([0.3, 0.9, -1.0, 0.01, -0.02, 0.0]), np.array([30.0, -20.0, 5.0])
+    np.testing.assert_allclose(numba_smooth.period_integrator(0.01, 0.001)(state, effort),
+                               simulate(smooth, state, effort, 0.01, 0.001), rtol=1e-12)
+    for bad in (-0.1, math.nan, math.inf):
+        with pytest.raises(ConfigError, match="coulomb_smoothing_rads"):
+            arm.with_params(coulomb_smoothing_rads=bad)

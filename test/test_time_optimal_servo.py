@@ -242,6 +242,7 @@ def _seeded_states_and_targets(seed, n):
 @pytest.mark.parametrize("plant_params, fields", [
     ({}, {}),
     (FRICTION, {}),                                         # τ_f in h: the kernel carries it
+    (dict(FRICTION, coulomb_smoothing_rads=0.05), {}),     # … its Coulomb term smoothed
     ({}, dict(usable_acceleration_rads2=(30.0, 20.0, 45.0))),
     ({}, dict(acceleration_margin=0.7, kp=(2500.0, 4900.0, 6400.0), kd=(80.0, 100.0, 120.0)))])
 def test_the_fused_single_state_effort_is_the_numpy_path(arm, plant_params, fields):
@@ -326,3 +327,29 @@ def test_a_fused_controller_pickles_and_checks_shapes(arm):
     np.testing.assert_array_equal(copy.effort(state, target), servo.effort(state, target))
     with pytest.raises(DimensionError):
         servo.effort(state[:5], target)
+
+
+@pytest.mark.parametrize("law", ["time_optimal_servo", "rollout_servo"])
+def test_fine_motion_settles_an_arm_whose_model_has_coulomb_friction(law):
+    """Plant = model, the PUMA with its published friction: the law as fine motion builds it
+    (make_fine_motion, the Coulomb term smoothed in its model) settles within 0.3 s from near
+    the target, from 0.3 rad out and from moving through it, and stays. Fed forward as the
+    step, these laws chatter there: 0.67–1.48 s, or never (measured 2026-12-25)."""
+    from cell_controller.core.fine_motion_laws import make_fine_motion, make_gains, with_period
+    from cell_controller.offline.closed_loop import LoopSettings, run_tasks
+    from cell_controller.offline.puma_benchmark import FineMotionOnly, Move
+    from conftest import published_friction
+
+    plant = puma_model(**published_friction())
+    gains = with_period(make_gains(law, settle_position_tol_rad=0.03,
+                                   settle_velocity_tol_rads=0.05), 0.01)
+    assert make_fine_motion(plant, gains).model.coulomb_smoothing_rads > 0.0
+    target = (0.6, 0.6, -0.4, 0.0, 0.0, 0.0)
+    starts = [(0.65, 0.56, -0.37, 0.0, 0.0, 0.0), (0.3, 0.9, -0.8, 0.0, 0.0, 0.0),
+              (0.6, 0.6, -0.4, 1.0, -1.0, 0.5)]
+    outcomes = run_tasks(lambda: FineMotionOnly(plant, gains), plant,
+                         [Move(f"start_{k}", s, target) for k, s in enumerate(starts)],
+                         LoopSettings(window_s=1.0))
+    for outcome in outcomes:
+        assert outcome.settled_time_s is not None and outcome.settled_time_s <= 0.3
+        assert np.all(np.abs(outcome.efforts) <= plant.effort_limits * (1 + 1e-12))

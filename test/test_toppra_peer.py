@@ -179,6 +179,32 @@ def test_efforts_stay_within_the_limits_on_a_mismatch_plant(arm, one_move):
     assert np.any(np.isclose(np.abs(outcome.efforts), arm.effort_limits))
 
 
+def test_a_model_with_friction_is_planned_without_its_viscous_part_and_tracked_with_it(
+        arm, one_move):
+    """A user's arm with its friction modelled: the plan leaves out the viscous term, which
+    toppra's form cannot hold, and keeps the Coulomb term; the feedback is the whole model's
+    inverse dynamics (oracle: the model's own), and the move still settles within the
+    limits on that plant."""
+    with_friction = arm.with_params(**published_friction())
+    peer = ToppraLinePeer(with_friction, torque_margin=0.3)
+    np.testing.assert_array_equal(peer.plan_model.viscous_friction_nms, 0.0)
+    np.testing.assert_array_equal(peer.plan_model.coulomb_friction_pos_nm,
+                                  with_friction.coulomb_friction_pos_nm)
+    assert ToppraLinePeer(arm).plan_model is arm                  # nothing to leave out
+    outcome, = run_tasks(lambda: ToppraLinePeer(with_friction, torque_margin=0.3),
+                         with_friction, one_move, LoopSettings(window_s=1.5))
+    assert outcome.settled_time_s is not None
+    assert np.all(np.abs(outcome.efforts) <= arm.effort_limits * (1 + 1e-12))
+    state = np.array(READY_CENTRE + (0.5, -0.4, 0.3))
+    peer.reset(one_move[0].target_state)
+    effort = peer.effort(0.0, state)
+    q_d, qd_d, qdd_d = peer.trajectory.evaluate(0.0)
+    qdd_d = (peer.trajectory.evaluate(peer.hold_s)[1] - qd_d) / peer.hold_s
+    qdd_ref = qdd_d + peer._kp * (q_d - state[:3]) + peer._kd * (qd_d - state[3:])
+    np.testing.assert_allclose(effort, with_friction.saturate(with_friction.inverse_dynamics(
+        state[:3], state[3:], qdd_ref)), rtol=1e-12)
+
+
 # ------------------------------------------------------------------------------ bad input
 @pytest.mark.parametrize("kwargs, error, match", [
     (dict(start_q=(0.0, np.nan, 0.0)), ConfigError, "finite"),

@@ -109,17 +109,38 @@ def reset_law(law) -> None:
         reset()
 
 
+#: The width (rad/s) of the Coulomb term's smoothed sign in the laws' models
+#: (``SerialArm.coulomb_smoothing_rads``). The step itself, fed forward, flips the effort by
+#: Tc⁺ + Tc⁻ whenever the held arm's q̇ changes sign: on the PUMA with its published friction
+#: in the model, the time-optimal servo alone settled at 5.36 × T* (median) against 1.20 with
+#: this width (1.23 at 0.2, 1.20 at 0.5, 1.19 with no Coulomb term at all; 2026-12-25).
+#: Within 1 % of the step beyond 0.13 rad/s, less than one period at the usable acceleration.
+CONTROLLER_COULOMB_SMOOTHING_RADS = 0.05
+
+
+def controller_model(model):
+    """``model`` as the laws hold it: its Coulomb friction smoothed
+    (:data:`CONTROLLER_COULOMB_SMOOTHING_RADS`) where it has any and gives it as a step;
+    otherwise ``model`` itself. The plant, the compile and the OCP keep the step."""
+    if (getattr(model, "has_coulomb", False)
+            and getattr(model, "coulomb_smoothing_rads", None) == 0.0):
+        return model.with_params(coulomb_smoothing_rads=CONTROLLER_COULOMB_SMOOTHING_RADS)
+    return model
+
+
 def make_fine_motion(model, gains) -> FineMotionController:
-    """The controller of the law ``gains`` belong to, on ``model``, called once and reset
-    before it is returned: a law builds some of what it needs at its first call (the model's
-    closed form, 33 ms on the pendulum, made every demo's fine motion overrun its first
-    period), and that belongs to the start-up."""
-    law = LAWS[law_of(gains)][0](model, gains)
+    """The controller of the law ``gains`` belong to, on ``model``
+    (:func:`controller_model`), called once and reset before it is returned: a law builds
+    some of what it needs at its first call (the model's closed form, 33 ms on the pendulum,
+    made every demo's fine motion overrun its first period), and that belongs to the
+    start-up."""
+    law = LAWS[law_of(gains)][0](controller_model(model), gains)
     rest = np.zeros(2 * model.n_joints)
     law.effort(rest, rest)
     reset_law(law)
     return law
 
 
-__all__ = ["LAWS", "LAW_CHOICES", "default_gains", "handover_mismatch", "law_of",
-           "make_fine_motion", "make_gains", "reset_law", "resolve_law", "with_period"]
+__all__ = ["CONTROLLER_COULOMB_SMOOTHING_RADS", "LAWS", "LAW_CHOICES", "controller_model",
+           "default_gains", "handover_mismatch", "law_of", "make_fine_motion", "make_gains",
+           "reset_law", "resolve_law", "with_period"]

@@ -27,7 +27,7 @@ def unpack(floats, flags):
     params = (three(_KP), three(_KD), three(_K1K2), three(_TWO_ALPHA), three(_LIMITS),
               three(_FIXED), three(_VISCOUS), three(_COULOMB_POS), three(_COULOMB_NEG),
               tolerance, floats[_MARGIN], floats[_MIN_ACCEL], three(_VELOCITY_LIMITS),
-              three(_GUARD_LIMITS), floats[_PERIOD])
+              three(_GUARD_LIMITS), floats[_PERIOD], floats[_COULOMB_WIDTH])
     switches = (flags[_HAS_FIXED] != 0, flags[_HAS_VISCOUS] != 0,
                 flags[_HAS_COULOMB] != 0, flags[_HAS_FRICTION] != 0,
                 flags[_HAS_VELOCITY_LIMITS] != 0)
@@ -40,23 +40,29 @@ def six(a):
 
 
 @njit
-def friction(qd, viscous, coulomb_pos, coulomb_neg, has_viscous, has_coulomb):
-    # SerialArm.friction_effort, term by term in its order (0 + b q̇ + Tc⁺ − Tc⁻).
+def friction(qd, viscous, coulomb_pos, coulomb_neg, has_viscous, has_coulomb, width):
+    # SerialArm.friction_effort, term by term in its order (0 + b q̇ + Tc⁺ − Tc⁻, or the
+    # smoothed Coulomb term where the width is > 0).
     f = 0.0
     if has_viscous:
         f += viscous * qd
     if has_coulomb:
-        f += coulomb_pos if qd > 0.0 else 0.0
-        f -= coulomb_neg if qd < 0.0 else 0.0
+        if width > 0.0:
+            sign = math.tanh(qd / width)
+            f += coulomb_pos * max(sign, 0.0)
+            f += coulomb_neg * min(sign, 0.0)
+        else:
+            f += coulomb_pos if qd > 0.0 else 0.0
+            f -= coulomb_neg if qd < 0.0 else 0.0
     return f
 
 
 @njit
 def frictions(x, params, switches):
-    v, p, n, hv, hc = params[6], params[7], params[8], switches[1], switches[2]
-    return (friction(x[3], v[0], p[0], n[0], hv, hc),
-            friction(x[4], v[1], p[1], n[1], hv, hc),
-            friction(x[5], v[2], p[2], n[2], hv, hc))
+    v, p, n, hv, hc, w = params[6], params[7], params[8], switches[1], switches[2], params[15]
+    return (friction(x[3], v[0], p[0], n[0], hv, hc, w),
+            friction(x[4], v[1], p[1], n[1], hv, hc, w),
+            friction(x[5], v[2], p[2], n[2], hv, hc, w))
 
 
 @njit

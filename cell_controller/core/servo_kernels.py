@@ -64,14 +64,17 @@ _MIN_ACCEL = 34
 _VELOCITY_LIMITS = 35
 _GUARD_LIMITS = 38
 _PERIOD = 41
-_N_FLOATS = 42
+# The width (rad/s) of a smoothed Coulomb term (SerialArm.coulomb_smoothing_rads; 0: the step).
+_COULOMB_WIDTH = 42
+_N_FLOATS = 43
 # Layout of the packed integer flags.
 _HAS_FIXED, _HAS_VISCOUS, _HAS_COULOMB, _HAS_FRICTION, _HAS_VELOCITY_LIMITS = range(5)
 _N_FLAGS = 5
 #: The layout's names the kernels read, written into their generated module's text.
 _LAYOUT_NAMES = ("_KP", "_KD", "_K1K2", "_TWO_ALPHA", "_LIMITS", "_FIXED", "_VISCOUS",
                  "_COULOMB_POS", "_COULOMB_NEG", "_TOLERANCE", "_MARGIN", "_MIN_ACCEL",
-                 "_VELOCITY_LIMITS", "_GUARD_LIMITS", "_PERIOD", "_HAS_FIXED", "_HAS_VISCOUS",
+                 "_VELOCITY_LIMITS", "_GUARD_LIMITS", "_PERIOD", "_COULOMB_WIDTH",
+                 "_HAS_FIXED", "_HAS_VISCOUS",
                  "_HAS_COULOMB", "_HAS_FRICTION", "_HAS_VELOCITY_LIMITS")
 #: The kernels' source, the text after the layout and the split closed form.
 _BODY = Path(__file__).with_name("fused_servo_body.py")
@@ -162,7 +165,7 @@ def fused_kernels(model):
 
 def pack_parameters(model, gains, kp, kd, alpha, fixed_acceleration, min_acceleration,
                     velocity_limits=None, guard_limits=None):
-    """(floats (42,), flags (5,) int64): the servo's gains and the model's limits and friction
+    """(floats (43,), flags (5,) int64): the servo's gains and the model's limits and friction
     as the kernels read them.
 
     ``kp`` (1/s²), ``kd`` (1/s), ``alpha`` (dimensionless): per joint, as the controller
@@ -186,6 +189,7 @@ def pack_parameters(model, gains, kp, kd, alpha, fixed_acceleration, min_acceler
     floats[_VISCOUS:_VISCOUS + 3] = model.viscous_friction_nms
     floats[_COULOMB_POS:_COULOMB_POS + 3] = model.coulomb_friction_pos_nm
     floats[_COULOMB_NEG:_COULOMB_NEG + 3] = model.coulomb_friction_neg_nm
+    floats[_COULOMB_WIDTH] = getattr(model, "coulomb_smoothing_rads", 0.0)
     floats[_TOLERANCE:_TOLERANCE + 3] = gains.settle_position_tol_rad
     floats[_TOLERANCE + 3:_TOLERANCE + 6] = gains.settle_velocity_tol_rads
     floats[_MARGIN] = gains.acceleration_margin

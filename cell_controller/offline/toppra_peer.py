@@ -329,7 +329,10 @@ class ToppraLinePeer:
     Parameters
     ----------
     model : cell_tables.models.Model
-        The controller's model (planning and feedback), with ``inverse_dynamics``.
+        The controller's model (planning and feedback), with ``inverse_dynamics``. Its
+        viscous friction, which toppra's torque form cannot hold (:func:`_line_friction`), is
+        left out of the plan only, as a user would: the margin and the feedback (on the whole
+        model) take it up.
     torque_margin : float, optional
         See :func:`plan_straight_line`.
     omega : float, optional
@@ -359,6 +362,9 @@ class ToppraLinePeer:
         if not (math.isfinite(omega) and omega > 0.0):
             raise ConfigError(f"omega: expected a finite bandwidth > 0 rad/s, got {omega!r}")
         self.model = model
+        viscous = np.asarray(getattr(model, "viscous_friction_nms", ()), float)
+        self.plan_model = (model.with_params(viscous_friction_nms=(0.0,) * viscous.size)
+                           if np.any(viscous != 0.0) else model)
         self.torque_margin = _check_margin(torque_margin)
         self.grid_points = grid_points
         hold_s = float(hold_s)
@@ -402,7 +408,7 @@ class ToppraLinePeer:
         q, qd = state[:n], state[n:]
         if self.trajectory is None:
             # Once per move: the measured q is the line's start (the move starts at rest).
-            self.trajectory = plan_straight_line(self.model, q, self.target_q,
+            self.trajectory = plan_straight_line(self.plan_model, q, self.target_q,
                                                  torque_margin=self.torque_margin,
                                                  grid_points=self.grid_points)
             self.plan_time_s = self.trajectory.plan_time_s
