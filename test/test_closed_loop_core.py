@@ -180,3 +180,32 @@ def test_a_move_lost_outside_the_swath_is_recovered_by_fine_motion_or_held(
         assert task.settled_ns is not None
         assert np.max(np.abs(final[:3] - np.array(PUMA_NEAR))) < 0.03
         assert np.max(np.abs(final[3:])) < 0.05
+
+
+@pytest.mark.parametrize("kind", [tuple, list, np.array])
+def test_fine_motion_errors_are_numpys_on_plain_floats_and_keep_a_nan(kind):
+    """Oracle: numpy's max |target − state| per half (the old form), on seeded pairs with a
+    NaN or an infinity here and there, whatever sequence holds them; a wrong size raises."""
+    import math
+
+    from cell_tables.errors import DimensionError
+    from conftest import puma_model
+
+    fine = FineMotionController(puma_model(), FineMotionGains(settle_position_tol_rad=0.5,
+                                                              settle_velocity_tol_rads=0.5))
+    rng = np.random.default_rng(20261225)
+    for _ in range(500):
+        state, target = rng.normal(size=6), rng.normal(size=6)
+        if rng.random() < 0.2:
+            state[rng.integers(6)] = np.nan
+        if rng.random() < 0.1:
+            target[rng.integers(6)] = rng.choice([np.inf, -np.inf])
+        expected = (float(np.max(np.abs(target[:3] - state[:3]))),
+                    float(np.max(np.abs(target[3:] - state[3:]))))
+        got = fine.errors(kind(state.tolist()), kind(target.tolist()))
+        for mine, theirs in zip(got, expected):
+            assert (math.isnan(mine) and math.isnan(theirs)) or mine == theirs
+        assert fine.settled(kind(state.tolist()), kind(target.tolist())) == (
+            expected[0] <= 0.5 and expected[1] <= 0.5)
+    with pytest.raises(DimensionError, match="expected 6"):
+        fine.errors(kind([0.0] * 5), kind([0.0] * 6))

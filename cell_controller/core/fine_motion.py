@@ -32,6 +32,14 @@ class FineMotionGains:
     settle_velocity_tol_rads: float = 0.05
 
 
+def _max_or_nan(values) -> float:
+    # max() keeps the first of two values when a comparison is False, so a NaN would be kept
+    # or dropped depending on where it stands; np.max keeps it wherever. The values are
+    # ≥ 0, so their sum is NaN exactly when one of them is.
+    total = sum(values)
+    return max(values) if total == total else total
+
+
 class FineMotionController:
     """Saturated PD + gravity compensation on ``model`` (the same model the tables use)."""
 
@@ -56,10 +64,20 @@ class FineMotionController:
         return self.model.saturate(tau)
 
     def errors(self, state, target):
-        """(max |q* − q|, max |q̇* − q̇|)."""
-        q, qd = self._split(state)
-        q_ref, qd_ref = self._split(target)
-        return float(np.max(np.abs(q_ref - q))), float(np.max(np.abs(qd_ref - qd)))
+        """(max |q* − q|, max |q̇* − q̇|); NaN where any of them is NaN.
+
+        On plain floats: both nodes ask it every period, and numpy's overhead on two
+        3-vectors was 20 µs of fine motion's ~70 µs a period (the PUMA, 2026-12-25)."""
+        n = self.n_joints
+        s = state.tolist() if isinstance(state, np.ndarray) else state
+        t = target.tolist() if isinstance(target, np.ndarray) else target
+        if len(s) != 2 * n or len(t) != 2 * n:
+            self._split(state), self._split(target)     # raises the DimensionError
+        if not (isinstance(s[0], float) and isinstance(t[0], float)):
+            s, t = [float(x) for x in s], [float(x) for x in t]
+        position = [abs(t[i] - s[i]) for i in range(n)]
+        velocity = [abs(t[i] - s[i]) for i in range(n, 2 * n)]
+        return _max_or_nan(position), _max_or_nan(velocity)
 
     def settled(self, state, target) -> bool:
         position_error, velocity_error = self.errors(state, target)

@@ -360,6 +360,7 @@ class FineMotionSide:
         self.controller = make_fine_motion(tables.model, with_period(gains, tables.dt_cell_s))
         self.limits = StateLimits.from_tables(tables)
         self.effort_limits = np.asarray(tables.model.effort_limits, float)
+        self._effort_limits = self.effort_limits.tolist()
         self.n_joints = tables.model.n_joints
         self.gate = OwnershipGate(owner=False)
         self.hold_on_start = hold_on_start
@@ -367,7 +368,7 @@ class FineMotionSide:
         self.hold_pending = False
         self.target = None
         self.yield_at_ns = None
-        self.effort = np.zeros(self.n_joints)
+        self.effort = [0.0] * self.n_joints
         self.period_ns = int(round(tables.dt_cell_s * 1e9))
         self.law_stamp_ns = -(1 << 62)     # the last state the law commanded (none yet)
 
@@ -424,7 +425,7 @@ class FineMotionSide:
     def _control(self, stamp_ns, state) -> list:
         bad = self.limits.implausible(state) is not None
         if bad:
-            effort = np.zeros(self.n_joints)         # never commanded towards a bad state
+            effort = [0.0] * self.n_joints           # never commanded towards a bad state
             _reset_law(self.controller)              # a period the law did not command
         else:
             if self.hold_pending or self.target is None:
@@ -434,13 +435,15 @@ class FineMotionSide:
             if stamp_ns - self.law_stamp_ns != self.period_ns:
                 _reset_law(self.controller)          # a missed state: not one period apart
             self.law_stamp_ns = stamp_ns
-            effort = np.asarray(self.controller.effort(state, self.target), float)
-            if not (np.all(np.isfinite(effort))
-                    and np.all(np.abs(effort) <= self.effort_limits)):
-                effort = np.zeros(self.n_joints)     # the node's defence in depth
+            # Plain floats, as the node checks them: numpy's reductions on a 3-vector were
+            # a fifth of fine motion's period here.
+            effort = np.asarray(self.controller.effort(state, self.target), float).tolist()
+            if not all(math.isfinite(x) and abs(x) <= limit
+                       for x, limit in zip(effort, self._effort_limits)):
+                effort = [0.0] * self.n_joints           # the node's defence in depth
         self.effort = effort
         self.gate.commanded(stamp_ns)
-        out = [("command", tuple(float(x) for x in effort), stamp_ns)]
+        out = [("command", tuple(effort), stamp_ns)]
         if not bad:
             out.append(("status", {"stamp_ns": stamp_ns, "active": True,
                                    "target": list(self.target), "event": "control",
