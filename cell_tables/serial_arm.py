@@ -38,6 +38,13 @@ _log = logging.getLogger(__name__)
 #: Batches below this many states loop over Pinocchio instead of its thread pool.
 _PARALLEL_MIN = 64
 _EVALUATIONS = ("closed_form", "closed_form_numba", "pinocchio")
+#: The width (rad/s) of the Coulomb term's smoothed sign where a step does not do: in the
+#: minimum-time OCP (IPOPT needs derivatives; with the PUMA's published friction and a 2 kg
+#: payload in the model, a bang-bang seed ran out of iterations on the step) and in fine
+#: motion's laws (fed forward, the step flips the held arm's effort by Tc⁺ + Tc⁻ whenever q̇
+#: changes sign). Within 1 % of the step beyond 0.13 rad/s; the plant and the compile's
+#: transitions keep the step (:attr:`SerialArm.coulomb_smoothing_rads`).
+COULOMB_SMOOTHING_RADS = 0.05
 #: Per-joint tuple parameters; ``None`` (limits only) means "the URDF's ``<limit>``".
 _PER_JOINT = ("armature_kgm2", "viscous_friction_nms", "coulomb_friction_pos_nm",
               "coulomb_friction_neg_nm", "effort_limits_nm", "velocity_limits_rads",

@@ -115,3 +115,28 @@ def test_n_starts_must_be_positive_and_guesses_well_formed():
     with pytest.raises(ConfigError, match="duration"):
         solve_min_time(puma_model(), np.zeros(3), np.ones(3),
                        guesses=[("g", np.zeros((5, 6)), np.zeros((4, 3)), 0.0)])
+
+
+def test_the_ocp_smooths_a_coulomb_step_and_keeps_the_rest():
+    """Oracle: the numpy accelerations of the model with its Coulomb term smoothed
+    (SerialArm.coulomb_smoothing_rads = COULOMB_SMOOTHING_RADS), which is the step itself
+    beyond 2.65 widths: IPOPT gets derivatives, and the frictionless PUMA's dynamics are
+    untouched (the test above)."""
+    from cell_tables.arm.ocp import casadi_dynamics
+    from cell_tables.serial_arm import COULOMB_SMOOTHING_RADS
+    from conftest import published_friction
+
+    model = puma_model(payload_kg=2.0, **published_friction())
+    rng = np.random.default_rng(5)
+    q = rng.uniform(-1.5, 1.5, (200, 3))
+    qd = rng.uniform(-0.3, 0.3, (200, 3)) * rng.choice([0.1, 1.0, 20.0], (200, 1))
+    tau = rng.uniform(-1.0, 1.0, (200, 3)) * model.effort_limits
+    ocp = np.asarray(casadi_dynamics(model).map(200)(np.concatenate([q, qd], 1).T, tau.T)).T
+    smooth = model.with_params(coulomb_smoothing_rads=COULOMB_SMOOTHING_RADS)
+    np.testing.assert_allclose(ocp[:, 3:], smooth.acceleration(q, qd, tau), rtol=1e-9,
+                               atol=1e-9)
+    fast = np.all(np.abs(qd) > 2.65 * COULOMB_SMOOTHING_RADS, axis=1)
+    assert fast.any() and (~fast).any()
+    step = model.acceleration(q, qd, tau)
+    np.testing.assert_allclose(ocp[fast, 3:], step[fast], rtol=0.0, atol=0.01 * 30.0)
+    assert np.max(np.abs(ocp[~fast, 3:] - step[~fast])) > 1.0          # not the step there

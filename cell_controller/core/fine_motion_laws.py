@@ -33,6 +33,7 @@ from cell_controller.core.rollout_servo import RolloutServoController, RolloutSe
 from cell_controller.core.time_optimal_servo import (TimeOptimalServoController,
                                                      TimeOptimalServoGains)
 from cell_tables.errors import ConfigError
+from cell_tables.serial_arm import COULOMB_SMOOTHING_RADS
 
 #: law name → (controller class, gains class).
 LAWS = {"pd_gravity": (FineMotionController, FineMotionGains),
@@ -110,12 +111,12 @@ def reset_law(law) -> None:
 
 
 #: The width (rad/s) of the Coulomb term's smoothed sign in the laws' models
-#: (``SerialArm.coulomb_smoothing_rads``). The step itself, fed forward, flips the effort by
-#: Tc⁺ + Tc⁻ whenever the held arm's q̇ changes sign: on the PUMA with its published friction
-#: in the model, the time-optimal servo alone settled at 5.36 × T* (median) against 1.20 with
-#: this width (1.23 at 0.2, 1.20 at 0.5, 1.19 with no Coulomb term at all; 2026-12-25).
-#: Within 1 % of the step beyond 0.13 rad/s, less than one period at the usable acceleration.
-CONTROLLER_COULOMB_SMOOTHING_RADS = 0.05
+#: (``SerialArm.coulomb_smoothing_rads``; the OCP's too). The step itself, fed forward, flips
+#: the effort by Tc⁺ + Tc⁻ whenever the held arm's q̇ changes sign: on the PUMA with its
+#: published friction in the model, the time-optimal servo alone settled at 5.36 × T*
+#: (median) against 1.20 with this width (1.23 at 0.2, 1.20 at 0.5, 1.19 with no Coulomb
+#: term at all; 2026-12-25). Less than one period at the usable acceleration.
+CONTROLLER_COULOMB_SMOOTHING_RADS = COULOMB_SMOOTHING_RADS
 
 
 def controller_model(model):

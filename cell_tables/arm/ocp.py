@@ -26,6 +26,7 @@ import numpy as np
 
 from ..errors import ConfigError, DimensionError, readonly
 from ..models import rk4_step
+from ..serial_arm import COULOMB_SMOOTHING_RADS
 
 _log = logging.getLogger(__name__)
 
@@ -134,9 +135,15 @@ class MinTimeSolution:
 
 
 def casadi_dynamics(model):
-    """The CasADi Function ``f(x (2n,), u (n,)) → ẋ (2n,)`` of ``model`` (SX, closed form)."""
+    """The CasADi Function ``f(x (2n,), u (n,)) → ẋ (2n,)`` of ``model`` (SX, closed form),
+    its Coulomb friction smoothed (:data:`cell_tables.serial_arm.COULOMB_SMOOTHING_RADS`)
+    where the model gives it as a step: IPOPT needs derivatives, and with the step a bang-bang
+    seed of the PUMA with its published friction and a 2 kg payload ran out of iterations.
+    A frictionless model's dynamics are the same expression as before."""
     import casadi as ca
 
+    if getattr(model, "has_coulomb", False) and model.coulomb_smoothing_rads == 0.0:
+        model = model.with_params(coulomb_smoothing_rads=COULOMB_SMOOTHING_RADS)
     n = model.n_joints
     x, u = ca.SX.sym("x", 2 * n), ca.SX.sym("u", n)
     qdd = model.casadi_acceleration(x[:n], x[n:], u)
