@@ -110,22 +110,18 @@ def reset_law(law) -> None:
         reset()
 
 
-#: The width (rad/s) of the Coulomb term's smoothed sign in the laws' models
-#: (``SerialArm.coulomb_smoothing_rads``; the OCP's too). The step itself, fed forward, flips
-#: the effort by Tc⁺ + Tc⁻ whenever the held arm's q̇ changes sign: on the PUMA with its
-#: published friction in the model, the time-optimal servo alone settled at 5.36 × T*
-#: (median) against 1.20 with this width (1.23 at 0.2, 1.20 at 0.5, 1.19 with no Coulomb
-#: term at all; 2026-12-25). Less than one period at the usable acceleration.
-CONTROLLER_COULOMB_SMOOTHING_RADS = COULOMB_SMOOTHING_RADS
-
-
 def controller_model(model):
     """``model`` as the laws hold it: its Coulomb friction smoothed
-    (:data:`CONTROLLER_COULOMB_SMOOTHING_RADS`) where it has any and gives it as a step;
-    otherwise ``model`` itself. The plant, the compile and the OCP keep the step."""
+    (:data:`cell_tables.serial_arm.COULOMB_SMOOTHING_RADS`) where it has any and gives it as
+    a step; otherwise ``model`` itself. The plant and the compile's transitions keep the step.
+
+    Fed forward, the step flips the effort by Tc⁺ + Tc⁻ whenever the held arm's q̇ changes
+    sign: on the PUMA with its published friction in the model, the time-optimal servo alone
+    settled at 5.36 × T* (median) against 1.20 smoothed at 0.05 rad/s (1.23 at 0.2, 1.20 at
+    0.5, 1.19 with no Coulomb term at all; 2026-12-25)."""
     if (getattr(model, "has_coulomb", False)
             and getattr(model, "coulomb_smoothing_rads", None) == 0.0):
-        return model.with_params(coulomb_smoothing_rads=CONTROLLER_COULOMB_SMOOTHING_RADS)
+        return model.with_params(coulomb_smoothing_rads=COULOMB_SMOOTHING_RADS)
     return model
 
 
@@ -142,6 +138,6 @@ def make_fine_motion(model, gains) -> FineMotionController:
     return law
 
 
-__all__ = ["CONTROLLER_COULOMB_SMOOTHING_RADS", "LAWS", "LAW_CHOICES", "controller_model",
+__all__ = ["LAWS", "LAW_CHOICES", "controller_model",
            "default_gains", "handover_mismatch", "law_of", "make_fine_motion", "make_gains",
            "reset_law", "resolve_law", "with_period"]
