@@ -45,6 +45,16 @@ _EVALUATIONS = ("closed_form", "closed_form_numba", "pinocchio")
 #: changes sign). Within 1 % of the step beyond 0.13 rad/s; the plant and the compile's
 #: transitions keep the step (:attr:`SerialArm.coulomb_smoothing_rads`).
 COULOMB_SMOOTHING_RADS = 0.05
+
+
+def with_smoothed_coulomb(model):
+    """``model`` with its Coulomb step smoothed at :data:`COULOMB_SMOOTHING_RADS`, where it
+    has one and gives it as a step; otherwise ``model`` itself (any model: one without
+    Coulomb friction, or already smoothed, is returned as it is)."""
+    if (getattr(model, "has_coulomb", False)
+            and getattr(model, "coulomb_smoothing_rads", None) == 0.0):
+        return model.with_params(coulomb_smoothing_rads=COULOMB_SMOOTHING_RADS)
+    return model
 #: Per-joint tuple parameters; ``None`` (limits only) means "the URDF's ``<limit>``".
 _PER_JOINT = ("armature_kgm2", "viscous_friction_nms", "coulomb_friction_pos_nm",
               "coulomb_friction_neg_nm", "effort_limits_nm", "velocity_limits_rads",

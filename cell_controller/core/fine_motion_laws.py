@@ -33,7 +33,7 @@ from cell_controller.core.rollout_servo import RolloutServoController, RolloutSe
 from cell_controller.core.time_optimal_servo import (TimeOptimalServoController,
                                                      TimeOptimalServoGains)
 from cell_tables.errors import ConfigError
-from cell_tables.serial_arm import COULOMB_SMOOTHING_RADS
+from cell_tables.serial_arm import with_smoothed_coulomb
 
 #: law name → (controller class, gains class).
 LAWS = {"pd_gravity": (FineMotionController, FineMotionGains),
@@ -119,10 +119,7 @@ def controller_model(model):
     sign: on the PUMA with its published friction in the model, the time-optimal servo alone
     settled at 5.36 × T* (median) against 1.20 smoothed at 0.05 rad/s (1.23 at 0.2, 1.20 at
     0.5, 1.19 with no Coulomb term at all; 2026-12-25)."""
-    if (getattr(model, "has_coulomb", False)
-            and getattr(model, "coulomb_smoothing_rads", None) == 0.0):
-        return model.with_params(coulomb_smoothing_rads=COULOMB_SMOOTHING_RADS)
-    return model
+    return with_smoothed_coulomb(model)
 
 
 def make_fine_motion(model, gains) -> FineMotionController:

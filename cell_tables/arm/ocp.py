@@ -26,7 +26,7 @@ import numpy as np
 
 from ..errors import ConfigError, DimensionError, readonly
 from ..models import rk4_step
-from ..serial_arm import COULOMB_SMOOTHING_RADS
+from ..serial_arm import with_smoothed_coulomb
 
 _log = logging.getLogger(__name__)
 
@@ -142,8 +142,7 @@ def casadi_dynamics(model):
     A frictionless model's dynamics are the same expression as before."""
     import casadi as ca
 
-    if getattr(model, "has_coulomb", False) and model.coulomb_smoothing_rads == 0.0:
-        model = model.with_params(coulomb_smoothing_rads=COULOMB_SMOOTHING_RADS)
+    model = with_smoothed_coulomb(model)
     n = model.n_joints
     x, u = ca.SX.sym("x", 2 * n), ca.SX.sym("u", n)
     qdd = model.casadi_acceleration(x[:n], x[n:], u)
