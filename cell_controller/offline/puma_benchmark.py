@@ -45,6 +45,10 @@ from cell_tables.errors import ConfigError
 PEER_OMEGAS = (10.0, 15.0, 20.0, 25.0, 35.0, 50.0)
 #: The peers :func:`puma_peer_runs` knows.
 PEERS = ("toppra", "rollout_servo", "time_optimal_servo", "computed_torque")
+#: Runs only when asked for by name: the compiled moves re-planned every period on the
+#: identified plant (:mod:`cell_controller.core.move_replanning`): not real-time (up to
+#: seconds of numpy per period), minutes per task set.
+OPTIONAL_PEERS = ("replanned_moves",)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,6 +64,38 @@ def moves_of(task_set) -> list:
     """The moves of a :class:`cell_tables.arm.tasks.ArmTaskSet`, each from rest to rest."""
     return [Move(t.name, tuple(t.start_rad) + (0.0,) * len(t.start_rad),
                  tuple(t.target_rad) + (0.0,) * len(t.target_rad)) for t in task_set.tasks]
+
+
+class ReplannedFromTables:
+    """The bound of :class:`~cell_controller.core.move_replanning.ReplannedMove` (one task):
+    at its first period it takes the compiled move of ``tables`` from the measured state to
+    the target, as the cells do, and re-plans it from then on."""
+
+    has_handoff = False
+
+    def __init__(self, tables, settings=None):
+        from cell_controller.core.move_replanning import ReplanSettings
+        self.tables, self.settings = tables, settings or ReplanSettings()
+        self.controller = None
+
+    def reset(self, target_state) -> None:
+        self.target = np.asarray(target_state, float)
+        self.controller = None
+
+    def effort(self, t_s, state):
+        if self.controller is None:
+            from cell_controller.core.move_replanning import ReplannedMove
+            moves, model = self.tables.moves, self.tables.model
+            slot = self.tables.slot_for_target(tuple(self.target))
+            move = (None if moves is None or slot is None else
+                    moves.near(state, slot, np.full(len(state), 1e-6)))
+            if move is None:
+                raise ConfigError(f"re-planned moves: no compiled move from {list(state)} to "
+                                  f"{self.target.tolist()}")
+            self.controller = ReplannedMove(model, moves.efforts_nm(move, model.effort_limits),
+                                            self.settings)
+            self.controller.reset(self.target)
+        return self.controller.effort(t_s, state)
 
 
 class FineMotionOnly:
@@ -336,6 +372,12 @@ def puma_peer_runs(tables, moves, optimum, switches, plants, settings, *, peers=
             details["peer_tuning_median_settled"] = {str(k): v for k, v in tuning.items()}
         factories.append((f"computed torque alone, tuned (ω = {best_omega:g} rad/s)",
                           computed_torque_factory(model, best_omega)))
+    if "replanned_moves" in peers and tables.moves is not None:
+        from cell_controller.core.move_replanning import ReplanSettings
+        latency = ReplanSettings().latency_periods
+        factories.append((f"cells' moves re-planned every period on the identified plant "
+                          f"(latency {latency} period{'s' * (latency != 1)}; numpy, not "
+                          f"real-time)", lambda: ReplannedFromTables(tables)))
     return [run_peer(label, name, factory, plant, moves, optimum, switches, settings,
                      model.effort_limits)
             for label, plant in plants.items() for name, factory in factories]
@@ -384,9 +426,10 @@ def bench_puma(tables_path, *, tasks_file=None, window_s=2.0, json_out=None, pee
     """Rows (what, result, target) of the side-by-side run; details into ``json_out``.
     ``peers``: which of :data:`PEERS` run beside the cells; ``mismatch``: the mismatched
     plant too."""
-    unknown = sorted(set(peers) - set(PEERS))
+    unknown = sorted(set(peers) - set(PEERS + OPTIONAL_PEERS))
     if unknown:
-        raise ConfigError(f"peers: unknown {unknown}; expected some of {list(PEERS)}")
+        raise ConfigError(f"peers: unknown {unknown}; expected some of "
+                          f"{list(PEERS + OPTIONAL_PEERS)}")
     from cell_tables.arm import load_arm_tasks
     from cell_tables.pipeline.tablefile import open_tables
     from cell_tables.resources import benchmark_mismatch, robot_name
@@ -442,7 +485,8 @@ def bench_puma(tables_path, *, tasks_file=None, window_s=2.0, json_out=None, pee
     return rows
 
 
-__all__ = ["FineMotionOnly", "Move", "PEERS", "PEER_OMEGAS", "PeerRun", "Timed", "bench_puma",
+__all__ = ["FineMotionOnly", "Move", "OPTIONAL_PEERS", "PEERS", "PEER_OMEGAS", "PeerRun",
+           "ReplannedFromTables", "Timed", "bench_puma",
            "compiled_with", "computed_torque_factory", "moves_of", "optimal_times", "peer_row",
            "peers_beside_run",
            "puma_peer_runs", "run_peer", "servo_factory", "table_timings",
