@@ -206,3 +206,18 @@ def test_a_non_finite_state_gives_a_safe_effort_and_the_move_goes_on():
 def test_settings_name_the_value_and_what_was_expected(field, value, expected):
     with pytest.raises(ConfigError, match=expected.replace("(", r"\(")):
         ReplanSettings(**{field: value})
+
+
+def test_the_benchmark_knows_the_replanned_peer_by_name_and_refuses_others(small_puma_tables):
+    from cell_controller.offline.puma_benchmark import (OPTIONAL_PEERS, PEERS,
+                                                        ReplannedFromTables, bench_puma)
+
+    assert "replanned_moves" in OPTIONAL_PEERS and "replanned_moves" not in PEERS
+    with pytest.raises(ConfigError, match=r"unknown \['nope'\]"):
+        bench_puma("unused.npz", peers=("replanned_moves", "nope"))
+    # Tables without a compiled move from the start to the target: a clear error, not a crash.
+    path, tables = small_puma_tables
+    controller = ReplannedFromTables(tables)
+    controller.reset(TARGET)
+    with pytest.raises(ConfigError, match="no compiled move"):
+        controller.effort(0.0, START)

@@ -57,9 +57,11 @@ class ReplanSettings:
     velocity_weight); warm_iterations / cold_iterations: LM iterations per attempt when the
     last period's plan converged / when it did not (then also with 1 … max_extra_steps more
     steps); coulomb_smoothing_rads (rad/s): the planner's and the identifier's Coulomb
-    model, tanh(q̇ / w); hold_omega_rads (rad/s): the computed-torque hold on the estimate
-    once the plan has run out (critically damped: low enough not to leave the settle box
-    correcting a few mrad); latency_periods: 0, each period's plan is made from the state
+    model, tanh(q̇ / w); hold_omega_rads (rad/s) and hold_damping_ratio: the computed-torque
+    hold on the estimate once the plan has run out, overdamped (ζ = 2.5: poles at −2ζω ≈
+    −50 /s, which stops the velocity a plan leaves within about two periods, and −ω/(2ζ) ≈
+    −2 /s, which corrects the few mrad it leaves without a velocity kick out of the settle
+    box); latency_periods: 0, each period's plan is made from the state
     measured in it and applied at once (a bound), or 1, it is made from the state predicted
     for the next period under this period's effort and applied then (a plan has a whole
     period to be computed in, as in a worker beside the loop).
@@ -75,11 +77,12 @@ class ReplanSettings:
     max_extra_steps: int = 8
     coulomb_smoothing_rads: float = 0.05
     hold_omega_rads: float = 10.0
+    hold_damping_ratio: float = 2.5
     latency_periods: int = 1
 
     def __post_init__(self):
         for name in ("period_s", "planning_step_s", "tolerance", "velocity_weight",
-                     "coulomb_smoothing_rads", "hold_omega_rads"):
+                     "coulomb_smoothing_rads", "hold_omega_rads", "hold_damping_ratio"):
             value = getattr(self, name)
             if isinstance(value, bool) or not (isinstance(value, (int, float))
                                                and math.isfinite(value) and value > 0):
@@ -417,7 +420,7 @@ class ReplannedMove:
     re-solved from the state predicted for the next period (1): one step shorter where that
     still meets the target, else with 0 … ``max_extra_steps`` more steps, the first that
     meets it (else the best). Once no step is left, τ = M̂ (ω² e + 2ω ė) + ĥ on the
-    estimate. Efforts never exceed ±τmax; a non-finite state, from which nothing can be
+    estimate (Kp = ω², Kd = 2ζω). Efforts never exceed ±τmax; a non-finite state, from which nothing can be
     planned, gets a zero effort for that period. ``steps_planned``: the steps of each plan
     made, for the record.
     """
@@ -501,7 +504,8 @@ class ReplannedMove:
     def _hold(self, state) -> np.ndarray:
         n, omega = self.arm.n_joints, self.settings.hold_omega_rads
         error = self.target - state
-        acceleration = omega ** 2 * error[:n] + 2.0 * omega * error[n:]
+        acceleration = (omega ** 2 * error[:n]
+                        + 2.0 * self.settings.hold_damping_ratio * omega * error[n:])
         return self.arm.inverse(state, acceleration, self.identifier.estimate())
 
 

@@ -49,6 +49,7 @@ PEERS = ("toppra", "rollout_servo", "time_optimal_servo", "computed_torque")
 #: identified plant (:mod:`cell_controller.core.move_replanning`): not real-time (up to
 #: seconds of numpy per period), minutes per task set.
 OPTIONAL_PEERS = ("replanned_moves",)
+REPLANNED_LABEL = "the compiled moves re-planned"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -375,9 +376,10 @@ def puma_peer_runs(tables, moves, optimum, switches, plants, settings, *, peers=
     if "replanned_moves" in peers and tables.moves is not None:
         from cell_controller.core.move_replanning import ReplanSettings
         latency = ReplanSettings().latency_periods
-        factories.append((f"cells' moves re-planned every period on the identified plant "
-                          f"(latency {latency} period{'s' * (latency != 1)}; numpy, not "
-                          f"real-time)", lambda: ReplannedFromTables(tables)))
+        factories.append((f"{REPLANNED_LABEL} every period on the identified plant (the "
+                          f"core, not the nodes; latency {latency} period"
+                          f"{'s' * (latency != 1)}, not real-time)",
+                          lambda: ReplannedFromTables(tables)))
     return [run_peer(label, name, factory, plant, moves, optimum, switches, settings,
                      model.effort_limits)
             for label, plant in plants.items() for name, factory in factories]
@@ -476,9 +478,12 @@ def bench_puma(tables_path, *, tasks_file=None, window_s=2.0, json_out=None, pee
     for run in puma_peer_runs(tables, moves, optimum, switches, plants, settings,
                               peers=peers, details=details, nodes_file=nodes_file):
         cells = run.controller.startswith("cell")
+        replanned = run.controller.startswith(REPLANNED_LABEL)
         rows.append(peer_row(run, "median ≤ 1.10, worst ≤ 1.20 (plant = model); mismatch "
                              "12/12, median ≤ 1.25; sign changes ≤ optimum + 1 / + 3"
-                             if cells else "(peer)", robot))
+                             if cells else "mismatch 12/12, median ≤ 1.25 (the route to the "
+                             "cells' target; not yet through the nodes)" if replanned
+                             else "(peer)", robot))
         details.setdefault("runs", []).append(_jsonable_run(run))
     if json_out is not None:
         json_out.update(details)
