@@ -215,8 +215,11 @@ def test_the_benchmark_knows_the_replanned_peer_by_name_and_refuses_others(small
     assert "replanned_moves" in OPTIONAL_PEERS and "replanned_moves" not in PEERS
     with pytest.raises(ConfigError, match=r"unknown \['nope'\]"):
         bench_puma("unused.npz", peers=("replanned_moves", "nope"))
-    # Tables without a compiled move from the start to the target: a clear error, not a crash.
     path, tables = small_puma_tables
+    with pytest.raises(ConfigError, match=rf"period_s 0.02 s, but the tables' moves are on "
+                                          rf"Δt = {tables.dt_cell_s} s"):
+        ReplannedFromTables(tables, ReplanSettings(period_s=0.02))
+    # Tables without a compiled move from the start to the target: a clear error, not a crash.
     controller = ReplannedFromTables(tables)
     controller.reset(TARGET)
     with pytest.raises(ConfigError, match="no compiled move"):

@@ -68,15 +68,21 @@ def moves_of(task_set) -> list:
 
 
 class ReplannedFromTables:
-    """The bound of :class:`~cell_controller.core.move_replanning.ReplannedMove` (one task):
-    at its first period it takes the compiled move of ``tables`` from the measured state to
-    the target, as the cells do, and re-plans it from then on."""
+    """The ``replanned_moves`` peer, :class:`~cell_controller.core.move_replanning.ReplannedMove`
+    (one task): at its first period it takes the compiled move of ``tables`` from the measured
+    state to the target, as the cells do, and re-plans it from then on. Tables without such
+    a move are a misuse (:class:`ConfigError`)."""
 
     has_handoff = False
 
     def __init__(self, tables, settings=None):
         from cell_controller.core.move_replanning import ReplanSettings
-        self.tables, self.settings = tables, settings or ReplanSettings()
+        settings = settings or ReplanSettings(period_s=tables.dt_cell_s)
+        if abs(settings.period_s - tables.dt_cell_s) > 1e-12:
+            # a move's steps are the tables' Δt: planned on another grid they would not be it
+            raise ConfigError(f"re-planned moves: period_s {settings.period_s} s, but the "
+                              f"tables' moves are on Δt = {tables.dt_cell_s} s")
+        self.tables, self.settings = tables, settings
         self.controller = None
 
     def reset(self, target_state) -> None:
@@ -426,8 +432,8 @@ def _jsonable_run(run: PeerRun) -> dict:
 def bench_puma(tables_path, *, tasks_file=None, window_s=2.0, json_out=None, peers=PEERS,
                mismatch: bool = True) -> list:
     """Rows (what, result, target) of the side-by-side run; details into ``json_out``.
-    ``peers``: which of :data:`PEERS` run beside the cells; ``mismatch``: the mismatched
-    plant too."""
+    ``peers``: which of :data:`PEERS` and :data:`OPTIONAL_PEERS` run beside the cells;
+    ``mismatch``: the mismatched plant too."""
     unknown = sorted(set(peers) - set(PEERS + OPTIONAL_PEERS))
     if unknown:
         raise ConfigError(f"peers: unknown {unknown}; expected some of "
