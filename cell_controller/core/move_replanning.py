@@ -37,10 +37,12 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import typing
 
 import numpy as np
 
 from cell_tables.errors import ConfigError, DimensionError
+from cell_tables.models import rk4_step
 
 _log = logging.getLogger(__name__)
 
@@ -186,19 +188,23 @@ class ParametricArm:
                 + bias + m * d_bias + self.friction(qd, estimate))
 
     def period(self, state, effort, estimate: PlantEstimate, settings: ReplanSettings):
-        """The state one period on (RK4 at the planning step, the effort held)."""
-        n, h = self.n_joints, settings.planning_step_s
-
-        def derivative(x):
-            return np.concatenate([x[..., n:], self.acceleration(x, effort, estimate)], axis=-1)
-
+        """The state one period on (the models' RK4 at the planning step, the effort held)."""
+        plant = _EstimatedPlant(self, estimate)
         for _ in range(settings.substeps):
-            k1 = derivative(state)
-            k2 = derivative(state + 0.5 * h * k1)
-            k3 = derivative(state + 0.5 * h * k2)
-            k4 = derivative(state + h * k3)
-            state = state + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            state = rk4_step(plant, state, effort, settings.planning_step_s)
         return state
+
+
+class _EstimatedPlant(typing.NamedTuple):
+    """The estimated plant as :func:`cell_tables.models.rk4_step` integrates it."""
+
+    arm: ParametricArm
+    estimate: PlantEstimate
+
+    def derivative(self, state, effort):
+        n = self.arm.n_joints
+        return np.concatenate([state[..., n:],
+                               self.arm.acceleration(state, effort, self.estimate)], axis=-1)
 
 
 class PlantIdentifier:
@@ -381,8 +387,7 @@ def solve_plan(arm: ParametricArm, state, plan: GridBangBangPlan, target_state,
     damping, accepted, best = 1e-2, None, (plan, math.inf)
     for iteration in range(iterations + 1):
         delta = np.where(vector + 1e-3 > upper, -1e-3, 1e-3)   # inward at a bound
-        trials = [vector] + [vector + delta[i] * np.eye(vector.size)[i]
-                             for i in range(vector.size)]
+        trials = [vector] + list(vector + np.diag(delta))
         efforts = np.stack([plan.with_vector(v).efforts(limits) for v in trials])
         states = np.broadcast_to(np.asarray(state, float), (len(trials), 2 * n)).copy()
         for k in range(plan.n_steps):
