@@ -134,9 +134,6 @@ class PlantEstimate:
         return cls(float(theta[0]), tuple(theta[1:1 + n].tolist()),
                    tuple(theta[1 + n:].tolist()))
 
-    def vector(self) -> np.ndarray:
-        return np.concatenate([[self.payload_kg], self.viscous_nms, self.coulomb_nm])
-
 
 class ParametricArm:
     """The model plus a :class:`PlantEstimate`, batched: M = M₀ + m ΔM, h = h₀ + m Δh +
@@ -426,8 +423,7 @@ class ReplannedMove:
     still meets the target, else with 0 … ``max_extra_steps`` more steps, the first that
     meets it (else the best). Once no step is left, τ = M̂ (ω² e + 2ω ė) + ĥ on the
     estimate (Kp = ω², Kd = 2ζω). Efforts never exceed ±τmax; a non-finite state, from which nothing can be
-    planned, gets a zero effort for that period. ``steps_planned``: the steps of each plan
-    made, for the record.
+    planned, gets a zero effort for that period.
     """
 
     has_handoff = False
@@ -439,7 +435,6 @@ class ReplannedMove:
         self.identifier = PlantIdentifier(self.arm, settings.period_s)
         self.plan = GridBangBangPlan.from_efforts(move_efforts, self.limits, settings.free_steps)
         self.converged = False
-        self.steps_planned = [self.plan.n_steps]
         self._last = None                      # (state, effort) of the last period
 
     def reset(self, target_state) -> None:
@@ -467,7 +462,7 @@ class ReplannedMove:
             return best.efforts(self.limits)[0]
         # One period of latency: this period applies the step planned last period for it,
         # and the plan for the next one starts from the state predicted under it.
-        effort = np.clip(self.plan.efforts(self.limits)[0], -self.limits, self.limits)
+        effort = self.plan.efforts(self.limits)[0]        # within ±τmax by construction
         rest = self.plan.advanced()
         if rest.n_steps >= 1:
             predicted = self.arm.period(state[None], effort[None], estimate, self.settings)[0]
@@ -503,7 +498,6 @@ class ReplannedMove:
                     break
         if best[1] > settings.tolerance:
             _log.debug("re-plan: %d steps end %.2e from the target", best[0].n_steps, best[1])
-        self.steps_planned.append(best[0].n_steps)
         return best[0]
 
     def _hold(self, state) -> np.ndarray:
