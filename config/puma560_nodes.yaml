@@ -39,6 +39,7 @@ cell_controller:
     move_tracking_omega_rads: 25.0
     move_tracking_tube_position_rad: 1.5
     move_tracking_tube_velocity_rads: 20.0
+    move_replanning: true
 fine_motion:
   ros__parameters:
     # A proximate time-optimal servo per joint through the inverse dynamics (the braking

@@ -234,9 +234,9 @@ def test_the_c_backend_refuses_move_tracking(tracked, tmp_path):
 def test_a_tracked_run_through_the_nodes_resimulates_with_its_own_parameters(ros_context,
                                                                              tracked, tmp_path):
     """A 3 kg payload, unmodelled, through the real nodes on the PUMA's shipped parameters
-    (its moves tracked), recorded: the move runs to its end, every recorded decision
-    re-simulates equal with those parameters, and with the moves open loop (a params file
-    with ``move_tracking_omega_rads: 0``) the re-simulation diverges within the move."""
+    with its moves tracked instead of re-planned, recorded: the move runs to its end, every
+    recorded decision re-simulates equal with those parameters, and with the moves open
+    loop (``move_tracking_omega_rads: 0`` too) the re-simulation diverges within the move."""
     import yaml
 
     from cell_controller.offline.resimulate import resimulate
@@ -249,7 +249,13 @@ def test_a_tracked_run_through_the_nodes_resimulates_with_its_own_parameters(ros
     tasks.write_text("joints: [puma_joint_1, puma_joint_2, puma_joint_3]\ntimeout_s: 2.0\n"
                      f"settle: true\ntasks:\n  - {{name: kick, position: {target[:3].tolist()}}}\n")
     recording = tmp_path / "tracked.mcap"
+    # Tracked, not re-planned (the shipped parameters re-plan: test_move_replanning.py).
+    tracked_params = tmp_path / "tracked.yaml"
+    doc = yaml.safe_load(nodes_params_file("puma560").read_text())
+    doc["cell_controller"]["ros__parameters"]["move_replanning"] = False
+    tracked_params.write_text(yaml.safe_dump(doc))
     nodes = build_nodes(path, tasks, record=recording, context=ros_context,
+                        params_file=tracked_params,
                         plant_overrides={"initial_position": [float(x) for x in start[:3]],
                                          "model.payload_kg": 3.0})
     try:
@@ -260,10 +266,9 @@ def test_a_tracked_run_through_the_nodes_resimulates_with_its_own_parameters(ros
     finally:
         for node in reversed(list(nodes.values())):
             node.destroy_node()
-    result = resimulate(recording, tables)
+    result = resimulate(recording, tables, params_file=tracked_params)
     assert result.agrees, result.divergence
     assert result.decisions >= len(applied)
-    doc = yaml.safe_load(nodes_params_file("puma560").read_text())
     doc["cell_controller"]["ros__parameters"]["move_tracking_omega_rads"] = 0.0
     open_loop = tmp_path / "open_loop.yaml"
     open_loop.write_text(yaml.safe_dump(doc))

@@ -260,7 +260,8 @@ def controller_for_backend(backend: str, tables, tables_file, policy: str = "gen
     if backend == "c":
         if move_tracking is not None:
             raise ConfigError("backend c follows compiled moves open loop: move tracking "
-                              "(move_tracking_omega_rads > 0) needs backend python")
+                              "(move_tracking_omega_rads > 0) and re-planning "
+                              "(move_replanning: true) need backend python")
         from cell_tables.pipeline.tablefile import table_meta
 
         from .build import build_shared_library

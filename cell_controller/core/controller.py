@@ -16,6 +16,7 @@ step in time, instead of while the cell is the anticipated one.
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import logging
 import math
@@ -23,6 +24,7 @@ import typing
 
 import numpy as np
 
+from cell_controller.core.move_replanning import MoveReplanning, ParametricArm, ReplannedMove
 from cell_tables.errors import ConfigError, DimensionError
 from cell_tables.pipeline.cells import SINK
 from cell_tables.pipeline.schedules import UNREACHABLE, PlanStatus
@@ -107,12 +109,17 @@ class CellController:
         is). ``"nominal"``: the simple-cell-mapping minimum-time schedules of the paper, with
         their switch bookkeeping (compiled only with ``schedules.nominal: true``).
 
-    move_tracking : MoveTracking or None
-        Track the compiled moves (:class:`~cell_controller.core.move_tracking.MoveTracking`:
-        the feed-forward corrected by computed torque towards each step's reference state,
-        the move left when the error leaves the tube). None (default): open loop, as
-        compiled, while the measured cell is the anticipated one. Needs tables whose moves
-        carry their reference states (format 6 on).
+    move_tracking : MoveTracking, MoveReplanning or None
+        How the compiled moves are followed in closed loop. A
+        :class:`~cell_controller.core.move_tracking.MoveTracking`: the feed-forward corrected
+        by computed torque towards each step's reference state, the move left when the error
+        leaves the tube (needs tables whose moves carry their reference states, format 6 on).
+        A :class:`~cell_controller.core.move_replanning.MoveReplanning`: each move re-planned
+        every period on the payload and friction identified during it, on a worker thread one
+        period ahead (:class:`~cell_controller.core.move_replanning.ReplannedMove`), wherever
+        the arm is, in the swath or not, until the plan has run out: then it arrives (needs
+        an arm with a payload point, a :class:`~cell_tables.serial_arm.SerialArm`). None
+        (default): open loop, as compiled, while the measured cell is the anticipated one.
 
     move_deviation : {"cells", "fine_motion"}
         What a deviation from a compiled move does (:data:`MOVE_DEVIATIONS`): ``"cells"``
@@ -179,6 +186,17 @@ class CellController:
         self.lost_move_step = None
         self._moves = tables.moves if policy == "generalized" else None
         self.move_tracking = move_tracking
+        #: Re-planned moves (``move_tracking`` a MoveReplanning): the estimated plant shared
+        #: by every move, the worker thread the plans are made on, and the decisions that
+        #: went on without their plan (its wait passed), over the moves done.
+        self._replanning = self._replan_arm = self._replan_worker = self._replanner = None
+        self.late_plans = 0
+        #: The wall time (ns) of each re-plan of the moves done (on the worker).
+        self.replan_ns = []
+        if isinstance(move_tracking, MoveReplanning):
+            self._replanning, move_tracking = move_tracking, None
+            if self._moves is not None:
+                self._start_replanning(tables)
         if move_tracking is not None and self._moves is not None \
                 and not self._moves.has_reference:
             raise ConfigError("move_tracking: the tables' compiled moves have no reference "
@@ -207,11 +225,27 @@ class CellController:
                                  + (self.MOVE_START_TOLERANCE[1],) * n)
         self.clear_target()
 
+    @property
+    def move_replanning(self) -> MoveReplanning | None:
+        """The moves' re-planning (its period the tables' Δt), or None."""
+        return self._replanning
+
+    def _start_replanning(self, tables) -> None:
+        """The re-planner's estimated plant (its kernels compiled now, not in a decision) and
+        its worker thread; its period is the tables' Δt, the moves' grid."""
+        from concurrent.futures import ThreadPoolExecutor
+
+        settings = dataclasses.replace(self._replanning.settings, period_s=tables.dt_cell_s)
+        self._replanning = dataclasses.replace(self._replanning, settings=settings)
+        self._replan_arm = ParametricArm(tables.model,
+                                         settings.coulomb_smoothing_rads).warm_up(settings)
+        self._replan_worker = ThreadPoolExecutor(1, thread_name_prefix="move_replanning")
+
     def with_policy(self, policy: str) -> "CellController":
         """A fresh controller of the same kind and options over the same tables, following
         ``policy``'s schedules (ConfigError if the tables or the kind have none)."""
         return CellController(self.tables, policy, move_deviation=self.move_deviation,
-                              move_tracking=self.move_tracking)
+                              move_tracking=self._replanning or self.move_tracking)
 
     @staticmethod
     def _halo_of(tables) -> float:
@@ -260,6 +294,10 @@ class CellController:
 
     def _reset_plan(self):
         self._move, self._move_step = None, 0
+        if self._replanner is not None:
+            self.late_plans += self._replanner.late_plans
+            self.replan_ns.extend(self._replanner.replan_ns)
+        self._replanner = None
         self._anticipated = None
         self._prev_slot = self._schedules.fresh_prev_slot
         self._switches_left = self._schedules.fresh_switches
@@ -353,6 +391,10 @@ class CellController:
                 self.target_state, approach_from=state,
                 tolerance_rad=self.APPROACH_TOLERANCE_RAD)
         self.lost_move_step = None
+        if self._replanner is not None:
+            # A re-planned move goes on wherever the arm is, in the swath or out of it: its
+            # law is the measured state's, not the compiled cells'.
+            return self._move_decision(cell, Event.ON_PLAN, state)
         if cell == SINK:
             self.phase = Phase.OUTSIDE_SWATH
             self.lost_move_step = self._move_step if self._move is not None else None
@@ -365,6 +407,12 @@ class CellController:
             if move is not None:
                 self._planned, self._move = True, move
                 self.moves_started += 1
+                if self._replan_arm is not None:
+                    self._replanner = ReplannedMove(
+                        None, self._moves.efforts_nm(move, self.tables.model.effort_limits),
+                        self._replanning.settings, arm=self._replan_arm,
+                        worker=self._replan_worker, wait_s=self._replanning.wait_s)
+                    self._replanner.reset(self.target_state)
                 return self._move_decision(cell, Event.PLANNED, state)
         if self._move is not None:
             if self.move_tracking is not None:
@@ -440,6 +488,8 @@ class CellController:
         (tracked: its effort corrected towards the step's reference from ``state``)."""
         efforts, cells = self._move_steps[self._move]
         k = self._move_step
+        if self._replanner is not None:
+            return self._replanned_decision(cell, event, state, cells)
         if k == len(efforts):                     # its last step done, in the target's cell
             return self._arrive(cell)
         self._move_step = k + 1
@@ -451,6 +501,23 @@ class CellController:
                                                self._move_references[self._move][k], state)
         return self._decision(event, MOVE_STEP, cell, cells[k + 1], len(efforts) - k, nominal,
                               effort)
+
+    def _replanned_decision(self, cell, event, state, cells) -> Decision:
+        """A re-planned move's step: its plan's first, until the plan has run out; then the
+        arrival, and fine motion holds the target. (Not the re-planner's own hold first: held
+        until the arm was still, or within 1–10 mrad, the moves settled later on the PUMA's
+        sets under the mismatch: the hold sticks on the Coulomb friction a few mrad out, and
+        fine motion's servo takes those anyway.)"""
+        replanner = self._replanner
+        if replanner.plan_done:
+            return self._arrive(cell)
+        k = self._move_step
+        self._move_step = k + 1
+        self.phase = Phase.MOVING
+        effort = tuple(replanner.effort(0.0, state).tolist())
+        nominal = tuple(cells) if event is Event.PLANNED else ()
+        return self._decision(event, MOVE_STEP, cell, cells[min(k + 1, len(cells) - 1)],
+                              replanner.plan.n_steps + 1, nominal, effort)
 
     def _decision(self, event, u, cell, anticipated, steps, nominal=(), effort=None):
         # Positional: the hot path (keyword arguments cost measurably here).

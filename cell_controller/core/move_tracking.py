@@ -83,8 +83,9 @@ class MoveTracking:
                      for e, limit in zip(effort, model.effort_limits.tolist()))
 
 
-#: cell_controller's node parameters of the tracking (read-only), in the order
-#: :meth:`MoveTracking.from_parameters` takes them: (name, default, description).
+#: cell_controller's node parameters of the tracking (read-only): (name, default,
+#: description); the first three in the order :meth:`MoveTracking.from_parameters` takes
+#: them, the last two :meth:`~cell_controller.core.move_replanning.MoveReplanning.from_parameters`'s.
 MOVE_TRACKING_PARAMETERS = (
     ("move_tracking_omega_rads", 0.0,
      "track the compiled moves: ω (rad/s) of the computed-torque correction towards each "
@@ -93,13 +94,25 @@ MOVE_TRACKING_PARAMETERS = (
      "a tracked move goes on while every joint is within this of its reference (rad)"),
     ("move_tracking_tube_velocity_rads", MoveTracking.tube_velocity_rads,
      "… and within this of its reference velocity (rad/s); beyond either, a deviation"),
+    ("move_replanning", False,
+     "re-plan each compiled move every period on the payload and friction identified "
+     "during it (cell_controller.core.move_replanning; a worker thread, one period ahead), "
+     "instead of the tracking above"),
+    ("move_replanning_wait_s", -1.0,
+     "how long (s) a decision waits for the plan made for it; negative: as long as it "
+     "takes (deterministic, lockstep); past it the plan held goes on a step"),
 )
 
 
-def move_tracking_from_parameters(parameters: dict) -> MoveTracking | None:
-    """The tracking a node-parameters mapping (``ros__parameters``) asks for, or None."""
-    return MoveTracking.from_parameters(*(parameters.get(name, default)
-                                          for name, default, _ in MOVE_TRACKING_PARAMETERS))
+def move_tracking_from_parameters(parameters: dict):
+    """How a node-parameters mapping (``ros__parameters``) asks for the compiled moves to
+    be followed: a :class:`~cell_controller.core.move_replanning.MoveReplanning` (re-planned,
+    ``move_replanning`` true), a :class:`MoveTracking`, or None (open loop)."""
+    from cell_controller.core.move_replanning import MoveReplanning
+
+    values = [parameters.get(name, default) for name, default, _ in MOVE_TRACKING_PARAMETERS]
+    return (MoveReplanning.from_parameters(*values[3:])
+            or MoveTracking.from_parameters(*values[:3]))
 
 
 __all__ = ["MOVE_TRACKING_PARAMETERS", "MoveTracking", "move_tracking_from_parameters"]

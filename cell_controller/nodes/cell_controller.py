@@ -43,7 +43,8 @@ from trajectory_msgs.msg import JointTrajectory
 from cell_controller.c_runtime.binding import controller_for_backend
 from cell_controller.core.joint_io import StateError, state_from_named
 from cell_controller.core.limits import StateLimits
-from cell_controller.core.move_tracking import MOVE_TRACKING_PARAMETERS, MoveTracking
+from cell_controller.core.move_tracking import (MOVE_TRACKING_PARAMETERS,
+                                               move_tracking_from_parameters)
 from cell_controller.core.period_budget import PeriodBudget, freeze_heap
 from cell_controller.core.supervisor import (STATUS_KEYS, Command, Handoff, ReleaseRequest, Status,
                                              Supervisor)
@@ -113,9 +114,9 @@ class CellControllerNode(Node):
                                   "runtime (c: export_c's tables and cmc_runtime, compiled "
                                   "with the system gcc at start-up into a cache folder, "
                                   "$XDG_CACHE_HOME/cell_mapping_control)", read_only=True)
-        tracking = MoveTracking.from_parameters(*(
-            rc.declare(self, name, default, description, read_only=True)
-            for name, default, description in MOVE_TRACKING_PARAMETERS))
+        tracking = move_tracking_from_parameters({
+            name: rc.declare(self, name, default, description, read_only=True)
+            for name, default, description in MOVE_TRACKING_PARAMETERS})
         self.executor_kind = rc.declare_executor(self)
         self.supervisor = Supervisor(controller_for_backend(self.backend, self.tables,
                                                             tables_file, policy,

@@ -110,8 +110,9 @@ def main(argv=None) -> int:
                         "computed_torque",
                         help="comma-separated PUMA peers beside the cells (default: all of "
                              "toppra, rollout_servo, time_optimal_servo, computed_torque; "
-                             "replanned_moves, the cells' moves re-planned every period on "
-                             "the identified plant, runs only when named: minutes)")
+                             "replanned_moves, the nodes' re-planner alone, holding the "
+                             "target itself instead of handing it to fine motion, runs only "
+                             "when named)")
     parser.add_argument("--puma-plants", choices=["both", "model"], default="both",
                         help="PUMA plants: plant = model and the mismatch (default), or the "
                              "model only")

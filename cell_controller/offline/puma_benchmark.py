@@ -46,8 +46,9 @@ PEER_OMEGAS = (10.0, 15.0, 20.0, 25.0, 35.0, 50.0)
 #: The peers :func:`puma_peer_runs` knows.
 PEERS = ("toppra", "rollout_servo", "time_optimal_servo", "computed_torque")
 #: Runs only when asked for by name: the compiled moves re-planned every period on the
-#: identified plant (:mod:`cell_controller.core.move_replanning`): not real-time (up to
-#: seconds of numpy per period), minutes per task set.
+#: identified plant (:class:`cell_controller.core.move_replanning.ReplannedMove`) alone,
+#: inline, holding the target itself at the end: the nodes' re-planning (the cells' row,
+#: ``move_replanning: true``) without their hand-over to fine motion, a minute per task set.
 OPTIONAL_PEERS = ("replanned_moves",)
 REPLANNED_LABEL = "the compiled moves re-planned"
 
@@ -179,6 +180,10 @@ class PeerRun:
     peak_effort_fraction: float
     arrived_through_cells: int
     recovered: int
+    replans: int = 0              # re-plans of the moves (the re-planning controllers only)
+    replan_median_ms: float | None = None
+    replan_p99_ms: float | None = None
+    replans_over_period: int = 0  # re-plans that took longer than a controller period
 
 
 def _excess(changes, switches):
@@ -209,6 +214,7 @@ def run_peer(label, controller_name, factory, plant, moves, optimum, switches, s
              else None for o in outcomes]
     excess_median, excess_worst = _excess(gross if cells else changes, switches)
     call_us = np.concatenate([t.call_ns for t in timed]) * 1e-3
+    replan_ms = np.array([ns for t in timed for ns in _replan_ns(t.controller)]) * 1e-6
     return PeerRun(
         plant=label, controller=controller_name, settled=settled, arrival=arrival,
         settled_per_task=per_task,
@@ -220,7 +226,22 @@ def run_peer(label, controller_name, factory, plant, moves, optimum, switches, s
         peak_effort_fraction=max(float(np.max(np.abs(o.efforts) / effort_limits))
                                  for o in outcomes),
         arrived_through_cells=sum(handed) if cells else 0,
-        recovered=sum(o.recovery_time_s is not None for o in outcomes))
+        recovered=sum(o.recovery_time_s is not None for o in outcomes),
+        replans=int(replan_ms.size),
+        replan_median_ms=float(np.median(replan_ms)) if replan_ms.size else None,
+        replan_p99_ms=float(np.percentile(replan_ms, 99)) if replan_ms.size else None,
+        replans_over_period=int(np.sum(replan_ms > period * 1e3)))
+
+
+def _replan_ns(controller) -> list:
+    """The wall times (ns) of the re-plans a benchmark controller made: the nodes' core's
+    (:class:`~.closed_loop.CellMappingLoop`), the re-planner's alone
+    (:class:`ReplannedFromTables`), else none."""
+    nodes = getattr(controller, "nodes", None)
+    if nodes is not None:
+        return list(getattr(nodes.supervisor.core, "replan_ns", ()))
+    inner = getattr(controller, "controller", None)
+    return list(getattr(inner, "replan_ns", ())) if inner is not None else []
 
 
 def _changes_text(rows) -> str:
@@ -236,6 +257,10 @@ def peer_row(run: PeerRun, target: str, robot: str = "PUMA") -> tuple:
     how = (f"; {run.arrived_through_cells} arrived through the cells, {run.recovered} handed "
            f"to fine motion at a loss or a deviation; gross-motion sign changes "
            f"{_changes_text(run.gross_sign_changes)}" if cells else "")
+    replans = ("" if not run.replans else
+               f" (waiting for the re-plans: {run.replans} made, median "
+               f"{run.replan_median_ms:.2f} ms, p99 {run.replan_p99_ms:.1f} ms, "
+               f"{run.replans_over_period} longer than a period)")
     excess = ("-" if run.excess_median is None
               else f"{run.excess_median:+g} / {run.excess_worst:+d}")
     return (f"{robot} {run.plant}: {run.controller}",
@@ -244,8 +269,8 @@ def peer_row(run: PeerRun, target: str, robot: str = "PUMA") -> tuple:
             f"{run.arrival.median:.3f}; sign changes per joint and move (to settled) median / "
             f"worst {_changes_text(run.sign_changes)}, over the optimum's {excess}"
             f"{' (gross motion)' if cells else ''}; online cost per period median "
-            f"{run.period_median_us:.0f} µs, p99 {run.period_p99_us:.0f} µs; peak |τ|/τmax "
-            f"{run.peak_effort_fraction:.3f}{how}", target)
+            f"{run.period_median_us:.0f} µs, p99 {run.period_p99_us:.0f} µs{replans}; peak "
+            f"|τ|/τmax {run.peak_effort_fraction:.3f}{how}", target)
 
 
 def table_timings(tables_path, tables, *, n_loads=10, n_states=20000, seed=0) -> dict:
@@ -382,9 +407,9 @@ def puma_peer_runs(tables, moves, optimum, switches, plants, settings, *, peers=
     if "replanned_moves" in peers and tables.moves is not None:
         from cell_controller.core.move_replanning import ReplanSettings
         latency = ReplanSettings().latency_periods
-        factories.append((f"{REPLANNED_LABEL} every period on the identified plant (the "
-                          f"core, not the nodes; latency {latency} period"
-                          f"{'s' * (latency != 1)}, not real-time)",
+        factories.append((f"{REPLANNED_LABEL} every period on the identified plant, alone "
+                          f"(the core's ReplannedMove inline, latency {latency} period"
+                          f"{'s' * (latency != 1)}, its own hold at the end: no hand-over)",
                           lambda: ReplannedFromTables(tables)))
     return [run_peer(label, name, factory, plant, moves, optimum, switches, settings,
                      model.effort_limits)
@@ -487,8 +512,8 @@ def bench_puma(tables_path, *, tasks_file=None, window_s=2.0, json_out=None, pee
         replanned = run.controller.startswith(REPLANNED_LABEL)
         rows.append(peer_row(run, "median ≤ 1.10, worst ≤ 1.20 (plant = model); mismatch "
                              "12/12, median ≤ 1.25; sign changes ≤ optimum + 1 / + 3"
-                             if cells else "mismatch 12/12, median ≤ 1.25 (the route to the "
-                             "cells' target; not yet through the nodes)" if replanned
+                             if cells else "(the nodes' re-planning without the cells' "
+                             "hand-over to fine motion)" if replanned
                              else "(peer)", robot))
         details.setdefault("runs", []).append(_jsonable_run(run))
     if json_out is not None:
