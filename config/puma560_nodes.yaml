@@ -25,21 +25,31 @@ cell_controller:
     # deviation (move_deviation: cells) switch on the cells' sides and hand over moving;
     # under the mismatch that settled later (median 1.49 against 1.38).
     move_deviation: fine_motion
-    # Track the compiled moves (cell_controller.core.move_tracking: step k's effort
-    # corrected by computed torque, ω = 25 rad/s, towards its reference state, the move going
-    # on step by step in time while every joint is within the tube; needs tables of format
-    # 6). Under the mismatch (2 kg payload + published friction, unmodelled) the arm lags the
-    # reference by up to 1–1.5 rad on the long moves, and a move handed to fine motion at a
-    # narrower tube settles later: settled/T* median shipped / second / long 1.392 / 1.366 /
-    # 1.485 with this tube, 1.382 / 1.366 / 1.544 at 0.3 rad / 4 rad/s, 1.380 / 1.481 / 1.526
-    # open loop (0); the time-optimal servo alone, the best peer, 1.412 / 1.457 / 1.536.
+    # With move_replanning false: track the compiled moves (cell_controller.core.move_tracking:
+    # step k's effort corrected by computed torque, ω = 25 rad/s, towards its reference state,
+    # the move going on step by step in time while every joint is within the tube; needs
+    # tables of format 6). Under the mismatch (2 kg payload + published friction,
+    # unmodelled) the arm lags the reference by up to 1–1.5 rad on the long moves, and a move
+    # handed to fine motion at a narrower tube settles later: settled/T* median shipped /
+    # second / long 1.392 / 1.366 / 1.485 with this tube, 1.382 / 1.366 / 1.544 at 0.3 rad /
+    # 4 rad/s, 1.380 / 1.481 / 1.526 open loop (0); the time-optimal servo alone, the best
+    # peer, 1.412 / 1.457 / 1.536.
     # Plant = model: the same as open loop (no move leaves its cells). A state outside the
     # swath still ends the move (docs/puma560.md, "Tracked moves"). backend: c follows the
-    # moves open loop: it needs move_tracking_omega_rads: 0.
+    # moves open loop: it needs move_replanning: false and move_tracking_omega_rads: 0.
     move_tracking_omega_rads: 25.0
     move_tracking_tube_position_rad: 1.5
     move_tracking_tube_velocity_rads: 20.0
+    # Re-plan each compiled move every period instead (cell_controller.core.move_replanning;
+    # the tracking above is then unused): the payload and the friction identified during the
+    # move, the move's switch times and last two steps re-solved on them on a worker thread,
+    # one period ahead, within the joint limits; handed to fine motion when the plan has run
+    # out. Plant = model it is the compiled move; under the mismatch it settles sooner than
+    # the tracking on all three sets (docs/puma560.md, "Re-planned in the nodes"). Each
+    # decision waits for its plan (move_replanning_wait_s < 0): deterministic in lockstep;
+    # for a real-time loop set a deadline (e.g. 0.008 s), past which the plan held goes on.
     move_replanning: true
+    move_replanning_wait_s: -1.0
 fine_motion:
   ros__parameters:
     # A proximate time-optimal servo per joint through the inverse dynamics (the braking

@@ -20,6 +20,7 @@ import dataclasses
 import enum
 import logging
 import math
+import sys
 import typing
 
 import numpy as np
@@ -70,6 +71,10 @@ class StartStatus(enum.Enum):
     OUTSIDE_SWATH = "outside_swath"  # the state is in no cell, nor within the halo
     UNREACHABLE = "unreachable"      # the state's cell has no schedule to the target
 
+
+#: The interpreter's thread switch interval (s) while moves are re-planned on a worker
+#: thread (see :meth:`CellController._start_replanning`).
+REPLAN_SWITCH_INTERVAL_S = 2e-4
 
 #: ``Decision.input_index`` of a compiled move's step (its effort is not a bang-bang input).
 MOVE_STEP = -1
@@ -191,8 +196,8 @@ class CellController:
         #: went on without their plan (its wait passed), over the moves done.
         self._replanning = self._replan_arm = self._replan_worker = self._replanner = None
         self.late_plans = 0
-        #: The wall time (ns) of each re-plan of the moves done (on the worker).
-        self.replan_ns = []
+        #: The CPU time (ns) of each re-plan of the moves done (on the worker).
+        self.replan_cpu_ns = []
         if isinstance(move_tracking, MoveReplanning):
             self._replanning, move_tracking = move_tracking, None
             if self._moves is not None:
@@ -240,6 +245,10 @@ class CellController:
         self._replan_arm = ParametricArm(tables.model,
                                          settings.coulomb_smoothing_rads).warm_up(settings)
         self._replan_worker = ThreadPoolExecutor(1, thread_name_prefix="move_replanning")
+        # The worker's Python steps between its compiled (GIL-free) calls take the GIL back
+        # from a busy loop thread only at the interpreter's switch interval, 5 ms by default:
+        # a few of those per re-plan made the long moves' re-plans 4–5× slower than inline.
+        sys.setswitchinterval(min(sys.getswitchinterval(), REPLAN_SWITCH_INTERVAL_S))
 
     def with_policy(self, policy: str) -> "CellController":
         """A fresh controller of the same kind and options over the same tables, following
@@ -296,7 +305,7 @@ class CellController:
         self._move, self._move_step = None, 0
         if self._replanner is not None:
             self.late_plans += self._replanner.late_plans
-            self.replan_ns.extend(self._replanner.replan_ns)
+            self.replan_cpu_ns.extend(self._replanner.replan_cpu_ns)
         self._replanner = None
         self._anticipated = None
         self._prev_slot = self._schedules.fresh_prev_slot

@@ -553,9 +553,10 @@ class ReplannedMove:
         self.converged = False
         self.worker, self.wait_s = worker, wait_s
         #: Decisions that went on without the plan made for them (``wait_s`` passed), and
-        #: the wall time (ns) of each re-plan, wherever it ran.
+        #: the CPU time (ns) of each re-plan on the thread it ran on (its cost, whatever else
+        #: ran beside it).
         self.late_plans = 0
-        self.replan_ns = []
+        self.replan_cpu_ns = []
         self._last = None                      # (state, effort) of the last period
         self._job = None                       # (future, the period its plan starts at)
         self._period = 0                       # decisions so far
@@ -620,7 +621,7 @@ class ReplannedMove:
         """(plan, estimate): the last period identified, then ``plan`` re-solved from
         ``state`` (latency 0, ``effort`` None) or from the state predicted under ``effort``
         one period on."""
-        started = time.perf_counter_ns()
+        started = time.thread_time_ns()
         if last is not None:
             self.identifier.add(last[0], state, last[1])
         estimate = self.identifier.estimate()
@@ -628,7 +629,7 @@ class ReplannedMove:
             if effort is not None:
                 state = self.arm.period(state[None], effort[None], estimate, self.settings)[0]
             plan = self._search(state, plan, estimate)
-        self.replan_ns.append(time.perf_counter_ns() - started)
+        self.replan_cpu_ns.append(time.thread_time_ns() - started)
         return plan, estimate
 
     def _search(self, state, plan, estimate) -> GridBangBangPlan:

@@ -183,7 +183,7 @@ class PeerRun:
     replans: int = 0              # re-plans of the moves (the re-planning controllers only)
     replan_median_ms: float | None = None
     replan_p99_ms: float | None = None
-    replans_over_period: int = 0  # re-plans that took longer than a controller period
+    replans_over_period: int = 0  # re-plans whose CPU time was over a controller period
 
 
 def _excess(changes, switches):
@@ -214,7 +214,7 @@ def run_peer(label, controller_name, factory, plant, moves, optimum, switches, s
              else None for o in outcomes]
     excess_median, excess_worst = _excess(gross if cells else changes, switches)
     call_us = np.concatenate([t.call_ns for t in timed]) * 1e-3
-    replan_ms = np.array([ns for t in timed for ns in _replan_ns(t.controller)]) * 1e-6
+    replan_ms = np.array([ns for t in timed for ns in _replan_cpu_ns(t.controller)]) * 1e-6
     return PeerRun(
         plant=label, controller=controller_name, settled=settled, arrival=arrival,
         settled_per_task=per_task,
@@ -233,15 +233,15 @@ def run_peer(label, controller_name, factory, plant, moves, optimum, switches, s
         replans_over_period=int(np.sum(replan_ms > period * 1e3)))
 
 
-def _replan_ns(controller) -> list:
-    """The wall times (ns) of the re-plans a benchmark controller made: the nodes' core's
+def _replan_cpu_ns(controller) -> list:
+    """The CPU times (ns) of the re-plans a benchmark controller made: the nodes' core's
     (:class:`~.closed_loop.CellMappingLoop`), the re-planner's alone
     (:class:`ReplannedFromTables`), else none."""
     nodes = getattr(controller, "nodes", None)
     if nodes is not None:
-        return list(getattr(nodes.supervisor.core, "replan_ns", ()))
+        return list(getattr(nodes.supervisor.core, "replan_cpu_ns", ()))
     inner = getattr(controller, "controller", None)
-    return list(getattr(inner, "replan_ns", ())) if inner is not None else []
+    return list(getattr(inner, "replan_cpu_ns", ())) if inner is not None else []
 
 
 def _changes_text(rows) -> str:
@@ -258,7 +258,7 @@ def peer_row(run: PeerRun, target: str, robot: str = "PUMA") -> tuple:
            f"to fine motion at a loss or a deviation; gross-motion sign changes "
            f"{_changes_text(run.gross_sign_changes)}" if cells else "")
     replans = ("" if not run.replans else
-               f" (waiting for the re-plans: {run.replans} made, median "
+               f" (waiting for the re-plans: {run.replans} made, CPU time median "
                f"{run.replan_median_ms:.2f} ms, p99 {run.replan_p99_ms:.1f} ms, "
                f"{run.replans_over_period} longer than a period)")
     excess = ("-" if run.excess_median is None
