@@ -180,8 +180,9 @@ class PlantEstimate:
 
 class ParametricArm:
     """The model plus a :class:`PlantEstimate`, batched: M = M₀ + m ΔM, h = h₀ + m Δh +
-    b q̇ + c⁺ max(s, 0) + c⁻ min(s, 0), s = tanh(q̇ / w), where ΔM, Δh are the model's terms with 1 kg more at its payload
-    point less its own (exact: a point mass enters M and h linearly). ``model`` is a
+    b q̇ + c⁺ max(s, 0) + c⁻ min(s, 0), s = tanh(q̇ / w), where ΔM, Δh are the model's
+    terms with 1 kg more at its payload point less its own (exact: a point mass enters M
+    and h linearly). ``model`` is a
     :class:`cell_tables.serial_arm.SerialArm` without friction of its own."""
 
     def __init__(self, model, coulomb_smoothing_rads: float, *, use_kernels: bool = True):
@@ -247,8 +248,8 @@ class ParametricArm:
         if self.kernels is not None:
             states = np.ascontiguousarray(np.broadcast_to(state, np.shape(state)), float)
             flat = states.reshape(-1, 2 * self.n_joints)
-            efforts = np.ascontiguousarray(np.broadcast_to(effort, flat.shape[:1] + (self.n_joints,)),
-                                           float)
+            efforts = np.ascontiguousarray(
+                np.broadcast_to(effort, flat.shape[:1] + (self.n_joints,)), float)
             out = np.empty_like(flat)
             self.kernels.periods(flat, efforts, settings.substeps, settings.planning_step_s,
                                  estimate.vector(), self.width, out)
@@ -678,5 +679,5 @@ class ReplannedMove:
         return self.arm.inverse(state, acceleration, self.estimate)
 
 
-__all__ = ["GridBangBangPlan", "MoveReplanning", "ParametricArm", "PlantEstimate", "PlantIdentifier",
-           "ReplanSettings", "ReplannedMove", "solve_plan"]
+__all__ = ["GridBangBangPlan", "MoveReplanning", "ParametricArm", "PlantEstimate",
+           "PlantIdentifier", "ReplanSettings", "ReplannedMove", "solve_plan"]

@@ -21,6 +21,7 @@ import math
 
 import numpy as np
 
+from cell_controller.core.move_replanning import MoveReplanning
 from cell_tables.errors import ConfigError
 
 
@@ -85,7 +86,7 @@ class MoveTracking:
 
 #: cell_controller's node parameters of the tracking (read-only): (name, default,
 #: description); the first three in the order :meth:`MoveTracking.from_parameters` takes
-#: them, the last two :meth:`~cell_controller.core.move_replanning.MoveReplanning.from_parameters`'s.
+#: them, the last two in :meth:`MoveReplanning.from_parameters`'s.
 MOVE_TRACKING_PARAMETERS = (
     ("move_tracking_omega_rads", 0.0,
      "track the compiled moves: ω (rad/s) of the computed-torque correction towards each "
@@ -108,8 +109,6 @@ def move_tracking_from_parameters(parameters: dict):
     """How a node-parameters mapping (``ros__parameters``) asks for the compiled moves to
     be followed: a :class:`~cell_controller.core.move_replanning.MoveReplanning` (re-planned,
     ``move_replanning`` true), a :class:`MoveTracking`, or None (open loop)."""
-    from cell_controller.core.move_replanning import MoveReplanning
-
     values = [parameters.get(name, default) for name, default, _ in MOVE_TRACKING_PARAMETERS]
     return (MoveReplanning.from_parameters(*values[3:])
             or MoveTracking.from_parameters(*values[:3]))

@@ -10,8 +10,8 @@ States, efforts and the estimate pass between the compiled functions as tuples: 
 cost reference counting on every call, more than the arithmetic.
 
 The estimate ``theta`` is (payload kg, viscous N·m·s/rad × 3, Coulomb N·m forward × 3 and
-backward × 3), as :meth:`~cell_controller.core.move_replanning.PlantEstimate.vector` gives it, and ``width`` (rad/s) is
-the Coulomb term's smoothing, tanh(q̇ / width).
+backward × 3), as :meth:`~cell_controller.core.move_replanning.PlantEstimate.vector` gives
+it, and ``width`` (rad/s) is the Coulomb term's smoothing, tanh(q̇ / width).
 """
 # The names below that are not defined here (numba, math, np, _CACHE, LIMIT_WEIGHT, terms,
 # terms_unit, solve) are the generated module's, defined before this text.
@@ -132,10 +132,10 @@ def solve_plan(state, target, scale, vector, lower, upper, signs, n_arcs, n_fixe
                limits, n_substeps, h, theta, width, q_low, q_high, tolerance, iterations,
                best):
     """move_replanning.solve_plan's Levenberg–Marquardt, whole: the best vector seen into
-    ``best`` (P,), and its largest |end error| (the limit excursion's among them) returned. Each iteration integrates the plan;
-    its P perturbations (forward differences, inward at a bound) only where the step is
-    accepted and the target not yet met (the values are the numpy loop's, which integrates
-    them always and then does not use them)."""
+    ``best`` (P,), and its largest |end error| (the limit excursion's among them) returned.
+    Each iteration integrates the plan; its P perturbations (forward differences, inward at
+    a bound) only where the step is accepted and the target not yet met (the values are the
+    numpy loop's, which integrates them always and then does not use them)."""
     size = vector.size
     efforts = np.empty((n_fixed + n_free, 3))
     errors = np.empty((size + 1, 7))

@@ -8,14 +8,15 @@ Levenberg–Marquardt solve is one compiled call, which releases the GIL (``nogi
 worker thread can run it beside the control loop.
 
 The estimated plant is the model plus the estimate, M = M₀ + m (M₁ − M₀), h = h₀ + m (h₁ −
-h₀) + b q̇ + c tanh(q̇ / w), with M₁, h₁ the model's with 1 kg more at its payload point, as
-:class:`~cell_controller.core.move_replanning.ParametricArm` has it. Both closed forms are
-split as the servo's kernels split theirs (:func:`cell_controller.core.servo_kernels.split_closed_form`),
-into ``terms`` (M and the bias) and ``solve``, and written into one generated module with
-``replan_body.py`` (:func:`cell_tables.closed_form.load_generated` keeps it and numba's
-machine code on disk). The kernels compute what the numpy path does to rounding (≤ 1e-9 on
-seeded states and plans, tested), not operation by operation: the blended M and bias go
-into forward's solve together.
+h₀) + the viscous and the two Coulomb terms, with M₁, h₁ the model's with 1 kg more at its
+payload point, as :class:`~cell_controller.core.move_replanning.ParametricArm` has it. Both
+closed forms are split as the servo's kernels split theirs
+(:func:`cell_controller.core.servo_kernels.split_closed_form`), into ``terms`` (M and the
+bias) and ``solve``, and written into one generated module with ``replan_body.py``
+(:func:`cell_tables.closed_form.load_generated` keeps it and numba's machine code on disk).
+The kernels compute what the numpy path does to rounding (≤ 1e-9 on seeded states and
+plans, tested), not operation by operation: the blended M and bias go into forward's solve
+together.
 
 They exist for a 3-joint :class:`cell_tables.serial_arm.SerialArm` evaluated by its closed
 form, with numba installed; :func:`replan_kernels` returns None for any other model and the
@@ -57,8 +58,9 @@ class ReplanKernels:
     (P, 6))``: each state one period (``n_substeps`` RK4 steps of ``h`` s) on.
     ``solve_plan(state (6,), target (6,), scale (6,), vector (V,), lower (V,), upper (V,),
     signs (3, A), n_arcs (3,) int64, n_fixed, n_free, limits (3,), n_substeps, h, theta,
-    width, q_low (3,), q_high (3,), tolerance, iterations, best (V,))`` → the best plan's largest |end error|, its
-    vector in ``best`` (the arguments as :func:`move_replanning.solve_plan` forms them).
+    width, q_low (3,), q_high (3,), tolerance, iterations, best (V,))`` → the best plan's
+    largest |end error|, its vector in ``best`` (the arguments as
+    :func:`move_replanning.solve_plan` forms them).
     """
 
     periods: object
