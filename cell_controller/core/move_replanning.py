@@ -246,7 +246,7 @@ class ParametricArm:
     def period(self, state, effort, estimate: PlantEstimate, settings: ReplanSettings):
         """The state one period on (the models' RK4 at the planning step, the effort held)."""
         if self.kernels is not None:
-            states = np.ascontiguousarray(np.broadcast_to(state, np.shape(state)), float)
+            states = np.ascontiguousarray(state, float)
             flat = states.reshape(-1, 2 * self.n_joints)
             efforts = np.ascontiguousarray(
                 np.broadcast_to(effort, flat.shape[:1] + (self.n_joints,)), float)
